@@ -1,0 +1,115 @@
+"""Array back ends that let one definition of the image model run in numpy and CasADi.
+
+The physics in :mod:`fpcontrol.dipole` and :mod:`fpcontrol.interface` is written on
+*component tuples*: a 3-vector is ``(x, y, z)`` where each component is either a numpy
+array (any batch shape, broadcasting over pairs on the last axis) or a CasADi ``SX``/``MX``
+column (one entry per pair). Plain arithmetic (``+ - * /`` and powers) works on both; the
+few operations that differ (square root, gathering pairs, summing pairs per target,
+lifting a per-pose scalar against a per-pair axis) live here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["NUMPY", "CASADI", "Backend"]
+
+
+class Backend:
+    """Operations that numpy and CasADi spell differently."""
+
+    name = "abstract"
+
+    def const(self, a):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def sqrt(self, a):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def lift(self, a):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def gather(self, a, index):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def block_sum(self, a, n_targets: int, n_sources: int):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def stack(self, comps):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def total(self, a):  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class _Numpy(Backend):
+    name = "numpy"
+
+    def const(self, a):
+        return np.asarray(a, dtype=float)
+
+    def sqrt(self, a):
+        return np.sqrt(a)
+
+    def lift(self, a):
+        # a per-pose scalar (batch shape ...) against a trailing per-pair axis
+        return np.asarray(a)[..., None]
+
+    def gather(self, a, index):
+        return a[..., index]
+
+    def block_sum(self, a, n_targets, n_sources):
+        # pairs are ordered target-major: pair p = i * n_sources + s
+        return a.reshape(a.shape[:-1] + (n_targets, n_sources)).sum(axis=-1)
+
+    def stack(self, comps):
+        return np.stack(np.broadcast_arrays(*comps), axis=-1)
+
+    def total(self, a):
+        return a.sum(axis=-1)
+
+
+class _Casadi(Backend):
+    name = "casadi"
+
+    def __init__(self):
+        self._ca = None
+
+    @property
+    def ca(self):
+        if self._ca is None:
+            import casadi
+
+            self._ca = casadi
+        return self._ca
+
+    def const(self, a):
+        a = np.asarray(a, dtype=float)
+        return self.ca.DM(a.reshape(-1, 1)) if a.ndim else float(a)
+
+    def sqrt(self, a):
+        return self.ca.sqrt(a)
+
+    def lift(self, a):
+        return a
+
+    def gather(self, a, index):
+        index = [int(i) for i in np.asarray(index).ravel()]
+        if isinstance(a, float | int):
+            return self.ca.DM([a] * len(index))
+        return a[index]
+
+    def block_sum(self, a, n_targets, n_sources):
+        # column-major reshape: element (s, i) is pair i * n_sources + s
+        return self.ca.sum1(self.ca.reshape(a, n_sources, n_targets)).T
+
+    def stack(self, comps):
+        ca = self.ca
+        return ca.vertcat(*[ca.reshape(c, 1, -1) for c in comps]).T
+
+    def total(self, a):
+        return self.ca.sum1(a)
+
+
+NUMPY = _Numpy()
+CASADI = _Casadi()

@@ -1,0 +1,57 @@
+"""The ``fpcontrol`` command line.
+
+Exit codes: 0 ok, 1 a check failed, 2 bad input. Errors raised on purpose
+(:class:`~fpcontrol.errors.FPControlError`) print one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .commands import COMMANDS
+from .errors import FPControlError
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fpcontrol",
+        description="Control design for docking across flux-pinned interfaces.",
+        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input.",
+    )
+    parser.add_argument("--version", action="version", version=f"fpcontrol {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        mod = importlib.import_module(f"fpcontrol.commands.{name}")
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2
+        return int(e.code) if e.code is not None else EXIT_OK
+    try:
+        return int(args._run(args))
+    except FPControlError as e:
+        print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"fpcontrol {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Exception hierarchy of fpcontrol.
+
+Every error a user can provoke with bad input derives from :class:`FPControlError`, so
+callers (and the CLI, which maps it to exit code 2) can catch one type. Messages are
+single lines that name what was wrong, where, and what is allowed.
+"""
+
+from __future__ import annotations
+
+__all__ = ["FPControlError", "DesignError", "ModelError", "SimulationError"]
+
+
+class FPControlError(Exception):
+    """Base class of all errors raised on purpose by fpcontrol."""
+
+
+class DesignError(FPControlError, ValueError):
+    """A design file or a design built in code is invalid.
+
+    The message names the file (when there is one), the key, the value and what is allowed,
+    for example ``designs/cubesat.toml: [body] mass_kg = -3 must be > 0``.
+    """
+
+
+class ModelError(FPControlError, ValueError):
+    """A model was called with arguments of the wrong shape or non-finite values."""
+
+
+class SimulationError(FPControlError, RuntimeError):
+    """A simulation could not be carried out (integrator failure, diverging state)."""

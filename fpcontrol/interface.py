@@ -1,0 +1,684 @@
+"""The nonlinear flux-pinned image model: magnets on a rigid body over superconducting planes.
+
+One definition serves numpy (simulation, batches of poses) and CasADi (automatic
+differentiation, nonlinear MPC): the private ``_terms`` and ``_rhs`` methods are written on
+component tuples and a :class:`~fpcontrol._backend.Backend`.
+
+Frames and conventions
+----------------------
+* Inertial frame N is fixed to the superconductors; the body frame B sits at the centre of
+  mass of the flux-pinned body.
+* Attitude is a unit quaternion, scalar last ``[x, y, z, w]`` as in
+  :class:`scipy.spatial.transform.Rotation`, mapping body vectors to inertial ones.
+* The 13-element state is ``[r (3, N, m), v (3, N, m/s), q (4), omega (3, B, rad/s)]``.
+* Inputs are the declared actuators: body-frame forces (N), body-frame torques (N·m) and
+  electromagnet current deviations (A).
+
+Physics (Zhu & Peck 2018, Kordyuk 1998)
+---------------------------------------
+Every magnet j leaves in every superconductor k a *frozen image* at the mirror of its
+field-cooled position with moment ``−S m_j,FC`` (eqs. 7–9) and a *mobile image* at the
+mirror of its current position with moment ``S m_j`` (eqs. 4–6), ``S = I − 2 n nᵀ``. Magnet
+i feels every image of every magnet j in every superconductor k (eqs. 41–46). Forces sum at
+the centre of mass; the torque about the centre of mass adds the lever arms.
+
+The interaction energy is ``U = −Σ_i m_i · (B_frozen(r_i) + ½ B_mobile(r_i))``. The ½ on the
+mobile term is the energy of an induced (linear-response) field. Because the mirror kernel
+is reciprocal (``m_i · B_mob,j(r_i) = m_j · B_mob,i(r_j)``), the forces and torques obtained
+by holding the images fixed as sources are exactly ``−∇U``; the tests check this.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _checks
+from ._backend import NUMPY, Backend
+from .dipole import (
+    cross3,
+    dipole_field,
+    dipole_force,
+    dot3,
+    moment_from_electromagnet,
+    moment_from_surface_field,
+)
+from .errors import DesignError, ModelError
+
+__all__ = [
+    "Magnet",
+    "Superconductor",
+    "RigidBody",
+    "Actuator",
+    "Interface",
+    "STATE_NAMES",
+    "STATE_UNITS",
+]
+
+#: Names of the 13 nonlinear states.
+STATE_NAMES = (
+    "x", "y", "z", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "omega_x", "omega_y", "omega_z",
+)
+#: Units of the 13 nonlinear states, for headers and axes.
+STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "1", "1", "1", "1", "rad/s", "rad/s", "rad/s")
+
+_MIN_SEPARATION_M = 1e-9
+
+
+@dataclass(frozen=True)
+class Magnet:
+    """A point dipole fixed on the body.
+
+    Parameters
+    ----------
+    position : (3,) array, m
+        Position of the dipole in the body frame, relative to the centre of mass.
+    moment : (3,) array, A·m²
+        Dipole moment in the body frame (at zero current deviation for an electromagnet).
+    name : str
+        Label used in messages, reports and input names.
+    moment_per_ampere : (3,) array, A·m²/A, optional
+        For an electromagnet: moment added per ampere of current deviation (turns × loop
+        area along the coil axis). Zero for a permanent magnet.
+    """
+
+    position: np.ndarray
+    moment: np.ndarray
+    name: str = "magnet"
+    moment_per_ampere: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        what = f"Magnet {self.name!r}"
+        object.__setattr__(self, "position", _checks.vector(self.position, 3, f"{what} position"))
+        moment = _checks.vector(self.moment, 3, f"{what} moment")
+        if np.linalg.norm(moment) <= 0.0:
+            raise DesignError(f"{what} moment = {moment.tolist()} must be non-zero")
+        object.__setattr__(self, "moment", moment)
+        object.__setattr__(
+            self,
+            "moment_per_ampere",
+            _checks.vector(self.moment_per_ampere, 3, f"{what} moment_per_ampere"),
+        )
+
+    @property
+    def is_electromagnet(self) -> bool:
+        return bool(np.any(self.moment_per_ampere != 0.0))
+
+    @classmethod
+    def from_moment(cls, position, direction, moment_Am2: float, *, name: str = "magnet"):
+        """A permanent magnet with moment magnitude ``moment_Am2`` (A·m²) along ``direction``."""
+        d = _checks.unit_vector(direction, f"Magnet {name!r} direction")
+        mag = _checks.positive(moment_Am2, f"Magnet {name!r} moment_Am2")
+        return cls(position=position, moment=mag * d, name=name)
+
+    @classmethod
+    def from_surface_field(
+        cls, position, direction, surface_field_T: float, center_to_surface_m: float, *,
+        name: str = "magnet",
+    ):
+        """A permanent magnet from its surface field B0 (T) and centre-to-surface distance d
+        (m), paper eq. (2)."""
+        b0 = _checks.positive(surface_field_T, f"Magnet {name!r} surface_field_T")
+        d = _checks.positive(center_to_surface_m, f"Magnet {name!r} center_to_surface_m")
+        return cls.from_moment(position, direction, moment_from_surface_field(b0, d), name=name)
+
+    @classmethod
+    def from_electromagnet(
+        cls, position, direction, voltage_V: float, loop_area_m2: float, turns: float,
+        resistance_ohm: float, *, name: str = "coil",
+    ):
+        """An electromagnet driven at voltage V through resistance R (paper eq. 3).
+
+        Its nominal moment is ``V A T / R``; a current deviation of one ampere adds ``A T``.
+        """
+        d = _checks.unit_vector(direction, f"Magnet {name!r} direction")
+        v = _checks.finite_scalar(voltage_V, f"Magnet {name!r} voltage_V")
+        area = _checks.positive(loop_area_m2, f"Magnet {name!r} loop_area_m2")
+        n = _checks.positive(turns, f"Magnet {name!r} turns")
+        res = _checks.positive(resistance_ohm, f"Magnet {name!r} resistance_ohm")
+        moment = moment_from_electromagnet(v, area, n, res)
+        if moment == 0.0:
+            raise DesignError(f"Magnet {name!r} voltage_V = 0 gives no moment at field cooling")
+        return cls(position=position, moment=moment * d, name=name,
+                   moment_per_ampere=area * n * d)
+
+
+@dataclass(frozen=True)
+class Superconductor:
+    """A superconductor modelled as a plane.
+
+    Parameters
+    ----------
+    point : (3,) array, m
+        A point on the surface, inertial frame.
+    normal : (3,) array
+        Surface normal pointing toward the magnets; normalized on construction.
+    """
+
+    point: np.ndarray
+    normal: np.ndarray
+    name: str = "superconductor"
+
+    def __post_init__(self):
+        what = f"Superconductor {self.name!r}"
+        object.__setattr__(self, "point", _checks.vector(self.point, 3, f"{what} point"))
+        object.__setattr__(self, "normal", _checks.unit_vector(self.normal, f"{what} normal"))
+
+    @property
+    def reflection(self) -> np.ndarray:
+        """``S = I − 2 n nᵀ``."""
+        return np.eye(3) - 2.0 * np.outer(self.normal, self.normal)
+
+
+@dataclass(frozen=True)
+class RigidBody:
+    """Mass (kg) and inertia about the centre of mass in body axes (kg·m²)."""
+
+    mass: float
+    inertia: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "mass", _checks.positive(self.mass, "RigidBody.mass"))
+        object.__setattr__(self, "inertia", _checks.spd_matrix(self.inertia, "RigidBody.inertia"))
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """One control input.
+
+    Parameters
+    ----------
+    name : str
+        Input name (``fx``, ``tz``, ``i_coil``...).
+    kind : {"force", "torque", "current"}
+        Body-frame force (N), body-frame torque (N·m) or electromagnet current deviation (A).
+    limit : float
+        Symmetric saturation limit in the input's unit; ``inf`` for none.
+    axis : (3,) array
+        Body-frame direction for force and torque inputs.
+    magnet : int
+        Index of the driven electromagnet for current inputs.
+    """
+
+    name: str
+    kind: str
+    limit: float = np.inf
+    axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    magnet: int = -1
+
+    def __post_init__(self):
+        if self.kind not in ("force", "torque", "current"):
+            raise DesignError(
+                f"Actuator {self.name!r} kind = {self.kind!r} must be 'force', 'torque' or 'current'"
+            )
+        if not (self.limit > 0.0):
+            raise DesignError(f"Actuator {self.name!r} limit = {self.limit!r} must be > 0")
+        if self.kind in ("force", "torque"):
+            object.__setattr__(
+                self, "axis", _checks.unit_vector(self.axis, f"Actuator {self.name!r} axis")
+            )
+
+    @property
+    def unit(self) -> str:
+        return {"force": "N", "torque": "N*m", "current": "A"}[self.kind]
+
+
+def _rotation(q, be: Backend):
+    """Rotation matrix (nested tuples) of a scalar-last quaternion; tolerates |q| != 1."""
+    x, y, z, w = q
+    s = 2.0 / (x * x + y * y + z * z + w * w)
+    return (
+        (1.0 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)),
+        (s * (x * y + z * w), 1.0 - s * (x * x + z * z), s * (y * z - x * w)),
+        (s * (x * z - y * w), s * (y * z + x * w), 1.0 - s * (x * x + y * y)),
+    )
+
+
+def _rotate(R, v, be: Backend, *, lift: bool):
+    """``R v`` with R per pose and v per magnet (``lift``) or per pose."""
+    L = be.lift if lift else (lambda a: a)
+    return tuple(L(R[c][0]) * v[0] + L(R[c][1]) * v[1] + L(R[c][2]) * v[2] for c in range(3))
+
+
+def _rotate_T(R, v):
+    return tuple(R[0][c] * v[0] + R[1][c] * v[1] + R[2][c] * v[2] for c in range(3))
+
+
+class Interface:
+    """A rigid body carrying magnets, flux-pinned to superconducting planes.
+
+    Parameters
+    ----------
+    body : RigidBody
+        Mass and inertia of the flux-pinned body.
+    magnets : sequence of Magnet
+        Magnets fixed on the body (body-frame positions relative to the centre of mass).
+    superconductors : sequence of Superconductor
+        Superconducting planes fixed in the inertial frame.
+    field_cooling_position : (3,) array, m
+        Centre-of-mass position at field cooling.
+    field_cooling_quaternion : (4,) array, optional
+        Attitude at field cooling, scalar last. Identity by default.
+    gravity : (3,) array, m/s², optional
+        Uniform gravitational acceleration, inertial frame. Zero by default.
+    translational_damping : float, N·s/m, optional
+        Viscous damping force ``−c v``.
+    rotational_damping : float, N·m·s/rad, optional
+        Viscous damping torque ``−c ω`` (body frame).
+    actuators : sequence of Actuator, optional
+        Control inputs, in input order.
+    external_force : (3,) array, N, optional
+        Constant load on the centre of mass, inertial frame.
+    external_torque : (3,) array, N·m, optional
+        Constant torque about the centre of mass, inertial frame.
+
+    Raises
+    ------
+    DesignError
+        When a magnet is on or behind a superconductor surface at field cooling, when two
+        dipoles coincide, or when an argument is malformed.
+    """
+
+    def __init__(
+        self,
+        body: RigidBody,
+        magnets: Sequence[Magnet],
+        superconductors: Sequence[Superconductor],
+        *,
+        field_cooling_position,
+        field_cooling_quaternion=(0.0, 0.0, 0.0, 1.0),
+        gravity=(0.0, 0.0, 0.0),
+        translational_damping: float = 0.0,
+        rotational_damping: float = 0.0,
+        actuators: Sequence[Actuator] = (),
+        external_force=(0.0, 0.0, 0.0),
+        external_torque=(0.0, 0.0, 0.0),
+    ):
+        if not isinstance(body, RigidBody):
+            raise DesignError(f"Interface body must be a RigidBody, not {type(body).__name__}")
+        self.body = body
+        self.magnets = tuple(magnets)
+        self.superconductors = tuple(superconductors)
+        if not self.magnets:
+            raise DesignError("Interface needs at least one magnet")
+        if not self.superconductors:
+            raise DesignError("Interface needs at least one superconductor")
+        for m in self.magnets:
+            if not isinstance(m, Magnet):
+                raise DesignError(f"Interface magnets must be Magnet objects, not {type(m).__name__}")
+        for s in self.superconductors:
+            if not isinstance(s, Superconductor):
+                raise DesignError(
+                    f"Interface superconductors must be Superconductor objects, not {type(s).__name__}"
+                )
+        self.fc_position = _checks.vector(field_cooling_position, 3, "field_cooling_position")
+        qfc = _checks.vector(field_cooling_quaternion, 4, "field_cooling_quaternion")
+        if np.linalg.norm(qfc) < 1e-12:
+            raise DesignError("field_cooling_quaternion must be non-zero")
+        self.fc_quaternion = qfc / np.linalg.norm(qfc)
+        self.gravity = _checks.vector(gravity, 3, "gravity")
+        self.translational_damping = _checks.nonnegative(
+            translational_damping, "translational_damping"
+        )
+        self.rotational_damping = _checks.nonnegative(rotational_damping, "rotational_damping")
+        self.external_force = _checks.vector(external_force, 3, "external_force")
+        self.external_torque = _checks.vector(external_torque, 3, "external_torque")
+        self.actuators = tuple(actuators)
+        names = [a.name for a in self.actuators]
+        if len(set(names)) != len(names):
+            raise DesignError(f"actuator names {names} must be unique")
+        for a in self.actuators:
+            if a.kind == "current" and not (
+                0 <= a.magnet < len(self.magnets) and self.magnets[a.magnet].is_electromagnet
+            ):
+                raise DesignError(
+                    f"Actuator {a.name!r} drives magnet index {a.magnet}, which is not an electromagnet"
+                )
+        mnames = [m.name for m in self.magnets]
+        if len(set(mnames)) != len(mnames):
+            raise DesignError(f"magnet names {mnames} must be unique")
+        self._build_tables()
+        self._check_geometry()
+
+    # ------------------------------------------------------------------ set-up
+    def _build_tables(self):
+        M, K = len(self.magnets), len(self.superconductors)
+        self._M, self._K = M, K
+        b = np.array([m.position for m in self.magnets])  # (M, 3)
+        mu = np.array([m.moment for m in self.magnets])
+        self._b = tuple(b[:, c].copy() for c in range(3))
+        self._mu = tuple(mu[:, c].copy() for c in range(3))
+        self._body_positions = b
+        self._body_moments = mu
+        # electromagnet current inputs: (actuator index, magnet index, moment per ampere)
+        self._current_inputs = [
+            (ia, a.magnet, self.magnets[a.magnet].moment_per_ampere)
+            for ia, a in enumerate(self.actuators)
+            if a.kind == "current"
+        ]
+        n = np.array([s.normal for s in self.superconductors])  # (K, 3)
+        O = np.array([s.point for s in self.superconductors])
+        # sources ordered (k, j): index k * M + j
+        jj = np.tile(np.arange(M), K)
+        kk = np.repeat(np.arange(K), M)
+        self._src_magnet = jj
+        self._src_n = tuple(n[kk, c].copy() for c in range(3))
+        self._src_O = tuple(O[kk, c].copy() for c in range(3))
+        S = M * K
+        # pairs ordered target-major: pair p = i * S + s
+        self._pair_target = np.repeat(np.arange(M), S)
+        self._pair_source = np.tile(np.arange(S), M)
+        # frozen images, fixed at field cooling
+        R = _rot_np(self.fc_quaternion)
+        p_fc = self.fc_position + b @ R.T  # (M, 3)
+        m_fc = mu @ R.T
+        pj, mj = p_fc[jj], m_fc[jj]
+        nn = n[kk]
+        d = np.sum((pj - O[kk]) * nn, axis=1, keepdims=True)
+        fpos = pj - 2.0 * d * nn
+        fmom = -(mj - 2.0 * np.sum(mj * nn, axis=1, keepdims=True) * nn)
+        self._frozen_positions = fpos  # (S, 3)
+        self._frozen_moments = fmom
+        g = self._pair_source
+        self._frozen_pair_pos = tuple(fpos[g, c].copy() for c in range(3))
+        self._frozen_pair_mom = tuple(fmom[g, c].copy() for c in range(3))
+        # actuator allocation (body frame)
+        nu = len(self.actuators)
+        self._B_force = np.zeros((3, nu))
+        self._B_torque = np.zeros((3, nu))
+        for ia, a in enumerate(self.actuators):
+            if a.kind == "force":
+                self._B_force[:, ia] = a.axis
+            elif a.kind == "torque":
+                self._B_torque[:, ia] = a.axis
+        I = self.body.inertia
+        self._I = tuple(tuple(float(v) for v in row) for row in I)
+        self._Iinv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(I))
+
+    def _check_geometry(self):
+        for label, pos, quat in (("field-cooling", self.fc_position, self.fc_quaternion),):
+            gaps = self.gaps(pos, quat)  # (M, K)
+            for i, m in enumerate(self.magnets):
+                for k, s in enumerate(self.superconductors):
+                    if gaps[i, k] <= 0.0:
+                        raise DesignError(
+                            f"magnet {m.name!r} is {gaps[i, k] * 1e3:.3g} mm from superconductor "
+                            f"{s.name!r} at the {label} pose: it must be in front of the surface "
+                            "(on the side the normal points to)"
+                        )
+        p = self._body_positions
+        for i in range(self._M):
+            for j in range(i + 1, self._M):
+                if np.linalg.norm(p[i] - p[j]) < _MIN_SEPARATION_M:
+                    raise DesignError(
+                        f"magnets {self.magnets[i].name!r} and {self.magnets[j].name!r} are at the "
+                        f"same point {p[i].tolist()} m: two dipoles cannot coincide"
+                    )
+
+    # ------------------------------------------------------------------ sizes and names
+    @property
+    def n_magnets(self) -> int:
+        return self._M
+
+    @property
+    def n_superconductors(self) -> int:
+        return self._K
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.actuators)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.actuators)
+
+    @property
+    def input_limits(self) -> np.ndarray:
+        """Saturation limit of each input in its own unit (``inf`` where none)."""
+        return np.array([a.limit for a in self.actuators], dtype=float)
+
+    @property
+    def frozen_images(self) -> tuple[np.ndarray, np.ndarray]:
+        """Frozen-image positions (m) and moments (A·m²), shape ``(K*M, 3)``, order (k, j)."""
+        return self._frozen_positions.copy(), self._frozen_moments.copy()
+
+    def field_cooled_state(self) -> np.ndarray:
+        """The 13-state vector at rest at the field-cooling pose."""
+        return np.concatenate([self.fc_position, np.zeros(3), self.fc_quaternion, np.zeros(3)])
+
+    # ------------------------------------------------------------------ one definition
+    def _terms(self, r, q, currents, be: Backend):
+        """Force (N), torque about the CoM (N·m), both inertial, and energy (J).
+
+        ``r``: 3 components, ``q``: 4 components, ``currents``: dict magnet -> current
+        component (A) or None. Written once for numpy and CasADi.
+        """
+        M, S = self._M, self._M * self._K
+        R = _rotation(q, be)
+        C = be.const
+        arm = _rotate(R, tuple(C(c) for c in self._b), be, lift=True)  # (..., M)
+        mu = [C(c) for c in self._mu]
+        if currents:
+            for j, cur, per_amp in currents:
+                e = np.zeros(M)
+                e[j] = 1.0
+                for c in range(3):
+                    mu[c] = mu[c] + be.lift(cur) * C(e * per_amp[c])
+        m = _rotate(R, tuple(mu), be, lift=True)
+        p = tuple(be.lift(r[c]) + arm[c] for c in range(3))
+        # mobile images (sources ordered (k, j))
+        src = self._src_magnet
+        pj = tuple(be.gather(p[c], src) for c in range(3))
+        mj = tuple(be.gather(m[c], src) for c in range(3))
+        nk = tuple(C(c) for c in self._src_n)
+        Ok = tuple(C(c) for c in self._src_O)
+        d = dot3(tuple(pj[c] - Ok[c] for c in range(3)), nk)
+        mn = dot3(mj, nk)
+        mob_pos = tuple(pj[c] - 2.0 * d * nk[c] for c in range(3))
+        mob_mom = tuple(mj[c] - 2.0 * mn * nk[c] for c in range(3))
+        # pairs, target-major
+        tgt, sel = self._pair_target, self._pair_source
+        pa = tuple(be.gather(p[c], tgt) for c in range(3))
+        a = tuple(be.gather(m[c], tgt) for c in range(3))
+        fpos = tuple(C(c) for c in self._frozen_pair_pos)
+        fmom = tuple(C(c) for c in self._frozen_pair_mom)
+        rho_f = tuple(pa[c] - fpos[c] for c in range(3))
+        mpos = tuple(be.gather(mob_pos[c], sel) for c in range(3))
+        mmom = tuple(be.gather(mob_mom[c], sel) for c in range(3))
+        rho_m = tuple(pa[c] - mpos[c] for c in range(3))
+        F_f = dipole_force(a, fmom, rho_f, be)
+        F_m = dipole_force(a, mmom, rho_m, be)
+        B_f = dipole_field(fmom, rho_f, be)
+        B_m = dipole_field(mmom, rho_m, be)
+        Fi = tuple(be.block_sum(F_f[c] + F_m[c], M, S) for c in range(3))
+        Bf = tuple(be.block_sum(B_f[c], M, S) for c in range(3))
+        Bm = tuple(be.block_sum(B_m[c], M, S) for c in range(3))
+        Bi = tuple(Bf[c] + Bm[c] for c in range(3))
+        tau_i = tuple(
+            x + y for x, y in zip(cross3(arm, Fi), cross3(m, Bi), strict=True)
+        )
+        F = tuple(be.total(Fi[c]) for c in range(3))
+        tau = tuple(be.total(tau_i[c]) for c in range(3))
+        U = -be.total(dot3(m, tuple(Bf[c] + 0.5 * Bm[c] for c in range(3))))
+        return F, tau, U
+
+    def _currents(self, u):
+        return [(j, u[ia], per_amp) for ia, j, per_amp in self._current_inputs]
+
+    def _rhs(self, x, u, be: Backend):
+        """Time derivative of the 13 states (component tuples). ``u``: tuple of inputs."""
+        r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
+        F, tau, _ = self._terms(r, q, self._currents(u) if u else None, be)
+        R = _rotation(q, be)
+        mass = self.body.mass
+        Fb = [0.0, 0.0, 0.0]
+        Tb = [0.0, 0.0, 0.0]
+        for ia, act in enumerate(self.actuators):
+            if act.kind == "force":
+                for c in range(3):
+                    if act.axis[c] != 0.0:
+                        Fb[c] = Fb[c] + float(act.axis[c]) * u[ia]
+            elif act.kind == "torque":
+                for c in range(3):
+                    if act.axis[c] != 0.0:
+                        Tb[c] = Tb[c] + float(act.axis[c]) * u[ia]
+        Fn = _rotate(R, tuple(Fb), be, lift=False)
+        ct, cr = self.translational_damping, self.rotational_damping
+        g, Fe, Te = self.gravity, self.external_force, self.external_torque
+        acc = tuple(
+            (F[c] + Fn[c] + Fe[c] - ct * v[c]) / mass + g[c] for c in range(3)
+        )
+        qx, qy, qz, qw = q
+        wx, wy, wz = w
+        qdot = (
+            0.5 * (qw * wx + qy * wz - qz * wy),
+            0.5 * (qw * wy + qz * wx - qx * wz),
+            0.5 * (qw * wz + qx * wy - qy * wx),
+            -0.5 * (qx * wx + qy * wy + qz * wz),
+        )
+        tau_b = _rotate_T(R, tuple(tau[c] + Te[c] for c in range(3)))
+        I, Iinv = self._I, self._Iinv
+        Iw = tuple(I[c][0] * wx + I[c][1] * wy + I[c][2] * wz for c in range(3))
+        gyro = cross3(w, Iw)
+        net = tuple(tau_b[c] + Tb[c] - cr * w[c] - gyro[c] for c in range(3))
+        wdot = tuple(Iinv[c][0] * net[0] + Iinv[c][1] * net[1] + Iinv[c][2] * net[2]
+                     for c in range(3))
+        return tuple(v) + acc + qdot + wdot
+
+    def _energy(self, x, u, be: Backend):
+        r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
+        _, _, U = self._terms(r, q, self._currents(u) if u else None, be)
+        mass = self.body.mass
+        I = self._I
+        Iw = tuple(I[c][0] * w[0] + I[c][1] * w[1] + I[c][2] * w[2] for c in range(3))
+        kinetic = 0.5 * mass * dot3(v, v) + 0.5 * dot3(w, Iw)
+        g, Fe = self.gravity, self.external_force
+        work = tuple(mass * g[c] + Fe[c] for c in range(3))
+        return kinetic + U - dot3(work, r)
+
+    # ------------------------------------------------------------------ numpy API
+    def wrench(self, position, quaternion, currents=None):
+        """Net image force and torque about the centre of mass, inertial frame.
+
+        Parameters
+        ----------
+        position : (3,) or (n, 3) array, m
+            Centre-of-mass position.
+        quaternion : (4,) or (n, 4) array
+            Attitude, scalar last. Need not be normalized.
+        currents : (n_inputs,) or (n, n_inputs) array, optional
+            Input vector; only electromagnet current inputs (A) affect the wrench.
+
+        Returns
+        -------
+        force : (3,) or (n, 3) array, N
+        torque : (3,) or (n, 3) array, N·m
+        """
+        r, q = self._pose(position, quaternion)
+        cur = None
+        if currents is not None and self._current_inputs:
+            u = _as_array(currents, "currents", self.n_inputs)
+            cur = self._currents(tuple(u[..., i] for i in range(self.n_inputs)))
+        F, tau, _ = self._terms(r, q, cur, NUMPY)
+        return NUMPY.stack(F), NUMPY.stack(tau)
+
+    def potential_energy(self, position, quaternion) -> np.ndarray:
+        """Magnetic interaction energy ``−Σ m_i·(B_frozen + ½ B_mobile)``, J (no gravity)."""
+        r, q = self._pose(position, quaternion)
+        return np.asarray(self._terms(r, q, None, NUMPY)[2])
+
+    def dynamics(self, x, u=None) -> np.ndarray:
+        """Time derivative of the 13-state vector.
+
+        Parameters
+        ----------
+        x : (13,) or (n, 13) array
+            ``[r (m), v (m/s), q (scalar last), omega (rad/s, body)]``.
+        u : (n_inputs,) or (n, n_inputs) array, optional
+            Actuator inputs in their units (N, N·m, A). Zero when omitted.
+
+        Returns
+        -------
+        (13,) or (n, 13) array
+        """
+        x = _as_array(x, "x", 13)
+        uc = self._input_components(u, x.shape[:-1])
+        return NUMPY.stack(self._rhs(tuple(x[..., i] for i in range(13)), uc, NUMPY))
+
+    def energy(self, x, u=None) -> np.ndarray:
+        """Total mechanical energy: kinetic + magnetic interaction + gravity/load potential, J.
+
+        Conserved by :meth:`dynamics` without damping, inputs and external torque.
+        """
+        x = _as_array(x, "x", 13)
+        uc = self._input_components(u, x.shape[:-1])
+        return np.asarray(self._energy(tuple(x[..., i] for i in range(13)), uc, NUMPY))
+
+    def gaps(self, position, quaternion) -> np.ndarray:
+        """Signed distance of every magnet to every superconductor plane, ``(..., M, K)``, m.
+
+        Positive in front of the surface (the side the normal points to).
+        """
+        r, q = self._pose(position, quaternion)
+        R = _rotation(q, NUMPY)
+        arm = _rotate(R, tuple(NUMPY.const(c) for c in self._b), NUMPY, lift=True)
+        p = np.stack([NUMPY.lift(r[c]) + arm[c] for c in range(3)], axis=-1)  # (..., M, 3)
+        n = np.array([s.normal for s in self.superconductors])
+        O = np.array([s.point for s in self.superconductors])
+        return np.einsum("...mc,kc->...mk", p, n) - np.sum(O * n, axis=1)
+
+    def magnet_states(self, position, quaternion):
+        """Inertial positions (m) and moments (A·m²) of the magnets, ``(..., M, 3)`` each."""
+        r, q = self._pose(position, quaternion)
+        R = _rotation(q, NUMPY)
+        arm = _rotate(R, tuple(NUMPY.const(c) for c in self._b), NUMPY, lift=True)
+        m = _rotate(R, tuple(NUMPY.const(c) for c in self._mu), NUMPY, lift=True)
+        p = np.stack([NUMPY.lift(r[c]) + arm[c] for c in range(3)], axis=-1)
+        return p, np.stack(m, axis=-1)
+
+    # ------------------------------------------------------------------ helpers
+    def _pose(self, position, quaternion):
+        r = _as_array(position, "position", 3)
+        q = _as_array(quaternion, "quaternion", 4)
+        if r.shape[:-1] != q.shape[:-1]:
+            raise ModelError(
+                f"position batch shape {r.shape[:-1]} and quaternion batch shape "
+                f"{q.shape[:-1]} must agree"
+            )
+        if np.any(np.sum(q * q, axis=-1) < 1e-24):
+            raise ModelError("quaternion must be non-zero")
+        return tuple(r[..., c] for c in range(3)), tuple(q[..., c] for c in range(4))
+
+    def _input_components(self, u, batch):
+        nu = self.n_inputs
+        if u is None or nu == 0:
+            if u is not None and np.size(u) != 0:
+                raise ModelError(f"u has {np.shape(u)[-1]} entries but the design has no inputs")
+            return tuple(np.zeros(batch) for _ in range(nu))
+        u = _as_array(u, "u", nu)
+        return tuple(u[..., i] for i in range(nu))
+
+    def __repr__(self) -> str:
+        return (
+            f"Interface({self._M} magnet(s), {self._K} superconductor(s), "
+            f"mass {self.body.mass:g} kg, {self.n_inputs} input(s))"
+        )
+
+
+def _as_array(a, what: str, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ModelError(f"{what} must be numeric, got {a!r}") from e
+    if arr.ndim == 0 or arr.shape[-1] != n:
+        raise ModelError(f"{what} must have trailing dimension {n}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ModelError(f"{what} contains non-finite values")
+    return arr
+
+
+def _rot_np(q) -> np.ndarray:
+    R = _rotation(tuple(float(v) for v in q), NUMPY)
+    return np.array(R, dtype=float)

@@ -1,0 +1,59 @@
+"""CasADi functions of the image model, built from the same definition as the numpy model.
+
+These are named :class:`casadi.Function` objects on ``SX`` symbols: automatic
+differentiation (:mod:`fpcontrol.linearize`) and nonlinear MPC use them. No physics is
+written here: it calls :meth:`Interface._rhs`, :meth:`Interface._terms` and
+:meth:`Interface._energy` with the CasADi back end.
+"""
+
+from __future__ import annotations
+
+from ._backend import CASADI
+from .interface import Interface
+
+__all__ = ["dynamics_function", "wrench_function", "energy_function"]
+
+
+def _split(sym, n):
+    return tuple(sym[i] for i in range(n))
+
+
+def dynamics_function(interface: Interface):
+    """``casadi.Function('fpcontrol_dynamics', [x (13), u (n_inputs)], [xdot (13)])``."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 13)
+    u = ca.SX.sym("u", interface.n_inputs)
+    rhs = interface._rhs(_split(x, 13), _split(u, interface.n_inputs), CASADI)
+    return ca.Function("fpcontrol_dynamics", [x, u], [ca.vertcat(*rhs)], ["x", "u"], ["xdot"])
+
+
+def wrench_function(interface: Interface):
+    """``casadi.Function('fpcontrol_wrench', [r (3), q (4), u], [force (3), torque (3)])``.
+
+    Inertial force (N) and torque about the centre of mass (N·m).
+    """
+    import casadi as ca
+
+    r = ca.SX.sym("r", 3)
+    q = ca.SX.sym("q", 4)
+    u = ca.SX.sym("u", interface.n_inputs)
+    uc = _split(u, interface.n_inputs)
+    F, tau, _ = interface._terms(
+        _split(r, 3), _split(q, 4), interface._currents(uc) if uc else None, CASADI
+    )
+    return ca.Function(
+        "fpcontrol_wrench", [r, q, u], [ca.vertcat(*F), ca.vertcat(*tau)],
+        ["r", "q", "u"], ["force", "torque"],
+    )
+
+
+def energy_function(interface: Interface):
+    """``casadi.Function('fpcontrol_energy', [x (13), u], [E])``: total mechanical energy, J."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 13)
+    u = ca.SX.sym("u", interface.n_inputs)
+    uc = _split(u, interface.n_inputs)
+    E = interface._energy(_split(x, 13), uc, CASADI)
+    return ca.Function("fpcontrol_energy", [x, u], [E], ["x", "u"], ["energy"])
