@@ -7,7 +7,7 @@ single lines that name what was wrong, where, and what is allowed.
 
 from __future__ import annotations
 
-__all__ = ["FPControlError", "DesignError", "ModelError", "SimulationError"]
+__all__ = ["FPControlError", "DesignError", "ModelError", "SimulationError", "EquilibriumError"]
 
 
 class FPControlError(Exception):
@@ -28,3 +28,7 @@ class ModelError(FPControlError, ValueError):
 
 class SimulationError(FPControlError, RuntimeError):
     """A simulation could not be carried out (integrator failure, diverging state)."""
+
+
+class EquilibriumError(FPControlError, RuntimeError):
+    """No static equilibrium exists inside the pinning well, or it is unstable."""
