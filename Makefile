@@ -20,5 +20,11 @@ lint: $(STAMP)
 test: $(STAMP) lint
 	$(PY) -m pytest -q
 
+# Peers (cvxpy, clarabel, daqp, do-mpc, magpylib) come from the bench extra, not the runtime
+# package. Writes benchmarks/results.json and benchmarks/RESULTS.md; no timing is asserted.
+bench: $(STAMP)
+	$(VENV)/bin/pip install --quiet -e '.[bench]'
+	$(PY) benchmarks/run.py
+
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

@@ -34,8 +34,8 @@ from fpcontrol.dipole import K_MU, MU0
 #: truncation error is ~(1e-6/1e-2)² = 1e-8 relative and round-off ~1e-16·1e-2/1e-6 = 1e-12.
 FD_STEP_M = 1e-6
 
-PEER_LOOP = "plain per-image Python loop (numpy 3-vectors)"
-PEER_MAGPYLIB = "magpylib dipole field + central-difference gradient"
+PEER_LOOP = "plain Python loop"
+PEER_MAGPYLIB = "magpylib + central differences"
 
 
 # ---------------------------------------------------------------------------- designs
@@ -310,7 +310,7 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
         e_mp = relative_error(mp_model.wrench(r0, q0)[0], F_ref0)
     else:
         t_mp, e_mp = peer_unavailable(PEER_MAGPYLIB, magpy.reason), None
-    ours_paths = [("numpy", "fpcontrol numpy Interface.wrench", t_np, e_np)]
+    ours_paths = [("numpy", "numpy", t_np, e_np)]
     if casadi_ok:
         from fpcontrol.symbolic import dynamics_function, wrench_function
 
@@ -318,7 +318,7 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
         u0 = np.zeros(iface.n_inputs)
         t_ca = measure(lambda: fw(r0, q0, u0), rep, wu, min_sample_s=ms)
         e_ca = relative_error(np.asarray(fw(r0, q0, u0)[0]).ravel(), F_ref0)
-        ours_paths.append(("casadi", "fpcontrol CasADi wrench_function", t_ca, e_ca))
+        ours_paths.append(("casadi", "CasADi Function", t_ca, e_ca))
     for key, lab, t, e in ours_paths:
         for pkey, pname, tp, ep in (("loop", PEER_LOOP, t_loop, e_loop),
                                     ("magpylib", PEER_MAGPYLIB, t_mp, e_mp)):
@@ -334,12 +334,12 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
     t_loop = measure(lambda: loop.dynamics(x0), rep if label == "1x1" else slow, wu,
                      min_sample_s=ms)
     e_loop = relative_error(loop.dynamics(x0), rhs_ref0)
-    ours_paths = [("numpy", "fpcontrol numpy Interface.dynamics", t_np, e_np)]
+    ours_paths = [("numpy", "numpy", t_np, e_np)]
     if casadi_ok:
         fd = dynamics_function(iface)
         t_ca = measure(lambda: fd(x0, u0), rep, wu, min_sample_s=ms)
         e_ca = relative_error(np.asarray(fd(x0, u0)).ravel(), rhs_ref0)
-        ours_paths.append(("casadi", "fpcontrol CasADi dynamics_function", t_ca, e_ca))
+        ours_paths.append(("casadi", "CasADi Function", t_ca, e_ca))
     for key, lab, t, e in ours_paths:
         rows.append(row(
             f"model.rhs.single.{label}.{key}.vs_loop", "s/call", t, PEER_LOOP, t_loop,
@@ -358,12 +358,12 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
         e_mp = relative_error(mp_model.wrench_batch(Rb, Qb)[0], F_ref)
     else:
         t_mp, e_mp = peer_unavailable(PEER_MAGPYLIB, magpy.reason), None
-    for pkey, pname, tp, ep in (("loop", PEER_LOOP + ", one state at a time", t_loop, e_loop),
-                                ("magpylib", PEER_MAGPYLIB + " (magpylib.core, vectorized)",
+    for pkey, pname, tp, ep in (("loop", PEER_LOOP + ", state by state", t_loop, e_loop),
+                                ("magpylib", PEER_MAGPYLIB + " (magpylib.core, batched)",
                                  t_mp, e_mp)):
         rows.append(row(
             f"model.wrench.batch.{label}.numpy.vs_{pkey}", "s/call", t_np, pname, tp,
-            ours_label=f"fpcontrol numpy Interface.wrench, batch of {N}", ours_error=e_np,
+            ours_label=f"numpy, batch of {N}", ours_error=e_np,
             peer_error=ep, work=pairs * N, work_unit="pair interactions", batch=N, **common,
         ))
 
@@ -372,17 +372,17 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
     e_np = relative_error(iface.dynamics(X), rhs_ref)
     t_loop = measure(lambda: loop.dynamics_batch(X), slow, min(wu, 1), number=1)
     e_loop = relative_error(loop.dynamics_batch(X), rhs_ref)
-    ours_paths = [("numpy", f"fpcontrol numpy Interface.dynamics, batch of {N}", t_np, e_np)]
+    ours_paths = [("numpy", f"numpy, batch of {N}", t_np, e_np)]
     if casadi_ok:
         fmap = fd.map(N)
         XT, UT = X.T.copy(), np.zeros((iface.n_inputs, N))
         t_ca = measure(lambda: fmap(XT, UT), rep, wu, min_sample_s=ms)
         e_ca = relative_error(np.asarray(fmap(XT, UT)).T, rhs_ref)
-        ours_paths.append(("casadi", f"fpcontrol CasADi dynamics_function.map({N})", t_ca, e_ca))
+        ours_paths.append(("casadi", f"CasADi Function.map({N})", t_ca, e_ca))
     for key, lab, t, e in ours_paths:
         rows.append(row(
             f"model.rhs.batch.{label}.{key}.vs_loop", "s/call", t,
-            PEER_LOOP + ", one state at a time", t_loop, ours_label=lab, ours_error=e,
+            PEER_LOOP + ", state by state", t_loop, ours_label=lab, ours_error=e,
             peer_error=e_loop, work=pairs * N, work_unit="pair interactions", batch=N, **common,
         ))
     return rows

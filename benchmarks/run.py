@@ -1,0 +1,287 @@
+"""Run every ``benchmarks/bench_*.py`` and write ``results.json`` and ``RESULTS.md``.
+
+Usage::
+
+    .venv/bin/python benchmarks/run.py            # full run (make bench)
+    .venv/bin/python benchmarks/run.py --quick    # smallest sizes, to check it all runs
+    .venv/bin/python benchmarks/run.py --only model --out /tmp/bench
+
+Each module exposes ``run(quick: bool) -> list[dict]`` returning rows built with
+``_harness.row``. A module that raises is reported (traceback on stderr, listed under
+``failures`` in the JSON) and the others still run; the exit code is then 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import importlib.util
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+#: Distributions whose versions go in the machine record (those installed).
+PACKAGES = ("fpcontrol", "numpy", "scipy", "control", "slycot", "casadi", "osqp", "cvxpy",
+            "clarabel", "daqp", "do-mpc", "magpylib")
+
+
+def discover(only: str | None = None) -> list[Path]:
+    """``bench_*.py`` files beside this script, sorted; ``only`` filters by substring."""
+    files = sorted(HERE.glob("bench_*.py"))
+    if only:
+        files = [f for f in files if only in f.stem]
+    return files
+
+
+def load(path: Path):
+    """Import a benchmark module from its file (the folder is not a package)."""
+    name = f"_fpcontrol_bench_{path.stem}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    if not callable(getattr(module, "run", None)):
+        raise TypeError(f"{path.name} must define run(quick: bool) -> list[dict]")
+    return module
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=10, check=True)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def machine_info() -> dict:
+    """CPU model, core counts, OS, python and the versions of installed packages."""
+    from importlib import metadata
+
+    versions = {}
+    for dist in PACKAGES:
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    return {
+        "cpu_model": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpu_usable": usable,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "python_implementation": platform.python_implementation(),
+        "packages": versions,
+        "git_commit": _git_commit(),
+        "load_average_start": _loadavg(),
+    }
+
+
+def _loadavg():
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def collect(quick: bool, only: str | None = None, *, echo=print) -> dict:
+    """Run the benchmarks; return the whole results document (not yet written)."""
+    machine = machine_info()
+    rows, failures, modules = [], [], []
+    for path in discover(only):
+        t0 = time.perf_counter()
+        echo(f"[bench] {path.name} (quick={quick}) ...")
+        try:
+            mod_rows = list(load(path).run(quick=quick))
+        except Exception as e:
+            traceback.print_exc()
+            failures.append({"module": path.name, "error": f"{type(e).__name__}: {e}"})
+            mod_rows = []
+        dt = time.perf_counter() - t0
+        for r in mod_rows:
+            r.setdefault("module", path.stem)
+        rows += mod_rows
+        modules.append({"module": path.stem, "rows": len(mod_rows), "wall_s": round(dt, 2),
+                        "doc": _first_line(sys.modules.get(f"_fpcontrol_bench_{path.stem}"))})
+        echo(f"[bench] {path.name}: {len(mod_rows)} rows in {dt:.1f} s")
+    machine["load_average_end"] = _loadavg()
+    return {
+        "generated_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "quick": quick,
+        "machine": machine,
+        "modules": modules,
+        "failures": failures,
+        "rows": rows,
+    }
+
+
+def _first_line(module) -> str:
+    doc = (getattr(module, "__doc__", None) or "").strip()
+    return doc.splitlines()[0] if doc else ""
+
+
+# ---------------------------------------------------------------------------- markdown
+def fmt_time(seconds) -> str:
+    """Seconds with an SI prefix: ``27.1 µs``."""
+    if seconds is None or not math.isfinite(seconds):
+        return "—"
+    for scale, unit in ((1.0, "s"), (1e-3, "ms"), (1e-6, "µs"), (1e-9, "ns")):
+        if abs(seconds) >= scale:
+            return f"{seconds / scale:.3g} {unit}"
+    return f"{seconds / 1e-9:.3g} ns"
+
+
+def fmt_value(v, unit: str) -> str:
+    if unit.startswith("s"):
+        return fmt_time(v)
+    if v is None:
+        return "—"
+    return f"{v:.4g} {unit}"
+
+
+def fmt_ratio(r) -> str:
+    if r is None:
+        return "n/a"
+    return f"**{r:.3g}×**" if r >= 1.0 else f"{r:.3g}× (slower)"
+
+
+def fmt_err(e) -> str:
+    return "—" if e is None else f"{e:.1e}"
+
+
+def fmt_rate(v) -> str:
+    if v is None:
+        return "—"
+    for scale, unit in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if v >= scale:
+            return f"{v / scale:.3g} {unit}"
+    return f"{v:.3g}"
+
+
+def render_markdown(doc: dict) -> str:
+    """The human-readable table of a results document."""
+    m = doc["machine"]
+    lines = [
+        "# fpcontrol benchmarks",
+        "",
+        f"Generated {doc['generated_utc']} by `make bench` (`benchmarks/run.py`"
+        f"{' --quick' if doc['quick'] else ''}); machine-readable copy in "
+        "[`results.json`](results.json). Conventions: [`README.md`](README.md).",
+        "",
+        "**Ratio** = peer median / our median in the same run: above 1 means fpcontrol is "
+        "faster. **Median** and **IQR** (interquartile range) are over repeated samples, "
+        "each the mean of several back-to-back calls. **Error** is the max absolute difference "
+        "from the stated reference over the largest reference component.",
+        "",
+        "## Machine",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| CPU | {m['cpu_model']} |",
+        f"| cores | {m['cpu_count']} ({m['cpu_usable']} usable) |",
+        f"| load average (1, 5, 15 min) at start / end | {m.get('load_average_start')} / "
+        f"{m.get('load_average_end')} |",
+        f"| OS | {m['platform']} |",
+        f"| Python | {m['python']} ({m['python_implementation']}) |",
+        f"| fpcontrol commit | {m.get('git_commit') or 'unknown'} |",
+        "",
+        "| package | version |",
+        "|---|---|",
+    ]
+    for k, v in m["packages"].items():
+        lines.append(f"| {k} | {v or 'not installed'} |")
+    if doc.get("failures"):
+        lines += ["", "## Failures", ""]
+        for f in doc["failures"]:
+            lines.append(f"- `{f['module']}`: {f['error']}")
+    for mod in doc["modules"]:
+        mod_rows = [r for r in doc["rows"] if r.get("module") == mod["module"]]
+        lines += ["", f"## `{mod['module']}` — {mod['doc']}", "",
+                  f"{len(mod_rows)} rows, {mod['wall_s']} s wall time.", ""]
+        if not mod_rows:
+            continue
+        has_err = any("ours_error" in r for r in mod_rows)
+        has_rate = any("ours_throughput" in r for r in mod_rows)
+        head = ["benchmark", "ours", "median", "IQR", "peer", "peer median", "ratio"]
+        if has_err:
+            head += ["error ours", "error peer"]
+        if has_rate:
+            units = {r.get("work_unit") for r in mod_rows if r.get("work_unit")}
+            u = units.pop() if len(units) == 1 else "work"
+            head += [f"ours {u}/s", f"peer {u}/s"]
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        for r in mod_rows:
+            peer = r["peer"] if r.get("peer_available", True) else (
+                f"{r['peer']} — unavailable: {r.get('peer_unavailable_reason', '')}")
+            cells = [f"`{r['name']}`", r.get("ours", "fpcontrol"),
+                     fmt_value(r["ours_median"], r["unit"]), fmt_value(r["ours_spread"], r["unit"]),
+                     peer, fmt_value(r["peer_median"], r["unit"]), fmt_ratio(r["ratio"])]
+            if has_err:
+                cells += [fmt_err(r.get("ours_error")), fmt_err(r.get("peer_error"))]
+            if has_rate:
+                cells += [fmt_rate(r.get("ours_throughput")), fmt_rate(r.get("peer_throughput"))]
+            lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
+        refs = sorted({r["error_reference"] for r in mod_rows if r.get("error_reference")})
+        for ref in refs:
+            lines.append(f"\nError reference: {ref}.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def write(doc: dict, out: Path) -> tuple[Path, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    js, md = out / "results.json", out / "RESULTS.md"
+    js.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    md.write_text(render_markdown(doc))
+    return js, md
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smallest sizes and few repeats")
+    ap.add_argument("--only", help="run only bench_*.py modules whose name contains this")
+    ap.add_argument("--out", type=Path, default=HERE,
+                    help="folder for results.json and RESULTS.md (default: benchmarks/)")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    doc = collect(args.quick, args.only)
+    doc["wall_s"] = round(time.perf_counter() - t0, 1)
+    js, md = write(doc, args.out)
+    print(f"[bench] wrote {js} and {md} ({len(doc['rows'])} rows, {doc['wall_s']} s)")
+    for r in doc["rows"]:
+        print(f"  {r['name']:<48} ours {fmt_value(r['ours_median'], r['unit']):>10}  "
+              f"peer {fmt_value(r['peer_median'], r['unit']):>10}  ratio {fmt_ratio(r['ratio'])}")
+    if doc["failures"]:
+        print(f"[bench] {len(doc['failures'])} module(s) failed: "
+              + ", ".join(f["module"] for f in doc["failures"]), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
