@@ -394,6 +394,11 @@ class Interface:
             elif a.kind == "torque":
                 self._B_torque[:, ia] = a.axis
         I = self.body.inertia
+        # python floats, not numpy scalars: numpy scalars on the left of a CasADi symbol
+        # would route the arithmetic through numpy
+        self._g = tuple(float(v) for v in self.gravity)
+        self._Fe = tuple(float(v) for v in self.external_force)
+        self._Te = tuple(float(v) for v in self.external_torque)
         self._I = tuple(tuple(float(v) for v in row) for row in I)
         self._Iinv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(I))
 
@@ -526,7 +531,7 @@ class Interface:
                         Tb[c] = Tb[c] + float(act.axis[c]) * u[ia]
         Fn = _rotate(R, tuple(Fb), be, lift=False)
         ct, cr = self.translational_damping, self.rotational_damping
-        g, Fe, Te = self.gravity, self.external_force, self.external_torque
+        g, Fe, Te = self._g, self._Fe, self._Te
         acc = tuple(
             (F[c] + Fn[c] + Fe[c] - ct * v[c]) / mass + g[c] for c in range(3)
         )
@@ -554,7 +559,7 @@ class Interface:
         I = self._I
         Iw = tuple(I[c][0] * w[0] + I[c][1] * w[1] + I[c][2] * w[2] for c in range(3))
         kinetic = 0.5 * mass * dot3(v, v) + 0.5 * dot3(w, Iw)
-        g, Fe = self.gravity, self.external_force
+        g, Fe = self._g, self._Fe
         work = tuple(mass * g[c] + Fe[c] for c in range(3))
         return kinetic + U - dot3(work, r)
 

@@ -1,0 +1,510 @@
+"""Design files: TOML in, a validated :class:`Design` out.
+
+The schema is documented in ``designs/README.md``. Every key carries its unit in its name;
+only this module converts to SI. Unknown keys, wrong types, non-finite numbers and
+physically impossible values raise :class:`~fpcontrol.errors.DesignError` with one line
+naming the file, the key, the value and what is allowed, for example::
+
+    designs/cubesat.toml: [body] mass_kg = -3.0 must be > 0
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _checks
+from .errors import DesignError
+from .interface import Actuator, Interface, Magnet, RigidBody, Superconductor
+
+__all__ = ["Design", "load_design", "loads_design", "LINEAR_STATE_NAMES"]
+
+#: Names of the 12 linear deviation states, the vocabulary of sensors and weights.
+LINEAR_STATE_NAMES = (
+    "x", "y", "z", "vx", "vy", "vz",
+    "theta_x", "theta_y", "theta_z", "omega_x", "omega_y", "omega_z",
+)
+
+_AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Design:
+    """A validated design: the interface model plus what the later pipeline stages need.
+
+    Attributes
+    ----------
+    name : str
+        Short identifier (defaults to the file stem).
+    description : str
+        Free text from the file, shown in reports (escaped there).
+    interface : Interface
+        The nonlinear image model.
+    initial_state : (13,) array
+        Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
+    sample_time : float or None
+        Controller sample time, s (``[control] sample_time_s``).
+    sensors : tuple of str or None
+        Measured linear states; ``None`` means all 12 states.
+    control : dict
+        The raw, key-checked ``[control]`` table for the controller stage (SI conversion is
+        done by the controller settings parser).
+    source : Path or None
+        The file the design was read from.
+    """
+
+    name: str
+    interface: Interface
+    initial_state: np.ndarray
+    description: str = ""
+    sample_time: float | None = None
+    sensors: tuple[str, ...] | None = None
+    control: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    source: Path | None = None
+
+    @classmethod
+    def from_interface(
+        cls, interface: Interface, *, name: str = "design", initial_state=None,
+        sample_time: float | None = None, description: str = "",
+        sensors: tuple[str, ...] | None = None,
+    ) -> Design:
+        """A design built in code. ``initial_state`` defaults to rest at field cooling."""
+        x0 = interface.field_cooled_state() if initial_state is None else initial_state
+        x0 = _checks.vector(np.asarray(x0, dtype=float).tolist(), 13, "initial_state")
+        if sample_time is not None:
+            sample_time = _checks.positive(sample_time, "sample_time")
+        if sensors is not None:
+            for s in sensors:
+                if s not in LINEAR_STATE_NAMES:
+                    raise DesignError(f"sensor {s!r} must be one of {', '.join(LINEAR_STATE_NAMES)}")
+            sensors = tuple(sensors)
+        return cls(name=name, interface=interface, initial_state=x0, description=description,
+                   sample_time=sample_time, sensors=sensors)
+
+
+# ---------------------------------------------------------------------------- key checking
+class _Table:
+    """A TOML table being read: tracks which keys were consumed, labels errors."""
+
+    def __init__(self, data: dict, label: str, where: str):
+        self.data = data
+        self.label = label  # e.g. "[body]" or '[[magnets]] #1 "m1"'
+        self.where = where  # file path
+        self.used: set[str] = set()
+
+    def what(self, key: str) -> str:
+        return f"{self.where}: {self.label} {key}".replace(": [top] ", ": ")
+
+    def error(self, key: str, value, message: str) -> DesignError:
+        return DesignError(f"{self.what(key)} = {_show(value)} {message}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default=None):
+        self.used.add(key)
+        return self.data.get(key, default)
+
+    def string(self, key: str, default: str | None = None) -> str | None:
+        if key not in self.data:
+            return default
+        v = self.raw(key)
+        if not isinstance(v, str):
+            raise self.error(key, v, "must be a string")
+        return v
+
+    def number(self, key: str, default: float | None = None, *, positive=False, nonneg=False):
+        if key not in self.data:
+            return default
+        v = self.raw(key)
+        what = self.what(key)
+        if positive:
+            return _checks.positive(v, what)
+        if nonneg:
+            return _checks.nonnegative(v, what)
+        return _checks.finite_scalar(v, what)
+
+    def integer(self, key: str, default: int | None = None, *, minimum: int | None = None):
+        if key not in self.data:
+            return default
+        v = self.raw(key)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, v, "must be an integer")
+        if minimum is not None and v < minimum:
+            raise self.error(key, v, f"must be >= {minimum}")
+        return v
+
+    def boolean(self, key: str, default: bool | None = None):
+        if key not in self.data:
+            return default
+        v = self.raw(key)
+        if not isinstance(v, bool):
+            raise self.error(key, v, "must be true or false")
+        return v
+
+    def vector(self, key: str, n: int, default=None):
+        if key not in self.data:
+            return None if default is None else np.asarray(default, dtype=float)
+        return _checks.vector(self.raw(key), n, self.what(key))
+
+    def direction(self, key: str, default=None):
+        if key not in self.data:
+            return None if default is None else np.asarray(default, dtype=float)
+        return _checks.unit_vector(self.raw(key), self.what(key))
+
+    def names(self, key: str, allowed, default=None) -> tuple[str, ...] | None:
+        if key not in self.data:
+            return default
+        v = self.raw(key)
+        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
+            raise self.error(key, v, "must be a list of names")
+        for s in v:
+            if s not in allowed:
+                raise self.error(key, v, f"names {s!r}, which is not one of {', '.join(allowed)}")
+        return tuple(v)
+
+    def table(self, key: str, label: str | None = None) -> _Table | None:
+        if key not in self.data:
+            return None
+        v = self.raw(key)
+        lab = label or (f"[{key}]" if self.label == "[top]" else f"{self.label[:-1]}.{key}]")
+        if not isinstance(v, dict):
+            raise DesignError(f"{self.where}: {lab} must be a table, got {_show(v)}")
+        return _Table(v, lab, self.where)
+
+    def array_of_tables(self, key: str) -> list[_Table]:
+        if key not in self.data:
+            return []
+        v = self.raw(key)
+        if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
+            raise DesignError(f"{self.where}: {key} must be an array of tables [[{key}]]")
+        out = []
+        for i, t in enumerate(v):
+            nm = t.get("name")
+            tag = f' "{nm}"' if isinstance(nm, str) else ""
+            out.append(_Table(t, f"[[{key}]] #{i + 1}{tag}", self.where))
+        return out
+
+    def check_keys(self, allowed: tuple[str, ...]) -> None:
+        """Refuse unknown keys up front, with a suggestion for a near miss."""
+        for key in self.data:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise DesignError(
+                    f"{self.where}: {self.label} unknown key {key!r}{hint} (allowed: {', '.join(allowed)})"
+                )
+
+    def finish(self, allowed: tuple[str, ...] | None = None):
+        """Refuse keys that were not read."""
+        for key in self.data:
+            if key not in self.used:
+                known = allowed if allowed is not None else tuple(sorted(self.used))
+                close = difflib.get_close_matches(key, known, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                allowed_txt = ", ".join(known) if known else "none"
+                raise DesignError(
+                    f"{self.where}: {self.label} unknown key {key!r}{hint} (allowed: {allowed_txt})"
+                )
+
+
+def _show(v) -> str:
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    text = repr(v)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+# ---------------------------------------------------------------------------- sections
+_BODY_KEYS = ("mass_kg", "inertia_kg_m2")
+_MAGNET_KEYS = (
+    "name", "position_m", "direction", "moment_Am2", "surface_field_T", "center_to_surface_m",
+    "voltage_V", "loop_area_m2", "turns", "resistance_ohm", "current_limit_A",
+)
+_SC_KEYS = ("name", "point_m", "normal")
+_POSE_KEYS = ("position_m", "quaternion_xyzw")
+_INITIAL_KEYS = ("position_m", "quaternion_xyzw", "velocity_m_s", "angular_rate_rad_s")
+_ENV_KEYS = (
+    "gravity_m_s2", "translational_damping_N_s_m", "rotational_damping_N_m_s_rad",
+    "external_force_N", "external_torque_N_m",
+)
+_ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
+_TOP_KEYS = (
+    "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
+    "environment", "actuators", "sensors", "control",
+)
+
+#: Sections owned by later pipeline stages: name -> reader(_Table) -> value stored in
+#: ``Design.extra[name]``. Registered by :func:`register_section`.
+_EXTRA_SECTIONS: dict[str, Any] = {}
+
+
+def register_section(name: str, reader) -> None:
+    """Let a pipeline stage read its own top-level table (e.g. ``requirements``).
+
+    ``reader(table)`` receives a key-tracking table and returns plain settings data, which
+    the loader stores in ``Design.extra[name]``. Readers must raise ``DesignError`` through
+    the table's helpers and consume every key they accept.
+    """
+    _EXTRA_SECTIONS[name] = reader
+
+
+def _read_body(t: _Table) -> RigidBody:
+    t.check_keys(_BODY_KEYS)
+    mass = t.number("mass_kg", positive=True)
+    if mass is None:
+        raise DesignError(f"{t.where}: [body] mass_kg is required (kg, > 0)")
+    if not t.has("inertia_kg_m2"):
+        raise DesignError(f"{t.where}: [body] inertia_kg_m2 is required (3 diagonal entries or 3x3, kg*m^2)")
+    inertia = _checks.spd_matrix(t.raw("inertia_kg_m2"), t.what("inertia_kg_m2"))
+    t.finish(_BODY_KEYS)
+    return RigidBody(mass, inertia)
+
+
+def _read_magnet(t: _Table, index: int) -> tuple[Magnet, float | None]:
+    t.check_keys(_MAGNET_KEYS)
+    name = t.string("name", f"magnet{index + 1}")
+    pos = t.vector("position_m", 3)
+    if pos is None:
+        raise DesignError(f"{t.where}: {t.label} position_m is required (body frame, m)")
+    direction = t.direction("direction")
+    if direction is None:
+        raise DesignError(f"{t.where}: {t.label} direction is required (body-frame moment direction)")
+    given = [k for k in ("moment_Am2", "surface_field_T", "voltage_V") if t.has(k)]
+    if len(given) != 1:
+        raise DesignError(
+            f"{t.where}: {t.label} give exactly one of moment_Am2, surface_field_T (with "
+            f"center_to_surface_m) or voltage_V (with loop_area_m2, turns, resistance_ohm); got "
+            f"{', '.join(given) if given else 'none'}"
+        )
+    current_limit = None
+    if given[0] == "moment_Am2":
+        mom = t.number("moment_Am2", positive=True)
+        magnet = Magnet.from_moment(pos, direction, mom, name=name)
+    elif given[0] == "surface_field_T":
+        b0 = t.number("surface_field_T", positive=True)
+        d = t.number("center_to_surface_m", positive=True)
+        if d is None:
+            raise DesignError(f"{t.where}: {t.label} surface_field_T needs center_to_surface_m (m, > 0)")
+        magnet = Magnet.from_surface_field(pos, direction, b0, d, name=name)
+    else:
+        v = t.number("voltage_V")
+        missing = [k for k in ("loop_area_m2", "turns", "resistance_ohm") if not t.has(k)]
+        if missing:
+            raise DesignError(f"{t.where}: {t.label} voltage_V needs {', '.join(missing)}")
+        if v == 0.0:
+            raise t.error("voltage_V", v, "must be non-zero: the coil needs a moment at field cooling")
+        magnet = Magnet.from_electromagnet(
+            pos, direction, v, t.number("loop_area_m2", positive=True),
+            t.number("turns", positive=True), t.number("resistance_ohm", positive=True), name=name,
+        )
+        current_limit = t.number("current_limit_A", positive=True)
+    t.finish(_MAGNET_KEYS)
+    return magnet, current_limit
+
+
+def _read_superconductor(t: _Table, index: int) -> Superconductor:
+    t.check_keys(_SC_KEYS)
+    name = t.string("name", f"superconductor{index + 1}")
+    point = t.vector("point_m", 3)
+    if point is None:
+        raise DesignError(f"{t.where}: {t.label} point_m is required (a surface point, m)")
+    normal = t.direction("normal")
+    if normal is None:
+        raise DesignError(f"{t.where}: {t.label} normal is required (unit normal toward the magnets)")
+    t.finish(_SC_KEYS)
+    return Superconductor(point, normal, name=name)
+
+
+def _read_quaternion(t: _Table):
+    q = t.vector("quaternion_xyzw", 4)
+    if q is None:
+        return None
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > 1e-6:
+        raise t.error("quaternion_xyzw", q, f"must be a unit quaternion (norm is {n:.6g})")
+    return q / n
+
+
+def _read(data: dict, where: str) -> Design:
+    top = _Table(data, "[top]", where)
+    top.check_keys(_TOP_KEYS + tuple(_EXTRA_SECTIONS))
+    name = top.string("name", Path(where).stem if where != "<string>" else "design")
+    description = top.string("description", "")
+    body_t = top.table("body")
+    if body_t is None:
+        raise DesignError(f"{where}: [body] table is required (mass_kg, inertia_kg_m2)")
+    body = _read_body(body_t)
+
+    mag_tables = top.array_of_tables("magnets")
+    if not mag_tables:
+        raise DesignError(f"{where}: at least one [[magnets]] table is required")
+    magnets, current_limits = [], []
+    for i, t in enumerate(mag_tables):
+        m, lim = _read_magnet(t, i)
+        magnets.append(m)
+        current_limits.append(lim)
+    sc_tables = top.array_of_tables("superconductors")
+    if not sc_tables:
+        raise DesignError(f"{where}: at least one [[superconductors]] table is required")
+    scs = [_read_superconductor(t, i) for i, t in enumerate(sc_tables)]
+
+    init_t = top.table("initial")
+    fc_t = top.table("field_cooling")
+    ipos = iq = fpos = fq = None
+    ivel = np.zeros(3)
+    irate = np.zeros(3)
+    if init_t is not None:
+        init_t.check_keys(_INITIAL_KEYS)
+        ipos = init_t.vector("position_m", 3)
+        iq = _read_quaternion(init_t)
+        ivel = init_t.vector("velocity_m_s", 3, default=np.zeros(3))
+        irate = init_t.vector("angular_rate_rad_s", 3, default=np.zeros(3))
+        init_t.finish(_INITIAL_KEYS)
+    if fc_t is not None:
+        fc_t.check_keys(_POSE_KEYS)
+        fpos = fc_t.vector("position_m", 3)
+        fq = _read_quaternion(fc_t)
+        fc_t.finish(_POSE_KEYS)
+    if fpos is None and ipos is None:
+        raise DesignError(
+            f"{where}: [field_cooling] position_m or [initial] position_m is required "
+            "(the field-cooling pose defaults to the initial pose)"
+        )
+    fpos = ipos if fpos is None else fpos
+    fq = (iq if iq is not None else np.array([0.0, 0.0, 0.0, 1.0])) if fq is None else fq
+    ipos = fpos if ipos is None else ipos
+    iq = fq if iq is None else iq
+
+    env = top.table("environment")
+    gravity = np.zeros(3)
+    ct = cr = 0.0
+    fext = text = np.zeros(3)
+    if env is not None:
+        env.check_keys(_ENV_KEYS)
+        gravity = env.vector("gravity_m_s2", 3, default=np.zeros(3))
+        ct = env.number("translational_damping_N_s_m", 0.0, nonneg=True)
+        cr = env.number("rotational_damping_N_m_s_rad", 0.0, nonneg=True)
+        fext = env.vector("external_force_N", 3, default=np.zeros(3))
+        text = env.vector("external_torque_N_m", 3, default=np.zeros(3))
+        env.finish(_ENV_KEYS)
+
+    actuators: list[Actuator] = []
+    act = top.table("actuators")
+    if act is not None:
+        act.check_keys(_ACT_KEYS)
+        for key, kind, prefix in (("force_limit_N", "force", "f"), ("torque_limit_N_m", "torque", "t")):
+            lim = act.vector(key, 3)
+            if lim is None:
+                continue
+            for c, value in enumerate(lim):
+                if value < 0:
+                    raise act.error(key, lim, "entries must be >= 0 (0 means no actuator on that axis)")
+                if value > 0:
+                    axis = np.zeros(3)
+                    axis[c] = 1.0
+                    actuators.append(Actuator(f"{prefix}{_AXES[c]}", kind, float(value), axis))
+        act.finish(_ACT_KEYS)
+    for j, (m, lim) in enumerate(zip(magnets, current_limits, strict=True)):
+        if lim is not None:
+            actuators.append(Actuator(f"i_{m.name}", "current", lim, magnet=j))
+
+    sensors = None
+    sens = top.table("sensors")
+    if sens is not None:
+        sens.check_keys(("outputs",))
+        sensors = sens.names("outputs", LINEAR_STATE_NAMES)
+        sens.finish(("outputs",))
+
+    control: dict = {}
+    sample_time = None
+    ctrl = top.table("control")
+    if ctrl is not None:
+        sample_time = ctrl.number("sample_time_s", positive=True)
+        for key in ctrl.data:
+            if key != "sample_time_s":
+                ctrl.used.add(key)  # controller sub-tables are checked by the controller stage
+        control = dict(ctrl.data)
+        control["_label"] = ctrl.label
+        control["_where"] = where
+
+    extra = {}
+    for key, reader in _EXTRA_SECTIONS.items():
+        t = top.table(key)
+        if t is not None:
+            extra[key] = reader(t)
+    top.finish(_TOP_KEYS + tuple(_EXTRA_SECTIONS))
+
+    try:
+        interface = Interface(
+            body, magnets, scs, field_cooling_position=fpos, field_cooling_quaternion=fq,
+            gravity=gravity, translational_damping=ct, rotational_damping=cr,
+            actuators=actuators, external_force=fext, external_torque=text,
+        )
+    except DesignError as e:
+        raise DesignError(f"{where}: {e}") from None
+    gaps = interface.gaps(ipos, iq)
+    for i, m in enumerate(magnets):
+        for k, s in enumerate(scs):
+            if gaps[i, k] <= 0.0:
+                raise DesignError(
+                    f"{where}: [initial] pose puts magnet {m.name!r} {gaps[i, k] * 1e3:.3g} mm from "
+                    f"superconductor {s.name!r}: it must be in front of the surface"
+                )
+    x0 = np.concatenate([ipos, ivel, iq, irate])
+    return Design(
+        name=name, description=description, interface=interface, initial_state=x0,
+        sample_time=sample_time, sensors=sensors, control=control, extra=extra,
+        source=None if where == "<string>" else Path(where),
+    )
+
+
+def loads_design(text: str, *, where: str = "<string>") -> Design:
+    """Read a design from TOML text. ``where`` labels error messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise DesignError(f"{where}: invalid TOML: {e}") from None
+    return _read(data, where)
+
+
+def load_design(path) -> Design:
+    """Read and validate a design file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML design file (schema: ``designs/README.md``).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        One line naming the file, the key, the value and what is allowed.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise DesignError(f"{p}: no such design file") from None
+    except IsADirectoryError:
+        raise DesignError(f"{p}: is a directory, not a design file") from None
+    except OSError as e:
+        raise DesignError(f"{p}: cannot read design file ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DesignError(f"{p}: design file is not UTF-8 text") from None
+    return loads_design(text, where=str(p))
