@@ -200,6 +200,7 @@ def row(
         "peer_available": peer_ok,
         "peer_median": float(peer_result["median"]) if peer_ok else None,
         "peer_spread": float(peer_result["spread"]) if peer_ok else None,
+        "peer_repeats": int(peer_result["repeats"]) if peer_ok else None,
         "ratio": float(peer_result["median"]) / float(ours["median"]) if peer_ok else None,
         "spread_kind": ours.get("spread_kind", "iqr"),
     }
