@@ -22,6 +22,7 @@ import numpy as np
 from . import _checks
 from .errors import DesignError
 from .interface import Actuator, Interface, Magnet, RigidBody, Superconductor
+from .settings import ControlSettings, read_control
 
 __all__ = ["Design", "load_design", "loads_design", "LINEAR_STATE_NAMES"]
 
@@ -52,9 +53,8 @@ class Design:
         Controller sample time, s (``[control] sample_time_s``).
     sensors : tuple of str or None
         Measured linear states; ``None`` means all 12 states.
-    control : dict
-        The raw, key-checked ``[control]`` table for the controller stage (SI conversion is
-        done by the controller settings parser).
+    control : ControlSettings
+        Validated ``[control]`` settings (weights, LQI, MPC, NMPC, reference, manoeuvre).
     source : Path or None
         The file the design was read from.
     """
@@ -65,7 +65,7 @@ class Design:
     description: str = ""
     sample_time: float | None = None
     sensors: tuple[str, ...] | None = None
-    control: dict = field(default_factory=dict)
+    control: ControlSettings = field(default_factory=ControlSettings)
     extra: dict = field(default_factory=dict)
     source: Path | None = None
 
@@ -73,7 +73,7 @@ class Design:
     def from_interface(
         cls, interface: Interface, *, name: str = "design", initial_state=None,
         sample_time: float | None = None, description: str = "",
-        sensors: tuple[str, ...] | None = None,
+        sensors: tuple[str, ...] | None = None, control: ControlSettings | None = None,
     ) -> Design:
         """A design built in code. ``initial_state`` defaults to rest at field cooling."""
         x0 = interface.field_cooled_state() if initial_state is None else initial_state
@@ -85,8 +85,11 @@ class Design:
                 if s not in LINEAR_STATE_NAMES:
                     raise DesignError(f"sensor {s!r} must be one of {', '.join(LINEAR_STATE_NAMES)}")
             sensors = tuple(sensors)
+        control = ControlSettings(sample_time=sample_time) if control is None else control
+        if sample_time is None:
+            sample_time = control.sample_time
         return cls(name=name, interface=interface, initial_state=x0, description=description,
-                   sample_time=sample_time, sensors=sensors)
+                   sample_time=sample_time, sensors=sensors, control=control)
 
 
 # ---------------------------------------------------------------------------- key checking
@@ -425,17 +428,11 @@ def _read(data: dict, where: str) -> Design:
         sensors = sens.names("outputs", LINEAR_STATE_NAMES)
         sens.finish(("outputs",))
 
-    control: dict = {}
-    sample_time = None
     ctrl = top.table("control")
+    control = ControlSettings()
     if ctrl is not None:
-        sample_time = ctrl.number("sample_time_s", positive=True)
-        for key in ctrl.data:
-            if key != "sample_time_s":
-                ctrl.used.add(key)  # controller sub-tables are checked by the controller stage
-        control = dict(ctrl.data)
-        control["_label"] = ctrl.label
-        control["_where"] = where
+        control = read_control(ctrl, [a.name for a in actuators], [a.unit for a in actuators])
+    sample_time = control.sample_time
 
     extra = {}
     for key, reader in _EXTRA_SECTIONS.items():

@@ -227,3 +227,48 @@ def test_electromagnet_current_input_changes_the_wrench():
     F0, _ = it.wrench(it.fc_position, it.fc_quaternion, u * 0)
     F1, _ = it.wrench(it.fc_position, it.fc_quaternion, u)
     assert np.all(F0 == 0) and F1[2] > 0  # a stronger moment than field-cooled is repelled
+
+
+CONTROL_BAD = [
+    ("[control.mpc]\nhorizon = 0\n", "[control.mpc] horizon = 0 must be >= 1"),
+    ("[control.mpc]\nsolver = \"gurobi\"\n", "solver = 'gurobi' must be one of 'osqp', 'daqp'"),
+    ("[control.weights]\ninput = { fx = -1.0 }\n", "[control.weights] input.fx = -1.0 must be > 0"),
+    ("[control.weights]\ninput = { fx = 0.0 }\n", "input.fx = 0.0 must be > 0"),
+    ("[control.weights]\nstate = { q = 1.0 }\n", "unknown name 'q'"),
+    ("[control.weights]\nbryson_state_max = { x = 1e-3 }\n", "unknown name 'x' (allowed: x_m,"),
+    ("[control.weights]\nbryson_input_max = { tx_N = 1e-3 }\n", "unknown name 'tx_N'"),
+    ("[control.lqi]\noutputs = []\n", "outputs is required"),
+    ("[control.nmpc]\nhorizon = 2.5\n", "horizon = 2.5 must be an integer"),
+    ("[control]\nsample_time_s = nan\n", "sample_time_s = nan must be finite"),
+    ("[control.maneuver]\ncontroller = \"mpc\"\n", "needs a [control.mpc] table"),
+    ("[control.mpc]\ncorridor_half_angle_deg = 95.0\n", "must be < 90"),
+    ("[control.mpcc]\nhorizon = 3\n", "unknown key 'mpcc'; did you mean 'mpc'?"),
+]
+
+
+@pytest.mark.parametrize(("extra", "message"), CONTROL_BAD, ids=[m[:40] for _, m in CONTROL_BAD])
+def test_bad_control_settings(extra, message):
+    with pytest.raises(DesignError) as exc:
+        loads_design(GOOD + "\n" + extra, where="c.toml")
+    assert message in str(exc.value) and str(exc.value).startswith("c.toml")
+
+
+def test_control_settings_are_read_in_si():
+    d = loads_design(GOOD + """
+[control]
+sample_time_s = 0.002
+[control.weights]
+bryson_state_max = { x_m = 1e-3, theta_x_rad = 0.02 }
+bryson_input_max = { fx_N = 0.01, tx_N_m = 1e-4 }
+[control.mpc]
+horizon = 25
+min_gap_mm = 2.0
+[control.reference]
+offset_mm = [0.0, 0.0, 1.0]
+""")
+    c = d.control
+    assert d.sample_time == 0.002 and c.mpc.horizon == 25
+    assert c.mpc.min_gap == pytest.approx(2e-3)
+    assert c.weights.bryson_state_max == {"x": 1e-3, "theta_x": 0.02}
+    assert c.weights.bryson_input_max == {"fx": 0.01, "tx": 1e-4}
+    np.testing.assert_allclose(c.reference.offset, [0, 0, 1e-3])
