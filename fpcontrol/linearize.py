@@ -1,0 +1,545 @@
+"""The linearized plant about an equilibrium, as a python-control ``StateSpace``.
+
+Three ways to the same matrices, which the tests hold against each other:
+
+* ``"closed_form"`` — the paper's Jacobians (Zhu & Peck 2018, eqs. 11, 13–20 and the
+  state-matrix blocks 37–40 in the M-magnet / N-superconductor form 47–49), in numpy,
+  vectorized over magnets and superconductors (:mod:`fpcontrol.jacobians`);
+* ``"casadi"`` — automatic differentiation of the one nonlinear image model
+  (:meth:`Interface._rhs` on the CasADi back end);
+* ``"finite_difference"`` — central differences of the same nonlinear model in numpy.
+
+Linear state and attitude convention
+------------------------------------
+The 12 deviation states are ``[δr (m), δv (m/s), δθ (rad), δω (rad/s)]`` named
+``x, y, z, vx, vy, vz, theta_x, theta_y, theta_z, omega_x, omega_y, omega_z``. ``δr`` and
+``δv`` are inertial. ``δθ`` is a small rotation vector in **body** axes:
+``q = q_e ⊗ exp(δθ/2)``, so a body vector ``v`` maps to ``R_e (1 + [δθ]ₓ) v`` and, at rest,
+``δθ̇ = δω`` with ``δω`` the body rate. This is the physically consistent convention: the
+moment perturbation is ``δm = R_e (δθ × μ)``, and the stiffness matrix is the (symmetric)
+Hessian of the potential.
+
+The authors' convention (``convention="zhu2018"``)
+--------------------------------------------------
+Table II of the paper is reproduced only under the authors' code convention (issue 3):
+13 states ``[δr, δv, δq (xyzw), δω]``; force and torque differentiated with respect to the
+moment vector and scaled by ``|m|`` (``δm = |m| δq_v``, scalar column zero, eqs. 38, 40,
+51); ``δq̇ = −½ Ξ(q_e) δω`` with ``Ξ = [q4·1 − [q_v]ₓ; −q_vᵀ]`` about ``q_e = [m̂; 0]``; the
+torque written as ``3(m·ρ)(m_img × ρ) + |ρ|²(m × m_img)`` over ``4π|ρ|⁵/μ0`` (eq. 12 with
+its two dipoles swapped) and the torque rows of A negated. It is defined for one magnet at
+the centre of mass (the paper's Section V case). Its effective stiffness is not symmetric;
+see ``docs/linearization.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._backend import CASADI
+from .equilibrium import (
+    Equilibrium,
+    find_equilibrium,
+    interface_force_inputs,
+    interface_torque_inputs,
+)
+from .errors import ModelError
+from .interface import Interface, _rot_np
+from .jacobians import pair_field_jacobians, pair_force_jacobians, skew, wrench_jacobian
+
+__all__ = [
+    "LINEAR_STATE_NAMES",
+    "LINEAR_STATE_UNITS",
+    "ZHU2018_STATE_NAMES",
+    "CONVENTIONS",
+    "METHODS",
+    "LinearPlant",
+    "linearize",
+    "state_matrices",
+    "zhu2018_matrices",
+    "deviation_dynamics",
+]
+
+#: Names of the 12 linear deviation states.
+LINEAR_STATE_NAMES = (
+    "x", "y", "z", "vx", "vy", "vz",
+    "theta_x", "theta_y", "theta_z", "omega_x", "omega_y", "omega_z",
+)
+#: Units of the 12 linear deviation states.
+LINEAR_STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3
+#: Names of the 13 states of the authors' convention.
+ZHU2018_STATE_NAMES = (
+    "x", "y", "z", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "omega_x", "omega_y", "omega_z",
+)
+#: Attitude conventions: the physically consistent default and the paper authors' own.
+CONVENTIONS = ("physical", "zhu2018")
+#: Ways to compute the Jacobians.
+METHODS = ("closed_form", "casadi", "finite_difference")
+
+
+# ---------------------------------------------------------------------------- closed form
+def _closed_form(interface: Interface, eq: Equilibrium):
+    """A (12×12) and B (12×n_inputs) from the closed-form wrench Jacobian (eqs. 37–40, 47–49)."""
+    u = eq.inputs
+    nu = interface.n_inputs
+    F, tau, J = wrench_jacobian(interface, eq.position, eq.quaternion, u)
+    R = _rot_np(eq.quaternion)
+    m = interface.body.mass
+    Iinv = np.linalg.inv(interface.body.inertia)
+    Fb = interface_force_inputs(interface)
+    Tb = interface_torque_inputs(interface)
+    A = np.zeros((12, 12))
+    B = np.zeros((12, nu))
+    eye = np.eye(3)
+    A[0:3, 3:6] = eye
+    A[3:6, 0:3] = J[0:3, 0:3] / m
+    A[3:6, 3:6] = -interface.translational_damping / m * eye
+    # body-fixed force inputs held at u_e turn with the body: δ(R f) = −R [f]ₓ δθ
+    A[3:6, 6:9] = (J[0:3, 3:6] - R @ skew(Fb @ u)) / m
+    A[6:9, 9:12] = eye
+    # τ_body = Rᵀ (τ + τ_ext): δ(Rᵀ w) = Rᵀ δw + [Rᵀ w]ₓ δθ  (w ≈ 0 at an equilibrium)
+    w = tau + interface.external_torque
+    A[9:12, 0:3] = Iinv @ (R.T @ J[3:6, 0:3])
+    A[9:12, 6:9] = Iinv @ (R.T @ J[3:6, 3:6] + skew(R.T @ w))
+    A[9:12, 9:12] = -interface.rotational_damping * Iinv  # gyroscopic term vanishes, ω_e = 0
+    B[3:6, :] = (R @ Fb + J[0:3, 6:]) / m
+    B[9:12, :] = Iinv @ (Tb + R.T @ J[3:6, 6:])
+    return A, B
+
+
+# ---------------------------------------------------------------------------- nonlinear map
+def _compose_quaternion(qe, dtheta):
+    """``q_e ⊗ [δθ/2; 1]`` on components: a chart that is ``q_e ⊗ exp(δθ/2)`` to first order.
+
+    The model's rotation matrix normalizes ``q`` itself, so the chart needs no square root
+    (which would not be differentiable at ``δθ = 0``)."""
+    px, py, pz, pw = (float(c) for c in qe)
+    qx, qy, qz = (0.5 * d for d in dtheta)
+    qw = 1.0
+    return (
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+        pw * qw - px * qx - py * qy - pz * qz,
+    )
+
+
+def _deviation_rhs(interface: Interface, eq: Equilibrium, dx, du, be):
+    """12-state deviation dynamics ``d(δx)/dt`` on component tuples (numpy or CasADi).
+
+    The nonlinear model :meth:`Interface._rhs` is evaluated at
+    ``x = [r_e + δr, δv, q_e ⊗ [δθ/2; 1], δω]`` and the quaternion rate is mapped back as
+    ``δθ̇ = 2 vec(q_e* ⊗ q̇)`` — exact to first order about a state at rest.
+    """
+    r = tuple(float(eq.position[c]) + dx[c] for c in range(3))
+    v = tuple(dx[3:6])
+    q = _compose_quaternion(eq.quaternion, dx[6:9])
+    w = tuple(dx[9:12])
+    u = tuple(float(eq.inputs[i]) + du[i] for i in range(interface.n_inputs))
+    xdot = interface._rhs(r + v + q + w, u, be)
+    qd = xdot[6:10]
+    cx, cy, cz, cw = (float(-eq.quaternion[0]), float(-eq.quaternion[1]),
+                      float(-eq.quaternion[2]), float(eq.quaternion[3]))
+    dth = (
+        2.0 * (cw * qd[0] + cx * qd[3] + cy * qd[2] - cz * qd[1]),
+        2.0 * (cw * qd[1] - cx * qd[2] + cy * qd[3] + cz * qd[0]),
+        2.0 * (cw * qd[2] + cx * qd[1] - cy * qd[0] + cz * qd[3]),
+    )
+    return tuple(xdot[0:6]) + dth + tuple(xdot[10:13])
+
+
+def deviation_dynamics(interface: Interface, equilibrium: Equilibrium):
+    """The nonlinear model in deviation coordinates, as a numpy function.
+
+    Returns
+    -------
+    callable
+        ``f(dx, du) -> d(δx)/dt`` with ``dx`` of shape ``(..., 12)`` (the linear states'
+        units) and ``du`` of shape ``(..., n_inputs)``; ``f(0, 0) ≈ 0`` at an equilibrium.
+    """
+    from ._backend import NUMPY
+
+    nu = interface.n_inputs
+
+    def f(dx, du=None):
+        dx = np.asarray(dx, dtype=float)
+        du = np.zeros(dx.shape[:-1] + (nu,)) if du is None else np.asarray(du, dtype=float)
+        out = _deviation_rhs(
+            interface, equilibrium, tuple(dx[..., i] for i in range(12)),
+            tuple(du[..., i] for i in range(nu)), NUMPY,
+        )
+        return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+    return f
+
+
+def _casadi(interface: Interface, eq: Equilibrium):
+    import casadi as ca
+
+    nu = interface.n_inputs
+    dx = ca.SX.sym("dx", 12)
+    du = ca.SX.sym("du", nu)
+    rhs = ca.vertcat(*_deviation_rhs(
+        interface, eq, tuple(dx[i] for i in range(12)), tuple(du[i] for i in range(nu)), CASADI
+    ))
+    jac = ca.Function("fpcontrol_linearization", [dx, du],
+                      [ca.jacobian(rhs, dx), ca.jacobian(rhs, du)], ["dx", "du"], ["A", "B"])
+    A, B = jac(np.zeros(12), np.zeros(nu))
+    return np.array(A, dtype=float), np.array(B, dtype=float).reshape(12, nu)
+
+
+def _fd_scales(interface: Interface, eq: Equilibrium):
+    gap = float(np.min(interface.gaps(eq.position, eq.quaternion)))
+    lim = interface.input_limits
+    us = np.where(np.isfinite(lim), lim, 1.0)
+    return np.r_[np.full(3, gap), np.full(3, gap), np.ones(3), np.ones(3)], us
+
+
+def _finite_difference(interface: Interface, eq: Equilibrium, step: float):
+    """Central differences, all ``2 (12 + n_inputs)`` points in one batched model call.
+
+    ``step`` is relative: positions and velocities move by ``step`` times the smallest gap
+    (m, m/s), angles and rates by ``step`` rad (rad/s), inputs by ``step`` times their
+    limit (or one unit when unlimited)."""
+    nu = interface.n_inputs
+    sx, su = _fd_scales(interface, eq)
+    h = np.r_[sx, su] * step
+    n = 12 + nu
+    P = np.zeros((2 * n, n))
+    P[:n] = np.diag(h)
+    P[n:] = -np.diag(h)
+    f = deviation_dynamics(interface, eq)
+    out = f(P[:, :12], P[:, 12:])
+    J = (out[:n] - out[n:]).T / (2.0 * h[None, :])
+    return J[:, :12], J[:, 12:]
+
+
+def state_matrices(
+    interface: Interface,
+    equilibrium: Equilibrium | None = None,
+    *,
+    method: str = "closed_form",
+    fd_step: float = 1e-5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A (12×12) and B (12×n_inputs) of the physically consistent linear model.
+
+    Parameters
+    ----------
+    interface : Interface
+        The image model.
+    equilibrium : Equilibrium, optional
+        The pose to linearize about; :func:`find_equilibrium` by default.
+    method : {"closed_form", "casadi", "finite_difference"}
+        Closed-form Jacobians (eqs. 37–40, 47–49), CasADi automatic differentiation of the
+        nonlinear model, or central finite differences of it.
+    fd_step : float
+        Relative step for ``"finite_difference"`` (see :func:`_finite_difference`).
+
+    Returns
+    -------
+    A : (12, 12) array
+    B : (12, n_inputs) array
+    """
+    if method not in METHODS:
+        raise ModelError(f"method = {method!r} must be one of {', '.join(METHODS)}")
+    eq = find_equilibrium(interface) if equilibrium is None else equilibrium
+    if method == "closed_form":
+        return _closed_form(interface, eq)
+    if method == "casadi":
+        return _casadi(interface, eq)
+    if not (fd_step > 0.0):
+        raise ModelError(f"fd_step = {fd_step!r} must be > 0")
+    return _finite_difference(interface, eq, fd_step)
+
+
+# ---------------------------------------------------------------------------- authors' way
+def zhu2018_matrices(
+    interface: Interface, equilibrium: Equilibrium | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A (13×13) and B (13×n_inputs) under the paper authors' own convention (Table II).
+
+    Parameters
+    ----------
+    interface : Interface
+        One magnet at the centre of mass over any number of superconductors.
+    equilibrium : Equilibrium, optional
+        The pose; :func:`find_equilibrium` by default.
+
+    Returns
+    -------
+    A : (13, 13) array
+        States ``[δr, δv, δq (xyzw), δω]`` (:data:`ZHU2018_STATE_NAMES`).
+    B : (13, n_inputs) array
+        Body force inputs into the velocity rows, torque inputs into the rate rows (as in
+        the physical model); the paper's plant has no inputs.
+
+    Raises
+    ------
+    ModelError
+        When the interface has more than one magnet or its magnet is off the centre of
+        mass: ``δm = |m| δq_v`` describes a single dipole.
+
+    Notes
+    -----
+    Eq. (51): ``δv̇ = M⁻¹ (∂F/∂r δr + |m| ∂F/∂m δq_v)``,
+    ``δω̇ = −I⁻¹ (∂τ'/∂r δr + |m| ∂τ'/∂m δq_v)`` with ``τ'`` the swapped torque of eq. (12),
+    and ``δq̇ = −½ Ξ(q_e) δω`` about ``q_e = [m̂; 0]`` (eq. 30). The mobile image moves with
+    the magnet: ``ρ_m`` depends on ``r`` through ``1 − S`` and ``m_m = S m`` (eq. 15).
+    """
+    if interface.n_magnets != 1:
+        raise ModelError(
+            f"convention 'zhu2018' is defined for one magnet (the paper's Section V case); this "
+            f"interface has {interface.n_magnets}: use convention 'physical'"
+        )
+    mag = interface.magnets[0]
+    if np.linalg.norm(mag.position) > 0.0:
+        raise ModelError(
+            f"convention 'zhu2018' needs the magnet at the centre of mass; magnet {mag.name!r} "
+            f"is at {mag.position.tolist()} m: use convention 'physical'"
+        )
+    eq = find_equilibrium(interface) if equilibrium is None else equilibrium
+    _, arm, pos, mom, _ = _geometry_one(interface, eq)
+    K = interface.n_superconductors
+    normals = np.array([s.normal for s in interface.superconductors])
+    points = np.array([s.point for s in interface.superconductors])
+    S = np.eye(3) - 2.0 * normals[:, None, :] * normals[:, :, None]
+    fpos, fmom = interface.frozen_images  # (K, 3), one magnet
+    d = np.einsum("kc,kc->k", pos[None, :] - points, normals)
+    mpos = pos[None, :] - 2.0 * d[:, None] * normals
+    mmom = np.einsum("kij,j->ki", S, mom)
+    a = np.tile(mom, (2 * K, 1))
+    b = np.concatenate([fmom, mmom])
+    rho = np.concatenate([pos - fpos, pos - mpos])
+    _, Fa, Fb, Fr = pair_force_jacobians(a, b, rho)
+    Ba, dBa, dBr = pair_field_jacobians(a, rho)  # field of the magnet at its images
+    eye = np.eye(3)
+    ImS = eye[None] - S
+    dFdr = Fr[:K].sum(0) + np.einsum("kij,kjl->il", Fr[K:], ImS)
+    dFdm = Fa.sum(0) + np.einsum("kij,kjl->il", Fb[K:], S)
+    sb = skew(b)
+    # τ' = m_img × B_m(ρ): ∂/∂m = [m_img]ₓ ∂B/∂m ; ∂/∂m_img = −[B]ₓ ; ∂/∂ρ = [m_img]ₓ ∂B/∂ρ
+    dTdr = np.einsum("pij,pjl->il", sb[:K], dBr[:K]) + np.einsum(
+        "kij,kjl,klm->im", sb[K:], dBr[K:], ImS)
+    dTdm = np.einsum("pij,pjl->il", sb, dBa) - np.einsum("kij,kjl->il", skew(Ba[K:]), S)
+    mabs = float(np.linalg.norm(mom))
+    mhat = mom / mabs
+    m = interface.body.mass
+    Iinv = np.linalg.inv(interface.body.inertia)
+    A = np.zeros((13, 13))
+    A[0:3, 3:6] = eye
+    A[3:6, 0:3] = dFdr / m
+    A[3:6, 6:9] = mabs * dFdm / m
+    A[3:6, 3:6] = -interface.translational_damping / m * eye
+    Xi = np.vstack([0.0 * eye - skew(mhat), -mhat[None, :]])  # q_e = [m̂; 0]
+    A[6:10, 10:13] = -0.5 * Xi
+    A[10:13, 0:3] = -Iinv @ dTdr
+    A[10:13, 6:9] = -mabs * Iinv @ dTdm
+    A[10:13, 10:13] = -interface.rotational_damping * Iinv
+    R = _rot_np(eq.quaternion)
+    nu = interface.n_inputs
+    B = np.zeros((13, nu))
+    B[3:6, :] = R @ interface_force_inputs(interface) / m
+    B[10:13, :] = Iinv @ interface_torque_inputs(interface)
+    return A, B
+
+
+def _geometry_one(interface: Interface, eq: Equilibrium):
+    from .jacobians import _geometry
+
+    R, arm, pos, mom, dmom = _geometry(interface, eq.position, eq.quaternion, eq.inputs)
+    return R, arm[0], pos[0], mom[0], dmom
+
+
+# ---------------------------------------------------------------------------- the plant
+@dataclass(frozen=True)
+class LinearPlant:
+    """A linearized flux-pinned plant and where it came from.
+
+    Attributes
+    ----------
+    continuous : control.StateSpace
+        ``ẋ = A x + B u, y = C x + D u`` with named states, inputs and outputs.
+    discrete : control.StateSpace or None
+        Zero-order-hold discretization at ``sample_time`` (s), same names.
+    equilibrium : Equilibrium
+        The pose linearized about, with its residual.
+    convention : str
+        ``"physical"`` (default) or ``"zhu2018"`` (the paper authors' Table II convention).
+    method : str
+        How the Jacobians were computed.
+    state_units : tuple of str
+        Unit of each state.
+    """
+
+    continuous: object
+    discrete: object | None
+    equilibrium: Equilibrium
+    convention: str
+    method: str
+    state_units: tuple[str, ...] = field(default=())
+
+    @property
+    def A(self) -> np.ndarray:
+        return np.asarray(self.continuous.A)
+
+    @property
+    def B(self) -> np.ndarray:
+        return np.asarray(self.continuous.B)
+
+    @property
+    def C(self) -> np.ndarray:
+        return np.asarray(self.continuous.C)
+
+    @property
+    def D(self) -> np.ndarray:
+        return np.asarray(self.continuous.D)
+
+    @property
+    def states(self) -> tuple[str, ...]:
+        return tuple(self.continuous.state_labels)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return tuple(self.continuous.input_labels)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return tuple(self.continuous.output_labels)
+
+    @property
+    def sample_time(self) -> float | None:
+        return None if self.discrete is None else float(self.discrete.dt)
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of A, 1/s."""
+        return np.linalg.eigvals(self.A)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form: the keys of ``fpcontrol linearize --json``."""
+        ev = self.eigenvalues
+        ev = ev[np.lexsort((ev.real, -np.abs(ev.imag)))]
+        out = {
+            "convention": self.convention,
+            "method": self.method,
+            "states": list(self.states),
+            "state_units": list(self.state_units),
+            "inputs": list(self.inputs),
+            "outputs": list(self.outputs),
+            "A": self.A.tolist(),
+            "B": self.B.tolist(),
+            "C": self.C.tolist(),
+            "D": self.D.tolist(),
+            "equilibrium": self.equilibrium.to_dict(),
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in ev],
+            "sample_time_s": self.sample_time,
+        }
+        if self.discrete is not None:
+            out["Ad"] = np.asarray(self.discrete.A).tolist()
+            out["Bd"] = np.asarray(self.discrete.B).tolist()
+        return out
+
+
+_UNSET = object()
+
+
+def linearize(
+    model,
+    *,
+    equilibrium: Equilibrium | None = None,
+    method: str = "closed_form",
+    convention: str = "physical",
+    sensors=_UNSET,
+    sample_time=_UNSET,
+    prefix: str = "",
+    fd_step: float = 1e-5,
+) -> LinearPlant:
+    """Linearize a design or interface about its equilibrium.
+
+    Parameters
+    ----------
+    model : Design or Interface
+        A loaded design (its ``interface``, ``sample_time`` and ``sensors`` are used) or an
+        interface.
+    equilibrium : Equilibrium, optional
+        The pose; :func:`~fpcontrol.equilibrium.find_equilibrium` (with gravity and loads)
+        by default.
+    method : {"closed_form", "casadi", "finite_difference"}
+        How to compute the Jacobians (they agree; see :func:`state_matrices`).
+    convention : {"physical", "zhu2018"}
+        ``"physical"``: 12 states, body-axis rotation vector (default). ``"zhu2018"``: the
+        paper authors' 13-state convention that reproduces Table II (one magnet only;
+        ``method`` is then always closed form).
+    sensors : sequence of str or None, optional
+        Linear state names measured; outputs are all states when None. Defaults to the
+        design's ``sensors``. Ignored under ``"zhu2018"`` (outputs are its 13 states).
+    sample_time : float or None, optional
+        ZOH sample time, s. Defaults to the design's ``sample_time``; no discrete model when
+        None.
+    prefix : str
+        Prepended to state and output names (``"chaser_"``) for multi-body assemblies.
+    fd_step : float
+        Relative finite-difference step.
+
+    Returns
+    -------
+    LinearPlant
+
+    Raises
+    ------
+    ModelError
+        Unknown method, convention or sensor name; a bad sample time.
+    EquilibriumError
+        When no equilibrium exists inside the pinning well.
+    """
+    import control
+
+    interface = getattr(model, "interface", model)
+    if not isinstance(interface, Interface):
+        raise ModelError(f"linearize needs a Design or an Interface, not {type(model).__name__}")
+    if sensors is _UNSET:
+        sensors = getattr(model, "sensors", None)
+    if sample_time is _UNSET:
+        sample_time = getattr(model, "sample_time", None)
+    if convention not in CONVENTIONS:
+        raise ModelError(f"convention = {convention!r} must be one of {', '.join(CONVENTIONS)}")
+    eq = find_equilibrium(interface) if equilibrium is None else equilibrium
+    if convention == "physical":
+        A, B = state_matrices(interface, eq, method=method, fd_step=fd_step)
+        names = LINEAR_STATE_NAMES
+        units = LINEAR_STATE_UNITS
+    else:
+        A, B = zhu2018_matrices(interface, eq)
+        method = "closed_form"
+        names = ZHU2018_STATE_NAMES
+        units = ("m",) * 3 + ("m/s",) * 3 + ("1",) * 4 + ("rad/s",) * 3
+        sensors = None
+    n = len(names)
+    if sensors is None:
+        C = np.eye(n)
+        out_names = names
+    else:
+        sensors = tuple(sensors)
+        bad = [s for s in sensors if s not in names]
+        if bad:
+            raise ModelError(f"sensors {bad} are not linear state names; allowed: {list(names)}")
+        C = np.eye(n)[[names.index(s) for s in sensors]]
+        out_names = sensors
+    D = np.zeros((C.shape[0], interface.n_inputs))
+    states = [prefix + s for s in names]
+    outputs = [prefix + s for s in out_names]
+    inputs = list(interface.input_names)
+    sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
+                     name=f"{prefix}fpcontrol_plant")
+    discrete = None
+    if sample_time is not None:
+        if isinstance(sample_time, bool) or not (
+            isinstance(sample_time, int | float) and np.isfinite(sample_time) and sample_time > 0
+        ):
+            raise ModelError(f"sample_time = {sample_time!r} must be a positive number of seconds")
+        discrete = control.c2d(sys, float(sample_time), method="zoh",
+                               name=f"{prefix}fpcontrol_plant_zoh")
+    return LinearPlant(continuous=sys, discrete=discrete, equilibrium=eq,
+                       convention=convention, method=method, state_units=units)
+
