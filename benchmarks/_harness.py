@@ -26,6 +26,7 @@ __all__ = [
     "ROW_KEYS",
     "Unavailable",
     "measure",
+    "measure_interleaved",
     "optional_import",
     "peer_unavailable",
     "relative_error",
@@ -116,6 +117,44 @@ def measure(
         for _ in range(number):
             fn()
         samples.append((time.perf_counter() - t0) / number)
+    return _summary(samples, number)
+
+
+def measure_interleaved(
+    fns: dict[str, Callable[[], Any]],
+    repeats: int | dict[str, int] = 15,
+    warmup: int | dict[str, int] = 2,
+    *,
+    min_sample_s: float = 0.02,
+) -> dict[str, dict]:
+    """Time several callables with their samples interleaved (A, B, C, A, B, C, ...).
+
+    On a shared machine the load drifts during a run; interleaving makes the drift fall on
+    every side alike, so the ratios are fairer than with back-to-back :func:`measure` calls.
+    ``repeats`` and ``warmup`` may be dicts giving slow peers fewer calls. Returns one
+    :func:`measure`-style dict per key.
+    """
+    reps = {k: (repeats[k] if isinstance(repeats, dict) else repeats) for k in fns}
+    numbers = {}
+    for k, fn in fns.items():
+        if reps[k] < 1:
+            raise ValueError(f"repeats[{k!r}] = {reps[k]} must be >= 1")
+        w = warmup.get(k, 2) if isinstance(warmup, dict) else warmup
+        numbers[k] = measure(fn, 1, w, min_sample_s=min_sample_s)["number"]
+    samples = {k: [] for k in fns}
+    for i in range(max(reps.values())):
+        for k, fn in fns.items():
+            if i >= reps[k]:
+                continue
+            n = numbers[k]
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            samples[k].append((time.perf_counter() - t0) / n)
+    return {k: _summary(v, numbers[k]) for k, v in samples.items()}
+
+
+def _summary(samples: list[float], number: int) -> dict:
     if len(samples) >= 2:
         q = statistics.quantiles(samples, n=4, method="inclusive")
         spread = q[2] - q[0]
@@ -127,7 +166,7 @@ def measure(
         "spread_kind": "iqr",
         "min": min(samples),
         "max": max(samples),
-        "repeats": repeats,
+        "repeats": len(samples),
         "number": number,
     }
 

@@ -25,7 +25,7 @@ magnet array over 4 tilted superconductor planes (16×4).
 from __future__ import annotations
 
 import numpy as np
-from _harness import measure, optional_import, peer_unavailable, relative_error, row
+from _harness import measure_interleaved, optional_import, peer_unavailable, relative_error, row
 
 from fpcontrol import Interface, Magnet, RigidBody, Superconductor
 from fpcontrol.dipole import K_MU, MU0
@@ -285,106 +285,111 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
     pairs = _pairs_per_state(iface)
     loop = LoopModel(iface)
     ref = LoopModel(iface, dtype=np.longdouble)
+    mp_model = MagpylibModel(iface, magpy) if magpy else None
+    no_magpy = None if magpy else peer_unavailable(PEER_MAGPYLIB, magpy.reason)
     X = _states(iface, N)
     x0 = X[0]
     r0, q0 = x0[0:3], x0[6:10]
     Rb, Qb = X[:, 0:3], X[:, 6:10]
+    u0, UT = np.zeros(iface.n_inputs), np.zeros((iface.n_inputs, N))
     common = {"design": label, "magnets": iface.n_magnets,
               "superconductors": iface.n_superconductors,
               "error_reference": "closed-form image model, plain loop in numpy.longdouble",
               "error_kind": "max |difference| / max |reference|"}
     F_ref0 = _force_reference(ref, x0[None])[0]
     rhs_ref0 = ref.dynamics(x0)
-    rows = []
-
-    # --- single-state wrench ------------------------------------------------------
-    t_np = measure(lambda: iface.wrench(r0, q0), rep, wu, min_sample_s=ms)
-    e_np = relative_error(iface.wrench(r0, q0)[0], F_ref0)
-    t_loop = measure(lambda: loop.wrench(r0, q0), rep if label == "1x1" else slow, wu,
-                     min_sample_s=ms)
-    e_loop = relative_error(loop.wrench(r0, q0)[0], F_ref0)
-    if magpy:
-        mp_model = MagpylibModel(iface, magpy)
-        t_mp = measure(lambda: mp_model.wrench(r0, q0), rep if label == "1x1" else slow, wu,
-                       min_sample_s=ms)
-        e_mp = relative_error(mp_model.wrench(r0, q0)[0], F_ref0)
-    else:
-        t_mp, e_mp = peer_unavailable(PEER_MAGPYLIB, magpy.reason), None
-    ours_paths = [("numpy", "numpy", t_np, e_np)]
+    F_ref = _force_reference(ref, X)
+    rhs_ref = np.array([ref.dynamics(x) for x in X])
     if casadi_ok:
         from fpcontrol.symbolic import dynamics_function, wrench_function
 
-        fw = wrench_function(iface)
-        u0 = np.zeros(iface.n_inputs)
-        t_ca = measure(lambda: fw(r0, q0, u0), rep, wu, min_sample_s=ms)
-        e_ca = relative_error(np.asarray(fw(r0, q0, u0)[0]).ravel(), F_ref0)
-        ours_paths.append(("casadi", "CasADi Function", t_ca, e_ca))
-    for key, lab, t, e in ours_paths:
-        for pkey, pname, tp, ep in (("loop", PEER_LOOP, t_loop, e_loop),
-                                    ("magpylib", PEER_MAGPYLIB, t_mp, e_mp)):
+        fw, fd = wrench_function(iface), dynamics_function(iface)
+        fmap = fd.map(N)
+        XT = X.T.copy()
+    slow_single = rep if label == "1x1" else slow
+    rows = []
+
+    def timed(fns: dict, reps: dict) -> dict:
+        # slow sides (fewer repeats) skip the warm-up: their calibration calls warm them
+        warm = {k: (wu if reps.get(k, rep) == rep else 0) for k in fns}
+        return measure_interleaved(fns, {k: reps.get(k, rep) for k in fns}, warm, min_sample_s=ms)
+
+    # --- single-state wrench: every side's samples interleaved -----------------------
+    fns = {"numpy": lambda: iface.wrench(r0, q0), "loop": lambda: loop.wrench(r0, q0)}
+    if casadi_ok:
+        fns["casadi"] = lambda: fw(r0, q0, u0)
+    if mp_model:
+        fns["magpylib"] = lambda: mp_model.wrench(r0, q0)
+    t = timed(fns, {"loop": slow_single, "magpylib": slow_single})
+    err = {"numpy": relative_error(iface.wrench(r0, q0)[0], F_ref0),
+           "loop": relative_error(loop.wrench(r0, q0)[0], F_ref0)}
+    if casadi_ok:
+        err["casadi"] = relative_error(np.asarray(fw(r0, q0, u0)[0]).ravel(), F_ref0)
+    if mp_model:
+        err["magpylib"] = relative_error(mp_model.wrench(r0, q0)[0], F_ref0)
+    for key, lab in (("numpy", "numpy"), ("casadi", "CasADi Function")):
+        if key not in t:
+            continue
+        for pkey, pname in (("loop", PEER_LOOP), ("magpylib", PEER_MAGPYLIB)):
             rows.append(row(
-                f"model.wrench.single.{label}.{key}.vs_{pkey}", "s/call", t, pname, tp,
-                ours_label=lab, ours_error=e, peer_error=ep, work=pairs,
+                f"model.wrench.single.{label}.{key}.vs_{pkey}", "s/call", t[key], pname,
+                t.get(pkey, no_magpy), ours_label=lab, ours_error=err[key],
+                peer_error=err.get(pkey), work=pairs, work_unit="pair interactions", batch=1,
+                **common,
+            ))
+
+    # --- single-state right-hand side ----------------------------------------------
+    fns = {"numpy": lambda: iface.dynamics(x0), "loop": lambda: loop.dynamics(x0)}
+    if casadi_ok:
+        fns["casadi"] = lambda: fd(x0, u0)
+    t = timed(fns, {"loop": slow_single})
+    err = {"numpy": relative_error(iface.dynamics(x0), rhs_ref0),
+           "loop": relative_error(loop.dynamics(x0), rhs_ref0)}
+    if casadi_ok:
+        err["casadi"] = relative_error(np.asarray(fd(x0, u0)).ravel(), rhs_ref0)
+    for key, lab in (("numpy", "numpy"), ("casadi", "CasADi Function")):
+        if key in t:
+            rows.append(row(
+                f"model.rhs.single.{label}.{key}.vs_loop", "s/call", t[key], PEER_LOOP, t["loop"],
+                ours_label=lab, ours_error=err[key], peer_error=err["loop"], work=pairs,
                 work_unit="pair interactions", batch=1, **common,
             ))
 
-    # --- single-state right-hand side ---------------------------------------------
-    t_np = measure(lambda: iface.dynamics(x0), rep, wu, min_sample_s=ms)
-    e_np = relative_error(iface.dynamics(x0), rhs_ref0)
-    t_loop = measure(lambda: loop.dynamics(x0), rep if label == "1x1" else slow, wu,
-                     min_sample_s=ms)
-    e_loop = relative_error(loop.dynamics(x0), rhs_ref0)
-    ours_paths = [("numpy", "numpy", t_np, e_np)]
-    if casadi_ok:
-        fd = dynamics_function(iface)
-        t_ca = measure(lambda: fd(x0, u0), rep, wu, min_sample_s=ms)
-        e_ca = relative_error(np.asarray(fd(x0, u0)).ravel(), rhs_ref0)
-        ours_paths.append(("casadi", "CasADi Function", t_ca, e_ca))
-    for key, lab, t, e in ours_paths:
+    # --- batch wrench --------------------------------------------------------------
+    fns = {"numpy": lambda: iface.wrench(Rb, Qb), "loop": lambda: loop.wrench_batch(Rb, Qb)}
+    if mp_model:
+        fns["magpylib"] = lambda: mp_model.wrench_batch(Rb, Qb)
+    t = timed(fns, {"loop": slow})
+    err = {"numpy": relative_error(iface.wrench(Rb, Qb)[0], F_ref),
+           "loop": relative_error(loop.wrench_batch(Rb, Qb)[0], F_ref)}
+    if mp_model:
+        err["magpylib"] = relative_error(mp_model.wrench_batch(Rb, Qb)[0], F_ref)
+    for pkey, pname in (("loop", PEER_LOOP + ", state by state"),
+                        ("magpylib", PEER_MAGPYLIB + " (magpylib.core, batched)")):
         rows.append(row(
-            f"model.rhs.single.{label}.{key}.vs_loop", "s/call", t, PEER_LOOP, t_loop,
-            ours_label=lab, ours_error=e, peer_error=e_loop, work=pairs,
-            work_unit="pair interactions", batch=1, **common,
+            f"model.wrench.batch.{label}.numpy.vs_{pkey}", "s/call", t["numpy"], pname,
+            t.get(pkey, no_magpy), ours_label=f"numpy, batch of {N}", ours_error=err["numpy"],
+            peer_error=err.get(pkey), work=pairs * N, work_unit="pair interactions", batch=N,
+            **common,
         ))
 
-    # --- batches ------------------------------------------------------------------
-    F_ref = _force_reference(ref, X)
-    t_np = measure(lambda: iface.wrench(Rb, Qb), rep, wu, min_sample_s=ms)
-    e_np = relative_error(iface.wrench(Rb, Qb)[0], F_ref)
-    t_loop = measure(lambda: loop.wrench_batch(Rb, Qb), slow, min(wu, 1), number=1)
-    e_loop = relative_error(loop.wrench_batch(Rb, Qb)[0], F_ref)
-    if magpy:
-        t_mp = measure(lambda: mp_model.wrench_batch(Rb, Qb), rep, wu, min_sample_s=ms)
-        e_mp = relative_error(mp_model.wrench_batch(Rb, Qb)[0], F_ref)
-    else:
-        t_mp, e_mp = peer_unavailable(PEER_MAGPYLIB, magpy.reason), None
-    for pkey, pname, tp, ep in (("loop", PEER_LOOP + ", state by state", t_loop, e_loop),
-                                ("magpylib", PEER_MAGPYLIB + " (magpylib.core, batched)",
-                                 t_mp, e_mp)):
-        rows.append(row(
-            f"model.wrench.batch.{label}.numpy.vs_{pkey}", "s/call", t_np, pname, tp,
-            ours_label=f"numpy, batch of {N}", ours_error=e_np,
-            peer_error=ep, work=pairs * N, work_unit="pair interactions", batch=N, **common,
-        ))
-
-    rhs_ref = np.array([ref.dynamics(x) for x in X])
-    t_np = measure(lambda: iface.dynamics(X), rep, wu, min_sample_s=ms)
-    e_np = relative_error(iface.dynamics(X), rhs_ref)
-    t_loop = measure(lambda: loop.dynamics_batch(X), slow, min(wu, 1), number=1)
-    e_loop = relative_error(loop.dynamics_batch(X), rhs_ref)
-    ours_paths = [("numpy", f"numpy, batch of {N}", t_np, e_np)]
+    # --- batch right-hand side -----------------------------------------------------
+    fns = {"numpy": lambda: iface.dynamics(X), "loop": lambda: loop.dynamics_batch(X)}
     if casadi_ok:
-        fmap = fd.map(N)
-        XT, UT = X.T.copy(), np.zeros((iface.n_inputs, N))
-        t_ca = measure(lambda: fmap(XT, UT), rep, wu, min_sample_s=ms)
-        e_ca = relative_error(np.asarray(fmap(XT, UT)).T, rhs_ref)
-        ours_paths.append(("casadi", f"CasADi Function.map({N})", t_ca, e_ca))
-    for key, lab, t, e in ours_paths:
-        rows.append(row(
-            f"model.rhs.batch.{label}.{key}.vs_loop", "s/call", t,
-            PEER_LOOP + ", state by state", t_loop, ours_label=lab, ours_error=e,
-            peer_error=e_loop, work=pairs * N, work_unit="pair interactions", batch=N, **common,
-        ))
+        fns["casadi"] = lambda: fmap(XT, UT)
+    t = timed(fns, {"loop": slow})
+    err = {"numpy": relative_error(iface.dynamics(X), rhs_ref),
+           "loop": relative_error(loop.dynamics_batch(X), rhs_ref)}
+    if casadi_ok:
+        err["casadi"] = relative_error(np.asarray(fmap(XT, UT)).T, rhs_ref)
+    for key, lab in (("numpy", f"numpy, batch of {N}"), ("casadi", f"CasADi Function.map({N})")):
+        if key in t:
+            rows.append(row(
+                f"model.rhs.batch.{label}.{key}.vs_loop", "s/call", t[key],
+                PEER_LOOP + ", state by state", t["loop"], ours_label=lab, ours_error=err[key],
+                peer_error=err["loop"], work=pairs * N, work_unit="pair interactions", batch=N,
+                **common,
+            ))
     return rows
 
 
