@@ -13,6 +13,10 @@ import numpy as np
 
 from .errors import DesignError
 
+#: Largest magnitude accepted for any number in SI units: beyond it a value is a typo (and
+#: powers of it in the dipole formulas would overflow double precision).
+MAX_MAGNITUDE = 1e9
+
 __all__ = ["finite_scalar", "positive", "nonnegative", "vector", "spd_matrix", "unit_vector"]
 
 
@@ -29,6 +33,8 @@ def finite_scalar(value, what: str) -> float:
     value = float(value)
     if not math.isfinite(value):
         raise DesignError(f"{what} = {_fmt(value)} must be finite")
+    if abs(value) > MAX_MAGNITUDE:
+        raise DesignError(f"{what} = {_fmt(value)} is out of range (must be within ±{MAX_MAGNITUDE:g})")
     return value
 
 
@@ -58,6 +64,8 @@ def vector(value, n: int, what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(arr)):
         raise DesignError(f"{what} = {_fmt(value)} must be finite")
+    if np.any(np.abs(arr) > MAX_MAGNITUDE):
+        raise DesignError(f"{what} = {_fmt(value)} is out of range (entries within ±{MAX_MAGNITUDE:g})")
     return arr
 
 
@@ -87,7 +95,8 @@ def spd_matrix(value, what: str) -> np.ndarray:
 def unit_vector(value, what: str) -> np.ndarray:
     """A non-zero finite 3-vector, returned normalized."""
     arr = vector(value, 3, what)
-    norm = float(np.linalg.norm(arr))
-    if norm < 1e-12:
+    big = float(np.max(np.abs(arr)))
+    if big < 1e-12:
         raise DesignError(f"{what} = {_fmt(value)} must be a non-zero direction")
-    return arr / norm
+    arr = arr / big  # scale first: the norm of huge entries would overflow
+    return arr / float(np.linalg.norm(arr))

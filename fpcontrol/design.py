@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _checks
 from .errors import DesignError
-from .interface import Actuator, Interface, Magnet, RigidBody, Superconductor
+from .interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
 from .settings import ControlSettings, read_control
 
 __all__ = ["Design", "load_design", "loads_design", "LINEAR_STATE_NAMES"]
@@ -338,6 +338,16 @@ def _read_quaternion(t: _Table):
     return q / n
 
 
+def _prefixed(t: _Table, reader, *args):
+    """Run a reader; errors raised by in-code constructors get the file and table prefix."""
+    try:
+        return reader(*args)
+    except DesignError as e:
+        if str(e).startswith(t.where):
+            raise
+        raise DesignError(f"{t.where}: {t.label}: {e}") from None
+
+
 def _read(data: dict, where: str) -> Design:
     top = _Table(data, "[top]", where)
     top.check_keys(_TOP_KEYS + tuple(_EXTRA_SECTIONS))
@@ -346,20 +356,20 @@ def _read(data: dict, where: str) -> Design:
     body_t = top.table("body")
     if body_t is None:
         raise DesignError(f"{where}: [body] table is required (mass_kg, inertia_kg_m2)")
-    body = _read_body(body_t)
+    body = _prefixed(body_t, _read_body, body_t)
 
     mag_tables = top.array_of_tables("magnets")
     if not mag_tables:
         raise DesignError(f"{where}: at least one [[magnets]] table is required")
     magnets, current_limits = [], []
     for i, t in enumerate(mag_tables):
-        m, lim = _read_magnet(t, i)
+        m, lim = _prefixed(t, _read_magnet, t, i)
         magnets.append(m)
         current_limits.append(lim)
     sc_tables = top.array_of_tables("superconductors")
     if not sc_tables:
         raise DesignError(f"{where}: at least one [[superconductors]] table is required")
-    scs = [_read_superconductor(t, i) for i, t in enumerate(sc_tables)]
+    scs = [_prefixed(t, _read_superconductor, t, i) for i, t in enumerate(sc_tables)]
 
     init_t = top.table("initial")
     fc_t = top.table("field_cooling")
@@ -452,12 +462,19 @@ def _read(data: dict, where: str) -> Design:
     gaps = interface.gaps(ipos, iq)
     for i, m in enumerate(magnets):
         for k, s in enumerate(scs):
-            if gaps[i, k] <= 0.0:
+            if gaps[i, k] <= MIN_GAP_M:
                 raise DesignError(
                     f"{where}: [initial] pose puts magnet {m.name!r} {gaps[i, k] * 1e3:.3g} mm from "
                     f"superconductor {s.name!r}: it must be in front of the surface"
                 )
     x0 = np.concatenate([ipos, ivel, iq, irate])
+    with np.errstate(all="ignore"):
+        F, T = interface.wrench(ipos, iq)
+    if not (np.all(np.isfinite(F)) and np.all(np.isfinite(T))):
+        raise DesignError(
+            f"{where}: the image force at the initial pose is not finite: magnets, moments or gaps are "
+            "out of the range of the dipole model"
+        )
     return Design(
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control, extra=extra,

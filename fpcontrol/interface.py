@@ -65,6 +65,9 @@ STATE_NAMES = (
 STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "1", "1", "1", "1", "rad/s", "rad/s", "rad/s")
 
 _MIN_SEPARATION_M = 1e-9
+#: Smallest magnet-to-surface gap accepted at field cooling and at the initial pose, m.
+#: A point dipole closer than a micrometre to the surface is outside the model.
+MIN_GAP_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -407,11 +410,11 @@ class Interface:
             gaps = self.gaps(pos, quat)  # (M, K)
             for i, m in enumerate(self.magnets):
                 for k, s in enumerate(self.superconductors):
-                    if gaps[i, k] <= 0.0:
+                    if gaps[i, k] <= MIN_GAP_M:
                         raise DesignError(
                             f"magnet {m.name!r} is {gaps[i, k] * 1e3:.3g} mm from superconductor "
                             f"{s.name!r} at the {label} pose: it must be in front of the surface "
-                            "(on the side the normal points to)"
+                            f"(on the side the normal points to, by more than {MIN_GAP_M * 1e3:g} mm)"
                         )
         p = self._body_positions
         for i in range(self._M):
