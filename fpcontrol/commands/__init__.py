@@ -6,4 +6,6 @@ To add a subcommand, write its module here and list it in :data:`COMMANDS`.
 
 COMMANDS = [
     "simulate",
+    "linearize",
+    "modes",
 ]
