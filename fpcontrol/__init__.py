@@ -36,3 +36,23 @@ __all__ = [
     "moment_from_electromagnet",
     "moment_from_surface_field",
 ]
+
+# issue 3: equilibrium, linear plant, modes, validity envelope
+from .envelope import Envelope, validity_envelope  # noqa: E402
+from .equilibrium import Equilibrium, find_equilibrium  # noqa: E402
+from .errors import EquilibriumError  # noqa: E402
+from .linearize import LINEAR_STATE_NAMES, LinearPlant, linearize  # noqa: E402
+from .modes import ModalAnalysis, modal_analysis  # noqa: E402
+
+__all__ += [
+    "EquilibriumError",
+    "Equilibrium",
+    "Envelope",
+    "LINEAR_STATE_NAMES",
+    "LinearPlant",
+    "ModalAnalysis",
+    "find_equilibrium",
+    "linearize",
+    "modal_analysis",
+    "validity_envelope",
+]
