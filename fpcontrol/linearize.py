@@ -59,6 +59,7 @@ __all__ = [
     "state_matrices",
     "zhu2018_matrices",
     "deviation_dynamics",
+    "casadi_jacobian_function",
 ]
 
 #: Names of the 12 linear deviation states.
@@ -174,18 +175,28 @@ def deviation_dynamics(interface: Interface, equilibrium: Equilibrium):
     return f
 
 
-def _casadi(interface: Interface, eq: Equilibrium):
+def casadi_jacobian_function(interface: Interface, equilibrium: Equilibrium):
+    """``casadi.Function('fpcontrol_linearization', [dx (12), du], [A, B])``.
+
+    The Jacobians of the 12-state deviation dynamics about ``equilibrium`` by automatic
+    differentiation of the one nonlinear model (:meth:`Interface._rhs`, CasADi back end);
+    evaluate at ``dx = 0, du = 0`` for the linear plant."""
     import casadi as ca
 
     nu = interface.n_inputs
     dx = ca.SX.sym("dx", 12)
     du = ca.SX.sym("du", nu)
     rhs = ca.vertcat(*_deviation_rhs(
-        interface, eq, tuple(dx[i] for i in range(12)), tuple(du[i] for i in range(nu)), CASADI
+        interface, equilibrium, tuple(dx[i] for i in range(12)),
+        tuple(du[i] for i in range(nu)), CASADI,
     ))
-    jac = ca.Function("fpcontrol_linearization", [dx, du],
-                      [ca.jacobian(rhs, dx), ca.jacobian(rhs, du)], ["dx", "du"], ["A", "B"])
-    A, B = jac(np.zeros(12), np.zeros(nu))
+    return ca.Function("fpcontrol_linearization", [dx, du],
+                       [ca.jacobian(rhs, dx), ca.jacobian(rhs, du)], ["dx", "du"], ["A", "B"])
+
+
+def _casadi(interface: Interface, eq: Equilibrium):
+    nu = interface.n_inputs
+    A, B = casadi_jacobian_function(interface, eq)(np.zeros(12), np.zeros(nu))
     return np.array(A, dtype=float), np.array(B, dtype=float).reshape(12, nu)
 
 
