@@ -6,6 +6,7 @@ The pipeline, one module per stage: design file -> :mod:`fpcontrol.interface` (i
 
 from __future__ import annotations
 
+from .design import Design, load_design, loads_design
 from .dipole import moment_from_electromagnet, moment_from_surface_field
 from .errors import DesignError, FPControlError, ModelError, SimulationError
 from .interface import (
@@ -23,6 +24,7 @@ __version__ = "0.1.0"
 __all__ = [
     "__version__",
     "Actuator",
+    "Design",
     "DesignError",
     "FPControlError",
     "Interface",
@@ -33,6 +35,8 @@ __all__ = [
     "STATE_UNITS",
     "SimulationError",
     "Superconductor",
+    "load_design",
+    "loads_design",
     "moment_from_electromagnet",
     "moment_from_surface_field",
 ]
