@@ -8,4 +8,5 @@ COMMANDS = [
     "simulate",
     "linearize",
     "modes",
+    "design",
 ]

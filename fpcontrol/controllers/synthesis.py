@@ -1,0 +1,308 @@
+"""Build every controller a design declares: ``synthesize(design) -> ControllerSet``.
+
+Always LQR, continuous and discrete; LQI (both) when ``[control.lqi]`` is present; the
+linear MPC (:func:`fpcontrol.controllers.mpc.build_mpc`) when ``[control.mpc]`` is present
+and the NMPC (:func:`fpcontrol.controllers.nmpc.build_nmpc`) when ``[control.nmpc]`` is. A
+builder whose module is not installed is skipped with a note in
+:attr:`ControllerSet.notes`, never silently.
+
+Checks made here because they need the plant (one-line :class:`SynthesisError`, a
+:class:`~fpcontrol.errors.DesignError`, naming file and key):
+
+* ``[control] sample_time_s`` must be finite, positive and at most
+  ``2π / (SAMPLES_PER_PERIOD · ω_max)`` — at least :data:`SAMPLES_PER_PERIOD` samples per
+  period of the fastest plant mode (the Nyquist bound ``π / ω_max`` is the absolute limit;
+  this is five times stricter, what a ZOH design with a tenth-period delay tolerates);
+* R positive definite, Q positive semidefinite;
+* (A, B) stabilizable, (A, Q^½) without unweighted boundary modes, and (A, C) detectable
+  when the design declares ``[sensors]``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..settings import ReferenceSettings
+from .base import SynthesisError
+from .checks import check_detectable
+from .lqr import LQRController, lqi, lqr
+from .weights import Weights, weight_matrices
+
+__all__ = [
+    "ControllerSet",
+    "synthesize",
+    "check_sample_time",
+    "reference_state",
+    "design_label",
+    "SAMPLES_PER_PERIOD",
+]
+
+#: Fewest samples per period of the fastest plant mode accepted for ``sample_time_s``.
+SAMPLES_PER_PERIOD = 10
+
+
+@dataclass
+class ControllerSet:
+    """The controllers synthesized for one design, on one plant.
+
+    Attributes
+    ----------
+    design : Design
+    plant : LinearPlant
+        The plant the controllers were designed on (with its discrete model).
+    weights : Weights
+        Q, R and the scales used.
+    controllers : dict of str to controller
+        ``"lqr"``, ``"dlqr"``, and when declared ``"lqi"``, ``"dlqi"``, ``"mpc"``, ``"nmpc"``;
+        each has ``reset()`` and ``step(x, reference) -> StepResult``.
+    reference : (n,) array
+        The commanded state deviation from ``[control.reference]`` (m, rad; zero rates).
+    notes : list of str
+        What was skipped and why.
+    """
+
+    design: object
+    plant: object
+    weights: Weights
+    controllers: dict = field(default_factory=dict)
+    reference: np.ndarray = field(default_factory=lambda: np.zeros(12))
+    notes: list = field(default_factory=list)
+
+    def __getitem__(self, name: str):
+        try:
+            return self.controllers[name]
+        except KeyError:
+            raise KeyError(f"no controller {name!r}; this set has {', '.join(self.controllers)}") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.controllers
+
+    def __iter__(self):
+        return iter(self.controllers)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.controllers)
+
+    @property
+    def lqr(self) -> LQRController:
+        return self.controllers["lqr"]
+
+    @property
+    def dlqr(self) -> LQRController:
+        return self.controllers["dlqr"]
+
+    @property
+    def lqi(self) -> LQRController | None:
+        return self.controllers.get("lqi")
+
+    @property
+    def dlqi(self) -> LQRController | None:
+        return self.controllers.get("dlqi")
+
+    @property
+    def mpc(self):
+        return self.controllers.get("mpc")
+
+    @property
+    def nmpc(self):
+        return self.controllers.get("nmpc")
+
+
+def design_label(design) -> str:
+    """The prefix of error messages: the design file, or the in-code design's name."""
+    src = getattr(design, "source", None)
+    return str(src) if src is not None else f"design {getattr(design, 'name', 'design')!r}"
+
+
+def check_sample_time(sample_time, plant, *, where: str = "design") -> float:
+    """Validate ``[control] sample_time_s`` against the plant's fastest mode.
+
+    Parameters
+    ----------
+    sample_time : float or None
+        s.
+    plant : LinearPlant
+    where : str
+        Error prefix.
+
+    Returns
+    -------
+    float
+        The sample time, s.
+
+    Raises
+    ------
+    SynthesisError
+        Missing, not finite, not positive, or longer than
+        ``2π / (SAMPLES_PER_PERIOD · ω_max)``.
+    """
+    key = f"{where}: [control] sample_time_s"
+    if sample_time is None:
+        raise SynthesisError(f"{key} is required: the discrete controllers need a sample time (s)")
+    if isinstance(sample_time, bool) or not isinstance(sample_time, int | float | np.floating):
+        raise SynthesisError(f"{key} = {sample_time!r} must be a number of seconds")
+    dt = float(sample_time)
+    if not math.isfinite(dt) or dt <= 0.0:
+        raise SynthesisError(f"{key} = {dt!r} must be finite and > 0")
+    wmax = float(np.max(np.abs(plant.eigenvalues))) if plant.A.size else 0.0
+    if wmax > 0.0:
+        limit = 2.0 * math.pi / (SAMPLES_PER_PERIOD * wmax)
+        if dt > limit:
+            raise SynthesisError(
+                f"{key} = {dt:g} is too long for the fastest plant mode ({wmax:.4g} rad/s, period "
+                f"{2 * math.pi / wmax:.4g} s): it must be <= {limit:.4g} s ({SAMPLES_PER_PERIOD} "
+                f"samples per period; the Nyquist limit pi/omega_max is {math.pi / wmax:.4g} s)"
+            )
+    return dt
+
+
+def reference_state(states, reference: ReferenceSettings | None) -> np.ndarray:
+    """Commanded state deviation from ``[control.reference]``.
+
+    Parameters
+    ----------
+    states : sequence of str
+        Plant state names.
+    reference : ReferenceSettings or None
+        Offset (m) and rotation vector (rad) from the equilibrium.
+
+    Returns
+    -------
+    (n,) array
+        Positions and angles set, rates zero.
+    """
+    states = list(states)
+    r = np.zeros(len(states))
+    if reference is None:
+        return r
+    for name, value in zip(("x", "y", "z"), reference.offset, strict=True):
+        if name in states:
+            r[states.index(name)] = value
+    for name, value in zip(("theta_x", "theta_y", "theta_z"), reference.rotation, strict=True):
+        if name in states:
+            r[states.index(name)] = value
+    return r
+
+
+def _optional_builder(module: str, function: str, notes: list, what: str):
+    try:
+        mod = importlib.import_module(f"fpcontrol.controllers.{module}")
+    except ModuleNotFoundError as e:
+        if e.name in (f"fpcontrol.controllers.{module}",):
+            notes.append(f"{what} skipped: fpcontrol.controllers.{module} is not available yet")
+            return None
+        notes.append(f"{what} skipped: fpcontrol.controllers.{module} needs {e.name!r}, "
+                     "which is not installed")
+        return None
+    fn = getattr(mod, function, None)
+    if fn is None:
+        notes.append(f"{what} skipped: fpcontrol.controllers.{module} has no {function}() yet")
+    return fn
+
+
+def _accepted(fn, **kwargs) -> dict:
+    """The keyword arguments among ``kwargs`` that ``fn`` accepts (builders evolve)."""
+    import inspect
+
+    params = inspect.signature(fn).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return kwargs
+    return {k: v for k, v in kwargs.items() if k in params}
+
+
+def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = True,
+               nmpc: bool = True) -> ControllerSet:
+    """Build every controller the design declares.
+
+    Parameters
+    ----------
+    design : Design
+        A loaded design (or one built with :meth:`Design.from_interface`).
+    plant : LinearPlant, optional
+        The plant to design on; :func:`~fpcontrol.linearize.linearize` of the design (about
+        its equilibrium, gravity included) by default. A plant without a discrete model is
+        discretized at the design's sample time.
+    method : {None, "slycot", "scipy"}, keyword-only
+        Riccati solver (see :func:`~fpcontrol.controllers.lqr.lqr`).
+    mpc, nmpc : bool, keyword-only
+        Build the MPC / NMPC when declared (False skips them, with a note).
+
+    Returns
+    -------
+    ControllerSet
+
+    Raises
+    ------
+    SynthesisError
+        One line naming file and key: a bad sample time, no actuators, R not positive
+        definite, uncontrollable / undetectable modes (with the ``drop_states`` fix), a
+        failed Riccati solve or an unstable closed loop.
+    """
+    import control
+
+    from ..linearize import linearize
+
+    where = design_label(design)
+    settings = design.control
+    interface = design.interface
+    sample_time = design.sample_time if design.sample_time is not None else settings.sample_time
+    if plant is None:
+        plant = linearize(design, sample_time=None)
+    dt = check_sample_time(sample_time, plant, where=where)
+    if plant.discrete is None or not np.isclose(float(plant.discrete.dt), dt, rtol=1e-12, atol=0.0):
+        discrete = control.c2d(plant.continuous, dt, method="zoh", name=f"{plant.continuous.name}_zoh")
+        plant = type(plant)(continuous=plant.continuous, discrete=discrete, equilibrium=plant.equilibrium,
+                            convention=plant.convention, method=plant.method,
+                            state_units=plant.state_units)
+    if plant.convention != "physical":
+        raise SynthesisError(f"{where}: controllers are designed on the 'physical' linear plant, not "
+                             f"{plant.convention!r}")
+    if not plant.inputs:
+        raise SynthesisError(f"{where}: [actuators] the design declares no actuators: controllers need "
+                             "force_limit_N, torque_limit_N_m or an electromagnet current_limit_A")
+    limits = np.asarray(interface.input_limits, dtype=float)
+    weights = weight_matrices(plant.states, plant.inputs, limits, settings.weights,
+                              where=f"{where}: [control.weights]")
+    keep = np.array([s not in weights.dropped for s in plant.states])
+    if design.sensors is not None:
+        C = plant.C[:, keep]
+        A = plant.A[np.ix_(keep, keep)]
+        kept = [s for s, k in zip(plant.states, keep, strict=True) if k]
+        if C.size:
+            C = C[np.abs(C).sum(axis=1) > 0]
+        check_detectable(
+            A, C, kept, state_scale=weights.state_scale, where=where,
+            seen_by=f"[sensors] outputs {list(design.sensors)}",
+            fix="measure one of them, or drop a decoupled mode with [control.weights] drop_states",
+        )
+    common = dict(method=method, where=where, input_limits=limits)
+    out = ControllerSet(design=design, plant=plant, weights=weights,
+                        reference=reference_state(plant.states, settings.reference))
+    out.controllers["lqr"] = lqr(plant, weights, discrete=False, sample_time=dt, **common)
+    out.controllers["dlqr"] = lqr(plant, weights, discrete=True, **common)
+    if settings.lqi is not None:
+        out.controllers["lqi"] = lqi(plant, weights, settings.lqi, discrete=False, sample_time=dt, **common)
+        out.controllers["dlqi"] = lqi(plant, weights, settings.lqi, discrete=True, **common)
+    if settings.mpc is not None:
+        if not mpc:
+            out.notes.append("linear MPC skipped on request")
+        else:
+            build = _optional_builder("mpc", "build_mpc", out.notes, "linear MPC")
+            if build is not None:
+                out.controllers["mpc"] = build(plant.discrete, settings.mpc, design, weights,
+                                               out.controllers["dlqr"])
+    if settings.nmpc is not None:
+        if not nmpc:
+            out.notes.append("nonlinear MPC skipped on request")
+        else:
+            build = _optional_builder("nmpc", "build_nmpc", out.notes, "nonlinear MPC")
+            if build is not None:
+                extra = _accepted(build, terminal_weight=out.controllers["dlqr"].P,
+                                  mpc_settings=settings.mpc)
+                out.controllers["nmpc"] = build(design, settings.nmpc, weights, **extra)
+    return out
