@@ -60,3 +60,22 @@ __all__ += [
     "modal_analysis",
     "validity_envelope",
 ]
+
+# issue 4: designs in code, controller synthesis and export
+from .controllers import (  # noqa: E402
+    ControllerSet,
+    LQRController,
+    StepResult,
+    SynthesisError,
+    export_controllers,
+    synthesize,
+)
+
+__all__ += [
+    "ControllerSet",
+    "LQRController",
+    "StepResult",
+    "SynthesisError",
+    "export_controllers",
+    "synthesize",
+]

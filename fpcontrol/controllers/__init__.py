@@ -7,3 +7,22 @@ Controllers consume :class:`~fpcontrol.linearize.LinearPlant` objects and
 from .weights import Weights, weight_matrices
 
 __all__ = ["Weights", "weight_matrices"]
+
+# issue 4 §1/§4: step interface, LQR/LQI, synthesis of a design's controllers, export
+from .base import Controller, StepResult, SynthesisError  # noqa: E402
+from .export import ExportError, export_controllers  # noqa: E402
+from .lqr import LQRController, lqi, lqr  # noqa: E402
+from .synthesis import ControllerSet, synthesize  # noqa: E402
+
+__all__ += [
+    "Controller",
+    "ControllerSet",
+    "ExportError",
+    "LQRController",
+    "StepResult",
+    "SynthesisError",
+    "export_controllers",
+    "lqi",
+    "lqr",
+    "synthesize",
+]
