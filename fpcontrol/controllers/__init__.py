@@ -8,10 +8,12 @@ from .weights import Weights, weight_matrices
 
 __all__ = ["Weights", "weight_matrices"]
 
-# issue 4 §1/§4: step interface, LQR/LQI, synthesis of a design's controllers, export
+# issue 4 §1/§4: step interface, LQR/LQI, synthesis of a design's controllers, export.
+# (the functions lqr/lqi stay in fpcontrol.controllers.lqr: re-exporting them here would
+# shadow the submodule of the same name)
 from .base import Controller, StepResult, SynthesisError  # noqa: E402
 from .export import ExportError, export_controllers  # noqa: E402
-from .lqr import LQRController, lqi, lqr  # noqa: E402
+from .lqr import LQRController  # noqa: E402
 from .synthesis import ControllerSet, synthesize  # noqa: E402
 
 __all__ += [
@@ -22,7 +24,5 @@ __all__ += [
     "StepResult",
     "SynthesisError",
     "export_controllers",
-    "lqi",
-    "lqr",
     "synthesize",
 ]
