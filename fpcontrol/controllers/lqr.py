@@ -193,6 +193,8 @@ class LQRController:
         s = self.continuous_poles
         rows = []
         for p, sp in zip(self.poles, s, strict=True):
+            if abs(p.imag) <= 1e-9 * abs(p):  # round-off imaginary parts of real poles
+                p, sp = complex(p.real, 0.0), complex(sp.real, 0.0)
             wn = float(abs(sp))
             zeta = float(-sp.real / wn) if wn > 0 else 1.0
             rows.append({"pole": complex(p), "wn_rad_s": wn, "damping": zeta})

@@ -294,8 +294,9 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
         else:
             build = _optional_builder("mpc", "build_mpc", out.notes, "linear MPC")
             if build is not None:
-                out.controllers["mpc"] = build(plant.discrete, settings.mpc, design, weights,
-                                               out.controllers["dlqr"])
+                # the fallback gain on the kept states (dropped columns are zero)
+                k_kept = out.controllers["dlqr"].K[:, keep]
+                out.controllers["mpc"] = build(plant, settings.mpc, design, weights, k_kept)
     if settings.nmpc is not None:
         if not nmpc:
             out.notes.append("nonlinear MPC skipped on request")
