@@ -1,0 +1,38 @@
+"""``fpcontrol report``: the design-review report, ``report.html`` and ``report.pdf``."""
+
+from __future__ import annotations
+
+import time
+
+from ._common import add_design_argument, design_from_args
+
+NAME = "report"
+HELP = ("Design report for a review: configuration, equilibrium, modes, validity envelope, "
+        "controllers, margins, closed-loop runs, Monte Carlo, requirements and provenance, "
+        "as a self-contained HTML file and a PDF (default directory reports/<design name>/).")
+
+
+def add_arguments(p):
+    add_design_argument(p)
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="directory to write report.html and report.pdf into "
+                        "(default reports/<design name>/)")
+    p.add_argument("--runs", type=int, default=100, metavar="N",
+                   help="Monte Carlo runs (default 100)")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="Monte Carlo seed (default 0)")
+
+
+def run(args) -> int:
+    from ..report import collect, write_report
+    from ..report.collect import available
+
+    design = design_from_args(args)
+    t0 = time.perf_counter()
+    data = collect(design, runs=args.runs, seed=args.seed)
+    out = write_report(design, args.out, data=data)
+    missing = [k for k, v in data.sections().items() if not available(v)]
+    note = f"; not available: {', '.join(missing)}" if missing else ""
+    print(f"{design.name}: wrote {out / 'report.html'} and {out / 'report.pdf'} in "
+          f"{time.perf_counter() - t0:.1f} s{note}")
+    return 0

@@ -1,0 +1,452 @@
+"""Gather everything a design report shows, by calling the pipeline, into plain data.
+
+:func:`collect` runs the pipeline stages in order (design → equilibrium → linear plant →
+modes → validity envelope → controllers → closed-loop verification) and returns a
+:class:`ReportData`. It computes nothing of its own beyond unit-free bookkeeping: every
+number comes from a pipeline function that has its own tests. A stage that is not part of
+this version of fpcontrol, or that refuses the design with an
+:class:`~fpcontrol.errors.FPControlError`, is recorded as :class:`Unavailable` with the
+reason, and the report shows a labelled box instead of the section.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib
+import importlib.metadata as _md
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..design import Design
+from ..errors import FPControlError
+
+__all__ = [
+    "Unavailable",
+    "Geometry",
+    "Provenance",
+    "TableIIComparison",
+    "ReportData",
+    "PAPER_TABLE_II",
+    "collect",
+    "available",
+]
+
+#: Zhu & Peck 2018, Table II ("Single magnet and superconductor eigenpairs"), as printed:
+#: (eigenpair, eigenvalue imaginary part rad/s, mode state, shape state). The paper gives
+#: 12 eigenpairs of its 13-state model; states use its notation (ṙ for velocity, q₃ for
+#: the quaternion's z component).
+PAPER_TABLE_II = (
+    (1, 108.5, "ω_y", "ṙ_x"),
+    (2, -108.5, "ω_y", "ṙ_x"),
+    (3, 108.5, "ω_x", "ṙ_y"),
+    (4, -108.5, "ω_x", "ṙ_y"),
+    (5, 37.4, "ω_x", "ω_y"),
+    (6, -37.4, "ω_x", "ω_y"),
+    (7, 37.4, "ω_y", "ω_x"),
+    (8, -37.4, "ω_y", "ω_x"),
+    (9, 146.4, "ṙ_z", "r_z"),
+    (10, -146.4, "ṙ_z", "r_z"),
+    (11, 0.0, "q₃", "r_z"),
+    (12, 0.0, "q₃", ""),
+)
+
+#: Runtime dependencies whose versions the provenance section lists.
+_DEPENDENCIES = ("numpy", "scipy", "control", "slycot", "casadi", "osqp", "matplotlib",
+                 "jinja2", "weasyprint")
+
+
+@dataclass(frozen=True)
+class Unavailable:
+    """A section that could not be produced.
+
+    Attributes
+    ----------
+    reason : str
+        One line saying why (the stage is not in this version, or its error message).
+    """
+
+    reason: str
+
+    def __bool__(self) -> bool:  # lets templates write ``{% if section %}``
+        return False
+
+
+def available(value) -> bool:
+    """True unless ``value`` is :class:`Unavailable` or None."""
+    return value is not None and not isinstance(value, Unavailable)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """What the configuration drawing shows, inertial frame, SI units.
+
+    Attributes
+    ----------
+    magnet_names : tuple of str
+    superconductor_names : tuple of str
+    magnets_fc : (M, 3) array, m
+        Magnet positions at the field-cooling pose.
+    magnets_eq : (M, 3) array, m
+        Magnet positions at the equilibrium (equal to ``magnets_fc`` without loads).
+    moments_eq : (M, 3) array, A·m²
+        Magnet moments at the equilibrium.
+    frozen_positions, frozen_moments : (K*M, 3) arrays, m and A·m²
+        Frozen images (:attr:`Interface.frozen_images`), order (superconductor, magnet).
+    mobile_positions, mobile_moments : (K*M, 3) arrays, m and A·m²
+        Mobile images at the equilibrium, same order: the mirror ``p − 2((p − O)·n) n`` of
+        each magnet position and ``S m`` of its moment (paper eqs. 4–6).
+    sc_points, sc_normals : (K, 3) arrays, m and unit
+    com_fc, com_eq : (3,) arrays, m
+        Centre of mass at field cooling and at the equilibrium.
+    """
+
+    magnet_names: tuple[str, ...]
+    superconductor_names: tuple[str, ...]
+    magnets_fc: np.ndarray
+    magnets_eq: np.ndarray
+    moments_eq: np.ndarray
+    frozen_positions: np.ndarray
+    frozen_moments: np.ndarray
+    mobile_positions: np.ndarray
+    mobile_moments: np.ndarray
+    sc_points: np.ndarray
+    sc_normals: np.ndarray
+    com_fc: np.ndarray
+    com_eq: np.ndarray
+
+
+@dataclass(frozen=True)
+class TableIIComparison:
+    """The paper's Table II beside the authors' convention and the physical model.
+
+    Attributes
+    ----------
+    paper : tuple
+        :data:`PAPER_TABLE_II`.
+    authors : ModalAnalysis
+        Modes of the plant in the authors' 13-state convention (``convention="zhu2018"``).
+    physical : ModalAnalysis
+        Modes of the physically consistent 12-state plant (the toolkit's default).
+    """
+
+    paper: tuple
+    authors: Any
+    physical: Any
+
+    @property
+    def paper_frequencies_rad_s(self) -> np.ndarray:
+        """Distinct non-zero frequencies of the printed table, rad/s, decreasing."""
+        return np.array(sorted({abs(row[1]) for row in self.paper if row[1] != 0.0},
+                               reverse=True))
+
+    def frequency_rows(self) -> list[tuple]:
+        """``(paper, authors, physical)`` distinct frequencies (rad/s), matched by rank.
+
+        A missing entry (one list shorter) is None.
+        """
+        cols = [list(self.paper_frequencies_rad_s),
+                list(self.authors.distinct_frequencies_rad_s()),
+                list(self.physical.distinct_frequencies_rad_s())]
+        n = max(len(c) for c in cols)
+        return [tuple(c[i] if i < len(c) else None for c in cols) for i in range(n)]
+
+    def eigenpair_rows(self) -> list[tuple]:
+        """Eigenpairs side by side, each column ordered like the modal tables (oscillatory
+        pairs by decreasing frequency, positive imaginary part first, zero modes last):
+        ``(i, paper row or None, authors Mode or None, physical Mode or None)``."""
+        paper = sorted(self.paper, key=lambda r: (r[1] == 0.0, -abs(r[1]), -r[1], r[0]))
+        cols = [paper, list(self.authors.modes), list(self.physical.modes)]
+        n = max(len(c) for c in cols)
+        return [(i + 1, *(c[i] if i < len(c) else None for c in cols)) for i in range(n)]
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where and how the report was made.
+
+    Attributes
+    ----------
+    package_version : str
+    git_commit : str
+        ``git rev-parse HEAD`` of the source tree, with ``+dirty`` when it has uncommitted
+        changes; ``"unknown"`` outside a git checkout.
+    date_utc : str
+        ISO 8601 time the data was collected.
+    python : str
+    platform : str
+    dependencies : dict of str to str
+    seed : int
+        Monte Carlo seed.
+    runs : int
+        Monte Carlo runs requested.
+    design_file : str
+    """
+
+    package_version: str
+    git_commit: str
+    date_utc: str
+    python: str
+    platform: str
+    dependencies: dict
+    seed: int
+    runs: int
+    design_file: str
+
+
+@dataclass
+class ReportData:
+    """All results of one design report. Sections that failed are :class:`Unavailable`.
+
+    Attributes
+    ----------
+    design : Design
+    parameters : list of (group, quantity, value, unit)
+        The parameters table; ``value`` is a number, an array or a string.
+    geometry : Geometry or Unavailable
+    equilibrium : Equilibrium or Unavailable
+    gaps_eq : (M, K) array or Unavailable
+        Magnet-to-surface gaps at the equilibrium, m.
+    plant : LinearPlant or Unavailable
+    modes : ModalAnalysis or Unavailable
+    table_ii : TableIIComparison, Unavailable or None
+        Only for the paper's Table I design (``zhu2018*``); None otherwise.
+    envelope : Envelope or Unavailable
+    controllers, margins, closed_loop, monte_carlo, requirements : object or Unavailable
+        Results of the controller and verification stages.
+    provenance : Provenance
+    """
+
+    design: Design
+    parameters: list
+    geometry: Any
+    equilibrium: Any
+    gaps_eq: Any
+    plant: Any
+    modes: Any
+    table_ii: Any
+    envelope: Any
+    controllers: Any = None
+    margins: Any = None
+    closed_loop: Any = None
+    monte_carlo: Any = None
+    requirements: Any = None
+    provenance: Provenance | None = None
+    extra: dict = field(default_factory=dict)
+
+    def sections(self) -> dict:
+        """Section name -> data or :class:`Unavailable`, in report order."""
+        return {
+            "configuration": self.geometry,
+            "equilibrium": self.equilibrium,
+            "modes": self.modes,
+            "envelope": self.envelope,
+            "controllers": self.controllers,
+            "margins": self.margins,
+            "closed_loop": self.closed_loop,
+            "monte_carlo": self.monte_carlo,
+            "requirements": self.requirements,
+        }
+
+
+# ---------------------------------------------------------------------------- stages
+def _stage(what: str, fn, *args, **kwargs):
+    """Run one pipeline stage; a refusal or a missing module becomes :class:`Unavailable`."""
+    try:
+        return fn(*args, **kwargs)
+    except FPControlError as e:
+        return Unavailable(f"{what}: {e}")
+    except ModuleNotFoundError as e:
+        if e.name and e.name.startswith("fpcontrol"):
+            return Unavailable(f"{what}: module {e.name} is not part of this version of fpcontrol")
+        raise
+
+
+def _need(*values):
+    """Return the first Unavailable among ``values`` (so a stage can be skipped), else None."""
+    for v in values:
+        if isinstance(v, Unavailable):
+            return v
+    return None
+
+
+def _module(name: str):
+    return importlib.import_module(f"fpcontrol.{name}")
+
+
+def _parameters(design: Design) -> list:
+    itf = design.interface
+    rows: list = [
+        ("body", "mass", itf.body.mass, "kg"),
+        ("body", "inertia (diagonal)", np.diag(itf.body.inertia), "kg·m²"),
+    ]
+    off = itf.body.inertia - np.diag(np.diag(itf.body.inertia))
+    if np.any(off != 0.0):
+        rows.append(("body", "inertia (off-diagonal xy, xz, yz)",
+                     np.array([off[0, 1], off[0, 2], off[1, 2]]), "kg·m²"))
+    for m in itf.magnets:
+        kind = "electromagnet" if m.is_electromagnet else "permanent magnet"
+        rows.append((f"magnet {m.name}", f"position (body, {kind})", m.position, "m"))
+        rows.append((f"magnet {m.name}", "moment (body)", m.moment, "A·m²"))
+        rows.append((f"magnet {m.name}", "|moment|", float(np.linalg.norm(m.moment)), "A·m²"))
+        if m.is_electromagnet:
+            rows.append((f"magnet {m.name}", "moment per ampere", m.moment_per_ampere, "A·m²/A"))
+    for s in itf.superconductors:
+        rows.append((f"superconductor {s.name}", "surface point", s.point, "m"))
+        rows.append((f"superconductor {s.name}", "normal", s.normal, "—"))
+    rows.append(("field cooling", "position", itf.fc_position, "m"))
+    rows.append(("field cooling", "quaternion (x, y, z, w)", itf.fc_quaternion, "—"))
+    rows.append(("initial state", "position", design.initial_state[0:3], "m"))
+    rows.append(("initial state", "quaternion (x, y, z, w)", design.initial_state[6:10], "—"))
+    rows.append(("environment", "gravity", itf.gravity, "m/s²"))
+    rows.append(("environment", "translational damping", itf.translational_damping, "N·s/m"))
+    rows.append(("environment", "rotational damping", itf.rotational_damping, "N·m·s/rad"))
+    rows.append(("environment", "external force", itf.external_force, "N"))
+    rows.append(("environment", "external torque", itf.external_torque, "N·m"))
+    if not itf.actuators:
+        rows.append(("actuators", "inputs", "none", "—"))
+    for a in itf.actuators:
+        rows.append(("actuators", f"{a.name} ({a.kind}) limit", a.limit, a.unit.replace("*", "·")))
+    rows.append(("control", "sample time", "none" if design.sample_time is None
+                 else design.sample_time, "s"))
+    rows.append(("sensors", "outputs", "all 12 states" if design.sensors is None
+                 else ", ".join(design.sensors), "—"))
+    return rows
+
+
+def _geometry(design: Design, eq) -> Geometry:
+    itf = design.interface
+    p_fc, _ = itf.magnet_states(itf.fc_position, itf.fc_quaternion)
+    p_eq, m_eq = itf.magnet_states(eq.position, eq.quaternion)
+    fpos, fmom = itf.frozen_images
+    n = np.array([s.normal for s in itf.superconductors])
+    O = np.array([s.point for s in itf.superconductors])
+    M, K = itf.n_magnets, itf.n_superconductors
+    jj = np.tile(np.arange(M), K)  # source order (k, j) as in Interface.frozen_images
+    kk = np.repeat(np.arange(K), M)
+    d = np.sum((p_eq[jj] - O[kk]) * n[kk], axis=1, keepdims=True)
+    mob_pos = p_eq[jj] - 2.0 * d * n[kk]
+    mob_mom = m_eq[jj] - 2.0 * np.sum(m_eq[jj] * n[kk], axis=1, keepdims=True) * n[kk]
+    return Geometry(
+        magnet_names=tuple(m.name for m in itf.magnets),
+        superconductor_names=tuple(s.name for s in itf.superconductors),
+        magnets_fc=p_fc, magnets_eq=p_eq, moments_eq=m_eq,
+        frozen_positions=fpos, frozen_moments=fmom,
+        mobile_positions=mob_pos, mobile_moments=mob_mom,
+        sc_points=O, sc_normals=n, com_fc=itf.fc_position.copy(), com_eq=eq.position.copy(),
+    )
+
+
+def _table_ii(design: Design, physical_modes):
+    lin = _module("linearize")
+    modes = _module("modes")
+    authors = modes.modal_analysis(lin.linearize(design, convention="zhu2018"))
+    return TableIIComparison(paper=PAPER_TABLE_II, authors=authors, physical=physical_modes)
+
+
+def is_table1_design(design: Design) -> bool:
+    """True for the paper's Table I design, whose report shows Table II."""
+    return design.name.startswith("zhu2018")
+
+
+def _git_commit() -> str:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--",
+                                "fpcontrol"], capture_output=True, text=True, timeout=10,
+                               check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "") if head else "unknown"
+
+
+def _provenance(design: Design, *, seed: int, runs: int) -> Provenance:
+    deps = {}
+    for name in _DEPENDENCIES:
+        try:
+            deps[name] = _md.version(name)
+        except _md.PackageNotFoundError:
+            deps[name] = "not installed"
+    return Provenance(
+        package_version=__version__,
+        git_commit=_git_commit(),
+        date_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+        python=sys.version.split()[0],
+        platform=platform.platform(),
+        dependencies=deps,
+        seed=int(seed),
+        runs=int(runs),
+        design_file="(built in code)" if design.source is None else str(design.source),
+    )
+
+
+# ---------------------------------------------------------------------------- entry point
+def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
+    """Run the pipeline on a design and gather the results a report shows.
+
+    Parameters
+    ----------
+    design : Design
+        A loaded design.
+    runs : int
+        Monte Carlo runs (``>= 1``).
+    seed : int
+        Monte Carlo seed (``>= 0``), recorded in the provenance.
+
+    Returns
+    -------
+    ReportData
+
+    Raises
+    ------
+    DesignError
+        ``runs`` or ``seed`` out of range.
+    """
+    from ..errors import DesignError
+
+    if isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 1:
+        raise DesignError(f"runs = {runs!r} must be an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise DesignError(f"seed = {seed!r} must be an integer >= 0")
+    itf = design.interface
+    eqm = _module("equilibrium")
+    eq = _stage("equilibrium", eqm.find_equilibrium, itf)
+    geometry = _need(eq) or _geometry(design, eq)
+    gaps = _need(eq) or itf.gaps(eq.position, eq.quaternion)
+    plant = _need(eq) or _stage("linearization", _module("linearize").linearize, design,
+                                equilibrium=eq)
+    modes = _need(plant) or _stage("modal analysis", _module("modes").modal_analysis, plant)
+    table_ii = None
+    if is_table1_design(design):
+        table_ii = _need(modes) or _stage("Table II comparison", _table_ii, design, modes)
+    envelope = _need(eq) or _stage("validity envelope",
+                                   _module("envelope").validity_envelope, itf, eq)
+    data = ReportData(
+        design=design, parameters=_parameters(design), geometry=geometry, equilibrium=eq,
+        gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
+    )
+    _collect_downstream(data, runs=runs, seed=seed)
+    data.provenance = _provenance(design, seed=seed, runs=runs)
+    return data
+
+
+def _collect_downstream(data: ReportData, *, runs: int, seed: int) -> None:
+    """Controllers and verification: wired in as those stages land."""
+    missing_ctrl = Unavailable(
+        "controller synthesis (issue 4: LQR/LQI, linear MPC, NMPC) is not part of this "
+        "version of fpcontrol")
+    missing_verify = Unavailable(
+        "closed-loop verification (issue 5) is not part of this version of fpcontrol")
+    data.controllers = missing_ctrl
+    data.margins = missing_verify
+    data.closed_loop = missing_verify
+    data.monte_carlo = missing_verify
+    data.requirements = missing_verify

@@ -1,0 +1,285 @@
+"""Figures of the design report. They only draw.
+
+Every function takes results gathered by :mod:`fpcontrol.report.collect` and returns a
+:class:`Figure`: an inline PNG (``data:`` URI, so the HTML is self-contained and WeasyPrint
+fetches nothing) with a title and a caption that says what to look at. Nothing here
+computes a result: unit conversions for the axes (m → mm, fractions → %) are the only
+arithmetic. Matplotlib runs on the Agg back end; user strings are drawn as plain text
+(mathtext is switched off for them).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+from dataclasses import dataclass
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+__all__ = ["Figure", "configuration_figure", "envelope_figure", "DPI", "WIDTH_IN"]
+
+#: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
+DPI = 170
+#: Figure width, inches: the A4 text width with the report's 18 mm margins.
+WIDTH_IN = 6.8
+
+_RC = {
+    "font.size": 8.0,
+    "axes.titlesize": 8.5,
+    "axes.labelsize": 8.0,
+    "legend.fontsize": 7.5,
+    "xtick.labelsize": 7.0,
+    "ytick.labelsize": 7.0,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "grid.linewidth": 0.5,
+    "lines.linewidth": 1.2,
+    "savefig.dpi": DPI,
+}
+_C_MAGNET, _C_FROZEN, _C_MOBILE, _C_SC = "#c0392b", "#1f5fa8", "#2e8b57", "#555555"
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One embedded figure.
+
+    Attributes
+    ----------
+    key : str
+        Identifier (HTML anchor).
+    title : str
+    caption : str
+        What the figure shows and what to look at. Plain text (escaped by the template).
+    uri : str
+        ``data:image/png;base64,...``.
+    """
+
+    key: str
+    title: str
+    caption: str
+    uri: str
+
+
+def _plain(text: str) -> str:
+    """A user string safe for matplotlib: no mathtext, no stray format characters."""
+    return str(text).replace("$", r"\$")
+
+
+def _encode(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.04)
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+# ---------------------------------------------------------------------------- configuration
+_VIEWS = (("x", "z", 0, 2), ("y", "z", 1, 2), ("x", "y", 0, 1))
+
+
+def _plane_trace(point, normal, a, b, half):
+    """Segment of a plane's trace in the (a, b) view through its surface point, or None."""
+    na, nb = normal[a], normal[b]
+    if np.hypot(na, nb) < 1e-9:
+        return None
+    t = np.array([-nb, na]) / np.hypot(na, nb)
+    c = np.array([point[a], point[b]])
+    return np.array([c - half * t, c + half * t])
+
+
+def _arrows(ax, P, moments, a, b, length, color):
+    """Moment directions as arrows of fixed ``length`` in the (a, b) view."""
+    norm = np.linalg.norm(moments, axis=1)
+    norm = np.where(norm > 0, norm, 1.0)
+    U = moments[:, a] / norm * length
+    V = moments[:, b] / norm * length
+    keep = np.hypot(U, V) > 1e-3 * length
+    if np.any(keep):
+        ax.quiver(P[keep, a], P[keep, b], U[keep], V[keep], angles="xy", scale_units="xy",
+                  scale=1.0, color=color, width=0.008, headwidth=3.5, headlength=4, zorder=4)
+
+
+def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
+    """Magnets, frozen and mobile images and superconductor planes in three views.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        From :func:`fpcontrol.report.collect.collect`.
+    title : str
+
+    Returns
+    -------
+    Figure
+    """
+    g = geometry
+    mm = 1e3
+    pts = np.vstack([g.magnets_eq, g.frozen_positions, g.mobile_positions, g.sc_points,
+                     g.com_eq[None, :]]) * mm
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = float(max(np.max(hi - lo), 1.0))
+    arrow = 0.16 * span
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.75), layout="constrained")
+        for ax, (an, bn, a, b) in zip(axes, _VIEWS, strict=True):
+            top_view = (a, b) == (0, 1)
+            half = 0.6 * span
+            for k, (p, n) in enumerate(zip(g.sc_points, g.sc_normals, strict=True)):
+                seg = _plane_trace(p * mm, n, a, b, half)
+                if seg is not None:
+                    ax.plot(seg[:, 0], seg[:, 1], color=_C_SC, lw=2.2, solid_capstyle="butt")
+                    back = seg - 0.04 * span * np.array([n[a], n[b]]) / np.hypot(n[a], n[b])
+                    poly = np.vstack([seg, back[::-1]])
+                    ax.fill(poly[:, 0], poly[:, 1], color=_C_SC, alpha=0.18, lw=0)
+                    ax.annotate(_plain(g.superconductor_names[k]), (p[a] * mm, p[b] * mm),
+                                xytext=(2, -9 - 8 * k), textcoords="offset points",
+                                fontsize=6.5, color=_C_SC)
+                else:
+                    ax.plot(p[a] * mm, p[b] * mm, "s", ms=9, mfc="none", mec=_C_SC, mew=1.5)
+                    ax.annotate(_plain(g.superconductor_names[k]), (p[a] * mm, p[b] * mm),
+                                xytext=(6, -10), textcoords="offset points", fontsize=6.5,
+                                color=_C_SC)
+
+            ax.plot(g.frozen_positions[:, a] * mm, g.frozen_positions[:, b] * mm, "o", ms=8,
+                    mfc="none", mec=_C_FROZEN, mew=1.4, zorder=3)
+            _arrows(ax, g.frozen_positions * mm, g.frozen_moments, a, b, arrow, _C_FROZEN)
+            ax.plot(g.mobile_positions[:, a] * mm, g.mobile_positions[:, b] * mm, "x", ms=6,
+                    color=_C_MOBILE, mew=1.4, zorder=5)
+            ax.plot(g.magnets_eq[:, a] * mm, g.magnets_eq[:, b] * mm, "o", ms=6,
+                    color=_C_MAGNET, zorder=5)
+            _arrows(ax, g.magnets_eq * mm, g.moments_eq, a, b, arrow, _C_MAGNET)
+            ax.plot(g.com_eq[a] * mm, g.com_eq[b] * mm, "+", ms=9, color="k", mew=1.3)
+            if top_view:
+                for i, name in enumerate(g.magnet_names):
+                    ax.annotate(_plain(name), (g.magnets_eq[i, a] * mm, g.magnets_eq[i, b] * mm),
+                                xytext=(4, 4), textcoords="offset points", fontsize=6.5,
+                                color=_C_MAGNET)
+            ax.set_xlabel(f"{an} (mm)")
+            ax.set_ylabel(f"{bn} (mm)")
+            ax.set_title(f"{bn} over {an}" + (" (top view)" if top_view else " (side view)"))
+            ax.set_aspect("equal", adjustable="box")
+            c = 0.5 * (lo + hi)
+            ax.set_xlim(c[a] - 0.75 * span, c[a] + 0.75 * span)
+            ax.set_ylim(c[b] - 0.75 * span, c[b] + 0.75 * span)
+        handles = [
+            Line2D([], [], marker="o", ls="none", color=_C_MAGNET, label="magnet (at equilibrium)"),
+            Line2D([], [], marker="o", ls="none", mfc="none", mec=_C_FROZEN, mew=1.4, ms=8,
+                   label="frozen image (field cooling)"),
+            Line2D([], [], marker="x", ls="none", color=_C_MOBILE, mew=1.4,
+                   label="mobile image (at equilibrium)"),
+            Line2D([], [], color=_C_SC, lw=2.2, label="superconductor surface"),
+            Line2D([], [], marker="+", ls="none", color="k", ms=9, mew=1.3,
+                   label="centre of mass"),
+        ]
+        fig.legend(handles=handles, loc="outside lower center", ncol=5, frameon=False,
+                   handletextpad=0.3, columnspacing=1.0)
+        uri = _encode(fig)
+    caption = (
+        "Three orthogonal views of the interface, inertial frame, mm. Arrows give the moment "
+        "directions (not to scale). Each magnet leaves a frozen image at the mirror of its "
+        "field-cooled position in every superconductor and has a mobile image that mirrors "
+        "its current position. Look for: every magnet in front of every surface; frozen and "
+        "mobile images coincide when the equilibrium is the field-cooling pose, and separate "
+        "by twice the sag under a load."
+    )
+    return Figure("configuration", title, caption, uri)
+
+
+# ---------------------------------------------------------------------------- envelope
+def _fmt_bound(value: float, unit: str) -> str:
+    if not np.isfinite(value):
+        return "not reached"
+    if unit == "m":
+        return f"{value * 1e3:.3g} mm"
+    return f"{value * 1e3:.3g} mrad"
+
+
+def envelope_figure(envelope) -> Figure:
+    """Relative linear-model error of force and torque versus perturbation on each axis.
+
+    Parameters
+    ----------
+    envelope : Envelope
+        From :func:`fpcontrol.envelope.validity_envelope`.
+
+    Returns
+    -------
+    Figure
+        The paper's Figs. 5–9 in one grid, with the 1 % and 5 % levels and their crossings.
+    """
+    levels = tuple(envelope.levels)
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(2, 3, figsize=(WIDTH_IN, 4.6), layout="constrained")
+        for ax, (name, axe) in zip(axes.ravel(), envelope.axes.items(), strict=True):
+            rot = axe.unit == "rad"
+            scale, unit = (1e3, "mrad") if rot else (1e3, "mm")
+            d = axe.perturbations * scale
+            curves = (
+                (axe.force_error_plus, "#1f5fa8", "-", "force, +δ"),
+                (axe.force_error_minus, "#1f5fa8", "--", "force, −δ"),
+                (axe.torque_error_plus, "#c0392b", "-", "torque, +δ"),
+                (axe.torque_error_minus, "#c0392b", "--", "torque, −δ"),
+            )
+            drawn = False
+            for err, color, ls, _label in curves:
+                e = np.asarray(err, dtype=float)
+                ok = np.isfinite(e) & (e > 0)
+                if np.any(ok):
+                    primary = (color == "#1f5fa8") != rot
+                    ax.loglog(d[ok], 100.0 * e[ok], color=color, ls=ls,
+                              lw=1.4 if primary else 0.8, alpha=1.0 if primary else 0.55)
+                    drawn = True
+            for lv, c in zip(levels, ("#7f7f7f", "#000000"), strict=False):
+                ax.axhline(100.0 * lv, color=c, lw=0.8, ls=":")
+            texts = []
+            for lv in levels:
+                b = axe.bound(lv)
+                if np.isfinite(b):
+                    ax.axvline(b * scale, color="#444444", lw=0.7, ls="-.")
+                texts.append(f"{100 * lv:g} %: {_fmt_bound(b, axe.unit)}")
+            if drawn:
+                ax.text(0.03, 0.97, "\n".join(texts), transform=ax.transAxes, va="top",
+                        ha="left", fontsize=6.5,
+                        bbox={"boxstyle": "round,pad=0.25", "fc": "white", "ec": "#bbbbbb",
+                              "lw": 0.5})
+            else:
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+                ax.set_xlim(d[0], d[-1])
+                ax.set_ylim(1e-4, 1e2)
+                ax.text(0.5, 0.5, "no restoring force or torque\nalong this axis: the linear\n"
+                        "model is exact (zero)", transform=ax.transAxes, ha="center",
+                        va="center", fontsize=7, color="#444444")
+            label = name.replace("theta_", "θ")
+            ax.set_title(f"{label}: {axe.primary} error")
+            ax.set_xlabel(f"|δ{label}| ({unit})")
+            ax.set_ylabel("relative error (%)")
+        handles = [
+            Line2D([], [], color="#1f5fa8", ls="-", label="force, +δ"),
+            Line2D([], [], color="#1f5fa8", ls="--", label="force, −δ"),
+            Line2D([], [], color="#c0392b", ls="-", label="torque, +δ"),
+            Line2D([], [], color="#c0392b", ls="--", label="torque, −δ"),
+        ] + [Line2D([], [], color=c, ls=":", label=f"{100 * lv:g} % level")
+             for lv, c in zip(levels, ("#7f7f7f", "#000000"), strict=False)] + [
+            Line2D([], [], color="#444444", ls="-.", lw=0.7, label="crossing (smaller side)"),
+        ]
+        fig.legend(handles=handles, loc="outside lower center", ncol=4, frameon=False)
+        uri = _encode(fig)
+    z = envelope.axes.get("z")
+    zb = "" if z is None else (
+        f" Here the z force error reaches 5 % at {_fmt_bound(z.bound(0.05), 'm')}"
+        if 0.05 in levels else "")
+    caption = (
+        "Relative error |ΔW_nonlinear − J·δ| / |ΔW_nonlinear| of the linear force (blue) and "
+        "torque (red) against the nonlinear image model, for a perturbation δ along each "
+        "translation (mm) and body rotation axis (mrad), both signs; bold is the quantity the "
+        "axis is judged by (force for translations, torque for rotations). The paper's "
+        "Figs. 5–9. Look at where each bold curve crosses the dotted 1 % and 5 % levels: "
+        "beyond those perturbations the linear plant, and any controller designed on it, "
+        "should not be trusted." + zb + ("." if zb else "")
+    )
+    return Figure("envelope", "Validity envelope of the linear model", caption, uri)

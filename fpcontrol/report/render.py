@@ -1,0 +1,224 @@
+"""Render a design report: Jinja2 template → self-contained HTML → WeasyPrint PDF.
+
+One template (``templates/report.html.j2``, with its stylesheet inlined) serves both files.
+Autoescaping is on, so strings from design files (names, descriptions) always show as text.
+Figures are ``data:`` URIs; the PDF renderer gets a URL fetcher that refuses every other
+URL, so building a report never touches the network or the file system beyond its output.
+
+Writes are atomic: both files are built in a temporary directory next to the target and
+moved into place only when everything succeeded. A failed run leaves the previous report
+untouched and no partial files behind.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
+
+from ..errors import FPControlError
+from . import figures as _fig
+from .collect import ReportData, Unavailable, available, collect
+
+__all__ = ["ReportError", "build_figures", "render_html", "render_pdf", "write_report",
+           "REPORT_FILES", "default_report_dir"]
+
+#: The files a report consists of.
+REPORT_FILES = ("report.html", "report.pdf")
+
+
+class ReportError(FPControlError, RuntimeError):
+    """A report could not be rendered or written."""
+
+
+# ---------------------------------------------------------------------------- formatting
+def _num(value, digits: int = 4) -> str:
+    """A number with ``digits`` significant digits; ``—`` for None, text for inf/NaN."""
+    if value is None:
+        return "—"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool | np.bool_):
+        return "yes" if value else "no"
+    if isinstance(value, complex | np.complexfloating):
+        z = complex(value)
+        return f"{_num(z.real, digits)} {'+' if z.imag >= 0 else '−'} {_num(abs(z.imag), digits)}j"
+    v = float(value)
+    if math.isnan(v):
+        return "—"
+    if math.isinf(v):
+        return "∞" if v > 0 else "−∞"
+    if v == 0.0:
+        return "0"
+    if 1e-3 <= abs(v) < 1e5:
+        text = f"{v:.{digits}g}"
+    else:
+        mant, exp = f"{v:.{digits - 1}e}".split("e")
+        text = f"{mant}e{int(exp)}"
+    return text.replace("-", "−")
+
+
+def _vec(values, digits: int = 4, scale: float = 1.0) -> str:
+    """A vector as ``[a, b, c]``; a scalar or string passes through :func:`_num`."""
+    if isinstance(values, str):
+        return values
+    arr = np.asarray(values)
+    if arr.ndim == 0:
+        return _num(arr.item() * scale if arr.dtype.kind in "fiu" else arr.item(), digits)
+    return "[" + ", ".join(_num(v * scale, digits) for v in arr.ravel()) + "]"
+
+
+def _environment() -> Environment:
+    env = Environment(
+        loader=PackageLoader("fpcontrol.report", "templates"),
+        autoescape=select_autoescape(enabled_extensions=("html", "j2", "css"),
+                                     default_for_string=True, default=True),
+        undefined=StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+    env.filters["num"] = _num
+    env.filters["vec"] = _vec
+    env.tests["available"] = available
+    env.globals["available"] = available
+    env.globals["Unavailable"] = Unavailable
+    env.globals["inf"] = math.inf
+    return env
+
+
+# ---------------------------------------------------------------------------- figures
+def build_figures(data: ReportData) -> dict:
+    """Draw every figure whose data is available: key -> :class:`~.figures.Figure`."""
+    out = {}
+    if available(data.geometry):
+        out["configuration"] = _fig.configuration_figure(data.geometry)
+    if available(data.envelope):
+        out["envelope"] = _fig.envelope_figure(data.envelope)
+    return out
+
+
+def render_html(data: ReportData, figures: dict | None = None) -> str:
+    """The report as one self-contained HTML string.
+
+    Parameters
+    ----------
+    data : ReportData
+    figures : dict, optional
+        From :func:`build_figures` (drawn here when omitted).
+    """
+    env = _environment()
+    css = env.get_template("report.css").render()
+    figs = build_figures(data) if figures is None else figures
+    return env.get_template("report.html.j2").render(d=data, fig=figs, css=css)
+
+
+# ---------------------------------------------------------------------------- PDF
+def _fetcher():
+    """A WeasyPrint URL fetcher that serves ``data:`` URIs and refuses everything else."""
+    from weasyprint.urls import FatalURLFetchingError, URLFetcher
+
+    class _DataOnly(URLFetcher):
+        def fetch(self, url, headers=None):
+            if not url.startswith("data:"):
+                raise FatalURLFetchingError(
+                    f"report refers to {url[:80]!r}: reports must be self-contained (data: URIs only)")
+            return super().fetch(url, headers)
+
+    return _DataOnly(allowed_protocols=("data",), fail_on_errors=True)
+
+
+def render_pdf(html: str, target) -> None:
+    """Render ``html`` to a PDF file with WeasyPrint, without any network or file access.
+
+    Raises
+    ------
+    ReportError
+        When the HTML refers to anything other than a ``data:`` URI, or WeasyPrint fails.
+    """
+    try:
+        import weasyprint
+    except ImportError as e:  # pragma: no cover - a runtime dependency
+        raise ReportError("weasyprint is not installed: pip install 'weasyprint>=68'") from e
+    from weasyprint.urls import FatalURLFetchingError
+
+    try:
+        weasyprint.HTML(string=html, base_url="data:,", url_fetcher=_fetcher()).write_pdf(
+            str(target))
+    except FatalURLFetchingError as e:
+        cause = e.__cause__ or e
+        raise ReportError(str(cause)) from e
+
+
+# ---------------------------------------------------------------------------- writing
+def default_report_dir(design) -> Path:
+    """``reports/<design name>/`` relative to the working directory."""
+    return Path("reports") / design.name
+
+
+def _install(tmp: Path, target: Path) -> None:
+    """Move the finished files from ``tmp`` into ``target``."""
+    if not target.exists():
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a report is not
+        os.replace(tmp, target)  # one rename: the whole report appears at once
+        return
+    if not target.is_dir():
+        raise ReportError(f"{target}: exists and is not a directory")
+    for name in REPORT_FILES:  # each replace is atomic; nothing is replaced before all exist
+        os.replace(tmp / name, target / name)
+
+
+def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
+                 data: ReportData | None = None) -> Path:
+    """Collect, draw, render and write ``report.html`` and ``report.pdf``.
+
+    Parameters
+    ----------
+    design : Design
+    out_dir : str or Path, optional
+        Target directory; :func:`default_report_dir` by default.
+    runs : int
+        Monte Carlo runs.
+    seed : int
+        Monte Carlo seed.
+    data : ReportData, optional
+        Already collected results (``collect`` is skipped).
+
+    Returns
+    -------
+    Path
+        The report directory.
+
+    Raises
+    ------
+    ReportError
+        The report could not be rendered or the target cannot be written; the previous
+        report in ``out_dir``, if any, is unchanged.
+    """
+    target = Path(default_report_dir(design) if out_dir is None else out_dir)
+    if target.exists() and not target.is_dir():
+        raise ReportError(f"{target}: exists and is not a directory")
+    parent = target.parent if str(target.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+    except OSError as e:
+        raise ReportError(f"{parent}: cannot create the report directory ({e.strerror})") from None
+    try:
+        if data is None:
+            data = collect(design, runs=runs, seed=seed)
+        html = render_html(data)
+        (tmp / "report.html").write_text(html, encoding="utf-8")
+        render_pdf(html, tmp / "report.pdf")
+        _install(tmp, target)
+    except OSError as e:
+        raise ReportError(f"{target}: cannot write the report ({e.strerror or e})") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return target
