@@ -9,4 +9,5 @@ COMMANDS = [
     "linearize",
     "modes",
     "design",
+    "report",
 ]
