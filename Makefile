@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench clean
+.PHONY: install test lint bench clean report
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,14 @@ test: $(STAMP) lint
 bench: $(STAMP)
 	$(VENV)/bin/pip install --quiet -e '.[bench]'
 	$(PY) benchmarks/run.py
+
+# Design reports: reports/<design>/report.html and report.pdf for every design in designs/.
+# REPORT_RUNS sets the Monte Carlo runs per design.
+REPORT_RUNS ?= 100
+report: $(STAMP)
+	@for d in designs/*.toml; do \
+		$(VENV)/bin/fpcontrol report "$$d" --runs $(REPORT_RUNS) || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
