@@ -266,6 +266,12 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
         raise SynthesisError(f"{where}: [actuators] the design declares no actuators: controllers need "
                              "force_limit_N, torque_limit_N_m or an electromagnet current_limit_A")
     limits = np.asarray(interface.input_limits, dtype=float)
+    for name, value in settings.weights.input.items():
+        if not (math.isfinite(value) and value > 0.0):
+            raise SynthesisError(
+                f"{where}: [control.weights] input.{name} = {value!r} must be finite and > 0 "
+                "(R must be positive definite)"
+            )
     weights = weight_matrices(plant.states, plant.inputs, limits, settings.weights,
                               where=f"{where}: [control.weights]")
     keep = np.array([s not in weights.dropped for s in plant.states])
