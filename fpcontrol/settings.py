@@ -31,6 +31,7 @@ Schema (all sub-tables optional)::
     min_gap_mm = 2.0                 # every magnet above every superconductor surface
     hard_state_constraints = false   # state limits are soft (exact penalty) unless true
     slack_weight = 1e4               # exact-penalty weight on normalized slacks
+    slack_quadratic_weight = 1.0     # small quadratic slack weight (keeps the QP strictly convex)
     envelope_bounds = false          # bound states by the linear model's 5 % envelope
     max_iterations = 4000
     corridor_half_angle_deg = 20.0   # optional approach cone about corridor_axis
@@ -123,6 +124,7 @@ class MPCSettings:
     corridor_half_angle: float | None = None  # rad
     corridor_axis: np.ndarray | None = None
     corridor_apex: np.ndarray | None = None  # m
+    slack_quadratic_weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -243,7 +245,8 @@ def _choice(t, key, options, default):
 
 def _read_mpc(t) -> MPCSettings:
     keys = ("horizon", "solver", "min_gap_mm", "hard_state_constraints", "slack_weight", "envelope_bounds",
-            "max_iterations", "corridor_half_angle_deg", "corridor_axis", "corridor_apex_m")
+            "max_iterations", "corridor_half_angle_deg", "corridor_axis", "corridor_apex_m",
+            "slack_quadratic_weight")
     t.check_keys(keys)
     horizon = t.integer("horizon", 20, minimum=1)
     solver = _choice(t, "solver", ("osqp", "daqp"), "osqp")
@@ -264,6 +267,7 @@ def _read_mpc(t) -> MPCSettings:
         corridor_half_angle=None if angle is None else np.deg2rad(angle),
         corridor_axis=(np.array([0.0, 0.0, 1.0]) if axis is None else axis) if angle is not None else None,
         corridor_apex=(np.zeros(3) if apex is None else apex) if angle is not None else None,
+        slack_quadratic_weight=t.number("slack_quadratic_weight", 1.0, positive=True),
     )
 
 
