@@ -26,8 +26,11 @@ def add_arguments(p):
 def run(args) -> int:
     from ..report import collect, write_report
     from ..report.collect import available
+    from ..report.render import check_target
 
     design = design_from_args(args)
+    if args.out is not None:
+        check_target(args.out)
     t0 = time.perf_counter()
     data = collect(design, runs=args.runs, seed=args.seed)
     out = write_report(design, args.out, data=data)

@@ -438,14 +438,17 @@ def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
     return data
 
 
+def _synthesize(design: Design, plant):
+    return _module("controllers.synthesis").synthesize(design, plant)
+
+
 def _collect_downstream(data: ReportData, *, runs: int, seed: int) -> None:
-    """Controllers and verification: wired in as those stages land."""
-    missing_ctrl = Unavailable(
-        "controller synthesis (issue 4: LQR/LQI, linear MPC, NMPC) is not part of this "
-        "version of fpcontrol")
+    """Controllers and verification."""
+    design = data.design
+    data.controllers = _need(data.plant) or _stage("controller synthesis", _synthesize, design,
+                                                   data.plant)
     missing_verify = Unavailable(
         "closed-loop verification (issue 5) is not part of this version of fpcontrol")
-    data.controllers = missing_ctrl
     data.margins = missing_verify
     data.closed_loop = missing_verify
     data.monte_carlo = missing_verify

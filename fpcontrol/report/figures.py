@@ -21,7 +21,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-__all__ = ["Figure", "configuration_figure", "envelope_figure", "DPI", "WIDTH_IN"]
+__all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure", "DPI",
+           "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -283,3 +284,50 @@ def envelope_figure(envelope) -> Figure:
         "should not be trusted." + zb + ("." if zb else "")
     )
     return Figure("envelope", "Validity envelope of the linear model", caption, uri)
+
+
+# ---------------------------------------------------------------------------- poles
+_POLE_STYLE = {
+    "lqr": ("o", "#1f5fa8"), "dlqr": ("s", "#2e8b57"), "lqi": ("^", "#c0392b"),
+    "dlqi": ("v", "#8e44ad"), "mpc": ("D", "#d35400"), "nmpc": ("P", "#7f8c8d"),
+}
+
+
+def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
+    """Open-loop plant eigenvalues and closed-loop poles in the s-plane.
+
+    Parameters
+    ----------
+    open_loop : (n,) complex array, 1/s
+        Eigenvalues of the plant's A.
+    closed_loop : dict of str to (k,) complex array, 1/s
+        Closed-loop poles per controller (discrete designs as ``ln z / T``).
+
+    Returns
+    -------
+    Figure
+    """
+    with plt.rc_context(_RC):
+        fig, ax = plt.subplots(figsize=(WIDTH_IN, 3.3), layout="constrained")
+        ol = np.asarray(open_loop, dtype=complex)
+        ax.plot(ol.real, ol.imag, "x", ms=8, mew=1.6, color="k", label="open loop (plant)",
+                zorder=6)
+        for name, poles in closed_loop.items():
+            p = np.asarray(poles, dtype=complex)
+            marker, color = _POLE_STYLE.get(name, ("o", "#333333"))
+            ax.plot(p.real, p.imag, marker, ms=5.5, mfc="none", mec=color, mew=1.2,
+                    label=f"closed loop, {name}", zorder=5)
+        ax.axvline(0.0, color="#333333", lw=0.8)
+        ax.axhline(0.0, color="#333333", lw=0.5)
+        ax.set_xlabel("Re s (1/s)")
+        ax.set_ylabel("Im s (rad/s)")
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+        uri = _encode(fig)
+    caption = (
+        "Eigenvalues of the open-loop plant (×) and closed-loop poles of each controller in "
+        "the s-plane; discrete designs are shown as s = ln(z)/T. Look for: every closed-loop "
+        "pole strictly left of the imaginary axis (the undamped pinning modes sit on it "
+        "without control), and no closed-loop pole so fast that the sample time cannot "
+        "resolve it."
+    )
+    return Figure("poles", "Closed-loop pole map", caption, uri)

@@ -25,7 +25,7 @@ from ..errors import FPControlError
 from . import figures as _fig
 from .collect import ReportData, Unavailable, available, collect
 
-__all__ = ["ReportError", "build_figures", "render_html", "render_pdf", "write_report",
+__all__ = ["ReportError", "build_figures", "check_target", "render_html", "render_pdf", "write_report",
            "REPORT_FILES", "default_report_dir"]
 
 #: The files a report consists of.
@@ -73,6 +73,20 @@ def _vec(values, digits: int = 4, scale: float = 1.0) -> str:
     return "[" + ", ".join(_num(v * scale, digits) for v in arr.ravel()) + "]"
 
 
+def _chop(value, scale, rel: float = 1e-9):
+    """Show ``value`` as 0 when it is below ``rel`` times ``scale`` (round-off of a zero).
+
+    Display only: the data keep the computed value."""
+    v = float(value)
+    return 0.0 if abs(v) < rel * float(scale) else v
+
+
+def _absmax(values) -> float:
+    """Largest magnitude of an array (0 when empty): the scale :func:`_chop` compares with."""
+    a = np.asarray(values, dtype=float)
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
 def _environment() -> Environment:
     env = Environment(
         loader=PackageLoader("fpcontrol.report", "templates"),
@@ -84,6 +98,8 @@ def _environment() -> Environment:
     )
     env.filters["num"] = _num
     env.filters["vec"] = _vec
+    env.filters["chop"] = _chop
+    env.filters["absmax"] = _absmax
     env.tests["available"] = available
     env.globals["available"] = available
     env.globals["Unavailable"] = Unavailable
@@ -99,6 +115,10 @@ def build_figures(data: ReportData) -> dict:
         out["configuration"] = _fig.configuration_figure(data.geometry)
     if available(data.envelope):
         out["envelope"] = _fig.envelope_figure(data.envelope)
+    if available(data.controllers) and available(data.plant):
+        cl = {name: c.continuous_poles for name, c in data.controllers.controllers.items()
+              if hasattr(c, "continuous_poles")}
+        out["poles"] = _fig.pole_map_figure(data.plant.eigenvalues, cl)
     return out
 
 
@@ -114,7 +134,8 @@ def render_html(data: ReportData, figures: dict | None = None) -> str:
     env = _environment()
     css = env.get_template("report.css").render()
     figs = build_figures(data) if figures is None else figures
-    return env.get_template("report.html.j2").render(d=data, fig=figs, css=css)
+    numbers = {key: i + 1 for i, key in enumerate(figs)}  # build order = reading order
+    return env.get_template("report.html.j2").render(d=data, fig=figs, fig_no=numbers, css=css)
 
 
 # ---------------------------------------------------------------------------- PDF
@@ -160,6 +181,20 @@ def default_report_dir(design) -> Path:
     return Path("reports") / design.name
 
 
+def check_target(out_dir) -> Path:
+    """The report directory, refused early when it cannot be one.
+
+    Raises
+    ------
+    ReportError
+        ``out_dir`` exists and is not a directory.
+    """
+    target = Path(out_dir)
+    if target.exists() and not target.is_dir():
+        raise ReportError(f"{target}: exists and is not a directory")
+    return target
+
+
 def _install(tmp: Path, target: Path) -> None:
     """Move the finished files from ``tmp`` into ``target``."""
     if not target.exists():
@@ -201,9 +236,7 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
         The report could not be rendered or the target cannot be written; the previous
         report in ``out_dir``, if any, is unchanged.
     """
-    target = Path(default_report_dir(design) if out_dir is None else out_dir)
-    if target.exists() and not target.is_dir():
-        raise ReportError(f"{target}: exists and is not a directory")
+    target = check_target(default_report_dir(design) if out_dir is None else out_dir)
     parent = target.parent if str(target.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
