@@ -58,8 +58,18 @@ def run(args) -> int:
             lines += _pole_lines(ctrl)
         else:
             lines.append("")
-            status = getattr(ctrl, "describe", None)
-            lines.append(f"{name}: {status() if callable(status) else type(ctrl).__name__}")
+            describe = getattr(ctrl, "describe", None)
+            if callable(describe):
+                lines.append(f"{name}: {describe()}")
+            else:
+                parts = [type(ctrl).__name__]
+                for attr, label in (("horizon", "horizon"), ("solver", "solver")):
+                    v = getattr(ctrl, attr, None)
+                    if v is None:
+                        v = getattr(getattr(ctrl, "settings", None), attr, None)
+                    if v is not None:
+                        parts.append(f"{label} {v}")
+                lines.append(f"{name}: {', '.join(parts)}")
     for note in cset.notes:
         lines.append(f"note: {note}")
     if args.out is not None:
