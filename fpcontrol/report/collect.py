@@ -33,6 +33,7 @@ __all__ = [
     "Provenance",
     "TableIIComparison",
     "ReportData",
+    "NominalRun",
     "PAPER_TABLE_II",
     "collect",
     "available",
@@ -442,14 +443,69 @@ def _synthesize(design: Design, plant):
     return _module("controllers.synthesis").synthesize(design, plant)
 
 
+@dataclass(frozen=True)
+class NominalRun:
+    """The nominal closed-loop run of ``[requirements]`` on the nonlinear model.
+
+    Attributes
+    ----------
+    controller : str
+        Name of the controller flown (``[requirements] controller``).
+    requirements : Requirements
+        The scenario and thresholds (defaults when the design declares none).
+    result : ClosedLoopResult
+        Histories of the nonlinear run with the linear prediction.
+    declared : bool
+        Whether the design declares a ``[requirements]`` table.
+    """
+
+    controller: str
+    requirements: Any
+    result: Any
+    declared: bool
+
+
+def _nominal_run(design: Design, cset) -> NominalRun:
+    cl = _module("verify.closedloop")
+    rq = _module("verify.requirements")
+    declared = "requirements" in design.extra
+    req = design.extra.get("requirements") or rq.Requirements()
+    if not declared:
+        return Unavailable("the design declares no [requirements] table, so there is no "
+                           "verification scenario (initial offset, duration, controller)")
+    ctrl = cset[req.controller] if req.controller in cset else None
+    if ctrl is None:
+        return Unavailable(f"[requirements] controller = {req.controller!r} was not synthesized "
+                           f"(available: {', '.join(cset.names)})")
+    dx0 = np.zeros(12)
+    dx0[0:3] = req.initial_offset
+    dx0[6:9] = req.initial_rotation
+    scenario = cl.Scenario(duration=req.duration,
+                           x0=cl.state_from_deviation(dx0, cset.plant.equilibrium),
+                           reference=cset.reference, delay_samples=req.delay_samples)
+    result = cl.simulate_closed_loop(
+        design.interface, cset.plant, ctrl, scenario, settling_band_pct=req.settling_band_pct,
+        settling_band=req.settling_band, min_gap_required=req.min_gap)
+    return NominalRun(controller=req.controller, requirements=req, result=result,
+                      declared=declared)
+
+
+def _time_domain_requirements(run: NominalRun):
+    rq = _module("verify.requirements")
+    return rq.check_metrics(run.result.metrics, run.requirements)
+
+
 def _collect_downstream(data: ReportData, *, runs: int, seed: int) -> None:
     """Controllers and verification."""
     design = data.design
     data.controllers = _need(data.plant) or _stage("controller synthesis", _synthesize, design,
                                                    data.plant)
+    data.closed_loop = _need(data.controllers) or _stage("closed-loop verification",
+                                                         _nominal_run, design, data.controllers)
     missing_verify = Unavailable(
-        "closed-loop verification (issue 5) is not part of this version of fpcontrol")
+        "stability margins and Monte Carlo (issue 5, fpcontrol.verify.margins and "
+        ".montecarlo) are not part of this version of fpcontrol")
     data.margins = missing_verify
-    data.closed_loop = missing_verify
     data.monte_carlo = missing_verify
-    data.requirements = missing_verify
+    data.requirements = _need(data.closed_loop) or _stage(
+        "requirements", _time_domain_requirements, data.closed_loop)

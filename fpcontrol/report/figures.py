@@ -21,7 +21,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-__all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure", "DPI",
+__all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
+           "time_history_figure", "DPI",
            "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
@@ -331,3 +332,86 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
         "resolve it."
     )
     return Figure("poles", "Closed-loop pole map", caption, uri)
+
+
+# ---------------------------------------------------------------------------- time histories
+_AXIS_COLORS = ("#1f5fa8", "#c0392b", "#2e8b57")
+
+
+def time_history_figure(result, input_names, input_units, *, controller: str = "",
+                        min_gap_m: float | None = None) -> Figure:
+    """Nonlinear closed-loop run against the linear model's prediction.
+
+    Parameters
+    ----------
+    result : ClosedLoopResult
+        From :func:`fpcontrol.verify.simulate_closed_loop`.
+    input_names, input_units : sequence of str
+        Names and units of the inputs (``fx``/``N``, ``tx``/``N*m``, ...).
+    controller : str
+        Name shown in the title.
+    min_gap_m : float, optional
+        Required smallest gap, m, drawn on the gap panel.
+
+    Returns
+    -------
+    Figure
+    """
+    r = result
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 6.4), layout="constrained", sharex=True)
+        (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
+        for c, name in enumerate("xyz"):
+            col = _AXIS_COLORS[c]
+            ax_p.plot(r.t, r.dx[:, c] * 1e3, color=col, label=f"δ{name}")
+            ax_a.plot(r.t, r.dx[:, 6 + c] * 1e3, color=col, label=f"δθ{name}")
+            if r.linear_t.size:
+                ax_p.plot(r.linear_t, r.linear_dx[:, c] * 1e3, color=col, ls="--", lw=0.9)
+                ax_a.plot(r.linear_t, r.linear_dx[:, 6 + c] * 1e3, color=col, ls="--", lw=0.9)
+        if r.linear_t.size:
+            n = min(len(r.t), len(r.linear_t))
+            for c, name in enumerate("xyz"):
+                ax_d.plot(r.t[:n], (r.dx[:n, c] - r.linear_dx[:n, c]) * 1e6,
+                          color=_AXIS_COLORS[c], label=f"δ{name}")
+        else:
+            ax_d.text(0.5, 0.5, "no linear prediction", transform=ax_d.transAxes, ha="center")
+        units = list(input_units)
+        names = list(input_names)
+        tu = r.t[:-1] if len(r.u) == len(r.t) - 1 else r.t[: len(r.u)]
+        fi = [i for i, u in enumerate(units) if u == "N"]
+        ti = [i for i, u in enumerate(units) if u in ("N*m", "N·m")]
+        for k, i in enumerate(fi):
+            ax_f.step(tu, r.u[:, i], where="post", color=_AXIS_COLORS[k % 3], label=names[i])
+        for k, i in enumerate(ti):
+            ax_t.step(tu, r.u[:, i] * 1e3, where="post", color=_AXIS_COLORS[k % 3], label=names[i])
+        ax_g.plot(r.t, r.gap * 1e3, color="k", label="smallest gap")
+        if min_gap_m is not None:
+            ax_g.axhline(min_gap_m * 1e3, color="#b3261e", ls=":", label="required minimum")
+        ax_p.set_ylabel("position deviation (mm)")
+        ax_a.set_ylabel("attitude deviation (mrad)")
+        ax_f.set_ylabel("applied force (N)")
+        ax_t.set_ylabel("applied torque (mN·m)")
+        ax_g.set_ylabel("smallest gap (mm)")
+        ax_d.set_ylabel("nonlinear − linear (µm)")
+        ax_p.set_title("position: nonlinear (solid), linear (dashed)")
+        ax_a.set_title("attitude: nonlinear (solid), linear (dashed)")
+        ax_f.set_title("force inputs" if fi else "force inputs (none)")
+        ax_t.set_title("torque inputs" if ti else "torque inputs (none)")
+        ax_g.set_title("magnet-to-superconductor gap")
+        ax_d.set_title("position difference, nonlinear − linear")
+        for ax in axes.ravel():
+            if ax.lines:
+                ax.legend(loc="best", ncol=3, frameon=False, fontsize=6.5)
+        for ax in axes[-1]:
+            ax.set_xlabel("time (s)")
+        uri = _encode(fig)
+    tag = f" ({_plain(controller)})" if controller else ""
+    caption = (
+        f"Nominal closed-loop run{tag} on the nonlinear image model, with the linear model's "
+        "prediction for the same controller, delay and saturation (dashed). Look for: the "
+        "solid and dashed curves on top of each other (the bottom-right panel gives their "
+        "difference, µm) — a growing difference means the run leaves the linear envelope; "
+        "inputs inside their limits; the gap staying above its required minimum. "
+        f"{r.message}."
+    )
+    return Figure("closed_loop", "Closed-loop time histories", caption, uri)

@@ -119,6 +119,12 @@ def build_figures(data: ReportData) -> dict:
         cl = {name: c.continuous_poles for name, c in data.controllers.controllers.items()
               if hasattr(c, "continuous_poles")}
         out["poles"] = _fig.pole_map_figure(data.plant.eigenvalues, cl)
+    if available(data.closed_loop):
+        run = data.closed_loop
+        acts = data.design.interface.actuators
+        out["closed_loop"] = _fig.time_history_figure(
+            run.result, [a.name for a in acts], [a.unit for a in acts],
+            controller=run.controller, min_gap_m=run.requirements.min_gap)
     return out
 
 
