@@ -269,12 +269,13 @@ def _stage(what: str, fn, *args, **kwargs):
         raise
 
 
-def _need(*values):
-    """Return the first Unavailable among ``values`` (so a stage can be skipped), else None."""
-    for v in values:
+def _after(needs: tuple, what: str, fn, *args, **kwargs):
+    """Run a stage unless one of the results it ``needs`` is :class:`Unavailable`, which is
+    then passed on (the reason names the first stage that failed)."""
+    for v in needs:
         if isinstance(v, Unavailable):
             return v
-    return None
+    return _stage(what, fn, *args, **kwargs)
 
 
 def _module(name: str):
@@ -420,16 +421,15 @@ def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
     itf = design.interface
     eqm = _module("equilibrium")
     eq = _stage("equilibrium", eqm.find_equilibrium, itf)
-    geometry = _need(eq) or _geometry(design, eq)
-    gaps = _need(eq) or itf.gaps(eq.position, eq.quaternion)
-    plant = _need(eq) or _stage("linearization", _module("linearize").linearize, design,
-                                equilibrium=eq)
-    modes = _need(plant) or _stage("modal analysis", _module("modes").modal_analysis, plant)
+    geometry = _after((eq,), "configuration", _geometry, design, eq)
+    gaps = _after((eq,), "gaps", lambda: itf.gaps(eq.position, eq.quaternion))
+    plant = _after((eq,), "linearization", _module("linearize").linearize, design,
+                   equilibrium=eq)
+    modes = _after((plant,), "modal analysis", _module("modes").modal_analysis, plant)
     table_ii = None
     if is_table1_design(design):
-        table_ii = _need(modes) or _stage("Table II comparison", _table_ii, design, modes)
-    envelope = _need(eq) or _stage("validity envelope",
-                                   _module("envelope").validity_envelope, itf, eq)
+        table_ii = _after((modes,), "Table II comparison", _table_ii, design, modes)
+    envelope = _after((eq,), "validity envelope", _module("envelope").validity_envelope, itf, eq)
     data = ReportData(
         design=design, parameters=_parameters(design), geometry=geometry, equilibrium=eq,
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
@@ -498,14 +498,14 @@ def _time_domain_requirements(run: NominalRun):
 def _collect_downstream(data: ReportData, *, runs: int, seed: int) -> None:
     """Controllers and verification."""
     design = data.design
-    data.controllers = _need(data.plant) or _stage("controller synthesis", _synthesize, design,
-                                                   data.plant)
-    data.closed_loop = _need(data.controllers) or _stage("closed-loop verification",
-                                                         _nominal_run, design, data.controllers)
+    data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
+                              data.plant)
+    data.closed_loop = _after((data.controllers,), "closed-loop verification", _nominal_run,
+                              design, data.controllers)
     missing_verify = Unavailable(
         "stability margins and Monte Carlo (issue 5, fpcontrol.verify.margins and "
         ".montecarlo) are not part of this version of fpcontrol")
     data.margins = missing_verify
     data.monte_carlo = missing_verify
-    data.requirements = _need(data.closed_loop) or _stage(
-        "requirements", _time_domain_requirements, data.closed_loop)
+    data.requirements = _after((data.closed_loop,), "requirements", _time_domain_requirements,
+                               data.closed_loop)
