@@ -21,14 +21,15 @@ import scipy.sparse as sp
 __all__: list[str] = []  # private module
 
 #: OSQP settings of our formulation (the scaled problem, states and inputs of unit range).
-#: ``eps_rel = 0`` because the exact-penalty weight (1e4) in ``q`` would make a relative
-#: dual tolerance loose; ``eps_abs = 1e-5`` on unit-range variables keeps the first input
-#: within ~1e-5 of its range. Polishing is off: with the shifted warm start ADMM already
-#: stops at that accuracy, and the polish factorization would cost more than the solve.
+#: ``eps_abs = 1e-5`` on unit-range variables; ``eps_rel`` is small (1e-7) because the
+#: exact-penalty weight (1e4) in ``q`` sets the scale of the relative dual tolerance: the
+#: usual 1e-3..1e-5 would stop with first inputs tenths of a percent off. Polishing is off:
+#: with the shifted warm start ADMM stops at that accuracy in a few tens of iterations, and
+#: the polish factorization would cost more than the solve.
 OSQP_SETTINGS = dict(
     verbose=False,
     eps_abs=1e-5,
-    eps_rel=0.0,
+    eps_rel=1e-7,
     eps_prim_inf=1e-6,
     eps_dual_inf=1e-6,
     polishing=False,
@@ -374,7 +375,7 @@ class OSQPBackend:
         if self.shift and self._z is not None:
             zs, ys = self._warm(K)
             self.solver.warm_start(x=zs, y=ys)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         st = self._osqp.SolverStatus(res.info.status_val)
         ok = st == self._osqp.SolverStatus.OSQP_SOLVED
         if ok:
