@@ -79,9 +79,7 @@ class ClarabelQP:
                                              Q * np.outer(d, d), R * np.outer(e, e))
         P = Ps / np.outer(d, d)
         self.P = 0.5 * (P + P.T)
-        self.x0 = cp.Parameter(n)
-        self.xss = cp.Parameter(n)
-        self.uss = cp.Parameter(m)
+        self.x0 = cp.Parameter(n)  # the regulation problem (target at the equilibrium), DPP
         x = cp.Variable((N + 1, n))
         u = cp.Variable((N, m))
         r = G.shape[0]
@@ -90,8 +88,8 @@ class ClarabelQP:
         for k in range(N):
             cons.append(x[k + 1] == A @ x[k] + B @ u[k])
             cons += [u[k] <= limits, u[k] >= -limits]
-            cost += cp.quad_form(x[k] - self.xss, Q) + cp.quad_form(u[k] - self.uss, R)
-        cost += cp.quad_form(x[N] - self.xss, cp.psd_wrap(self.P))
+            cost += cp.quad_form(x[k], Q) + cp.quad_form(u[k], R)
+        cost += cp.quad_form(x[N], cp.psd_wrap(self.P))
         if r:
             if hard:
                 for k in range(1, N + 1):
@@ -111,13 +109,23 @@ class ClarabelQP:
         self.u = u
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
-    def first_input(self, x0, xss=None, uss=None):
+    def first_input(self, x0):
         self.x0.value = x0
-        self.xss.value = np.zeros(x0.size) if xss is None else xss
-        self.uss.value = np.zeros(self.uss.shape[0]) if uss is None else uss
         self.problem.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
         assert self.problem.status == "optimal", self.problem.status
         return np.asarray(self.u.value[0])
+
+
+_QP_CACHE = {}
+
+
+def clarabel_qp(t, c, rho, rho2):
+    """One compiled reference problem per constraint set (both solvers share it)."""
+    key = (c.G.tobytes(), c.lower.tobytes(), rho, rho2)
+    if key not in _QP_CACHE:
+        _QP_CACHE[key] = ClarabelQP(t.A, t.B, t.weights.Q, t.weights.R, t.limits, c.G, c.lower,
+                                    c.upper, c.scale, HORIZON, rho, rho2)
+    return _QP_CACHE[key]
 
 
 # ---------------------------------------------------------------------------- geometry
@@ -171,8 +179,7 @@ def test_first_input_matches_clarabel_over_a_constrained_closed_loop(table1, sol
     t = table1
     mpc = _mpc(t, solver)
     c = mpc.constraints
-    ref = ClarabelQP(t.A, t.B, t.weights.Q, t.weights.R, t.limits, c.G, c.lower, c.upper, c.scale,
-                     HORIZON, mpc.slack_weight, mpc.slack_quadratic_weight)
+    ref = clarabel_qp(t, c, mpc.slack_weight, mpc.slack_quadratic_weight)
     d = t.weights.state_scale
     # DARE solved both ways, compared on unit-range states: round-off of a 1e3-conditioned solve
     np.testing.assert_allclose(mpc.P * np.outer(d, d), ref.P * np.outer(d, d), rtol=1e-7,
