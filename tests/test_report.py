@@ -25,9 +25,16 @@ def zhu_data():
 
 
 @pytest.fixture(scope="module")
-def zhu_report(tmp_path_factory, zhu_data):
-    out = tmp_path_factory.mktemp("rep") / "zhu"
-    write_report(zhu_data.design, out, data=zhu_data)
+def zhu_report(tmp_path_factory):
+    """The report built by the command line into its default directory."""
+    from fpcontrol.cli import main
+
+    cwd = tmp_path_factory.mktemp("cli")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(cwd)
+        assert main(["report", str(ZHU), "--runs", str(RUNS)]) == 0
+    out = cwd / "reports" / "zhu2018_table1"  # the default: reports/<design name>/
+    assert out.is_dir()
     return out
 
 
@@ -131,13 +138,10 @@ def test_missing_stage_shows_a_labelled_box(zhu_data):
     assert "Not available: stability margins" in html
 
 
-def test_cli_report_default_dir_and_runs(tmp_path, monkeypatch, capsys):
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, monkeypatch, capsys):
     from fpcontrol.cli import main
 
     monkeypatch.chdir(tmp_path)
-    assert main(["report", str(ZHU), "--runs", str(RUNS)]) == 0
-    assert (tmp_path / "reports" / "zhu2018_table1" / "report.pdf").is_file()
-    assert "report.html" in capsys.readouterr().out
     assert main(["report", str(ZHU), "--runs", "0"]) == 2
     assert "runs = 0 must be an integer >= 1" in capsys.readouterr().err
     (tmp_path / "afile").write_text("x")
