@@ -184,3 +184,24 @@ def test_export_refuses_a_foreign_directory_or_a_file(table1_set, tmp_path):
     (tmp_path / "f").write_text("")
     with pytest.raises(ExportError, match="is a file"):
         export_controllers(table1_set, tmp_path / "f")
+
+
+def test_scipy_and_default_riccati_solvers_agree():
+    d = load_design(TABLE1)
+    a = synthesize(d, mpc=False, nmpc=False)
+    b = synthesize(d, method="scipy", mpc=False, nmpc=False)
+    for name in ("lqr", "dlqr", "lqi", "dlqi"):
+        assert b[name].method == "scipy"
+        # two Riccati solvers on the scaled, order-one problem: ~1e-10 relative agreement
+        np.testing.assert_allclose(a[name].K, b[name].K, rtol=1e-6, atol=1e-9 * np.abs(a[name].K).max())
+
+
+def test_declared_mpc_and_nmpc_are_built(design_path):
+    pytest.importorskip("fpcontrol.controllers.mpc")
+    pytest.importorskip("fpcontrol.controllers.nmpc")
+    d = load_design(design_path)
+    cs = synthesize(d)
+    for name, declared in (("mpc", d.control.mpc), ("nmpc", d.control.nmpc)):
+        if declared is not None:
+            assert name in cs, cs.notes
+            assert isinstance(cs[name], Controller)
