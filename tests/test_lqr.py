@@ -231,3 +231,13 @@ def test_lqi_settings_reject_a_dropped_output():
                          WeightSettings(drop_states=("theta_z", "omega_z")))
     with pytest.raises(SynthesisError, match="dropped by drop_states"):
         lqi(p, w2, LQISettings(outputs=("theta_z",)))
+
+
+def test_weights_keep_mask_follows_plant_order():
+    from fpcontrol.controllers.weights import weight_matrices
+    from fpcontrol.settings import WeightSettings
+
+    states = ("x", "y", "z", "theta_z", "omega_z")
+    w = weight_matrices(states, ("fx",), [1.0], WeightSettings(drop_states=("theta_z",)))
+    assert w.states == ("x", "y", "z", "omega_z")
+    assert w.keep_mask(states).tolist() == [True, True, True, False, True]

@@ -57,10 +57,9 @@ class Weights:
     input_scale: np.ndarray
     source: str
 
-    @property
-    def keep(self) -> np.ndarray:
-        """Boolean mask over the plant's full state list (True = kept)."""
-        return np.array([s not in self.dropped for s in self.states + self.dropped])
+    def keep_mask(self, plant_states) -> np.ndarray:
+        """Boolean mask over ``plant_states``, in the plant's order (True = kept)."""
+        return np.array([s not in self.dropped for s in plant_states])
 
 
 def weight_matrices(
