@@ -137,14 +137,17 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
                     back = seg - 0.04 * span * np.array([n[a], n[b]]) / np.hypot(n[a], n[b])
                     poly = np.vstack([seg, back[::-1]])
                     ax.fill(poly[:, 0], poly[:, 1], color=_C_SC, alpha=0.18, lw=0)
-                    ax.annotate(_plain(g.superconductor_names[k]), (p[a] * mm, p[b] * mm),
-                                xytext=(2, -9 - 8 * k), textcoords="offset points",
-                                fontsize=6.5, color=_C_SC)
+                    end = seg[np.argmax(seg[:, 0])]  # label at the right end, stacked
+                    ax.annotate(_plain(g.superconductor_names[k]), (end[0], end[1]),
+                                xytext=(-3, 3 + 8 * k), textcoords="offset points",
+                                fontsize=6.5, color=_C_SC, ha="right", va="bottom",
+                                annotation_clip=False)
                 else:
-                    ax.plot(p[a] * mm, p[b] * mm, "s", ms=9, mfc="none", mec=_C_SC, mew=1.5)
+                    ax.plot(p[a] * mm, p[b] * mm, "s", ms=9, mfc="none", mec=_C_SC, mew=1.5,
+                            zorder=2)
                     ax.annotate(_plain(g.superconductor_names[k]), (p[a] * mm, p[b] * mm),
-                                xytext=(6, -10), textcoords="offset points", fontsize=6.5,
-                                color=_C_SC)
+                                xytext=(-4, -12), textcoords="offset points", fontsize=6.5,
+                                color=_C_SC, ha="center")
 
             ax.plot(g.frozen_positions[:, a] * mm, g.frozen_positions[:, b] * mm, "o", ms=8,
                     mfc="none", mec=_C_FROZEN, mew=1.4, zorder=3)
@@ -158,15 +161,22 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
             if top_view:
                 for i, name in enumerate(g.magnet_names):
                     ax.annotate(_plain(name), (g.magnets_eq[i, a] * mm, g.magnets_eq[i, b] * mm),
-                                xytext=(4, 4), textcoords="offset points", fontsize=6.5,
-                                color=_C_MAGNET)
+                                xytext=(0, 6), textcoords="offset points", fontsize=6.5,
+                                color=_C_MAGNET, ha="center")
             ax.set_xlabel(f"{an} (mm)")
             ax.set_ylabel(f"{bn} (mm)")
             ax.set_title(f"{bn} over {an}" + (" (top view)" if top_view else " (side view)"))
             ax.set_aspect("equal", adjustable="box")
-            c = 0.5 * (lo + hi)
-            ax.set_xlim(c[a] - 0.75 * span, c[a] + 0.75 * span)
-            ax.set_ylim(c[b] - 0.75 * span, c[b] + 0.75 * span)
+            if top_view:  # zoom on the magnets and surface points: that is what it is for
+                xy = np.vstack([g.magnets_eq, g.sc_points])[:, [a, b]] * mm
+                c2 = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+                h2 = max(0.8 * float(np.max(xy.max(axis=0) - xy.min(axis=0))), 0.3 * span)
+                ax.set_xlim(c2[0] - h2, c2[0] + h2)
+                ax.set_ylim(c2[1] - h2, c2[1] + h2)
+            else:
+                c = 0.5 * (lo + hi)
+                ax.set_xlim(c[a] - 0.75 * span, c[a] + 0.75 * span)
+                ax.set_ylim(c[b] - 0.75 * span, c[b] + 0.75 * span)
         handles = [
             Line2D([], [], marker="o", ls="none", color=_C_MAGNET, label="magnet (at equilibrium)"),
             Line2D([], [], marker="o", ls="none", mfc="none", mec=_C_FROZEN, mew=1.4, ms=8,
