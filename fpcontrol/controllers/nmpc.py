@@ -483,6 +483,8 @@ class NonlinearMPC:
         self._f_fun = ca.Function("fpcontrol_nmpc_cost", [w, p], [f], ["w", "p"], ["f"])
         self._g_fun = ca.Function("fpcontrol_nmpc_constraints", [w, p], [g], ["w", "p"], ["g"])
 
+        self._nlp_problem = {"x": w, "p": p, "f": f, "g": g}
+        self._nlp = None
         if self.settings.solver == "ipopt":
             opts = {
                 "print_time": False,
@@ -495,8 +497,7 @@ class NonlinearMPC:
                 "ipopt.warm_start_mult_bound_push": 1e-9,
                 "ipopt.mu_init": 1e-5,
             }
-            self._nlp = ca.nlpsol("fpcontrol_nmpc_ipopt", "ipopt", {"x": w, "p": p, "f": f, "g": g},
-                                  opts)
+            self._nlp = ca.nlpsol("fpcontrol_nmpc_ipopt", "ipopt", self._nlp_problem, opts)
         # ---- the real-time iteration: one stage's linearization, mapped over the horizon
         xk, xk1 = ca.SX.sym("xk", _N_X), ca.SX.sym("xk1", _N_X)
         uk = ca.SX.sym("uk", nu)
@@ -840,9 +841,9 @@ def build_nmpc(
         Defaults to ``design.control.nmpc`` or :class:`NMPCSettings`.
     weights : Weights, optional
         Q (on the 12 deviation states) and R; from ``design.control.weights`` by default.
-    terminal_weight : (12, 12) array, optional
-        Terminal weight ``P`` on the deviation; the discrete LQR (Riccati) matrix of the
-        linear plant at the sample time by default.
+    terminal_weight : (12, 12) or (n_kept, n_kept) array, optional
+        Terminal weight ``P`` on the deviation (or on the states ``weights`` keeps); the
+        discrete LQR (Riccati) matrix of the linear plant at the sample time by default.
     mpc_settings : MPCSettings, optional
         The constraint settings shared with the linear MPC (``min_gap``, corridor,
         ``hard_state_constraints``, ``slack_weight``). Defaults to ``design.control.mpc``;
@@ -907,8 +908,12 @@ def build_nmpc(
         P = _embed(weights, P_kept)
     else:
         P = np.asarray(terminal_weight, dtype=float)
+        n_kept = len(weights.states)
+        if P.shape == (n_kept, n_kept) and n_kept != _N_E:
+            P = _embed(weights, P)  # given on the kept states (a DLQR on the reduced plant)
         if P.shape != (_N_E, _N_E) or not np.all(np.isfinite(P)):
-            raise DesignError(f"terminal_weight must be a finite (12, 12) array, got shape {P.shape}")
+            raise DesignError(f"terminal_weight must be a finite (12, 12) array or ({n_kept}, {n_kept}) "
+                              f"on the kept states, got shape {P.shape}")
         P = 0.5 * (P + P.T)
         if np.min(np.linalg.eigvalsh(P)) < -1e-12 * max(1.0, np.max(np.abs(P))):
             raise DesignError("terminal_weight must be positive semi-definite")
