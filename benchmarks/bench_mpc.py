@@ -201,11 +201,11 @@ def _bench(dt, quick):
     t = _time_passes(sides, xs, 1 if quick else 5)
     label = f"table1.N{HORIZON}.dt{dt * 1e3:g}ms"
     rows = []
-    why = "cvxpy or clarabel not importable"
+    why = "; ".join(str(getattr(m, "reason", "")) for m in (cp, clar) if not m) or "not measured"
     for s in ours:
         for peer_key, peer_name in (("clarabel", PEER_CLARABEL), ("naive", PEER_NAIVE)):
             pr = t.get(peer_key) or peer_unavailable(
-                peer_name, why if peer_key == "clarabel" else "osqp missing")
+                peer_name, why if peer_key == "clarabel" else getattr(osqp, "reason", "osqp missing"))
             rows.append(row(
                 f"mpc.step.{label}.{s}.vs_{peer_key}", "s/call", t[f"ours_{s}"], peer_name, pr,
                 ours_label=f"LinearMPC.step, solver={s!r}",
