@@ -64,7 +64,9 @@ __all__ += [
 # issue 4: designs in code, controller synthesis and export
 from .controllers import (  # noqa: E402
     ControllerSet,
+    LinearMPC,
     LQRController,
+    NonlinearMPC,
     StepResult,
     SynthesisError,
     export_controllers,
@@ -73,7 +75,9 @@ from .controllers import (  # noqa: E402
 
 __all__ += [
     "ControllerSet",
+    "LinearMPC",
     "LQRController",
+    "NonlinearMPC",
     "StepResult",
     "SynthesisError",
     "export_controllers",

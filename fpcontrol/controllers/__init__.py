@@ -26,3 +26,9 @@ __all__ += [
     "export_controllers",
     "synthesize",
 ]
+
+# issue 4 §2/§3: linear MPC (OSQP, DAQP) and nonlinear MPC (CasADi)
+from .mpc import LinearMPC, build_mpc  # noqa: E402
+from .nmpc import NonlinearMPC, build_nmpc  # noqa: E402
+
+__all__ += ["LinearMPC", "NonlinearMPC", "build_mpc", "build_nmpc"]
