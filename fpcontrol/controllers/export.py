@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .._files import staged_directory
 from ..errors import FPControlError
 
 __all__ = ["export_controllers", "ExportError", "MANIFEST", "controller_summary"]
@@ -153,29 +151,9 @@ def export_controllers(cset, out_dir) -> Path:
     arrays: dict[str, np.ndarray] = {"weights/Q": w.Q, "weights/R": w.R}
     for name, c in cset.controllers.items():
         arrays.update(_controller_arrays(name, c))
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    except OSError as e:
-        raise ExportError(f"--out {out}: cannot create the directory ({e.strerror})") from None
-    try:
+    with staged_directory(out, _FILES, ExportError) as tmp:
         (tmp / "controllers.json").write_text(json.dumps(_jsonable(doc), indent=1) + "\n")
         np.savez(tmp / "controllers.npz", **arrays)
         (tmp / "plant.json").write_text(json.dumps(_jsonable(cset.plant.to_dict()), indent=1) + "\n")
         np.savez(tmp / "plant.npz", **_plant_arrays(cset.plant))
-        old = None
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.rmdir(old)
-            os.replace(out, old)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except OSError as e:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise ExportError(f"--out {out}: cannot write the export ({e.strerror or e})") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

@@ -13,14 +13,12 @@ untouched and no partial files behind.
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
 
+from .._files import staged_directory
 from ..errors import FPControlError
 from . import figures as _fig
 from .collect import ReportData, Unavailable, available, collect
@@ -201,20 +199,6 @@ def check_target(out_dir) -> Path:
     return target
 
 
-def _install(tmp: Path, target: Path) -> None:
-    """Move the finished files from ``tmp`` into ``target``."""
-    if not target.exists():
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a report is not
-        os.replace(tmp, target)  # one rename: the whole report appears at once
-        return
-    if not target.is_dir():
-        raise ReportError(f"{target}: exists and is not a directory")
-    for name in REPORT_FILES:  # each replace is atomic; nothing is replaced before all exist
-        os.replace(tmp / name, target / name)
-
-
 def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
                  data: ReportData | None = None) -> Path:
     """Collect, draw, render and write ``report.html`` and ``report.pdf``.
@@ -243,21 +227,10 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
         report in ``out_dir``, if any, is unchanged.
     """
     target = check_target(default_report_dir(design) if out_dir is None else out_dir)
-    parent = target.parent if str(target.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-    except OSError as e:
-        raise ReportError(f"{parent}: cannot create the report directory ({e.strerror})") from None
-    try:
+    with staged_directory(target, REPORT_FILES, ReportError) as tmp:
         if data is None:
             data = collect(design, runs=runs, seed=seed)
         html = render_html(data)
         (tmp / "report.html").write_text(html, encoding="utf-8")
         render_pdf(html, tmp / "report.pdf")
-        _install(tmp, target)
-    except OSError as e:
-        raise ReportError(f"{target}: cannot write the report ({e.strerror or e})") from None
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return target
