@@ -522,3 +522,10 @@ def load_design(path) -> Design:
     except UnicodeDecodeError:
         raise DesignError(f"{p}: design file is not UTF-8 text") from None
     return loads_design(text, where=str(p))
+
+
+# Sections owned by the verification stage: plain data schemas (no simulation imports).
+from .verify.requirements import read_requirements, read_uncertainty  # noqa: E402
+
+register_section("requirements", read_requirements)
+register_section("uncertainty", read_uncertainty)

@@ -55,6 +55,7 @@ __all__ = [
     "Interface",
     "STATE_NAMES",
     "STATE_UNITS",
+    "stack_interfaces",
 ]
 
 #: Names of the 13 nonlinear states.
@@ -690,3 +691,73 @@ def _as_array(a, what: str, n: int) -> np.ndarray:
 def _rot_np(q) -> np.ndarray:
     R = _rotation(tuple(float(v) for v in q), NUMPY)
     return np.array(R, dtype=float)
+
+
+def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
+    """One model that evaluates run ``i`` of a batch with the parameters of ``interfaces[i]``.
+
+    For Monte Carlo: every run has its own perturbed interface (magnet moments, frozen
+    images, superconductor planes, mass, inertia), but the dynamics of all runs are
+    evaluated in one vectorized call of the same :meth:`Interface._rhs` / ``_terms``
+    definition, with the per-run tables stacked on a leading axis.
+
+    Parameters
+    ----------
+    interfaces : sequence of Interface
+        Same structure: number of magnets and superconductors, and the same actuators.
+
+    Returns
+    -------
+    Interface
+        A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis.
+        Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench` and
+        :meth:`~Interface.magnet_states` are meaningful, and only with a batch of exactly
+        ``len(interfaces)`` states (one per run, in order). Its ``superconductors`` and
+        :meth:`~Interface.gaps` are those of ``interfaces[0]``.
+
+    Raises
+    ------
+    ModelError
+        An empty sequence, or interfaces of different structure.
+    """
+    import copy
+
+    items = list(interfaces)
+    if not items:
+        raise ModelError("stack_interfaces needs at least one interface")
+    first = items[0]
+    sig = (first._M, first._K, [(a.name, a.kind, tuple(a.axis), a.magnet) for a in first.actuators])
+    for k, itf in enumerate(items):
+        if not isinstance(itf, Interface):
+            raise ModelError(f"stack_interfaces: item {k} is a {type(itf).__name__}, not an Interface")
+        if (itf._M, itf._K, [(a.name, a.kind, tuple(a.axis), a.magnet) for a in itf.actuators]) != sig:
+            raise ModelError(f"stack_interfaces: interface {k} differs in magnets, superconductors or "
+                             "actuators from interface 0")
+
+    def comps(attr):
+        return tuple(np.stack([getattr(i, attr)[c] for i in items]) for c in range(len(getattr(first, attr))))
+
+    def per_run(values):
+        return np.array([float(v) for v in values])
+
+    out = copy.copy(first)
+    for attr in ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"):
+        setattr(out, attr, comps(attr))
+    out.body = _StackedBody(per_run(i.body.mass for i in items),
+                            np.stack([i.body.inertia for i in items]))
+    out.translational_damping = per_run(i.translational_damping for i in items)
+    out.rotational_damping = per_run(i.rotational_damping for i in items)
+    for attr in ("_g", "_Fe", "_Te"):
+        setattr(out, attr, tuple(per_run(getattr(i, attr)[c] for i in items) for c in range(3)))
+    for attr in ("_I", "_Iinv"):
+        setattr(out, attr, tuple(tuple(per_run(getattr(i, attr)[r][c] for i in items) for c in range(3))
+                                 for r in range(3)))
+    return out
+
+
+@dataclass(frozen=True)
+class _StackedBody:
+    """Per-run mass (n,) kg and inertia (n, 3, 3) kg·m² of :func:`stack_interfaces`."""
+
+    mass: np.ndarray
+    inertia: np.ndarray

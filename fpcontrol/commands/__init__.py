@@ -10,4 +10,6 @@ COMMANDS = [
     "modes",
     "design",
     "report",
+    "verify",
+    "check",
 ]

@@ -1,0 +1,938 @@
+"""Sampled-data closed loop: a controller flown against the nonlinear image model.
+
+The loop, per sample ``k`` (period ``T``, the controller's sample time):
+
+1. the sensor reads the 12-state deviation from the equilibrium of the *true* state, plus
+   white Gaussian noise;
+2. the controller (LQR, LQI, linear MPC or NMPC, through :func:`as_policy`) returns an
+   input deviation; a computation delay of ``d`` samples applies it from sample ``k + d``
+   (zero input before);
+3. the actuators saturate it at their limits and hold it (zero-order hold) over
+   ``[kT, (k+1)T)`` while the **nonlinear** image model is integrated, with constant
+   disturbance force (inertial, N) and torque (body, N·m) added;
+4. the run stops when the body loses pinning — a magnet closer to a superconductor than
+   ``contact_gap`` (``"contact"``), farther than ``escape_distance`` from its field-cooled
+   position (``"escaped"``), or a non-finite state — and keeps what came before. Lost
+   pinning is a status, never a NaN.
+
+Integrators
+-----------
+``"dop853"`` (single runs): :func:`scipy.integrate.solve_ivp` DOP853 per ZOH interval on the
+CasADi Function of the model (:func:`fpcontrol.symbolic.dynamics_function`), ``rtol=1e-10``,
+``atol=1e-13`` by default, terminal events for contact and escape.
+
+``"rk4"`` (batches, Monte Carlo): classical fixed-step RK4 with ``substeps`` steps per
+sample, vectorized over runs with per-run parameters (:func:`fpcontrol.interface.stack_interfaces`).
+On the Table I design at T = 1 ms (fastest mode 146 rad/s, ``ωT = 0.15``) one substep
+agrees with DOP853 to about 1e-7 of the initial offset over 2 s; ``tests/test_closedloop.py``
+measures and bounds it.
+
+The linear model's prediction (same controller, delay and saturation, ZOH-discretized
+plant, no noise) comes with every single run for comparison.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from .._backend import NUMPY
+from ..equilibrium import quaternion_multiply, rotvec_quaternion
+from ..errors import SimulationError
+from ..interface import Interface, stack_interfaces
+from .metrics import MetricAccumulator, Metrics
+
+__all__ = [
+    "RunStatus",
+    "Scenario",
+    "ClosedLoopResult",
+    "Policy",
+    "as_policy",
+    "simulate_closed_loop",
+    "simulate_batch",
+    "BatchResult",
+    "deviation_from_state",
+    "state_from_deviation",
+    "loss_thresholds",
+    "INTEGRATORS",
+]
+
+#: Integrators of the nonlinear model.
+INTEGRATORS = ("dop853", "rk4")
+#: Controller statuses that count as a successful step.
+OK_STATUSES = frozenset({"ok", "solved", "optimal", "solve_succeeded", "solved_to_acceptable_level",
+                         "succeeded", "success"})
+
+
+class RunStatus(str, Enum):  # noqa: UP042 - str mixin: JSON-friendly values
+    """How a closed-loop run ended."""
+
+    COMPLETED = "completed"
+    LOST_PINNING = "lost_pinning"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What one closed-loop run does.
+
+    Attributes
+    ----------
+    duration : float, s
+    x0 : (13,) array
+        Initial nonlinear state ``[r (m), v (m/s), q (xyzw), ω (rad/s, body)]``.
+    reference : (12,) array
+        Commanded deviation from the equilibrium (m, m/s, rad, rad/s).
+    delay_samples : int
+        Computation delay in samples.
+    noise_std : (12,) array
+        Sensor-noise standard deviation per deviation state (SI); zero: no noise.
+    disturbance_force : (3,) array, N
+        Constant force on the centre of mass, inertial frame.
+    disturbance_torque : (3,) array, N·m
+        Constant torque, body frame.
+    saturate : bool
+        Clip the applied inputs at the actuator limits.
+    seed : int
+        Seed of the sensor noise.
+    """
+
+    duration: float
+    x0: np.ndarray
+    reference: np.ndarray = field(default_factory=lambda: np.zeros(12))
+    delay_samples: int = 0
+    noise_std: np.ndarray = field(default_factory=lambda: np.zeros(12))
+    disturbance_force: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    disturbance_torque: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    saturate: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.duration) and self.duration > 0):
+            raise SimulationError(f"Scenario duration = {self.duration!r} s must be finite and > 0")
+        for name, n in (("x0", 13), ("reference", 12), ("noise_std", 12),
+                        ("disturbance_force", 3), ("disturbance_torque", 3)):
+            v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise SimulationError(f"Scenario {name} must be {n} finite numbers, got {v.tolist()}")
+            object.__setattr__(self, name, v)
+        if np.any(self.noise_std < 0):
+            raise SimulationError("Scenario noise_std must be >= 0")
+        if isinstance(self.delay_samples, bool) or int(self.delay_samples) != self.delay_samples \
+                or self.delay_samples < 0:
+            raise SimulationError(f"Scenario delay_samples = {self.delay_samples!r} must be an integer >= 0")
+
+
+# ---------------------------------------------------------------------------- state maps
+def deviation_from_state(x, equilibrium) -> np.ndarray:
+    """12-state deviation ``[δr, δv, δθ, δω]`` of nonlinear states ``x (..., 13)``.
+
+    ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
+    :mod:`fpcontrol.linearize`), taken on the short way round.
+    """
+    x = np.asarray(x, dtype=float)
+    qe = np.asarray(equilibrium.quaternion, dtype=float)
+    q = x[..., 6:10] / np.linalg.norm(x[..., 6:10], axis=-1, keepdims=True)
+    conj = np.array([-qe[0], -qe[1], -qe[2], qe[3]])
+    dq = _qmul(conj, q)
+    dq = np.where(dq[..., 3:4] < 0, -dq, dq)
+    vec = dq[..., 0:3]
+    s = np.linalg.norm(vec, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, dq[..., 3:4])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
+    dth = vec * scale
+    return np.concatenate([x[..., 0:3] - equilibrium.position, x[..., 3:6], dth, x[..., 10:13]],
+                          axis=-1)
+
+
+def state_from_deviation(dx, equilibrium) -> np.ndarray:
+    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
+    dx = np.asarray(dx, dtype=float).reshape(12)
+    q = quaternion_multiply(equilibrium.quaternion, rotvec_quaternion(dx[6:9]))
+    return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
+
+
+def _qmul(p, q):
+    """Hamilton product, ``p (4,)`` with ``q (..., 4)``."""
+    px, py, pz, pw = p
+    qx, qy, qz, qw = (q[..., i] for i in range(4))
+    return np.stack([
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+        pw * qw - px * qx - py * qy - pz * qz,
+    ], axis=-1)
+
+
+# ---------------------------------------------------------------------------- policies
+class Policy:
+    """A controller seen by the loop: ``reset(n)``, then ``step(dx, x, ref)`` each sample.
+
+    ``dx`` is the measured deviation ``(n, 12)``, ``x`` the matching measured nonlinear
+    state ``(n, 13)``; ``step`` returns ``(u (n, m), fallback (n,), failed (n,))``.
+    ``batched`` policies accept any ``n``; the others only ``n = 1``.
+    """
+
+    name = "policy"
+    batched = False
+    sample_time: float | None = None
+
+    def reset(self, n: int = 1) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def step(self, dx, x, reference):  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class _GainPolicy(Policy):
+    """``u = N_u r − K (x − r) − K_I z`` for a batch, with the integrators of
+    :class:`~fpcontrol.controllers.lqr.LQRController` (held while any input saturates)."""
+
+    batched = True
+
+    def __init__(self, K, *, K_i=None, integrated_index=(), feedforward=None, limits=None,
+                 saturate=False, sample_time=None, name="gain"):
+        self.K = np.asarray(K, dtype=float)
+        m, n = self.K.shape
+        self.K_i = np.zeros((m, 0)) if K_i is None else np.asarray(K_i, dtype=float).reshape(m, -1)
+        self.idx = np.asarray(integrated_index, dtype=int)
+        self.Nu = np.zeros((m, n)) if feedforward is None else np.asarray(feedforward, dtype=float)
+        self.limits = np.full(m, np.inf) if limits is None else np.asarray(limits, dtype=float)
+        self.saturate = bool(saturate)
+        self.sample_time = sample_time
+        self.name = name
+        self.z = np.zeros((1, self.idx.size))
+
+    def reset(self, n: int = 1) -> None:
+        self.z = np.zeros((n, self.idx.size))
+
+    def step(self, dx, x, reference):
+        r = np.broadcast_to(reference, dx.shape)
+        u = r @ self.Nu.T - (dx - r) @ self.K.T - self.z @ self.K_i.T
+        sat = np.zeros(dx.shape[0], dtype=bool)
+        if self.saturate:
+            uc = np.clip(u, -self.limits, self.limits)
+            sat = np.any(uc != u, axis=1)
+            u = uc
+        if self.idx.size:
+            self.z = self.z + np.where(sat[:, None], 0.0,
+                                       float(self.sample_time) * (dx[:, self.idx] - r[:, self.idx]))
+        none = np.zeros(dx.shape[0], dtype=bool)
+        return u, none, none
+
+
+class _StepPolicy(Policy):
+    """Any object with ``reset()`` and ``step(x, reference) -> StepResult`` (one run)."""
+
+    def __init__(self, controller, *, full_state: bool):
+        self.c = controller
+        self.full_state = full_state
+        self.name = getattr(controller, "name", type(controller).__name__)
+        self.sample_time = getattr(controller, "sample_time", None)
+        self.statuses: list[str] = []
+
+    def reset(self, n: int = 1) -> None:
+        if n != 1:
+            raise SimulationError(f"controller {self.name!r} steps one run at a time, not {n}")
+        if hasattr(self.c, "reset"):
+            self.c.reset()
+        self.statuses = []
+
+    def step(self, dx, x, reference):
+        res = self.c.step(x[0] if self.full_state else dx[0], reference)
+        u = np.asarray(getattr(res, "u", res), dtype=float).reshape(1, -1)
+        if not np.all(np.isfinite(u)):
+            raise SimulationError(
+                f"controller {self.name!r} returned a non-finite input {u.ravel().tolist()}")
+        status = str(getattr(res, "status", "ok"))
+        self.statuses.append(status)
+        fb = bool(getattr(res, "fallback", False))
+        failed = status.lower().replace(" ", "_") not in OK_STATUSES and not fb
+        return u, np.array([fb]), np.array([failed])
+
+
+def as_policy(controller, *, full_state: bool | None = None, batched: bool | None = None) -> Policy:
+    """Wrap a controller for the loop.
+
+    Parameters
+    ----------
+    controller : Policy, LQRController, MPC, NMPC, object with ``step``, or (m, 12) array
+        A gain matrix means ``u = −K dx``. An LQR/LQI controller (``K``, ``K_i``,
+        ``feedforward``, ``integrated``) becomes a batched gain law with the same
+        integrator and saturation logic as its own ``step``; anything else with a
+        ``step(x, reference)`` method is called one run at a time.
+    full_state : bool, optional
+        Give ``step`` the 13-element nonlinear state instead of the 12-state deviation.
+        Default: True for controllers that declare ``accepts_full_state`` or are the
+        nonlinear MPC, False otherwise.
+    batched : bool, optional
+        Force the one-run-at-a-time path (``False``) for an LQR controller.
+
+    Returns
+    -------
+    Policy
+    """
+    if isinstance(controller, Policy):
+        return controller
+    if isinstance(controller, np.ndarray) or isinstance(controller, list | tuple):
+        K = np.asarray(controller, dtype=float)
+        if K.ndim != 2 or K.shape[1] != 12:
+            raise SimulationError(f"a gain matrix must have shape (m, 12), got {K.shape}")
+        return _GainPolicy(K)
+    is_lqr = all(hasattr(controller, a) for a in ("K", "K_i", "feedforward", "integrated", "states"))
+    if is_lqr and batched is not False:
+        states = list(controller.states)
+        return _GainPolicy(
+            controller.K, K_i=controller.K_i,
+            integrated_index=[states.index(s) for s in controller.integrated],
+            feedforward=controller.feedforward, limits=controller.input_limits,
+            saturate=getattr(controller, "saturate", False), sample_time=controller.sample_time,
+            name=controller.name,
+        )
+    if not hasattr(controller, "step"):
+        raise SimulationError(f"{type(controller).__name__} is not a controller: it needs step(x, reference)")
+    if full_state is None:
+        full_state = bool(getattr(controller, "accepts_full_state", False)) or \
+            type(controller).__name__ == "NonlinearMPC"
+    return _StepPolicy(controller, full_state=full_state)
+
+
+# ---------------------------------------------------------------------------- loss of pinning
+def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=None):
+    """Default ``(contact_gap, escape_distance)``, m: 5 % and 5× the smallest field-cooling gap.
+
+    The escape distance is that of :func:`fpcontrol.simulate.simulate`.
+    """
+    g0 = float(interface.gaps(interface.fc_position, interface.fc_quaternion).min())
+    return (0.05 * g0 if contact_gap is None else float(contact_gap),
+            5.0 * g0 if escape_distance is None else float(escape_distance))
+
+
+class _Geometry:
+    """Gaps and escape distances of a batch with per-run superconductor planes."""
+
+    def __init__(self, interfaces, stacked):
+        self.normals = np.array([[s.normal for s in i.superconductors] for i in interfaces])  # (n,K,3)
+        self.offsets = np.array([[s.point @ s.normal for s in i.superconductors] for i in interfaces])
+        self.b = np.stack(stacked._b, axis=-1)  # (n, M, 3) body-frame magnet positions
+        fc_r = np.array([i.fc_position for i in interfaces])
+        fc_q = np.array([i.fc_quaternion for i in interfaces])
+        self.fc = self._positions(fc_r, fc_q)
+
+    def _positions(self, r, q):
+        x, y, z, w = (q[:, i] for i in range(4))
+        s = 2.0 / (x * x + y * y + z * z + w * w)
+        R = np.stack([
+            np.stack([1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)], -1),
+            np.stack([s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)], -1),
+            np.stack([s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)], -1),
+        ], -2)
+        return r[:, None, :] + np.einsum("nij,nmj->nmi", R, self.b)
+
+    def measure(self, X):
+        """Smallest gap (m) and largest magnet excursion from field cooling (m) per run."""
+        p = self._positions(X[:, 0:3], X[:, 6:10])  # (n, M, 3)
+        gaps = np.einsum("nmc,nkc->nmk", p, self.normals) - self.offsets[:, None, :]
+        dist = np.linalg.norm(p - self.fc, axis=-1).max(axis=1)
+        return gaps.reshape(gaps.shape[0], -1).min(axis=1), dist
+
+
+# ---------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """One closed-loop run on the nonlinear model, with the linear prediction.
+
+    Attributes
+    ----------
+    t : (N+1,) array, s
+        Sample times reached (fewer than planned when pinning was lost).
+    x : (N+1, 13) array
+        True nonlinear state at the samples.
+    dx : (N+1, 12) array
+        True deviation from the equilibrium (m, m/s, rad, rad/s).
+    u : (N, m) array
+        Applied (delayed, saturated) inputs held over each interval, input units.
+    u_command : (N, m) array
+        Controller outputs at each sample.
+    gap : (N+1,) array, m
+        Smallest magnet-to-superconductor gap.
+    status : RunStatus
+    lost_reason : str
+        ``""``, ``"contact"``, ``"escaped"`` or ``"non-finite"``.
+    message : str
+    metrics : Metrics
+    linear_t, linear_dx, linear_u : arrays
+        The linear model's prediction over the full duration (same controller and delay).
+    controller_statuses : list of str
+    integrator : str
+        What integrated the model and with which tolerance or step.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    dx: np.ndarray
+    u: np.ndarray
+    u_command: np.ndarray
+    gap: np.ndarray
+    status: RunStatus
+    lost_reason: str
+    message: str
+    metrics: Metrics
+    linear_t: np.ndarray
+    linear_dx: np.ndarray
+    linear_u: np.ndarray
+    controller_statuses: list
+    integrator: str
+    reference: np.ndarray
+    wall_time_s: float = 0.0
+
+    @property
+    def lost_pinning(self) -> bool:
+        return self.status is RunStatus.LOST_PINNING
+
+    def linear_error(self) -> float:
+        """Largest position difference nonlinear − linear over the common samples, m."""
+        n = min(len(self.t), len(self.linear_t))
+        return float(np.max(np.abs(self.dx[:n, 0:3] - self.linear_dx[:n, 0:3])))
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Metrics of a batch of runs (no histories).
+
+    Attributes
+    ----------
+    metrics : list of Metrics
+    final_state : (n, 13) array
+        State at the end of each run (at the loss for lost runs).
+    integrator : str
+    wall_time_s : float
+    """
+
+    metrics: list
+    final_state: np.ndarray
+    integrator: str
+    wall_time_s: float
+
+
+# ---------------------------------------------------------------------------- steppers
+class _RK4:
+    """Fixed-step RK4 over one ZOH interval, vectorized over runs."""
+
+    def __init__(self, stacked: Interface, masses, inertias, dist_force, dist_torque, h, substeps):
+        self.itf = stacked
+        self.h = h / substeps
+        self.substeps = substeps
+        n = masses.shape[0]
+        self.acc = np.zeros((n, 13))
+        self.acc[:, 3:6] = dist_force / masses[:, None]
+        self.acc[:, 10:13] = np.einsum("nij,nj->ni", np.linalg.inv(inertias), dist_torque)
+        self.any_dist = bool(np.any(self.acc))
+
+    def f(self, X, Uc):
+        d = np.stack(self.itf._rhs(tuple(X.T), Uc, NUMPY), axis=1)
+        return d + self.acc if self.any_dist else d
+
+    def advance(self, X, U):
+        Uc = tuple(U.T)
+        h = self.h
+        bad = np.zeros(X.shape[0], dtype=bool)
+        with np.errstate(all="ignore"):
+            for _ in range(self.substeps):
+                k1 = self.f(X, Uc)
+                k2 = self.f(X + 0.5 * h * k1, Uc)
+                k3 = self.f(X + 0.5 * h * k2, Uc)
+                k4 = self.f(X + h * k3, Uc)
+                X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                bad |= ~np.all(np.isfinite(X), axis=1)
+                X = np.where(bad[:, None], 0.0, X)
+                X[bad, 9] = 1.0
+        return X, bad
+
+
+class _DOP853:
+    """solve_ivp DOP853 per ZOH interval (one run), terminal contact and escape events."""
+
+    def __init__(self, interface, dist_force, dist_torque, h, rtol, atol, contact_gap, escape):
+        from ..symbolic import dynamics_function
+
+        self.itf = interface
+        self.f = dynamics_function(interface)
+        self.h, self.rtol, self.atol = h, rtol, atol
+        acc = np.zeros(13)
+        acc[3:6] = np.asarray(dist_force) / interface.body.mass
+        acc[10:13] = np.linalg.solve(interface.body.inertia, np.asarray(dist_torque))
+        self.acc = acc
+        self.contact_gap, self.escape = contact_gap, escape
+        self.fc, _ = interface.magnet_states(interface.fc_position, interface.fc_quaternion)
+        self.event = ""
+        self.t_event = None
+
+    def advance(self, X, U, t0):
+        from scipy.integrate import solve_ivp
+
+        u = U[0]
+        f, acc = self.f, self.acc
+
+        def rhs(_t, x):
+            return f(x, u).full().ravel() + acc
+
+        def contact(_t, x):
+            return float(self.itf.gaps(x[:3], x[6:10]).min()) - self.contact_gap
+
+        def escaped(_t, x):
+            p, _ = self.itf.magnet_states(x[:3], x[6:10])
+            return self.escape - float(np.max(np.linalg.norm(p - self.fc, axis=-1)))
+
+        contact.terminal = escaped.terminal = True
+        contact.direction = escaped.direction = -1
+        sol = solve_ivp(rhs, (t0, t0 + self.h), X[0], method="DOP853", rtol=self.rtol,
+                        atol=self.atol, events=(contact, escaped))
+        if sol.status == 1:
+            which = 0 if sol.t_events[0].size else 1
+            self.event = ("contact", "escaped")[which]
+            self.t_event = float(sol.t_events[which][0])
+            return X, np.array([True])
+        if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
+            self.event = "non-finite"
+            self.t_event = t0
+            return X, np.array([True])
+        return sol.y[:, -1][None, :], np.array([False])
+
+
+# ---------------------------------------------------------------------------- the loop
+def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, delay, limits,
+          saturate, noise_std, noise_rngs, contact_gap, escape, acc: MetricAccumulator,
+          history: bool, progress=None):
+    n, m = X0.shape[0], limits.size
+    X = X0.copy()
+    lost = np.zeros(n, dtype=bool)
+    reason = np.array([""] * n, dtype=object)
+    messages = np.array([""] * n, dtype=object)
+    buf = np.zeros((delay + 1, n, m))
+    hist = None
+    if history:
+        hist = {"x": [X.copy()], "u": [], "uc": [], "gap": []}
+    noise_on = bool(np.any(noise_std > 0))
+    chunk = 200
+    noise = None
+    policy.reset(n)
+    final = X.copy()
+
+    def check_state(k, Xk, active):
+        gmin, dist = geometry.measure(Xk)
+        bad = active & ((gmin <= contact_gap) | (dist >= escape))
+        return gmin, dist, bad
+
+    gmin, _, _ = check_state(0, X, ~lost)
+    if history:
+        hist["gap"].append(gmin.copy())
+    acc.state(0, X, gmin, ~lost)
+    for k in range(n_steps):
+        active = ~lost
+        dX = deviation_from_state(X, equilibrium)
+        if noise_on:
+            if k % chunk == 0:
+                rows = min(chunk, n_steps - k)
+                noise = np.stack([g.standard_normal((rows, 12)) for g in noise_rngs], axis=1) * noise_std
+            dX = dX + noise[k % chunk]
+            Xm = np.array([state_from_deviation(d, equilibrium) for d in dX]) if not policy.batched \
+                else X
+        else:
+            Xm = X
+        u_cmd, fb, failed = policy.step(dX, Xm, reference)
+        u_cmd = np.asarray(u_cmd, dtype=float).reshape(n, m)
+        buf = np.roll(buf, 1, axis=0)
+        buf[0] = u_cmd
+        u_app = buf[delay]
+        if saturate:
+            u_app = np.clip(u_app, -limits, limits)
+        acc.inputs(u_cmd, u_app, active, fb, failed)
+        Xn, bad = stepper(X, u_app + equilibrium.inputs, k * dt)
+        Xn = np.where(active[:, None], Xn, X)
+        # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
+        Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
+        gmin, dist, geo_bad = check_state(k + 1, Xn, active & ~bad)
+        newly = active & (bad | geo_bad)
+        for i in np.flatnonzero(newly):
+            if bad[i]:
+                r = stepper.reason(i) if hasattr(stepper, "reason") else "non-finite"
+                t_ev = stepper.time(i) if hasattr(stepper, "time") else (k + 1) * dt
+            else:
+                r = "contact" if gmin[i] <= contact_gap else "escaped"
+                t_ev = (k + 1) * dt
+            reason[i] = r
+            what = {"contact": f"a magnet came within {contact_gap * 1e3:.3g} mm of a superconductor",
+                    "escaped": f"a magnet moved {escape * 1e3:.3g} mm from its field-cooled position",
+                    "non-finite": "the state became non-finite"}[r]
+            messages[i] = f"lost pinning at t = {t_ev:.4g} s: {what}"
+            final[i] = X[i]
+        lost |= newly
+        keep = ~lost
+        X = np.where(keep[:, None], Xn, X)
+        if history:
+            if lost[0]:
+                break
+            hist["x"].append(X.copy())
+            hist["u"].append(u_app.copy())
+            hist["uc"].append(u_cmd.copy())
+            hist["gap"].append(gmin.copy())
+        acc.state(k + 1, X, gmin, keep)
+        if progress is not None:
+            progress(k + 1)
+        if not np.any(keep):
+            break
+    final[~lost] = X[~lost]
+    return final, reason, messages, hist
+
+
+def _limits_of(interface: Interface) -> np.ndarray:
+    return np.asarray(interface.input_limits, dtype=float)
+
+
+def _reference_pose(equilibrium, reference):
+    r_ref = equilibrium.position + reference[0:3]
+    q_ref = quaternion_multiply(equilibrium.quaternion, rotvec_quaternion(reference[6:9]))
+    return r_ref, q_ref
+
+
+def simulate_closed_loop(
+    interface: Interface,
+    plant,
+    controller,
+    scenario: Scenario,
+    *,
+    integrator: str = "dop853",
+    rtol: float = 1e-10,
+    atol: float = 1e-13,
+    substeps: int = 1,
+    sample_time: float | None = None,
+    contact_gap: float | None = None,
+    escape_distance: float | None = None,
+    settling_band_pct: float = 5.0,
+    settling_band: float = 2e-6,
+    min_gap_required: float | None = None,
+    linear_prediction: bool = True,
+) -> ClosedLoopResult:
+    """Fly a controller against the nonlinear image model (one run, histories kept).
+
+    Parameters
+    ----------
+    interface : Interface
+        The nonlinear model flown (may differ from the one the controller was designed on).
+    plant : LinearPlant
+        The linear plant of the controller: its equilibrium defines the deviation states,
+        its discrete model the linear prediction.
+    controller : controller, gain matrix or Policy
+        See :func:`as_policy`.
+    scenario : Scenario
+    integrator : {"dop853", "rk4"}
+    rtol, atol : float
+        DOP853 tolerances (relative; absolute in SI units of each state).
+    substeps : int
+        RK4 steps per sample.
+    sample_time : float, s, optional
+        Defaults to the controller's, then the plant's discrete model's.
+    contact_gap, escape_distance : float, m, optional
+        Loss-of-pinning thresholds (:func:`loss_thresholds`).
+    settling_band_pct, settling_band, min_gap_required
+        Metric settings (see :mod:`fpcontrol.verify.metrics`).
+    linear_prediction : bool
+        Also run the linear model with the same controller.
+
+    Returns
+    -------
+    ClosedLoopResult
+
+    Raises
+    ------
+    SimulationError
+        A bad scenario, no sample time, an unknown integrator, a controller returning
+        non-finite inputs.
+    """
+    t_start = time.perf_counter()
+    if integrator not in INTEGRATORS:
+        raise SimulationError(f"integrator = {integrator!r} must be one of {', '.join(INTEGRATORS)}")
+    policy = as_policy(controller)
+    dt = _sample_time(sample_time, policy, plant)
+    eq = plant.equilibrium
+    n_steps = int(round(scenario.duration / dt))
+    if n_steps < 1:
+        raise SimulationError(f"duration {scenario.duration:g} s is shorter than the sample time {dt:g} s")
+    cg, esc = loss_thresholds(interface, contact_gap=contact_gap, escape_distance=escape_distance)
+    limits = _limits_of(interface)
+    X0 = scenario.x0[None, :]
+    geometry = _Geometry([interface], stack_interfaces([interface]))
+    if integrator == "rk4":
+        rk = _RK4(stack_interfaces([interface]), np.array([interface.body.mass]),
+                  interface.body.inertia[None], scenario.disturbance_force[None],
+                  scenario.disturbance_torque[None], dt, int(substeps))
+
+        def stepper(X, U, t0):
+            return rk.advance(X, U)
+
+        how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample"
+    else:
+        dop = _DOP853(interface, scenario.disturbance_force, scenario.disturbance_torque, dt, rtol,
+                      atol, cg, esc)
+
+        class stepper:  # noqa: N801 - a callable with event accessors
+            def __new__(cls, X, U, t0):
+                return dop.advance(X, U, t0)
+
+            reason = staticmethod(lambda i: dop.event)
+            time = staticmethod(lambda i: dop.t_event)
+
+        how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
+    r_ref, q_ref = _reference_pose(eq, scenario.reference)
+    acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
+                            limits, settling_band_pct, settling_band, min_gap_required)
+    rng = [np.random.default_rng(scenario.seed)]
+    final, reason, messages, hist = _loop(
+        policy, stepper, geometry, eq, X0, scenario.reference, n_steps, dt,
+        int(scenario.delay_samples), limits, scenario.saturate, scenario.noise_std, rng, cg, esc, acc,
+        history=True)
+    status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
+    message = messages[0] or f"completed {n_steps * dt:.6g} s"
+    metrics = acc.finish(reason, [message])[0]
+    x = np.array([h[0] for h in hist["x"]])
+    t = np.arange(x.shape[0]) * dt
+    statuses = list(getattr(policy, "statuses", []))
+    if linear_prediction:
+        lt, ldx, lu = _linear_run(plant, policy, scenario, dt, n_steps, limits, interface)
+    else:
+        lt, ldx, lu = np.zeros(0), np.zeros((0, 12)), np.zeros((0, limits.size))
+    return ClosedLoopResult(
+        t=t, x=x, dx=deviation_from_state(x, eq),
+        u=np.array([h[0] for h in hist["u"]]).reshape(-1, limits.size),
+        u_command=np.array([h[0] for h in hist["uc"]]).reshape(-1, limits.size),
+        gap=np.array([h[0] for h in hist["gap"]]), status=status, lost_reason=str(reason[0]),
+        message=message, metrics=metrics, linear_t=lt, linear_dx=ldx, linear_u=lu,
+        controller_statuses=statuses, integrator=how, reference=scenario.reference.copy(),
+        wall_time_s=time.perf_counter() - t_start,
+    )
+
+
+def _sample_time(sample_time, policy, plant) -> float:
+    dt = sample_time or getattr(policy, "sample_time", None) or getattr(plant, "sample_time", None)
+    if dt is None or not (np.isfinite(dt) and dt > 0):
+        raise SimulationError("no sample time: give sample_time, or a controller/plant with one")
+    return float(dt)
+
+
+def _linear_run(plant, policy, scenario: Scenario, dt, n_steps, limits, interface):
+    """The linear model's prediction: ZOH plant at ``dt`` with the disturbances as inputs."""
+    from scipy.linalg import expm
+
+    A, B = plant.A, plant.B
+    eq = plant.equilibrium
+    n, m = A.shape[0], B.shape[1]
+    # disturbances as the nonlinear loop applies them: inertial force / m, I⁻¹ body torque
+    Bw = np.zeros((n, 6))
+    Bw[3:6, 0:3] = np.eye(3) / interface.body.mass
+    Bw[9:12, 3:6] = np.linalg.inv(interface.body.inertia)
+    M = np.zeros((n + m + 6, n + m + 6))
+    M[:n, :n] = A * dt
+    M[:n, n:n + m] = B * dt
+    M[:n, n + m:] = Bw * dt
+    E = expm(M)
+    Ad, Bd, Wd = E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
+    w = np.r_[scenario.disturbance_force, scenario.disturbance_torque]
+    dx = deviation_from_state(scenario.x0, eq)
+    out_x = [dx.copy()]
+    out_u = []
+    d = int(scenario.delay_samples)
+    buf = np.zeros((d + 1, m))
+    policy.reset(1)
+    for _ in range(n_steps):
+        u, _, _ = policy.step(dx[None], state_from_deviation(dx, eq)[None], scenario.reference)
+        buf = np.roll(buf, 1, axis=0)
+        buf[0] = np.asarray(u).reshape(m)
+        ua = np.clip(buf[d], -limits, limits) if scenario.saturate else buf[d]
+        dx = Ad @ dx + Bd @ ua + Wd @ w
+        out_x.append(dx.copy())
+        out_u.append(ua.copy())
+    return np.arange(n_steps + 1) * dt, np.array(out_x), np.array(out_u).reshape(-1, m)
+
+
+def simulate_batch(
+    interfaces,
+    plant,
+    controller,
+    x0,
+    *,
+    duration: float,
+    reference=None,
+    delay_samples: int = 0,
+    noise_std=None,
+    noise_seeds=None,
+    disturbance_force=None,
+    disturbance_torque=None,
+    saturate: bool = True,
+    substeps: int = 1,
+    sample_time: float | None = None,
+    contact_gap: float | None = None,
+    escape_distance: float | None = None,
+    settling_band_pct: float = 5.0,
+    settling_band: float = 2e-6,
+    min_gap_required: float | None = None,
+    progress=None,
+    workers: int | None = None,
+) -> BatchResult:
+    """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
+
+    Parameters
+    ----------
+    interfaces : sequence of Interface
+        One (perturbed) model per run, all of the same structure.
+    plant : LinearPlant
+        Nominal plant of the controller (equilibrium, sample time).
+    controller
+        A batched policy (LQR/LQI, gain matrix) runs all at once; any other controller runs
+        the batch one run at a time through the same loop.
+    x0 : (n, 13) array
+        Initial states.
+    duration : float, s
+    reference : (12,) array, optional
+    delay_samples : int
+    noise_std : (12,) array, optional
+        Sensor noise standard deviations (SI).
+    noise_seeds : sequence of numpy SeedSequence or int, optional
+        One per run, for its noise stream (reproducible whatever the batch).
+    disturbance_force, disturbance_torque : (n, 3) arrays, optional
+        Constant per run: inertial force (N) and body torque (N·m).
+    saturate, substeps, sample_time, contact_gap, escape_distance
+        As :func:`simulate_closed_loop`; the loss thresholds default from ``interfaces[0]``.
+    settling_band_pct, settling_band, min_gap_required
+        Metric settings.
+    progress : callable, optional
+        ``progress(done_fraction)`` now and then.
+    workers : int, optional
+        Processes (fork) sharing a batched policy's runs; default 2 for 200 runs or more
+        on a machine with two usable cores, else 1. Results do not depend on it.
+
+    Returns
+    -------
+    BatchResult
+    """
+    t_start = time.perf_counter()
+    items = list(interfaces)
+    n = len(items)
+    X0 = np.asarray(x0, dtype=float).reshape(n, 13)
+    policy = as_policy(controller)
+    dt = _sample_time(sample_time, policy, plant)
+    n_steps = int(round(duration / dt))
+    if n_steps < 1:
+        raise SimulationError(f"duration {duration:g} s is shorter than the sample time {dt:g} s")
+    ref = np.zeros(12) if reference is None else np.asarray(reference, dtype=float).reshape(12)
+    cg, esc = loss_thresholds(items[0], contact_gap=contact_gap, escape_distance=escape_distance)
+    nstd = np.zeros(12) if noise_std is None else np.asarray(noise_std, dtype=float).reshape(12)
+    seeds = list(range(n)) if noise_seeds is None else list(noise_seeds)
+    Fd = np.zeros((n, 3)) if disturbance_force is None else np.asarray(disturbance_force, float)
+    Td = np.zeros((n, 3)) if disturbance_torque is None else np.asarray(disturbance_torque, float)
+    Fd, Td = Fd.reshape(n, 3), Td.reshape(n, 3)
+    job = dict(items=items, plant=plant, policy=policy, X0=X0, dt=dt, n_steps=n_steps, ref=ref, cg=cg,
+               esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
+               saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
+               band=settling_band, min_gap=min_gap_required)
+    if workers is None:
+        workers = _default_workers(n) if policy.batched else 1
+    workers = max(1, min(int(workers), n))
+    if policy.batched:
+        groups = [np.array(c) for c in np.array_split(np.arange(n), workers) if len(c)]
+    else:
+        groups = [np.array([i]) for i in range(n)]
+    metrics: list[Metrics] = [None] * n
+    final = np.zeros((n, 13))
+    results = _run_groups(job, groups, workers, progress, n)
+    for g, (fin, mtr) in zip(groups, results, strict=True):
+        final[g] = fin
+        for j, mm in zip(g, mtr, strict=True):
+            metrics[j] = mm
+    how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
+           + (f" over {workers} processes" if workers > 1 else ""))
+    return BatchResult(metrics=metrics, final_state=final, integrator=how,
+                       wall_time_s=time.perf_counter() - t_start)
+
+
+def _default_workers(n: int) -> int:
+    """Two processes (this machine's cores) for big batches; fork is needed to share the job."""
+    import multiprocessing as mp
+    import os
+
+    if n < 200 or "fork" not in mp.get_all_start_methods():
+        return 1
+    return max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1))
+
+
+_JOB: dict = {}
+_PROGRESS = None
+
+
+def _run_group(job, g, progress=None):
+    sub = [job["items"][i] for i in g]
+    dt, n_steps, eq = job["dt"], job["n_steps"], job["plant"].equilibrium
+    stacked = stack_interfaces(sub)
+    rk = _RK4(stacked, stacked.body.mass, stacked.body.inertia, job["Fd"][g], job["Td"][g], dt,
+              job["substeps"])
+    geometry = _Geometry(sub, stacked)
+    r_ref, q_ref = _reference_pose(eq, job["ref"])
+    limits = _limits_of(sub[0])
+    acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
+                            job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
+                            job["band"], job["min_gap"])
+    rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
+    fin, reason, messages, _ = _loop(
+        job["policy"], lambda X, U, t0: rk.advance(X, U), geometry, eq, job["X0"][g], job["ref"],
+        n_steps, dt, job["delay"], limits, job["saturate"], job["nstd"], rngs, job["cg"], job["esc"],
+        acc, history=False, progress=progress)
+    msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
+    return fin, acc.finish(reason, msgs)
+
+
+def _worker(index):
+    g = _JOB["groups"][index]
+    counter = _PROGRESS
+
+    def tick(k):
+        if counter is not None and k % 50 == 0:
+            with counter.get_lock():
+                counter.value += 50 * g.size
+    return _run_group(_JOB["job"], g, tick)
+
+
+def _run_groups(job, groups, workers, progress, n):
+    total = n * job["n_steps"]
+    if workers == 1:
+        out = []
+        done = 0
+        for g in groups:
+            def tick(k, g=g, base=done):
+                if progress is not None and (k % 20 == 0 or k == job["n_steps"]):
+                    progress((base + g.size * k) / total)
+            out.append(_run_group(job, g, tick))
+            done += g.size * job["n_steps"]
+        return out
+    import multiprocessing as mp
+
+    global _PROGRESS
+    ctx = mp.get_context("fork")
+    _JOB["job"], _JOB["groups"] = job, groups
+    _PROGRESS = ctx.Value("d", 0.0)
+    try:
+        with ctx.Pool(workers) as pool:
+            pending = pool.map_async(_worker, range(len(groups)))
+            while not pending.ready():
+                pending.wait(0.1)
+                if progress is not None:
+                    progress(min(1.0, _PROGRESS.value / total))
+            out = pending.get()
+    finally:
+        _JOB.clear()
+        _PROGRESS = None
+    if progress is not None:
+        progress(1.0)
+    return out

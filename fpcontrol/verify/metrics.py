@@ -1,0 +1,255 @@
+"""Closed-loop performance metrics, accumulated sample by sample over a batch of runs.
+
+One implementation serves single runs (which also keep their histories) and batched Monte
+Carlo runs (which keep none): :class:`MetricAccumulator` is fed the true state, the
+controller output and the applied input at every sample and returns one :class:`Metrics`
+per run.
+
+Definitions (``e(t) = r(t) − r_ref``, the centre-of-mass position error, m):
+
+* **settling time**: the first sample time after which ``|e|`` stays inside the band
+  ``max(band_pct/100 · |e(0)|, band_floor)``; ``inf`` when it is outside at the end;
+* **overshoot**: the largest travel past the reference along the approach direction,
+  ``max(0, max_t −e(t)·ê₀) / |e(0)|`` in % (0 when the run starts on the reference);
+* **steady-state error**: the mean of ``|e|`` over the last 10 % of the run (mm), and the
+  mean attitude error angle over the same window (deg);
+* **min gap**: the smallest magnet-to-superconductor gap over the run (mm) and the gap
+  violation ``max(0, required − min gap)``;
+* **effort**: the peak controller output over its actuator limit (%), the share of samples
+  with any input at its limit (%), and the impulse ``Σ |u| T`` per input (N·s, N·m·s);
+* **fallbacks** and **solver failures**: controller steps flagged as such;
+* **lost pinning**: the run left the potential well (or touched a surface); its metrics
+  cover what came before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION"]
+
+#: Share of the run at its end over which steady-state errors are averaged.
+STEADY_WINDOW_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Performance of one closed-loop run (units in the names).
+
+    Attributes
+    ----------
+    settling_time_s, overshoot_pct, steady_state_error_mm, steady_state_attitude_error_deg
+        See the module notes.
+    peak_error_mm, peak_attitude_error_deg : float
+        Largest position and attitude errors over the run.
+    settling_band_mm : float
+        The band used.
+    min_gap_mm, gap_violation_mm : float
+        Smallest gap over the run and how far it fell below the required gap (0 if not).
+    max_effort_pct, saturated_pct : float
+    impulse : (m,) array
+        ``Σ |u_applied| T`` per input, input unit·s.
+    fallbacks, solver_failures : int
+    lost_pinning : bool
+    lost_reason : str
+        ``""``, ``"contact"``, ``"escaped"`` or ``"non-finite"``.
+    t_end_s : float
+        Time reached (the loss time when pinning was lost).
+    message : str
+    """
+
+    settling_time_s: float
+    overshoot_pct: float
+    steady_state_error_mm: float
+    steady_state_attitude_error_deg: float
+    peak_error_mm: float
+    peak_attitude_error_deg: float
+    settling_band_mm: float
+    min_gap_mm: float
+    gap_violation_mm: float
+    max_effort_pct: float
+    saturated_pct: float
+    impulse: np.ndarray
+    fallbacks: int
+    solver_failures: int
+    lost_pinning: bool
+    lost_reason: str
+    t_end_s: float
+    message: str = ""
+    worst_gap_detail: str = field(default="", compare=False)
+
+    def requirement_values(self) -> dict[str, float]:
+        """Measured value for each time-domain requirement key (file units)."""
+        return {
+            "settling_time_s": self.settling_time_s,
+            "max_overshoot_pct": self.overshoot_pct,
+            "max_steady_state_error_mm": self.steady_state_error_mm,
+            "max_steady_state_attitude_error_deg": self.steady_state_attitude_error_deg,
+            "min_gap_mm": self.min_gap_mm,
+            "max_effort_pct": self.max_effort_pct,
+            "max_saturated_pct": self.saturated_pct,
+            "max_fallbacks": float(self.fallbacks + self.solver_failures),
+        }
+
+    def detail_for(self, key: str) -> str:
+        if key == "settling_time_s":
+            return f"band {self.settling_band_mm:.3g} mm"
+        if key == "min_gap_mm":
+            return f"violation {self.gap_violation_mm:.3g} mm"
+        if key == "max_fallbacks":
+            return f"{self.fallbacks} fallback(s), {self.solver_failures} solver failure(s)"
+        return ""
+
+    def to_dict(self) -> dict:
+        from .requirements import _json_number
+
+        out = {}
+        for k, v in self.__dict__.items():
+            if isinstance(v, np.ndarray):
+                out[k] = [_json_number(x) for x in v]
+            elif isinstance(v, float):
+                out[k] = _json_number(v)
+            else:
+                out[k] = v
+        return out
+
+
+def attitude_error_angle(q, q_ref) -> np.ndarray:
+    """Rotation angle between attitudes ``q (..., 4)`` and ``q_ref (..., 4)``, rad."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    d = np.abs(np.sum(q * q_ref, axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+class MetricAccumulator:
+    """Running metrics of ``n`` runs that share a sample time and a number of samples.
+
+    Parameters
+    ----------
+    r_ref : (n, 3) array, m
+        Reference position of each run (inertial).
+    q_ref : (n, 4) array
+        Reference attitude of each run.
+    e0 : (n, 3) array, m
+        Initial position error (defines the band and the approach direction).
+    n_samples : int
+        Samples per run, including the initial one (``N + 1`` for ``N`` intervals).
+    sample_time : float, s
+    input_limits : (m,) array
+        Actuator limits (``inf`` where none: such inputs count 0 % effort).
+    band_pct, band_floor : float
+        Settling band, % of ``|e(0)|`` and its floor (m).
+    min_gap_required : float or None, m
+    """
+
+    def __init__(self, r_ref, q_ref, e0, n_samples: int, sample_time: float, input_limits,
+                 band_pct: float, band_floor: float, min_gap_required: float | None):
+        self.r_ref = np.asarray(r_ref, dtype=float)
+        self.q_ref = np.asarray(q_ref, dtype=float)
+        n = self.r_ref.shape[0]
+        e0 = np.asarray(e0, dtype=float)
+        self.e0n = np.linalg.norm(e0, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.dir = np.where(self.e0n[:, None] > 0, e0 / self.e0n[:, None], 0.0)
+        self.band = np.maximum(band_pct / 100.0 * self.e0n, band_floor)
+        self.n_samples = int(n_samples)
+        self.dt = float(sample_time)
+        lim = np.asarray(input_limits, dtype=float)
+        self.inv_lim = np.where(np.isfinite(lim), 1.0 / lim, 0.0)
+        self.lim = lim
+        self.min_gap_required = min_gap_required
+        self.steady_start = int(np.floor((1.0 - STEADY_WINDOW_FRACTION) * (self.n_samples - 1)))
+        m = lim.size
+        self.last_outside = np.full(n, -1)
+        self.overshoot = np.zeros(n)
+        self.peak_err = np.zeros(n)
+        self.peak_att = np.zeros(n)
+        self.ss_err = np.zeros(n)
+        self.ss_att = np.zeros(n)
+        self.ss_count = np.zeros(n)
+        self.min_gap = np.full(n, np.inf)
+        self.effort = np.zeros(n)
+        self.saturated = np.zeros(n)
+        self.n_inputs_seen = np.zeros(n)
+        self.impulse = np.zeros((n, m))
+        self.fallbacks = np.zeros(n, dtype=int)
+        self.failures = np.zeros(n, dtype=int)
+        self.last_sample = np.full(n, -1)
+
+    def state(self, k: int, X, gaps_min, active) -> None:
+        """Feed the true states ``X (n, 13)`` at sample ``k`` and their smallest gaps (m)."""
+        a = np.asarray(active, dtype=bool)
+        if not np.any(a):
+            return
+        e = X[:, 0:3] - self.r_ref
+        en = np.linalg.norm(e, axis=1)
+        att = attitude_error_angle(X[:, 6:10], self.q_ref)
+        out = a & (en > self.band)
+        self.last_outside[out] = k
+        over = -np.sum(e * self.dir, axis=1)
+        self.overshoot = np.where(a, np.maximum(self.overshoot, over), self.overshoot)
+        self.peak_err = np.where(a, np.maximum(self.peak_err, en), self.peak_err)
+        self.peak_att = np.where(a, np.maximum(self.peak_att, att), self.peak_att)
+        self.min_gap = np.where(a, np.minimum(self.min_gap, gaps_min), self.min_gap)
+        if k >= self.steady_start:
+            self.ss_err += np.where(a, en, 0.0)
+            self.ss_att += np.where(a, att, 0.0)
+            self.ss_count += a
+        self.last_sample[a] = k
+
+    def inputs(self, u_cmd, u_applied, active, fallback=None, failed=None) -> None:
+        """Feed the controller outputs and applied inputs ``(n, m)`` of one sample."""
+        a = np.asarray(active, dtype=bool)
+        if not np.any(a) or self.lim.size == 0:
+            return
+        ratio = np.abs(u_cmd) * self.inv_lim
+        peak = ratio.max(axis=1)
+        self.effort = np.where(a, np.maximum(self.effort, peak), self.effort)
+        sat = np.any(np.abs(u_cmd) >= self.lim * (1.0 - 1e-9), axis=1)
+        self.saturated += a & sat
+        self.n_inputs_seen += a
+        self.impulse += np.where(a[:, None], np.abs(u_applied) * self.dt, 0.0)
+        if fallback is not None:
+            self.fallbacks += a & np.asarray(fallback, dtype=bool)
+        if failed is not None:
+            self.failures += a & np.asarray(failed, dtype=bool)
+
+    def finish(self, lost_reason, messages) -> list[Metrics]:
+        """One :class:`Metrics` per run. ``lost_reason``: per run, ``""`` when it completed."""
+        out = []
+        for i in range(self.r_ref.shape[0]):
+            lost = bool(lost_reason[i])
+            k_end = int(self.last_sample[i])
+            if lost or self.last_outside[i] >= self.n_samples - 1:
+                settle = np.inf
+            elif self.last_outside[i] < 0:
+                settle = 0.0
+            else:
+                settle = (self.last_outside[i] + 1) * self.dt
+            if self.ss_count[i] > 0:
+                ss = self.ss_err[i] / self.ss_count[i]
+                ssa = self.ss_att[i] / self.ss_count[i]
+            else:  # lost before the window: the error is unbounded as far as we know
+                ss = ssa = np.inf
+            over = 100.0 * max(0.0, self.overshoot[i]) / self.e0n[i] if self.e0n[i] > 0 else 0.0
+            gap = self.min_gap[i] * 1e3
+            viol = 0.0 if self.min_gap_required is None else max(0.0, self.min_gap_required * 1e3 - gap)
+            nsat = self.n_inputs_seen[i]
+            out.append(Metrics(
+                settling_time_s=float(settle), overshoot_pct=float(over),
+                steady_state_error_mm=float(ss * 1e3),
+                steady_state_attitude_error_deg=float(np.rad2deg(ssa)),
+                peak_error_mm=float(self.peak_err[i] * 1e3),
+                peak_attitude_error_deg=float(np.rad2deg(self.peak_att[i])),
+                settling_band_mm=float(self.band[i] * 1e3), min_gap_mm=float(gap),
+                gap_violation_mm=float(viol), max_effort_pct=float(100.0 * self.effort[i]),
+                saturated_pct=float(100.0 * self.saturated[i] / nsat) if nsat else 0.0,
+                impulse=self.impulse[i].copy(), fallbacks=int(self.fallbacks[i]),
+                solver_failures=int(self.failures[i]), lost_pinning=lost,
+                lost_reason=str(lost_reason[i]), t_end_s=float(max(k_end, 0) * self.dt),
+                message=str(messages[i]),
+            ))
+        return out
