@@ -135,6 +135,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     cs = controllers if controllers is not None else synthesize(
         design, mpc=req.controller == "mpc", nmpc=req.controller == "nmpc")
     plant = cs.plant
+    reference = cs.reference if req.reference is None else req.reference
     if controller is None:
         if req.controller not in cs:
             table = req.controller.lstrip("d")
@@ -165,7 +166,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     # nominal nonlinear run
     eq = plant.equilibrium
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
-    scen = Scenario(duration=req.duration, x0=x0, reference=cs.reference, delay_samples=req.delay_samples)
+    scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
     nominal = simulate_closed_loop(design.interface, plant, ctrl, scen, integrator="dop853",
                                    settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
                                    min_gap_required=req.min_gap)
@@ -177,7 +178,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             raise DesignError(f"{where}: [requirements] min_pass_rate_pct needs an [uncertainty] table")
         if monte_carlo:
             mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                 reference=cs.reference, progress=progress, workers=workers)
+                                 reference=reference, progress=progress, workers=workers)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -188,7 +189,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                                          req.thresholds["min_pass_rate_pct"], detail))
     elif unc is not None and monte_carlo and runs:
         verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                              reference=cs.reference, progress=progress, workers=workers)
+                                              reference=reference, progress=progress, workers=workers)
     return verdict
 
 

@@ -11,6 +11,8 @@ Two top-level tables, read by the design loader through
     delay_samples = 1                # computation delay, whole samples
     settling_band_pct = 5.0          # band: % of the initial position error ...
     settling_band_mm = 0.002         # ... but never tighter than this
+    reference_offset_mm = [0.0, 0.0, 0.0]    # optional: overrides [control.reference]
+    reference_rotation_deg = [0.0, 0.0, 0.0]
     settling_time_s = 0.5            # the thresholds (all optional):
     max_overshoot_pct = 20.0
     max_steady_state_error_mm = 0.005
@@ -92,7 +94,8 @@ TIME_DOMAIN_KEYS = ("settling_time_s", "max_overshoot_pct", "max_steady_state_er
 MARGIN_KEYS = ("min_gain_margin_db", "min_phase_margin_deg", "min_disk_margin")
 
 _SCENARIO_KEYS = ("controller", "duration_s", "initial_offset_mm", "initial_rotation_deg",
-                  "delay_samples", "settling_band_pct", "settling_band_mm")
+                  "delay_samples", "settling_band_pct", "settling_band_mm", "reference_offset_mm",
+                  "reference_rotation_deg")
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,9 @@ class Requirements:
         The settling band is ``max(settling_band_pct/100 · |e(0)|, settling_band)``.
     thresholds : dict of str to float
         The declared thresholds by key (file units: s, %, mm, deg, dB, steps).
+    reference : (12,) array or None
+        Commanded deviation of the verification runs (``reference_offset_mm``,
+        ``reference_rotation_deg``); None: the design's ``[control.reference]``.
     """
 
     controller: str = "dlqr"
@@ -125,6 +131,7 @@ class Requirements:
     settling_band_pct: float = 5.0
     settling_band: float = 2e-6
     thresholds: dict = field(default_factory=dict)
+    reference: np.ndarray | None = None
 
     @property
     def time_domain(self) -> dict:
@@ -266,6 +273,10 @@ def read_requirements(t) -> Requirements:
     if band_pct >= 100.0:
         raise t.error("settling_band_pct", band_pct, "must be < 100")
     band = t.number("settling_band_mm", 0.002, positive=True) * 1e-3
+    reference = None
+    if t.has("reference_offset_mm") or t.has("reference_rotation_deg"):
+        reference = np.r_[_vec3(t, "reference_offset_mm", np.zeros(3)) * 1e-3, np.zeros(3),
+                          np.deg2rad(_vec3(t, "reference_rotation_deg", np.zeros(3))), np.zeros(3)]
     thresholds = {}
     for key, (_, unit, _) in REQUIREMENT_KEYS.items():
         if not t.has(key):
@@ -288,7 +299,7 @@ def read_requirements(t) -> Requirements:
     t.finish(allowed)
     return Requirements(controller=controller, duration=duration, initial_offset=offset,
                         initial_rotation=rotation, delay_samples=delay, settling_band_pct=band_pct,
-                        settling_band=band, thresholds=thresholds)
+                        settling_band=band, thresholds=thresholds, reference=reference)
 
 
 _UNCERTAINTY_KEYS = (
