@@ -1,0 +1,65 @@
+"""``fpcontrol check`` (the CI gate) and ``fpcontrol verify`` on the shipped designs."""
+
+import json
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+from conftest import DESIGNS, ROOT
+
+TABLE1 = ROOT / "designs" / "zhu2018_table1.toml"
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "fpcontrol.cli", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+
+
+def test_every_design_passes_check(tmp_path):
+    junit = tmp_path / "check.xml"
+    r = _run("check", *map(str, DESIGNS), "--runs", "12", "--junit", str(junit))
+    assert r.returncode == 0, r.stdout + r.stderr
+    root = ET.parse(junit).getroot()
+    suites = root.findall("testsuite")
+    assert {s.get("name") for s in suites} == {p.stem for p in DESIGNS}
+    for s in suites:
+        names = [c.get("name") for c in s.findall("testcase")]
+        assert "pinning" in names and "closed_loop_stable[discrete]" in names
+        assert "min_disk_margin[discrete]" in names and "min_pass_rate_pct" in names
+        assert not s.findall("testcase/failure")
+    assert "min_gain_margin_db[discrete]" in r.stdout and "PASS" in r.stdout
+
+
+def test_impossible_requirement_exits_1_and_junit_names_it(tmp_path):
+    bad = tmp_path / "impossible.toml"
+    bad.write_text(TABLE1.read_text().replace("settling_time_s = 0.2", "settling_time_s = 0.001")
+                   .replace('name = "zhu2018_table1"', 'name = "impossible"'))
+    junit = tmp_path / "j.xml"
+    r = _run("check", str(bad), "--no-monte-carlo", "--junit", str(junit))
+    assert r.returncode == 1, r.stdout + r.stderr
+    failures = ET.parse(junit).getroot().findall(".//testcase[failure]")
+    assert [f.get("name") for f in failures] == ["settling_time_s"]
+    assert "settling_time_s" in failures[0].find("failure").get("message")
+    assert "FAIL" in r.stdout
+
+
+def test_bad_input_exits_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TABLE1.read_text().replace("min_disk_margin = 0.5", "min_disk_margin = -1.0"))
+    junit = tmp_path / "j.xml"
+    r = _run("check", str(bad), "--junit", str(junit))
+    assert r.returncode == 2
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "min_disk_margin = -1.0 must be >= 0" in err[0] and str(bad) in err[0]
+    assert ET.parse(junit).getroot().find(".//testcase/error") is not None
+
+
+def test_verify_json_reports_margins_nominal_run_and_monte_carlo(tmp_path):
+    r = _run("verify", str(TABLE1), "--runs", "4", "--seed", "5", "--json", "--junit", str(tmp_path / "v.xml"))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["passed"] and out["controller"] == "dlqr"
+    assert out["monte_carlo"]["runs"] == 4 and out["monte_carlo"]["seed"] == 5
+    assert out["nominal_run"]["status"] == "completed"
+    assert out["margins"]["discrete"]["stable"] and out["margins"]["continuous"]["stable"]
+    assert (tmp_path / "v.xml").exists()
