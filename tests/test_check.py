@@ -55,7 +55,8 @@ def test_bad_input_exits_2_with_one_line(tmp_path):
 
 
 def test_verify_json_reports_margins_nominal_run_and_monte_carlo(tmp_path):
-    r = _run("verify", str(TABLE1), "--runs", "4", "--seed", "5", "--json", "--junit", str(tmp_path / "v.xml"))
+    r = _run("verify", str(TABLE1), "--runs", "4", "--seed", "5", "--json",
+             "--junit", str(tmp_path / "v.xml"))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["passed"] and out["controller"] == "dlqr"
