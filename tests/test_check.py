@@ -64,3 +64,21 @@ def test_verify_json_reports_margins_nominal_run_and_monte_carlo(tmp_path):
     assert out["nominal_run"]["status"] == "completed"
     assert out["margins"]["discrete"]["stable"] and out["margins"]["continuous"]["stable"]
     assert (tmp_path / "v.xml").exists()
+
+
+def test_destabilizing_gains_fail_the_gate_on_the_nonlinear_model():
+    """A flipped-sign LQR and a 20x LQR with its one-sample delay: both fail verification,
+    and the nonlinear run (not only the linear margins) shows it."""
+    from fpcontrol.controllers.synthesis import synthesize
+    from fpcontrol.design import load_design
+    from fpcontrol.verify.gate import verify_design
+
+    d = load_design(TABLE1)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    for K in (-cs["dlqr"].K, 20.0 * cs["dlqr"].K):
+        v = verify_design(d, controller=K, controllers=cs, monte_carlo=False)
+        failed = {r.name for r in v.failures}
+        assert "closed_loop_stable[discrete]" in failed
+        nonlinear = failed & {"pinning", "settling_time_s", "max_steady_state_error_mm",
+                              "max_steady_state_attitude_error_deg"}
+        assert nonlinear, failed
