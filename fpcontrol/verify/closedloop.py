@@ -24,8 +24,9 @@ CasADi Function of the model (:func:`fpcontrol.symbolic.dynamics_function`), ``r
 ``"rk4"`` (batches, Monte Carlo): classical fixed-step RK4 with ``substeps`` steps per
 sample, vectorized over runs with per-run parameters (:func:`fpcontrol.interface.stack_interfaces`).
 On the Table I design at T = 1 ms (fastest mode 146 rad/s, ``ωT = 0.15``) one substep
-agrees with DOP853 to about 1e-7 of the initial offset over 2 s; ``tests/test_closedloop.py``
-measures and bounds it.
+agrees with DOP853 (rtol 1e-10) to 3e-6 of the largest position deviation over a 2 s LQR
+run (0.15 nm on a 0.05 mm step; 2e-9 rad in attitude); ``tests/test_closedloop.py`` bounds
+it at 1e-5 and checks the fourth-order convergence with two substeps.
 
 The linear model's prediction (same controller, delay and saturation, ZOH-discretized
 plant, no noise) comes with every single run for comparison.
