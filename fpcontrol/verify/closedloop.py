@@ -63,9 +63,10 @@ __all__ = [
 
 #: Integrators of the nonlinear model.
 INTEGRATORS = ("dop853", "rk4")
-#: Controller statuses that count as a successful step.
-OK_STATUSES = frozenset({"ok", "solved", "optimal", "solve_succeeded", "solved_to_acceptable_level",
-                         "succeeded", "success"})
+#: Words in a controller step's status that mark a failed solve (when the controller did
+#: not itself flag a fallback; a fallback always counts, under ``fallbacks``).
+FAILURE_WORDS = ("infeasible", "fail", "error", "max_iter", "maximum_iterations", "unknown", "nan",
+                 "diverg", "not_solved", "cycling", "restoration")
 
 
 class RunStatus(str, Enum):  # noqa: UP042 - str mixin: JSON-friendly values
@@ -251,7 +252,8 @@ class _StepPolicy(Policy):
         status = str(getattr(res, "status", "ok"))
         self.statuses.append(status)
         fb = bool(getattr(res, "fallback", False))
-        failed = status.lower().replace(" ", "_") not in OK_STATUSES and not fb
+        low = status.lower().replace(" ", "_")
+        failed = not fb and any(w in low for w in FAILURE_WORDS)
         return u, np.array([fb]), np.array([failed])
 
 
