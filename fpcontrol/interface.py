@@ -477,16 +477,7 @@ class Interface:
                     mu[c] = mu[c] + be.lift(cur) * C(e * per_amp[c])
         m = _rotate(R, tuple(mu), be, lift=True)
         p = tuple(be.lift(r[c]) + arm[c] for c in range(3))
-        # mobile images (sources ordered (k, j))
-        src = self._src_magnet
-        pj = tuple(be.gather(p[c], src) for c in range(3))
-        mj = tuple(be.gather(m[c], src) for c in range(3))
-        nk = tuple(C(c) for c in self._src_n)
-        Ok = tuple(C(c) for c in self._src_O)
-        d = dot3(tuple(pj[c] - Ok[c] for c in range(3)), nk)
-        mn = dot3(mj, nk)
-        mob_pos = tuple(pj[c] - 2.0 * d * nk[c] for c in range(3))
-        mob_mom = tuple(mj[c] - 2.0 * mn * nk[c] for c in range(3))
+        mob_pos, mob_mom = self._mobile(p, m, be)
         # pairs, target-major
         tgt, sel = self._pair_target, self._pair_source
         pa = tuple(be.gather(p[c], tgt) for c in range(3))
@@ -512,6 +503,21 @@ class Interface:
         tau = tuple(be.total(tau_i[c]) for c in range(3))
         U = -be.total(dot3(m, tuple(Bf[c] + 0.5 * Bm[c] for c in range(3))))
         return F, tau, U
+
+    def _mobile(self, p, m, be: Backend):
+        """Mobile images (eqs. 4-6) of magnets at ``p`` with moments ``m``: the mirror of each
+        magnet j in each superconductor k, sources ordered ``(k, j)``."""
+        C = be.const
+        src = self._src_magnet
+        pj = tuple(be.gather(p[c], src) for c in range(3))
+        mj = tuple(be.gather(m[c], src) for c in range(3))
+        nk = tuple(C(c) for c in self._src_n)
+        Ok = tuple(C(c) for c in self._src_O)
+        d = dot3(tuple(pj[c] - Ok[c] for c in range(3)), nk)
+        mn = dot3(mj, nk)
+        mob_pos = tuple(pj[c] - 2.0 * d * nk[c] for c in range(3))
+        mob_mom = tuple(mj[c] - 2.0 * mn * nk[c] for c in range(3))
+        return mob_pos, mob_mom
 
     def _currents(self, u):
         return [(j, u[ia], per_amp) for ia, j, per_amp in self._current_inputs]
@@ -646,6 +652,19 @@ class Interface:
         m = _rotate(R, tuple(NUMPY.const(c) for c in self._mu), NUMPY, lift=True)
         p = np.stack([NUMPY.lift(r[c]) + arm[c] for c in range(3)], axis=-1)
         return p, np.stack(m, axis=-1)
+
+    def mobile_images(self, position, quaternion):
+        """Mobile-image positions (m) and moments (A·m²) at a pose, ``(..., K*M, 3)`` each.
+
+        Order ``(k, j)`` as :attr:`frozen_images`: the mirror of magnet j in
+        superconductor k. At the field-cooling pose they coincide with the frozen images,
+        with opposite moments.
+        """
+        p, m = self.magnet_states(position, quaternion)
+        pc = tuple(p[..., c] for c in range(3))
+        mc = tuple(m[..., c] for c in range(3))
+        pos, mom = self._mobile(pc, mc, NUMPY)
+        return NUMPY.stack(pos), NUMPY.stack(mom)
 
     # ------------------------------------------------------------------ helpers
     def _pose(self, position, quaternion):

@@ -219,3 +219,21 @@ def test_bad_calls_raise_model_error():
         it.wrench(np.zeros((2, 3)), np.zeros((3, 4)) + [0, 0, 0, 1])
     with pytest.raises(ModelError, match="trailing dimension 13"):
         it.dynamics(np.zeros(12))
+
+
+def test_mobile_images_mirror_the_magnets_and_cancel_frozen_at_field_cooling():
+    rng = np.random.default_rng(11)
+    it = random_interface(rng, n_magnets=3, n_sc=2)
+    fpos, fmom = it.frozen_images
+    mpos, mmom = it.mobile_images(it.fc_position, it.fc_quaternion)
+    np.testing.assert_allclose(mpos, fpos, atol=1e-15)  # same mirror points, round-off only
+    np.testing.assert_allclose(mmom, -fmom, atol=1e-15)  # opposite moments
+    r, q = _random_pose(rng, it)
+    p, m = it.magnet_states(r, q)
+    mpos, mmom = it.mobile_images(r, q)
+    for k, sc in enumerate(it.superconductors):
+        S = sc.reflection
+        for j in range(it.n_magnets):
+            s_ = k * it.n_magnets + j
+            np.testing.assert_allclose(mpos[s_], sc.point + S @ (p[j] - sc.point), atol=1e-15)
+            np.testing.assert_allclose(mmom[s_], S @ m[j], atol=1e-15)

@@ -327,14 +327,9 @@ def _geometry(design: Design, eq) -> Geometry:
     p_fc, _ = itf.magnet_states(itf.fc_position, itf.fc_quaternion)
     p_eq, m_eq = itf.magnet_states(eq.position, eq.quaternion)
     fpos, fmom = itf.frozen_images
+    mob_pos, mob_mom = itf.mobile_images(eq.position, eq.quaternion)
     n = np.array([s.normal for s in itf.superconductors])
     O = np.array([s.point for s in itf.superconductors])
-    M, K = itf.n_magnets, itf.n_superconductors
-    jj = np.tile(np.arange(M), K)  # source order (k, j) as in Interface.frozen_images
-    kk = np.repeat(np.arange(K), M)
-    d = np.sum((p_eq[jj] - O[kk]) * n[kk], axis=1, keepdims=True)
-    mob_pos = p_eq[jj] - 2.0 * d * n[kk]
-    mob_mom = m_eq[jj] - 2.0 * np.sum(m_eq[jj] * n[kk], axis=1, keepdims=True) * n[kk]
     return Geometry(
         magnet_names=tuple(m.name for m in itf.magnets),
         superconductor_names=tuple(s.name for s in itf.superconductors),
