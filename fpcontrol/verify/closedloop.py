@@ -413,12 +413,17 @@ class BatchResult:
         State at the end of each run (at the loss for lost runs).
     integrator : str
     wall_time_s : float
+    trace : dict or None
+        With ``trace_every``: ``"t"`` (K,) sample times (s), ``"dx"`` (n, K, 12) deviations
+        from the equilibrium (SI) and ``"gap"`` (n, K) smallest gaps (m) every
+        ``trace_every`` samples; NaN after a run lost pinning.
     """
 
     metrics: list
     final_state: np.ndarray
     integrator: str
     wall_time_s: float
+    trace: dict | None = None
 
 
 # ---------------------------------------------------------------------------- steppers
@@ -509,7 +514,7 @@ class _DOP853:
 # ---------------------------------------------------------------------------- the loop
 def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, delay, limits,
           saturate, noise_std, noise_rngs, contact_gap, escape, acc: MetricAccumulator,
-          history: bool, progress=None):
+          history: bool, progress=None, trace=None):
     n, m = X0.shape[0], limits.size
     X = X0.copy()
     lost = np.zeros(n, dtype=bool)
@@ -534,6 +539,8 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
     if history:
         hist["gap"].append(gmin.copy())
     acc.state(0, X, gmin, ~lost)
+    if trace is not None:
+        trace(0, X, gmin, ~lost)
     for k in range(n_steps):
         active = ~lost
         dX = deviation_from_state(X, equilibrium)
@@ -584,6 +591,8 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
             hist["uc"].append(u_cmd.copy())
             hist["gap"].append(gmin.copy())
         acc.state(k + 1, X, gmin, keep)
+        if trace is not None:
+            trace(k + 1, X, gmin, keep)
         if progress is not None:
             progress(k + 1)
         if not np.any(keep):
@@ -784,6 +793,7 @@ def simulate_batch(
     min_gap_required: float | None = None,
     progress=None,
     workers: int | None = None,
+    trace_every: int = 0,
 ) -> BatchResult:
     """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
 
@@ -816,6 +826,9 @@ def simulate_batch(
     workers : int, optional
         Processes (fork) sharing a batched policy's runs; default 2 for 200 runs or more
         on a machine with two usable cores, else 1. Results do not depend on it.
+    trace_every : int
+        Keep the deviations and gaps of every run every ``trace_every`` samples
+        (:attr:`BatchResult.trace`); 0 keeps none.
 
     Returns
     -------
@@ -840,7 +853,7 @@ def simulate_batch(
     job = dict(items=items, plant=plant, policy=policy, X0=X0, dt=dt, n_steps=n_steps, ref=ref, cg=cg,
                esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
-               band=settling_band, min_gap=min_gap_required)
+               band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)))
     if workers is None:
         workers = _default_workers(n) if policy.batched else 1
     workers = max(1, min(int(workers), n))
@@ -851,14 +864,22 @@ def simulate_batch(
     metrics: list[Metrics] = [None] * n
     final = np.zeros((n, 13))
     results = _run_groups(job, groups, workers, progress, n)
-    for g, (fin, mtr) in zip(groups, results, strict=True):
+    every = job["trace_every"]
+    trace = None
+    if every:
+        ks = np.arange(0, n_steps + 1, every)
+        trace = {"t": ks * dt, "dx": np.full((n, ks.size, 12), np.nan),
+                 "gap": np.full((n, ks.size), np.nan)}
+    for g, (fin, mtr, tr) in zip(groups, results, strict=True):
         final[g] = fin
         for j, mm in zip(g, mtr, strict=True):
             metrics[j] = mm
+        if trace is not None:
+            trace["dx"][g], trace["gap"][g] = tr
     how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
            + (f" over {workers} processes" if workers > 1 else ""))
     return BatchResult(metrics=metrics, final_state=final, integrator=how,
-                       wall_time_s=time.perf_counter() - t_start)
+                       wall_time_s=time.perf_counter() - t_start, trace=trace)
 
 
 def _default_workers(n: int) -> int:
@@ -888,12 +909,23 @@ def _run_group(job, g, progress=None):
                             job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
                             job["band"], job["min_gap"])
     rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
+    every = job.get("trace_every", 0)
+    kept = None
+    trace = None
+    if every:
+        kept = (np.full((g.size, n_steps // every + 1, 12), np.nan),
+                np.full((g.size, n_steps // every + 1), np.nan))
+
+        def trace(k, X, gmin, alive):
+            if k % every == 0:
+                kept[0][alive, k // every] = deviation_from_state(X[alive], eq)
+                kept[1][alive, k // every] = gmin[alive]
     fin, reason, messages, _ = _loop(
         job["policy"], lambda X, U, t0: rk.advance(X, U), geometry, eq, job["X0"][g], job["ref"],
         n_steps, dt, job["delay"], limits, job["saturate"], job["nstd"], rngs, job["cg"], job["esc"],
-        acc, history=False, progress=progress)
+        acc, history=False, progress=progress, trace=trace)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
-    return fin, acc.finish(reason, msgs)
+    return fin, acc.finish(reason, msgs), kept
 
 
 def _worker(index):

@@ -11,6 +11,9 @@ picks the one named by ``[requirements] controller`` and checks, each as a
   nonlinear** run (DOP853, tight tolerance);
 * ``min_pass_rate_pct`` on the Monte Carlo runs when declared (and ``[uncertainty]``).
 
+On request it also flies the design's ``[control.maneuver]`` (:func:`fly_maneuver`), which
+carries no requirement of its own, and keeps the Monte Carlo envelopes over time.
+
 :func:`write_junit` writes one JUnit testcase per design × requirement.
 """
 
@@ -36,8 +39,8 @@ from .requirements import (
     judge,
 )
 
-__all__ = ["Verdict", "verify_design", "write_junit", "format_table", "requirements_of",
-           "uncertainty_of"]
+__all__ = ["Verdict", "verify_design", "fly_maneuver", "write_junit", "format_table",
+           "requirements_of", "uncertainty_of"]
 
 
 def requirements_of(design) -> Requirements:
@@ -65,6 +68,10 @@ class Verdict:
     margins : dict of str to LoopMargins
     nominal : ClosedLoopResult
     monte_carlo : MonteCarloResult or None
+    maneuver : ClosedLoopResult or None
+        The ``[control.maneuver]`` run, when flown (``verify_design(..., maneuver=True)``).
+    maneuver_controller : str
+        The controller that flew it.
     """
 
     design: str
@@ -74,6 +81,8 @@ class Verdict:
     margins: dict = field(default_factory=dict)
     nominal: ClosedLoopResult | None = None
     monte_carlo: MonteCarloResult | None = None
+    maneuver: ClosedLoopResult | None = None
+    maneuver_controller: str = ""
 
     @property
     def passed(self) -> bool:
@@ -89,17 +98,23 @@ class Verdict:
             nom = {"status": self.nominal.status.value, "message": self.nominal.message,
                    "integrator": self.nominal.integrator, "metrics": self.nominal.metrics.to_dict(),
                    "linear_prediction_max_position_difference_m": self.nominal.linear_error()}
-        return {
+        out = {
             "design": self.design, "source": self.source, "controller": self.controller,
             "passed": self.passed, "requirements": [r.to_dict() for r in self.results],
             "margins": {k: v.to_dict() for k, v in self.margins.items()}, "nominal_run": nom,
             "monte_carlo": None if self.monte_carlo is None else self.monte_carlo.to_dict(),
         }
+        if self.maneuver is not None:
+            out["maneuver"] = {"controller": self.maneuver_controller,
+                               "status": self.maneuver.status.value, "message": self.maneuver.message,
+                               "metrics": self.maneuver.metrics.to_dict()}
+        return out
 
 
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, controller=None, controllers=None,
-                  progress: bool | None = None, workers: int | None = None) -> Verdict:
+                  progress: bool | None = None, workers: int | None = None,
+                  maneuver: bool = False, bands: int = 0) -> Verdict:
     """Verify one design against its requirements.
 
     Parameters
@@ -117,6 +132,12 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         Monte Carlo progress bar (default: when stderr is a terminal).
     workers : int, optional
         Monte Carlo processes.
+    maneuver : bool
+        Also fly the design's ``[control.maneuver]`` when it declares one
+        (:func:`fly_maneuver`); no requirement is checked on it.
+    bands : int
+        Keep the Monte Carlo envelopes over time on about this many samples
+        (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
 
     Returns
     -------
@@ -132,8 +153,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     req = requirements_of(design)
     unc = uncertainty_of(design)
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
+    man = design.control.maneuver if maneuver else None
+    wanted = {req.controller} | ({man.controller} if man is not None else set())
     cs = controllers if controllers is not None else synthesize(
-        design, mpc=req.controller == "mpc", nmpc=req.controller == "nmpc")
+        design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
     plant = cs.plant
     reference = cs.reference if req.reference is None else req.reference
     if controller is None:
@@ -178,7 +201,8 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             raise DesignError(f"{where}: [requirements] min_pass_rate_pct needs an [uncertainty] table")
         if monte_carlo:
             mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                 reference=reference, progress=progress, workers=workers)
+                                 reference=reference, progress=progress, workers=workers,
+                                 bands=bands)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -189,8 +213,52 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                                          req.thresholds["min_pass_rate_pct"], detail))
     elif unc is not None and monte_carlo and runs:
         verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                              reference=reference, progress=progress, workers=workers)
+                                              reference=reference, progress=progress, workers=workers,
+                                              bands=bands)
+    if man is not None:
+        verdict.maneuver_controller = man.controller
+        verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples)
     return verdict
+
+
+def fly_maneuver(design, controllers, *, delay_samples: int = 0) -> ClosedLoopResult | None:
+    """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
+
+    The named controller starts at the manoeuvre's offset and rotation from the equilibrium
+    and is commanded to ``[control.reference]``, for the manoeuvre's duration, with the
+    given computation delay; the linear prediction comes with the run.
+
+    Parameters
+    ----------
+    design : Design
+    controllers : ControllerSet
+        Synthesized controllers of the design (with the manoeuvre's controller).
+    delay_samples : int
+        Computation delay, samples (``verify_design`` passes ``[requirements] delay_samples``).
+
+    Returns
+    -------
+    ClosedLoopResult or None
+        None when the design declares no manoeuvre.
+
+    Raises
+    ------
+    DesignError
+        The manoeuvre's controller was not synthesized.
+    """
+    man = design.control.maneuver
+    if man is None:
+        return None
+    if man.controller not in controllers:
+        where = str(design.source) if design.source is not None else f"design {design.name!r}"
+        raise DesignError(f"{where}: [control.maneuver] controller = {man.controller!r} was not "
+                          f"synthesized (available: {', '.join(controllers.names)})")
+    plant = controllers.plant
+    dx0 = np.r_[man.initial_offset, np.zeros(3), man.initial_rotation, np.zeros(3)]
+    scen = Scenario(duration=man.duration, x0=state_from_deviation(dx0, plant.equilibrium),
+                    reference=controllers.reference, delay_samples=int(delay_samples))
+    return simulate_closed_loop(design.interface, plant, controllers[man.controller], scen,
+                                integrator="dop853")
 
 
 def format_table(verdict: Verdict) -> str:

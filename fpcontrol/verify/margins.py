@@ -106,6 +106,11 @@ class LoopMargins:
     disk_gain_margin_db, disk_phase_margin_deg : float
     disk_frequency_rad_s : float
     delay_samples : int
+    loop : tuple of arrays or None
+        ``(A_L, B_L, C_L, D_L)`` of the loop broken at the input (:func:`loop_at_input`),
+        kept for :meth:`channel_response`.
+    sample_time : float or None, s
+        Sample time of the discrete form (and of the continuous form's delay).
     """
 
     form: str
@@ -117,6 +122,8 @@ class LoopMargins:
     disk_phase_margin_deg: float = 0.0
     disk_frequency_rad_s: float = float("nan")
     delay_samples: int = 0
+    loop: tuple | None = field(default=None, repr=False, compare=False)
+    sample_time: float | None = None
 
     @property
     def gain_margin_db(self) -> float:
@@ -141,6 +148,50 @@ class LoopMargins:
                                       f"{self.disk_gain_margin_db:.3g} dB, phase "
                                       f"{self.disk_phase_margin_deg:.3g} deg)")
         raise KeyError(key)
+
+    def frequency_grid(self, points: int = 400) -> np.ndarray:
+        """Log-spaced frequencies spanning the loop's dynamics, rad/s.
+
+        From a hundredth of its slowest pole to the Nyquist frequency (discrete) or a
+        hundred times its fastest pole (continuous), with the phase-crossover and
+        disk-margin frequencies added so that they lie on the curve.
+        """
+        if self.loop is None:
+            raise SimulationError("these margins keep no loop (made without loop_margins)")
+        AL = self.loop[0]
+        w = _frequency_grid(AL, self.form == "discrete", self.sample_time, points=2)
+        lo, hi = float(w.min()), float(w.max())
+        extra = [c.crossover_rad_s for c in self.channels] + [self.disk_frequency_rad_s]
+        extra = [x for x in extra if math.isfinite(x) and lo <= x <= hi]
+        return np.unique(np.r_[np.logspace(math.log10(lo), math.log10(hi), points), extra])
+
+    def channel_response(self, omega=None) -> tuple[np.ndarray, np.ndarray]:
+        """Frequency response of each channel's loop, the one its margins are taken on.
+
+        Channel ``j``'s loop is broken at input ``j`` with the other channels closed
+        (loop-at-a-time), in this form (``z = e^{jωT}`` for the discrete form).
+
+        Parameters
+        ----------
+        omega : array, rad/s, optional
+            Frequencies; :meth:`frequency_grid` by default.
+
+        Returns
+        -------
+        omega : (K,) array, rad/s
+        response : (m, K) complex array
+            ``ℓ_j(jω)``, dimensionless (input units cancel around the loop).
+        """
+        w = self.frequency_grid() if omega is None else np.asarray(omega, dtype=float)
+        if self.loop is None:
+            raise SimulationError("these margins keep no loop (made without loop_margins)")
+        AL, BL, CL, DL = self.loop
+        disc = self.form == "discrete"
+        out = np.empty((BL.shape[1], w.size), dtype=complex)
+        for j in range(BL.shape[1]):
+            a, b, c, d = _close_others(AL, BL, CL, DL, j)
+            out[j] = _freqresp(a, b, c, d, w, disc, self.sample_time)[:, 0, 0]
+        return w, out
 
     def _abscissa_text(self) -> str:
         what = "spectral radius" if self.form == "discrete" else "largest real part"
@@ -510,7 +561,7 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
     form = "discrete" if discrete else "continuous"
     if not stable:
         return LoopMargins(form=form, stable=False, spectral_abscissa=abscissa,
-                           delay_samples=int(delay_samples))
+                           delay_samples=int(delay_samples), loop=(AL, BL, CL, DL), sample_time=dt)
     names = list(getattr(plant, "inputs", [f"u{j}" for j in range(B.shape[1])]))
     channels = []
     for j in range(BL.shape[1]):
@@ -529,4 +580,5 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
                                       scale=None if scale is None else 1.0 / scale)
     return LoopMargins(form=form, stable=True, spectral_abscissa=abscissa, channels=channels,
                        disk_margin=alpha, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm,
-                       disk_frequency_rad_s=wd, delay_samples=int(delay_samples))
+                       disk_frequency_rad_s=wd, delay_samples=int(delay_samples),
+                       loop=(AL, BL, CL, DL), sample_time=dt)

@@ -27,8 +27,8 @@ from ..interface import Interface, Magnet, RigidBody, Superconductor
 from .closedloop import simulate_batch, state_from_deviation
 from .requirements import REQUIREMENT_KEYS, Requirements, Uncertainty, check_metrics
 
-__all__ = ["MonteCarloResult", "run_monte_carlo", "perturbed_interface", "sample_runs",
-           "ProgressBar", "PERCENTILES"]
+__all__ = ["MonteCarloResult", "MonteCarloBands", "run_monte_carlo", "perturbed_interface",
+           "sample_runs", "ProgressBar", "PERCENTILES", "bands_of"]
 
 #: Percentiles reported for every metric.
 PERCENTILES = (5, 50, 95)
@@ -129,6 +129,63 @@ class ProgressBar:
 
 
 @dataclass(frozen=True)
+class MonteCarloBands:
+    """Envelopes of the Monte Carlo runs over time, on a subsampled time grid.
+
+    Statistics at each time are over the runs still pinned then (a run that lost pinning
+    leaves the statistics from the sample of its loss).
+
+    Attributes
+    ----------
+    t : (K,) array, s
+    percentiles : tuple of float
+        :data:`PERCENTILES` (5, 50, 95).
+    position, attitude : (P, K, 3) arrays, m and rad
+        Percentiles of the centre-of-mass offset ``δr`` and the body rotation ``δθ`` from
+        the equilibrium, per axis.
+    position_min, position_max, attitude_min, attitude_max : (K, 3) arrays
+        The extremes over the runs (the worst case either way).
+    gap : (P, K) array, m
+        Percentiles of the smallest magnet-to-superconductor gap.
+    gap_min : (K,) array, m
+        Smallest gap over the runs (the worst case).
+    pinned : (K,) int array
+        Runs still pinned.
+    """
+
+    t: np.ndarray
+    percentiles: tuple
+    position: np.ndarray
+    position_min: np.ndarray
+    position_max: np.ndarray
+    attitude: np.ndarray
+    attitude_min: np.ndarray
+    attitude_max: np.ndarray
+    gap: np.ndarray
+    gap_min: np.ndarray
+    pinned: np.ndarray
+
+
+def bands_of(trace: dict) -> MonteCarloBands:
+    """:class:`MonteCarloBands` of a :attr:`~fpcontrol.verify.closedloop.BatchResult.trace`."""
+    import warnings
+
+    dx, gap = trace["dx"], trace["gap"]
+    alive = np.isfinite(gap)
+    with warnings.catch_warnings():  # all runs lost at some time: NaN there, no warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        pos, att = dx[..., 0:3], dx[..., 6:9]
+        return MonteCarloBands(
+            t=np.asarray(trace["t"], dtype=float), percentiles=tuple(float(p) for p in PERCENTILES),
+            position=np.nanpercentile(pos, PERCENTILES, axis=0),
+            position_min=np.nanmin(pos, axis=0), position_max=np.nanmax(pos, axis=0),
+            attitude=np.nanpercentile(att, PERCENTILES, axis=0),
+            attitude_min=np.nanmin(att, axis=0), attitude_max=np.nanmax(att, axis=0),
+            gap=np.nanpercentile(gap, PERCENTILES, axis=0), gap_min=np.nanmin(gap, axis=0),
+            pinned=alive.sum(axis=0).astype(int))
+
+
+@dataclass(frozen=True)
 class MonteCarloResult:
     """Statistics of a Monte Carlo verification.
 
@@ -147,6 +204,9 @@ class MonteCarloResult:
         Runs that lost pinning.
     wall_time_s : float
     integrator : str
+    uncertainty : Uncertainty
+    bands : MonteCarloBands or None
+        Envelopes over time, when asked for (``run_monte_carlo(..., bands=K)``).
     """
 
     runs: int
@@ -159,6 +219,7 @@ class MonteCarloResult:
     wall_time_s: float
     integrator: str
     uncertainty: Uncertainty = field(repr=False, default=None)
+    bands: MonteCarloBands | None = field(repr=False, default=None)
 
     def to_dict(self) -> dict:
         from .requirements import _json_number as j
@@ -176,7 +237,7 @@ class MonteCarloResult:
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
                     *, runs: int | None = None, seed: int | None = None, reference=None,
                     progress: bool | None = None, workers: int | None = None,
-                    substeps: int = 1) -> MonteCarloResult:
+                    substeps: int = 1, bands: int = 0) -> MonteCarloResult:
     """N closed-loop runs with the declared uncertainty; statistics per requirement.
 
     Parameters
@@ -197,6 +258,9 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
         Processes (see :func:`~fpcontrol.verify.closedloop.simulate_batch`).
     substeps : int
         RK4 steps per sample.
+    bands : int
+        Keep envelopes over time (:class:`MonteCarloBands`) on about this many samples;
+        0 keeps none.
 
     Returns
     -------
@@ -213,7 +277,8 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
             delay_samples=requirements.delay_samples, noise_std=uncertainty.noise_std, noise_seeds=noise,
             disturbance_force=fd, disturbance_torque=td, substeps=substeps,
             settling_band_pct=requirements.settling_band_pct, settling_band=requirements.settling_band,
-            min_gap_required=requirements.min_gap, progress=bar, workers=workers)
+            min_gap_required=requirements.min_gap, progress=bar, workers=workers,
+            trace_every=_trace_every(requirements.duration, plant, controller, bands))
     finally:
         bar.close()
     checks = [check_metrics(m, requirements) for m in batch.metrics]
@@ -240,5 +305,15 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
         runs=n, seed=s, metrics=batch.metrics, passed=passed,
         pass_rate_pct=float(100.0 * passed.mean()), per_requirement=per,
         lost_pinning=int(sum(m.lost_pinning for m in batch.metrics)), wall_time_s=batch.wall_time_s,
-        integrator=batch.integrator, uncertainty=uncertainty)
+        integrator=batch.integrator, uncertainty=uncertainty,
+        bands=None if batch.trace is None else bands_of(batch.trace))
+
+
+def _trace_every(duration: float, plant, controller, points: int) -> int:
+    """Samples between kept trace points for about ``points`` points (0: none)."""
+    if points <= 0:
+        return 0
+    dt = getattr(controller, "sample_time", None) or plant.sample_time
+    n_steps = max(1, int(round(duration / float(dt)))) if dt else 1
+    return max(1, n_steps // int(points))
 
