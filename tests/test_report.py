@@ -1,13 +1,21 @@
-"""Design reports: files, PDF text, escaping, embedded figures, no network, atomic writes."""
+"""Design reports: sections from the verification stage, PDF text, escaping, embedded
+figures, no network, atomic writes.
+
+One report is collected for the whole module (the Table I design with hostile user strings
+in its description and a magnet name) and drawn once; the tests render from it.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import re
+import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from fpcontrol.design import load_design, loads_design
+from fpcontrol.design import loads_design
 from fpcontrol.report import ReportError, Unavailable, collect, render_html, write_report
 from fpcontrol.report import render as render_mod
 from fpcontrol.report.collect import PAPER_TABLE_II, available
@@ -17,22 +25,62 @@ pypdf = pytest.importorskip("pypdf")
 ROOT = Path(__file__).resolve().parents[1]
 ZHU = ROOT / "designs" / "zhu2018_table1.toml"
 RUNS = 3  # Monte Carlo runs: enough to exercise the section, small to keep the test fast
+EVIL = '<script>alert("x")</script> & <b>bold</b>'
+EVIL_MAGNET = "<img src=x onerror=1>"
 
 
 @pytest.fixture(scope="module")
-def zhu_data():
-    return collect(load_design(ZHU), runs=RUNS, seed=7)
+def design_file(tmp_path_factory):
+    """The Table I design with user strings that must show as text."""
+    text = ZHU.read_text(encoding="utf-8")
+    text = re.sub(r'^description = .*$', f"description = '{EVIL}'", text, flags=re.M)
+    assert 'name = "m1"' in text
+    text = text.replace('name = "m1"', f'name = "{EVIL_MAGNET}"')
+    path = tmp_path_factory.mktemp("design") / "zhu2018_table1.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
 
 
 @pytest.fixture(scope="module")
-def zhu_report(tmp_path_factory):
-    """The report built by the command line into its default directory."""
+def zhu_data(design_file):
+    return collect(loads_design(design_file.read_text(encoding="utf-8"), where=str(design_file)),
+                   runs=RUNS, seed=7)
+
+
+@pytest.fixture(scope="module")
+def zhu_figures(zhu_data):
+    return render_mod.build_figures(zhu_data)
+
+
+@pytest.fixture
+def drawn(monkeypatch, zhu_data, zhu_figures):
+    """Rendering reuses the module's figures for the module's data instead of drawing them
+    again; other data is drawn."""
+    original = render_mod.build_figures
+    monkeypatch.setattr(render_mod, "build_figures",
+                        lambda data: zhu_figures if data is zhu_data else original(data))
+
+
+@pytest.fixture(scope="module")
+def zhu_report(tmp_path_factory, design_file, zhu_data, zhu_figures):
+    """The report written by the command line into its default directory (collect and the
+    figures are the module's: the CLI's wiring, the rendering and the PDF are real)."""
+    import fpcontrol.report as report_pkg
     from fpcontrol.cli import main
 
     cwd = tmp_path_factory.mktemp("cli")
+    calls = []
+
+    def fake_collect(design, *, runs, seed):
+        calls.append((design.name, runs, seed))
+        return zhu_data
+
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(cwd)
-        assert main(["report", str(ZHU), "--runs", str(RUNS)]) == 0
+        mp.setattr(report_pkg, "collect", fake_collect)
+        mp.setattr(render_mod, "build_figures", lambda data: zhu_figures)
+        assert main(["report", str(design_file), "--runs", str(RUNS)]) == 0
+    assert calls == [("zhu2018_table1", RUNS, None)]  # seed: the design's, as for verify
     out = cwd / "reports" / "zhu2018_table1"  # the default: reports/<design name>/
     assert out.is_dir()
     return out
@@ -43,28 +91,129 @@ def _pdf_text(path: Path) -> tuple[int, str]:
     return len(reader.pages), "\n".join(p.extract_text() or "" for p in reader.pages)
 
 
+# ---------------------------------------------------------------------------- files
 def test_report_files_exist_and_pdf_has_text(zhu_report):
     html = zhu_report / "report.html"
     pdf = zhu_report / "report.pdf"
     assert html.is_file() and pdf.is_file()
     assert pdf.read_bytes().startswith(b"%PDF")
     n, text = _pdf_text(pdf)
-    assert n >= 3
-    for needle in ("zhu2018_table1", "Equilibrium", "Validity envelope", "Table II", "Provenance"):
+    assert n >= 8
+    for needle in ("zhu2018_table1", "Equilibrium", "Validity envelope", "Table II",
+                   "Stability margins", "Loop-at-a-time", "disk margin", "Monte Carlo envelopes",
+                   "Requirements", "min_pass_rate_pct", "Provenance"):
         assert needle in text, f"{needle!r} missing from the PDF text"
+    assert "Not available" not in text
     assert sorted(p.name for p in zhu_report.iterdir()) == ["report.html", "report.pdf"]
 
 
 def test_html_is_self_contained_with_embedded_figures(zhu_report):
     html = (zhu_report / "report.html").read_text(encoding="utf-8")
     imgs = re.findall(r'<img src="([^"]+)"', html)
-    assert len(imgs) >= 2  # configuration and envelope at least
+    ids = re.findall(r'<figure id="fig-([a-z_]+)"', html)
+    assert ids == ["configuration", "envelope", "poles", "loops", "closed_loop", "monte_carlo"]
+    assert len(imgs) == len(ids)
     assert all(src.startswith("data:image/png;base64,") for src in imgs)
     # nothing to fetch: no external URLs, no linked stylesheets or scripts
     assert not re.search(r'(src|href)="(https?:|//|file:)', html)
     assert "<link" not in html and "<script" not in html
     reader = pypdf.PdfReader(str(zhu_report / "report.pdf"))
     assert sum(len(page.images) for page in reader.pages) >= len(imgs)
+
+
+def test_user_strings_are_escaped(zhu_report):
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    assert "<script>" not in html and "<img src=x" not in html
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; &amp; &lt;b&gt;bold&lt;/b&gt;" in html
+    assert "&lt;img src=x onerror=1&gt;" in html
+    _, pdf_text = _pdf_text(zhu_report / "report.pdf")
+    assert EVIL in pdf_text.replace("\n", "")
+
+
+# ---------------------------------------------------------------------------- sections
+def test_verification_sections_are_views_of_one_verdict(zhu_data):
+    from fpcontrol.verify.gate import Verdict
+
+    v = zhu_data.verification
+    assert isinstance(v, Verdict)
+    for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
+        assert available(getattr(zhu_data, key)), key
+    assert zhu_data.maneuver is None  # Table I declares no [control.maneuver]
+    assert zhu_data.closed_loop.result is v.nominal
+    assert zhu_data.monte_carlo.result is v.monte_carlo
+    assert zhu_data.requirements == v.results
+    assert all(zhu_data.margins.forms[f] is v.margins[f] for f in ("discrete", "continuous"))
+    assert zhu_data.monte_carlo.result.runs == RUNS and zhu_data.monte_carlo.result.seed == 7
+    assert zhu_data.provenance.seed == 7
+
+
+def test_requirements_table_has_every_result_with_value_threshold_unit(zhu_data, drawn):
+    html = render_html(zhu_data)
+    section = html[html.index('id="requirements"'):html.index('id="provenance"')]
+    rows = re.findall(r"<tr><td>([^<]+)</td><td class=\"n\">([^<]*)</td><td>[^<]*</td>"
+                      r"<td class=\"n\">([^<]*)</td><td>([^<]*)</td>\s*<td><span class=\"(pass|fail)\">",
+                      section)
+    names = [r[0] for r in rows]
+    assert names == [q.name for q in zhu_data.requirements]
+    for want in ("closed_loop_stable[discrete]", "min_gain_margin_db[discrete]",
+                 "min_phase_margin_deg[continuous]", "min_disk_margin[discrete]", "pinning",
+                 "settling_time_s", "min_gap_mm", "min_pass_rate_pct"):
+        assert want in names
+    units = {r[0]: r[3] for r in rows}
+    assert units["min_gain_margin_db[discrete]"] == "dB" and units["settling_time_s"] == "s"
+    assert units["min_pass_rate_pct"] == "%" and units["min_phase_margin_deg[discrete]"] == "deg"
+    verdicts = {r[0]: r[4] for r in rows}
+    assert verdicts == {q.name: ("pass" if q.passed else "fail") for q in zhu_data.requirements}
+    gm = next(q for q in zhu_data.requirements if q.name == "min_gain_margin_db[discrete]")
+    assert (gm.name, render_mod._num(gm.measured), render_mod._num(gm.threshold), "dB") in \
+        {(r[0], r[1], r[2], r[3]) for r in rows}
+
+
+def test_margins_section_tables_and_loops_agree_with_the_margins(zhu_data, drawn):
+    mg = zhu_data.margins
+    disc = mg.forms["discrete"]
+    assert mg.channels == ("fx", "fy", "fz", "tx", "ty", "tz")
+    # the plotted loops are the ones the margins were taken on: |l(w_c)| = 1 and the
+    # phase there is 180 deg - PM away from -180 deg
+    for form, m in mg.forms.items():
+        H = mg.response[form]
+        assert H.shape == (6, mg.omega.size)
+        for j, ch in enumerate(m.channels):
+            k = int(np.argmin(np.abs(mg.omega - ch.crossover_rad_s)))
+            assert abs(mg.omega[k] / ch.crossover_rad_s - 1.0) < 1e-12
+            assert abs(abs(H[j, k]) - 1.0) < 1e-6
+            assert abs(180.0 - abs(np.degrees(np.angle(H[j, k]))) - ch.phase_margin_deg) < 1e-6
+    assert mg.omega.max() <= np.pi / disc.sample_time
+    html = render_html(zhu_data)
+    section = html[html.index('id="margins"'):html.index('id="closed_loop"')]
+    assert "Not available" not in section
+    assert 'id="fig-loops"' in section and "rad/s" in section and "(dB)" in section
+    for m in mg.forms.values():
+        assert render_mod._num(m.disk_margin, 3) in section
+        for ch in m.channels:
+            assert render_mod._num(ch.phase_margin_deg, 3) in section
+
+
+def test_monte_carlo_bands_and_pass_rates(zhu_data, drawn):
+    mc = zhu_data.monte_carlo.result
+    b = mc.bands
+    req = zhu_data.monte_carlo.requirements
+    assert b.t[0] == 0.0 and abs(b.t[-1] - req.duration) <= b.t[1] - b.t[0]
+    assert b.position.shape == (3, b.t.size, 3) and b.gap.shape == (3, b.t.size)
+    assert np.all(b.pinned == RUNS)
+    assert np.all(b.position_min <= b.position[0] + 1e-15)
+    assert np.all(b.position[0] <= b.position[1] + 1e-15)
+    assert np.all(b.position[2] <= b.position_max + 1e-15)
+    assert np.all(b.gap_min <= b.gap[0] + 1e-15)
+    # the runs start at the perturbed offsets around the nominal start
+    half = zhu_data.monte_carlo.uncertainty.initial_offset
+    assert np.all(np.abs(b.position_max[0] - req.initial_offset) <= half + 1e-12)
+    html = render_html(zhu_data)
+    section = html[html.index('id="monte_carlo"'):html.index('id="requirements"')]
+    assert "Not available" not in section and 'id="fig-monte_carlo"' in section
+    for key, v in mc.per_requirement.items():
+        assert f"<td>{key}</td>" in section
+        assert render_mod._num(v["pass_rate_pct"], 4) in section
 
 
 def test_table_ii_beside_both_conventions(zhu_data):
@@ -81,21 +230,56 @@ def test_table_ii_beside_both_conventions(zhu_data):
     assert len(t2.eigenpair_rows()) == 13 and len(PAPER_TABLE_II) == 12
 
 
-def test_user_strings_are_escaped(tmp_path):
-    text = ZHU.read_text(encoding="utf-8")
-    evil = '<script>alert("x")</script> & <b>bold</b>'
-    text = re.sub(r'^description = .*$', f"description = '{evil}'", text, flags=re.M)
-    text = text.replace('name = "m1"', 'name = "<img src=x onerror=1>"')
-    design = loads_design(text, where="evil.toml")
-    out = tmp_path / "evil"
-    write_report(design, out, runs=RUNS)
-    html = (out / "report.html").read_text(encoding="utf-8")
-    assert "<script>" not in html and "<img src=x" not in html
-    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; &amp; &lt;b&gt;bold&lt;/b&gt;" in html
-    _, pdf_text = _pdf_text(out / "report.pdf")
-    assert '<script>alert("x")</script>' in pdf_text.replace("\n", "")
+def test_shipped_designs_declare_what_the_verification_sections_need():
+    """Every shipped design gets margins, Monte Carlo and a requirements table: it declares
+    [requirements] with min_pass_rate_pct and [uncertainty] (the Table I report above is
+    built in full; the others take a minute, so ``make report`` builds them)."""
+    from conftest import DESIGNS
+
+    from fpcontrol.design import load_design
+
+    for path in DESIGNS:
+        d = load_design(path)
+        assert "requirements" in d.extra and "uncertainty" in d.extra, path.name
+        assert "min_pass_rate_pct" in d.extra["requirements"].thresholds, path.name
 
 
+def test_maneuver_section_from_the_verification_stage(zhu_data, drawn):
+    """A declared [control.maneuver] is flown by verify_design and shown as section 7.2."""
+    from fpcontrol.report.collect import ManeuverRun
+    from fpcontrol.settings import ManeuverSettings
+
+    r = zhu_data.closed_loop.result  # stands in for the manoeuvre's run (drawn the same way)
+    man = ManeuverRun(controller="dlqr", settings=ManeuverSettings(
+        controller="lqr", initial_offset=np.array([0.0, 0.0, 1e-4]), duration=2.0), result=r)
+    gone = Unavailable("not drawn in this test")
+    data = dataclasses.replace(zhu_data, maneuver=man, geometry=gone, envelope=gone,
+                               margins=gone, monte_carlo=gone)
+    html = render_html(data)
+    assert "7.2 Docking manoeuvre" in html and "controller <b>dlqr</b> released [0, 0, 0.1] mm" in html
+    assert 'id="fig-maneuver"' in html and "Docking manoeuvre ([control.maneuver])" in html
+    assert "7.2 Docking manoeuvre</a>" in html  # in the contents
+    html = render_html(dataclasses.replace(zhu_data, maneuver=Unavailable("not flown <here>")),
+                       figures={})
+    assert "Not available: docking manoeuvre" in html and "not flown &lt;here&gt;" in html
+
+
+def test_fly_maneuver_runs_the_declared_maneuver(zhu_data):
+    """fly_maneuver starts at the declared offset and commands [control.reference]."""
+    from fpcontrol.settings import ManeuverSettings
+    from fpcontrol.verify.gate import fly_maneuver
+
+    cs = zhu_data.controllers
+    design = dataclasses.replace(zhu_data.design, control=dataclasses.replace(
+        zhu_data.design.control, maneuver=ManeuverSettings(
+            controller="dlqr", initial_offset=np.array([0.0, 0.0, 1e-4]), duration=0.05)))
+    r = fly_maneuver(design, cs, delay_samples=1)
+    assert r.dx[0, 2] == pytest.approx(1e-4) and r.t[-1] == pytest.approx(0.05)
+    assert np.array_equal(r.reference, cs.reference)
+    assert fly_maneuver(zhu_data.design, cs) is None
+
+
+# ---------------------------------------------------------------------------- behaviour
 def test_pdf_renderer_refuses_external_urls(tmp_path):
     html = '<html><body><p>x</p><img src="https://example.invalid/a.png"></body></html>'
     with pytest.raises(ReportError, match="self-contained"):
@@ -105,9 +289,10 @@ def test_pdf_renderer_refuses_external_urls(tmp_path):
         render_mod.render_pdf(html, tmp_path / "y.pdf")
 
 
-def test_failed_run_keeps_the_old_report_and_leaves_nothing(tmp_path, zhu_data, monkeypatch):
+def test_failed_run_keeps_the_old_report_and_leaves_nothing(tmp_path, zhu_report, zhu_data,
+                                                            monkeypatch, drawn):
     out = tmp_path / "rep"
-    write_report(zhu_data.design, out, data=zhu_data)
+    shutil.copytree(zhu_report, out)  # an older, complete report
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
     def boom(html, target):
@@ -128,8 +313,6 @@ def test_failed_run_keeps_the_old_report_and_leaves_nothing(tmp_path, zhu_data, 
 
 
 def test_missing_stage_shows_a_labelled_box(zhu_data):
-    import dataclasses
-
     data = dataclasses.replace(zhu_data, controllers=Unavailable("controllers <not> landed"),
                                margins=Unavailable("margins: no slycot"))
     html = render_html(data, figures={})

@@ -19,8 +19,9 @@ def add_arguments(p):
                         "(default reports/<design name>/)")
     p.add_argument("--runs", type=int, default=100, metavar="N",
                    help="Monte Carlo runs (default 100)")
-    p.add_argument("--seed", type=int, default=0, metavar="S",
-                   help="Monte Carlo seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="Monte Carlo seed (default: the design's [uncertainty] seed, as for "
+                        "fpcontrol verify)")
 
 
 def run(args) -> int:

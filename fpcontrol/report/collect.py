@@ -3,7 +3,10 @@
 :func:`collect` runs the pipeline stages in order (design → equilibrium → linear plant →
 modes → validity envelope → controllers → closed-loop verification) and returns a
 :class:`ReportData`. It computes nothing of its own beyond unit-free bookkeeping: every
-number comes from a pipeline function that has its own tests. A stage that is not part of
+number comes from a pipeline function that has its own tests. The verification sections
+(margins, nominal run, Monte Carlo, requirements, the manoeuvre) are views of one call of
+:func:`fpcontrol.verify.gate.verify_design`, the function ``fpcontrol verify`` and
+``fpcontrol check`` run, so the report and the CI gate cannot disagree. A stage that is not part of
 this version of fpcontrol, or that refuses the design with an
 :class:`~fpcontrol.errors.FPControlError`, is recorded as :class:`Unavailable` with the
 reason, and the report shows a labelled box instead of the section.
@@ -34,6 +37,10 @@ __all__ = [
     "TableIIComparison",
     "ReportData",
     "NominalRun",
+    "MarginsData",
+    "MonteCarloData",
+    "ManeuverRun",
+    "MC_BAND_POINTS",
     "PAPER_TABLE_II",
     "collect",
     "available",
@@ -183,8 +190,8 @@ class Provenance:
     python : str
     platform : str
     dependencies : dict of str to str
-    seed : int
-        Monte Carlo seed.
+    seed : int or None
+        Monte Carlo seed used (None: no Monte Carlo ran).
     runs : int
         Monte Carlo runs requested.
     design_file : str
@@ -196,7 +203,7 @@ class Provenance:
     python: str
     platform: str
     dependencies: dict
-    seed: int
+    seed: int | None
     runs: int
     design_file: str
 
@@ -219,8 +226,16 @@ class ReportData:
     table_ii : TableIIComparison, Unavailable or None
         Only for the paper's Table I design (``zhu2018*``); None otherwise.
     envelope : Envelope or Unavailable
-    controllers, margins, closed_loop, monte_carlo, requirements : object or Unavailable
-        Results of the controller and verification stages.
+    controllers : ControllerSet or Unavailable
+    verification : Verdict or Unavailable
+        What :func:`fpcontrol.verify.gate.verify_design` returned (the ``fpcontrol
+        verify`` verdict), run once; the next four are views of it.
+    margins : MarginsData or Unavailable
+    closed_loop : NominalRun or Unavailable
+    monte_carlo : MonteCarloData or Unavailable
+    requirements : list of RequirementResult or Unavailable
+    maneuver : ManeuverRun, Unavailable or None
+        None when the design declares no ``[control.maneuver]``.
     provenance : Provenance
     """
 
@@ -234,15 +249,18 @@ class ReportData:
     table_ii: Any
     envelope: Any
     controllers: Any = None
+    verification: Any = None
     margins: Any = None
     closed_loop: Any = None
     monte_carlo: Any = None
     requirements: Any = None
+    maneuver: Any = None
     provenance: Provenance | None = None
     extra: dict = field(default_factory=dict)
 
     def sections(self) -> dict:
-        """Section name -> data or :class:`Unavailable`, in report order."""
+        """Section name -> data or :class:`Unavailable`, in report order (``maneuver`` only
+        when the design declares one)."""
         return {
             "configuration": self.geometry,
             "equilibrium": self.equilibrium,
@@ -251,6 +269,7 @@ class ReportData:
             "controllers": self.controllers,
             "margins": self.margins,
             "closed_loop": self.closed_loop,
+            **({} if self.maneuver is None else {"maneuver": self.maneuver}),
             "monte_carlo": self.monte_carlo,
             "requirements": self.requirements,
         }
@@ -365,7 +384,7 @@ def _git_commit() -> str:
     return head + ("+dirty" if dirty else "") if head else "unknown"
 
 
-def _provenance(design: Design, *, seed: int, runs: int) -> Provenance:
+def _provenance(design: Design, *, seed: int | None, runs: int) -> Provenance:
     deps = {}
     for name in _DEPENDENCIES:
         try:
@@ -379,14 +398,14 @@ def _provenance(design: Design, *, seed: int, runs: int) -> Provenance:
         python=sys.version.split()[0],
         platform=platform.platform(),
         dependencies=deps,
-        seed=int(seed),
+        seed=None if seed is None else int(seed),
         runs=int(runs),
         design_file="(built in code)" if design.source is None else str(design.source),
     )
 
 
 # ---------------------------------------------------------------------------- entry point
-def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
+def collect(design: Design, *, runs: int = 100, seed: int | None = None) -> ReportData:
     """Run the pipeline on a design and gather the results a report shows.
 
     Parameters
@@ -395,8 +414,9 @@ def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
         A loaded design.
     runs : int
         Monte Carlo runs (``>= 1``).
-    seed : int
-        Monte Carlo seed (``>= 0``), recorded in the provenance.
+    seed : int, optional
+        Monte Carlo seed (``>= 0``); the design's ``[uncertainty] seed`` by default, as for
+        ``fpcontrol verify``. The seed used is recorded in the provenance.
 
     Returns
     -------
@@ -411,7 +431,8 @@ def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
 
     if isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 1:
         raise DesignError(f"runs = {runs!r} must be an integer >= 1")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                             or seed < 0):
         raise DesignError(f"seed = {seed!r} must be an integer >= 0")
     itf = design.interface
     eqm = _module("equilibrium")
@@ -430,12 +451,17 @@ def collect(design: Design, *, runs: int = 100, seed: int = 0) -> ReportData:
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
     )
     _collect_downstream(data, runs=runs, seed=seed)
-    data.provenance = _provenance(design, seed=seed, runs=runs)
+    mc = data.monte_carlo
+    data.provenance = _provenance(design, seed=mc.result.seed if available(mc) else seed, runs=runs)
     return data
 
 
 def _synthesize(design: Design, plant):
     return _module("controllers.synthesis").synthesize(design, plant)
+
+
+#: Time samples kept for the Monte Carlo envelopes over time.
+MC_BAND_POINTS = 300
 
 
 @dataclass(frozen=True)
@@ -449,7 +475,8 @@ class NominalRun:
     requirements : Requirements
         The scenario and thresholds (defaults when the design declares none).
     result : ClosedLoopResult
-        Histories of the nonlinear run with the linear prediction.
+        Histories of the nonlinear run with the linear prediction (the verification
+        stage's :attr:`~fpcontrol.verify.gate.Verdict.nominal`).
     declared : bool
         Whether the design declares a ``[requirements]`` table.
     """
@@ -460,47 +487,131 @@ class NominalRun:
     declared: bool
 
 
-def _nominal_run(design: Design, cset) -> NominalRun:
-    cl = _module("verify.closedloop")
-    rq = _module("verify.requirements")
-    declared = "requirements" in design.extra
-    req = design.extra.get("requirements") or rq.Requirements()
-    if not declared:
-        return Unavailable("the design declares no [requirements] table, so there is no "
-                           "verification scenario (initial offset, duration, controller)")
-    ctrl = cset[req.controller] if req.controller in cset else None
-    if ctrl is None:
-        return Unavailable(f"[requirements] controller = {req.controller!r} was not synthesized "
-                           f"(available: {', '.join(cset.names)})")
-    dx0 = np.zeros(12)
-    dx0[0:3] = req.initial_offset
-    dx0[6:9] = req.initial_rotation
-    scenario = cl.Scenario(duration=req.duration,
-                           x0=cl.state_from_deviation(dx0, cset.plant.equilibrium),
-                           reference=cset.reference, delay_samples=req.delay_samples)
-    result = cl.simulate_closed_loop(
-        design.interface, cset.plant, ctrl, scenario, settling_band_pct=req.settling_band_pct,
-        settling_band=req.settling_band, min_gap_required=req.min_gap)
-    return NominalRun(controller=req.controller, requirements=req, result=result,
-                      declared=declared)
+@dataclass(frozen=True)
+class MarginsData:
+    """Stability margins at the plant input, with each channel's loop response.
+
+    Attributes
+    ----------
+    forms : dict of str to LoopMargins
+        ``"discrete"`` and ``"continuous"``, from the verification stage.
+    omega : (K,) array, rad/s
+        Frequencies of the responses (the discrete form's grid, up to the Nyquist frequency).
+    response : dict of str to (m, K) complex array
+        Loop-at-a-time loop ``ℓ_j`` of every input channel, per form
+        (:meth:`~fpcontrol.verify.margins.LoopMargins.channel_response`).
+    channels, units : tuple of str
+        Input names and units.
+    thresholds : dict of str to float
+        Declared margin requirements (dB, deg, 1).
+    """
+
+    forms: dict
+    omega: np.ndarray
+    response: dict
+    channels: tuple
+    units: tuple
+    thresholds: dict
 
 
-def _time_domain_requirements(run: NominalRun):
-    rq = _module("verify.requirements")
-    return rq.check_metrics(run.result.metrics, run.requirements)
+@dataclass(frozen=True)
+class MonteCarloData:
+    """The verification stage's Monte Carlo, with the scenario it perturbs.
+
+    Attributes
+    ----------
+    result : MonteCarloResult
+        With :attr:`~fpcontrol.verify.montecarlo.MonteCarloResult.bands`.
+    requirements : Requirements
+    uncertainty : Uncertainty
+    """
+
+    result: Any
+    requirements: Any
+    uncertainty: Any
 
 
-def _collect_downstream(data: ReportData, *, runs: int, seed: int) -> None:
-    """Controllers and verification."""
+@dataclass(frozen=True)
+class ManeuverRun:
+    """The ``[control.maneuver]`` flown by the verification stage.
+
+    Attributes
+    ----------
+    controller : str
+    settings : ManeuverSettings
+    result : ClosedLoopResult
+    """
+
+    controller: str
+    settings: Any
+    result: Any
+
+
+def _verify(design: Design, cset, *, runs: int, seed: int | None):
+    gate = _module("verify.gate")
+    return gate.verify_design(design, runs=runs, seed=seed, controllers=cset, maneuver=True,
+                              bands=MC_BAND_POINTS)
+
+
+def _margins(design: Design, verdict) -> MarginsData:
+    gate = _module("verify.gate")
+    forms = dict(verdict.margins)
+    disc = forms.get("discrete")
+    omega = (disc if disc is not None else next(iter(forms.values()))).frequency_grid()
+    marks = [x for m in forms.values() for x in
+             [c.crossover_rad_s for c in m.channels] + [m.disk_frequency_rad_s]]
+    marks = [x for x in marks if np.isfinite(x) and omega[0] <= x <= omega[-1]]
+    omega = np.unique(np.r_[omega, marks])  # every form's crossovers lie on the curves
+    response = {form: m.channel_response(omega)[1] for form, m in forms.items()}
+    acts = design.interface.actuators
+    return MarginsData(forms=forms, omega=omega, response=response,
+                       channels=tuple(a.name for a in acts),
+                       units=tuple(a.unit.replace("*", "·") for a in acts),
+                       thresholds=dict(gate.requirements_of(design).margins))
+
+
+def _downstream_of(verdict, design: Design) -> dict:
+    """The report's verification sections from one :class:`~fpcontrol.verify.gate.Verdict`."""
+    gate = _module("verify.gate")
+    req = gate.requirements_of(design)
+    unc = gate.uncertainty_of(design)
+    out = {
+        "margins": _stage("stability margins", _margins, design, verdict),
+        "closed_loop": NominalRun(controller=verdict.controller, requirements=req,
+                                  result=verdict.nominal,
+                                  declared="requirements" in design.extra),
+        "requirements": list(verdict.results),
+    }
+    if verdict.monte_carlo is not None:
+        out["monte_carlo"] = MonteCarloData(result=verdict.monte_carlo, requirements=req,
+                                            uncertainty=unc)
+    elif unc is None:
+        out["monte_carlo"] = Unavailable("the design declares no [uncertainty] table, so there "
+                                         "is nothing to perturb")
+    else:
+        out["monte_carlo"] = Unavailable("the verification stage ran no Monte Carlo")
+    man = design.control.maneuver
+    if man is None:
+        out["maneuver"] = None
+    elif verdict.maneuver is None:
+        out["maneuver"] = Unavailable("the verification stage did not fly [control.maneuver]")
+    else:
+        out["maneuver"] = ManeuverRun(controller=verdict.maneuver_controller, settings=man,
+                                      result=verdict.maneuver)
+    return out
+
+
+def _collect_downstream(data: ReportData, *, runs: int, seed: int | None) -> None:
+    """Controllers, then the verification stage once (what ``fpcontrol verify`` runs)."""
     design = data.design
     data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
                               data.plant)
-    data.closed_loop = _after((data.controllers,), "closed-loop verification", _nominal_run,
-                              design, data.controllers)
-    missing_verify = Unavailable(
-        "stability margins and Monte Carlo (issue 5, fpcontrol.verify.margins and "
-        ".montecarlo) are not part of this version of fpcontrol")
-    data.margins = missing_verify
-    data.monte_carlo = missing_verify
-    data.requirements = _after((data.closed_loop,), "requirements", _time_domain_requirements,
-                               data.closed_loop)
+    data.verification = _after((data.controllers,), "closed-loop verification", _verify,
+                               design, data.controllers, runs=runs, seed=seed)
+    if isinstance(data.verification, Unavailable):
+        for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
+            setattr(data, key, data.verification)
+        data.maneuver = None if design.control.maneuver is None else data.verification
+        return
+    for key, value in _downstream_of(data.verification, design).items():
+        setattr(data, key, value)

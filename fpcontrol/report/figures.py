@@ -17,13 +17,14 @@ from dataclasses import dataclass
 import matplotlib
 
 matplotlib.use("Agg", force=False)
+import matplotlib.patches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
-           "time_history_figure", "DPI",
-           "WIDTH_IN"]
+           "time_history_figure", "loop_figure", "monte_carlo_figure", "DPI", "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -349,7 +350,9 @@ _AXIS_COLORS = ("#1f5fa8", "#c0392b", "#2e8b57")
 
 
 def time_history_figure(result, input_names, input_units, *, controller: str = "",
-                        min_gap_m: float | None = None) -> Figure:
+                        min_gap_m: float | None = None, key: str = "closed_loop",
+                        title: str = "Closed-loop time histories",
+                        what: str = "Nominal closed-loop run") -> Figure:
     """Nonlinear closed-loop run against the linear model's prediction.
 
     Parameters
@@ -362,14 +365,24 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         Name shown in the title.
     min_gap_m : float, optional
         Required smallest gap, m, drawn on the gap panel.
+    key, title : str
+        Figure identifier and title.
+    what : str
+        How the caption names the run.
 
     Returns
     -------
     Figure
     """
     r = result
+    ref = np.asarray(r.reference, dtype=float)
+    diff_um = 0.0
+    if r.linear_t.size:
+        n = min(len(r.t), len(r.linear_t))
+        diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
+    dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
     with plt.rc_context(_RC):
-        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 6.4), layout="constrained", sharex=True)
+        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 6.0), layout="constrained", sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):
             col = _AXIS_COLORS[c]
@@ -378,10 +391,12 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
             if r.linear_t.size:
                 ax_p.plot(r.linear_t, r.linear_dx[:, c] * 1e3, color=col, ls="--", lw=0.9)
                 ax_a.plot(r.linear_t, r.linear_dx[:, 6 + c] * 1e3, color=col, ls="--", lw=0.9)
+            if np.any(ref[0:3] != 0.0):
+                ax_p.axhline(ref[c] * 1e3, color=col, ls=":", lw=0.8)
         if r.linear_t.size:
             n = min(len(r.t), len(r.linear_t))
             for c, name in enumerate("xyz"):
-                ax_d.plot(r.t[:n], (r.dx[:n, c] - r.linear_dx[:n, c]) * 1e6,
+                ax_d.plot(r.t[:n], (r.dx[:n, c] - r.linear_dx[:n, c]) * dscale,
                           color=_AXIS_COLORS[c], label=f"δ{name}")
         else:
             ax_d.text(0.5, 0.5, "no linear prediction", transform=ax_d.transAxes, ha="center")
@@ -402,7 +417,7 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         ax_f.set_ylabel("applied force (N)")
         ax_t.set_ylabel("applied torque (mN·m)")
         ax_g.set_ylabel("smallest gap (mm)")
-        ax_d.set_ylabel("nonlinear − linear (µm)")
+        ax_d.set_ylabel(f"nonlinear − linear ({dunit})")
         ax_p.set_title("position: nonlinear (solid), linear (dashed)")
         ax_a.set_title("attitude: nonlinear (solid), linear (dashed)")
         ax_f.set_title("force inputs" if fi else "force inputs (none)")
@@ -416,12 +431,205 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
             ax.set_xlabel("time (s)")
         uri = _encode(fig)
     tag = f" ({_plain(controller)})" if controller else ""
+    refnote = (" Dotted lines on the position panel are the commanded reference."
+               if np.any(ref[0:3] != 0.0) else "")
     caption = (
-        f"Nominal closed-loop run{tag} on the nonlinear image model, with the linear model's "
-        "prediction for the same controller, delay and saturation (dashed). Look for: the "
-        "solid and dashed curves on top of each other (the bottom-right panel gives their "
-        "difference, µm) — a growing difference means the run leaves the linear envelope; "
-        "inputs inside their limits; the gap staying above its required minimum. "
-        f"{r.message}."
+        f"{what}{tag} on the nonlinear image model, with the linear model's "
+        "prediction for the same controller, delay and saturation (dashed)." + refnote +
+        " Look for: the solid and dashed curves on top of each other (the bottom-right panel "
+        f"gives their difference, {dunit}) — a growing difference means the run leaves the "
+        "linear envelope; inputs inside their limits; the gap staying above its required "
+        f"minimum. Outcome: {r.message}."
     )
-    return Figure("closed_loop", "Closed-loop time histories", caption, uri)
+    return Figure(key, title, caption, uri)
+
+
+# ---------------------------------------------------------------------------- margins
+_FORM_STYLE = {"discrete": ("-", 1.2), "continuous": ("--", 0.9)}
+
+
+def _fmt_db(v: float) -> str:
+    return "∞" if not np.isfinite(v) else f"{v:.3g}"
+
+
+def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
+    """Bode plot of every input channel's loop, the loop its margins are taken on.
+
+    Parameters
+    ----------
+    omega : (K,) array, rad/s
+    response : dict of str to (m, K) complex array
+        Per form (``"discrete"``, ``"continuous"``), each channel's loop ``ℓ_j``.
+    margins : dict of str to LoopMargins
+        Per form: the margins drawn on the curves.
+    channels : sequence of str
+        Input names.
+
+    Returns
+    -------
+    Figure
+    """
+    names = list(channels)
+    m = len(names)
+    ncol = 3 if m > 2 else m
+    nrow = -(-m // ncol)
+    w = np.asarray(omega, dtype=float)
+    with plt.rc_context(_RC):
+        fig = plt.figure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
+        grid = fig.add_gridspec(2 * nrow, ncol, height_ratios=[1.0, 0.8] * nrow)
+        for j, name in enumerate(names):
+            r, c = divmod(j, ncol)
+            ax_m = fig.add_subplot(grid[2 * r, c])
+            ax_p = fig.add_subplot(grid[2 * r + 1, c], sharex=ax_m)
+            disc = margins.get("discrete")
+            title = f"input {_plain(name)}"
+            for form, H in response.items():
+                ls, lw = _FORM_STYLE.get(form, ("-", 1.0))
+                h = np.asarray(H[j])
+                with np.errstate(divide="ignore"):
+                    ax_m.semilogx(w, 20.0 * np.log10(np.abs(h)), color="#1f5fa8", ls=ls, lw=lw)
+                ph = np.degrees(np.unwrap(np.angle(h)))
+                ph -= 360.0 * np.round(ph[0] / 360.0)  # start in (−180°, 180°]
+                ax_p.semilogx(w, ph, color="#c0392b", ls=ls, lw=lw)
+                mg = margins.get(form)
+                if mg is None or not mg.stable:
+                    continue
+                ch = mg.channels[j]
+                if np.isfinite(ch.crossover_rad_s):
+                    k = int(np.argmin(np.abs(w - ch.crossover_rad_s)))
+                    crit = 180.0 * (2.0 * np.round((ph[k] - 180.0) / 360.0) + 1.0)
+                    ax_m.plot(w[k], 0.0, "o", ms=3.5, color="k", zorder=5)
+                    ax_p.annotate("", (w[k], ph[k]), (w[k], crit),
+                                  arrowprops={"arrowstyle": "<->", "lw": 0.8, "color": "k",
+                                              "ls": ls, "shrinkA": 0, "shrinkB": 0})
+                    ax_p.plot(w[k], ph[k], "o", ms=3.0, color="k", zorder=5)
+            ax_m.axhline(0.0, color="#333333", lw=0.7)
+            if disc is not None and disc.stable:
+                ch = disc.channels[j]
+                if np.isfinite(ch.gain_margin_up_db):
+                    ax_m.axhline(-ch.gain_margin_up_db, color="#7f7f7f", ls=":", lw=0.9)
+                if np.isfinite(ch.gain_margin_down_db):
+                    ax_m.axhline(ch.gain_margin_down_db, color="#7f7f7f", ls=":", lw=0.9)
+                title = (f"input {_plain(name)}: GM {_fmt_db(ch.gain_margin_up_db)} dB up, "
+                         f"{_fmt_db(ch.gain_margin_down_db)} down\nPM {ch.phase_margin_deg:.3g}° "
+                         f"at {ch.crossover_rad_s:.3g} rad/s (discrete)")
+            else:
+                title = f"input {_plain(name)}"
+            lo, hi = ax_p.get_ylim()
+            for k in range(int(np.floor((lo - 180.0) / 360.0)), int(np.ceil((hi + 180.0) / 360.0)) + 1):
+                line = 360.0 * k + 180.0
+                if lo <= line <= hi:
+                    ax_p.axhline(line, color="#333333", lw=0.7)
+            ax_p.set_ylim(lo, hi)
+            ax_p.yaxis.set_major_locator(matplotlib.ticker.MultipleLocator(
+                90.0 if hi - lo <= 540.0 else 180.0))
+            ax_m.set_title(title, fontsize=7.0)
+            ax_m.set_ylabel("|ℓ| (dB)")
+            ax_p.set_ylabel("∠ℓ (deg)")
+            ax_p.set_xlabel("ω (rad/s)")
+            plt.setp(ax_m.get_xticklabels(), visible=False)
+        handles = [
+            Line2D([], [], color="#555555", ls="-", label="discrete (ZOH, delay z⁻ᵈ)"),
+            Line2D([], [], color="#555555", ls="--", lw=0.9, label="continuous (Padé delay)"),
+            Line2D([], [], color="#7f7f7f", ls=":", label="levels −GM up, +GM down (discrete)"),
+            Line2D([], [], marker="o", ls="none", color="k", ms=3.5, label="gain crossover, PM"),
+        ]
+        fig.legend(handles=handles, loc="outside lower center", ncol=4, frameon=False)
+        uri = _encode(fig)
+    caption = (
+        "Bode plots of the loop broken at each plant input with the other inputs closed (the "
+        "loop-at-a-time margins of the table below), magnitude in dB and phase in degrees "
+        "against frequency in rad/s, up to the Nyquist frequency π/T. Solid: the sampled-data "
+        "loop that flies; dashed: the continuous loop with the delay as a Padé approximant. "
+        "Look for: the arrow at each gain crossover (|ℓ| = 0 dB), whose length is the phase "
+        "margin to the nearest ±180° line; the dotted lines, the magnitude the loop could be "
+        "scaled by before it goes unstable; sharp peaks at the pinning frequencies, where the "
+        "loop is barely damped."
+    )
+    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri)
+
+
+# ---------------------------------------------------------------------------- Monte Carlo
+def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
+                       runs: int = 0) -> Figure:
+    """Envelopes of the Monte Carlo runs over time: position, attitude and gap.
+
+    Parameters
+    ----------
+    bands : MonteCarloBands
+        From :func:`fpcontrol.verify.montecarlo.run_monte_carlo` (``bands=K``).
+    nominal : ClosedLoopResult, optional
+        The nominal run, drawn for comparison.
+    min_gap_m : float, optional
+        Required smallest gap, m.
+    runs : int
+        Number of runs (for the caption).
+
+    Returns
+    -------
+    Figure
+    """
+    b = bands
+    t = np.asarray(b.t)
+    lo_i, mid_i, hi_i = 0, len(b.percentiles) // 2, len(b.percentiles) - 1
+    with plt.rc_context(_RC):
+        fig = plt.figure(figsize=(WIDTH_IN, 6.0), layout="constrained")
+        grid = fig.add_gridspec(3, 3, height_ratios=[1.0, 1.0, 0.9])
+        panels = []
+        for row, (arr, amin, amax, off, unit, sym) in enumerate((
+                (b.position, b.position_min, b.position_max, 0, "mm", "δ"),
+                (b.attitude, b.attitude_min, b.attitude_max, 6, "mrad", "δθ"))):
+            for c, axis in enumerate("xyz"):
+                ax = fig.add_subplot(grid[row, c])
+                col = _AXIS_COLORS[c]
+                ax.fill_between(t, arr[lo_i, :, c] * 1e3, arr[hi_i, :, c] * 1e3, color=col,
+                                alpha=0.25, lw=0)
+                ax.plot(t, arr[mid_i, :, c] * 1e3, color=col, lw=1.0)
+                ax.plot(t, amin[:, c] * 1e3, color=col, lw=0.6, ls=":")
+                ax.plot(t, amax[:, c] * 1e3, color=col, lw=0.6, ls=":")
+                if nominal is not None:
+                    ax.plot(nominal.t, nominal.dx[:, off + c] * 1e3, color="k", lw=0.7, ls="--")
+                ax.set_title(f"{sym}{axis}")
+                ax.set_ylabel(f"{sym}{axis} ({unit})")
+                panels.append(ax)
+        ax_g = fig.add_subplot(grid[2, :2])
+        ax_g.fill_between(t, b.gap[lo_i] * 1e3, b.gap[hi_i] * 1e3, color="#555555", alpha=0.25,
+                          lw=0)
+        ax_g.plot(t, b.gap[mid_i] * 1e3, color="#333333", lw=1.0)
+        ax_g.plot(t, b.gap_min * 1e3, color="#b3261e", lw=0.9, ls="-.")
+        if nominal is not None:
+            ax_g.plot(nominal.t, nominal.gap * 1e3, color="k", lw=0.7, ls="--")
+        if min_gap_m is not None:
+            ax_g.axhline(min_gap_m * 1e3, color="#b3261e", ls=":", lw=1.0)
+        ax_g.set_title("smallest magnet-to-superconductor gap")
+        ax_g.set_ylabel("gap (mm)")
+        ax_g.set_xlabel("time (s)")
+        ax_n = fig.add_subplot(grid[2, 2])
+        ax_n.plot(t, b.pinned, color="k", lw=1.0)
+        ax_n.set_ylim(-0.05 * max(runs, 1), 1.08 * max(runs, int(np.max(b.pinned, initial=1))))
+        ax_n.set_title("runs still pinned")
+        ax_n.set_ylabel("runs")
+        ax_n.set_xlabel("time (s)")
+        for ax in panels[3:]:
+            ax.set_xlabel("time (s)")
+        p_lo, p_mid, p_hi = (f"{b.percentiles[i]:g}" for i in (lo_i, mid_i, hi_i))
+        handles = [
+            matplotlib.patches.Patch(color="#777777", alpha=0.35, lw=0, label=f"{p_lo}–{p_hi} % band"),
+            Line2D([], [], color="#555555", lw=1.0, label=f"median ({p_mid} %)"),
+            Line2D([], [], color="#555555", lw=0.6, ls=":", label="min / max over runs"),
+            Line2D([], [], color="#b3261e", lw=0.9, ls="-.", label="smallest gap over runs"),
+            Line2D([], [], color="k", lw=0.7, ls="--", label="nominal run"),
+        ]
+        if min_gap_m is not None:
+            handles.append(Line2D([], [], color="#b3261e", ls=":", label="required minimum gap"))
+        fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
+        uri = _encode(fig)
+    caption = (
+        f"Envelopes over the {runs} Monte Carlo runs of the centre-of-mass offset (mm) and body "
+        "rotation (mrad) from the equilibrium and of the smallest gap (mm), sampled every "
+        f"{(t[1] - t[0]) if t.size > 1 else 0:.3g} s. Statistics at each time are over the runs "
+        "still pinned. Look for: the band and the worst case (dotted) converging like the "
+        "nominal run (dashed) — a wide or late band means the requirements hold only for part "
+        "of the uncertainty; the worst gap staying above the required minimum; no run lost."
+    )
+    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
