@@ -382,7 +382,7 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
     dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
     with plt.rc_context(_RC):
-        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 6.0), layout="constrained", sharex=True)
+        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 5.5), layout="constrained", sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):
             col = _AXIS_COLORS[c]
