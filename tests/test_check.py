@@ -82,3 +82,17 @@ def test_destabilizing_gains_fail_the_gate_on_the_nonlinear_model():
         nonlinear = failed & {"pinning", "settling_time_s", "max_steady_state_error_mm",
                               "max_steady_state_attitude_error_deg"}
         assert nonlinear, failed
+
+
+def test_verify_flies_the_maneuver_on_request(tmp_path, capsys):
+    from fpcontrol.cli import main
+
+    text = TABLE1.read_text()
+    assert main(["verify", str(TABLE1), "--runs", "0", "--maneuver"]) == 2
+    assert "--maneuver needs a [control.maneuver] table" in capsys.readouterr().err
+    path = tmp_path / "man.toml"
+    path.write_text(text + '\n[control.maneuver]\ncontroller = "lqr"\ninitial_offset_mm = [0.05, 0.0, 0.02]\n'
+                    'duration_s = 0.2\n')
+    assert main(["verify", str(path), "--runs", "0", "--maneuver"]) == 0
+    out = capsys.readouterr().out
+    assert "manoeuvre (lqr): completed" in out and "min gap" in out

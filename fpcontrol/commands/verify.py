@@ -20,6 +20,8 @@ def add_arguments(p):
                    help="Monte Carlo seed (default: [uncertainty] seed); same seed, same runs")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
+    p.add_argument("--maneuver", action="store_true",
+                   help="also fly the design's [control.maneuver] on the nonlinear model and report it")
 
 
 def check_counts(args) -> None:
@@ -53,7 +55,10 @@ def run(args) -> int:
     check_counts(args)
     design = design_from_args(args)
     runs = args.runs
-    verdict = verify_design(design, runs=runs, seed=args.seed, monte_carlo=runs != 0)
+    if args.maneuver and design.control.maneuver is None:
+        raise DesignError(f"{design.source or design.name}: --maneuver needs a [control.maneuver] table")
+    verdict = verify_design(design, runs=runs, seed=args.seed, monte_carlo=runs != 0,
+                            maneuver=args.maneuver)
     if args.junit:
         write_junit([verdict], args.junit)
     if args.json:
@@ -65,6 +70,11 @@ def run(args) -> int:
               f"{nom.linear_error() * 1e3:.3g} mm of the nonlinear run")
         if verdict.monte_carlo is not None:
             print(monte_carlo_text(verdict.monte_carlo))
+        if verdict.maneuver is not None:
+            man, m = verdict.maneuver, verdict.maneuver.metrics
+            print(f"manoeuvre ({verdict.maneuver_controller}): {man.message}; min gap "
+                  f"{m.min_gap_mm:.4g} mm, final position error {m.steady_state_error_mm:.3g} mm, "
+                  f"overshoot {m.overshoot_pct:.3g} %, peak effort {m.max_effort_pct:.3g} % of the limits")
         if args.junit:
             print(f"wrote {args.junit}")
     return 0 if verdict.passed else 1
