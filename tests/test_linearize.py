@@ -187,3 +187,25 @@ def test_cli_linearize_json_and_text(capsys, tmp_path):
     if cubesat:
         assert main(["linearize", str(cubesat[0]), "--convention", "zhu2018"]) == 2
         assert "one magnet" in capsys.readouterr().err
+
+
+def test_electromagnet_current_input_column_matches_ad_and_fd():
+
+
+    from fpcontrol import loads_design
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "designs" / "zhu2018_table1.toml").read_text()
+    text = text.replace("moment_Am2 = 0.8815", "voltage_V = 12.0\nloop_area_m2 = 0.001\nturns = 400\n"
+                        "resistance_ohm = 6.0\ncurrent_limit_A = 1.5")
+    text = text[:text.index("[control.weights]")]
+    d = loads_design(text, where="em.toml")
+    assert d.interface.input_names[-1] == "i_m1"
+    closed = linearize(d, method="closed_form")
+    ad = linearize(d, method="casadi")
+    fd = linearize(d, method="finite_difference")
+    b = closed.B[:, -1]
+    # a stronger coil than field-cooled is pushed away from the surface: +z acceleration only
+    assert b[5] > 0 and np.count_nonzero(np.abs(b) > 1e-9 * np.abs(b).max()) == 1
+    np.testing.assert_allclose(b, ad.B[:, -1], rtol=1e-12, atol=1e-12 * np.abs(b).max())  # AD: round-off
+    np.testing.assert_allclose(b, fd.B[:, -1], rtol=1e-6, atol=1e-6 * np.abs(b).max())  # FD truncation
