@@ -190,8 +190,6 @@ def test_cli_linearize_json_and_text(capsys, tmp_path):
 
 
 def test_electromagnet_current_input_column_matches_ad_and_fd():
-
-
     from fpcontrol import loads_design
 
     root = Path(__file__).resolve().parents[1]
