@@ -65,8 +65,7 @@ def test_every_design_linearizes_and_matches_ad(path):
 
 def test_gravity_design_is_linearized_about_its_sag():
     gravity = [load_design(p) for p in DESIGNS if p.stem == "lab_gravity"]
-    if not gravity:
-        pytest.skip("designs/lab_gravity.toml not present")
+    assert gravity, "designs/lab_gravity.toml must be shipped"
     plant = linearize(gravity[0])
     assert plant.equilibrium.displacement_m[2] < -1e-4  # sagged by ~0.39 mm
     z = max(abs(np.linalg.eigvals(plant.A)))

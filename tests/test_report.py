@@ -13,14 +13,13 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pypdf  # a dev dependency: the PDF checks always run
 import pytest
 
 from fpcontrol.design import loads_design
 from fpcontrol.report import ReportError, Unavailable, collect, render_html, write_report
 from fpcontrol.report import render as render_mod
 from fpcontrol.report.collect import PAPER_TABLE_II, available
-
-pypdf = pytest.importorskip("pypdf")
 
 ROOT = Path(__file__).resolve().parents[1]
 ZHU = ROOT / "designs" / "zhu2018_table1.toml"

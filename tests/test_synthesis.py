@@ -197,8 +197,6 @@ def test_scipy_and_default_riccati_solvers_agree():
 
 
 def test_declared_mpc_and_nmpc_are_built(design_path):
-    pytest.importorskip("fpcontrol.controllers.mpc")
-    pytest.importorskip("fpcontrol.controllers.nmpc")
     d = load_design(design_path)
     cs = synthesize(d)
     for name, declared in (("mpc", d.control.mpc), ("nmpc", d.control.nmpc)):
