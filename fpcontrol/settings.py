@@ -43,6 +43,7 @@ Schema (all sub-tables optional)::
     solver = "rti"                   # "rti" (real-time iteration SQP) or "ipopt"
     integrator_steps = 1             # RK4 steps per sample
     max_iterations = 50
+    jit = false                      # compile the RTI stage function to C at the first step
 
     [control.reference]
     offset_mm = [0.0, 0.0, 1.0]      # commanded offset of the centre of mass from equilibrium
@@ -135,6 +136,7 @@ class NMPCSettings:
     solver: str = "rti"
     integrator_steps: int = 1
     max_iterations: int = 50
+    jit: bool = False  # compile the RTI stage linearization to C (needs a C compiler)
 
 
 @dataclass(frozen=True)
@@ -272,12 +274,13 @@ def _read_mpc(t) -> MPCSettings:
 
 
 def _read_nmpc(t) -> NMPCSettings:
-    t.check_keys(("horizon", "solver", "integrator_steps", "max_iterations"))
+    t.check_keys(("horizon", "solver", "integrator_steps", "max_iterations", "jit"))
     return NMPCSettings(
         horizon=t.integer("horizon", 20, minimum=1),
         solver=_choice(t, "solver", ("rti", "ipopt"), "rti"),
         integrator_steps=t.integer("integrator_steps", 1, minimum=1),
         max_iterations=t.integer("max_iterations", 50, minimum=1),
+        jit=t.boolean("jit", False),
     )
 
 

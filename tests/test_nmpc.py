@@ -245,3 +245,33 @@ def test_gap_constraint_holds_a_reference_that_violates_it(table1):
     assert abs(gap_held - 9.96e-3) < 1e-6  # sits on the constraint
     assert min_gap > 9.96e-3 - 1e-6  # soft constraint, exact penalty: µm-level at most
     assert not any(r.fallback for r in res)
+
+
+def _jit_pair(table1, dx):
+    plain = build_nmpc(table1, NMPCSettings(horizon=20), None)
+    fast = build_nmpc(table1, NMPCSettings(horizon=20, jit=True), None)
+    assert fast.jit_status == "pending"  # compiled at the first step, not at synthesis
+    return plain.step(dx), fast.step(dx), fast
+
+
+def test_jit_stage_function_gives_the_same_input(table1):
+    dx = np.zeros(12)
+    dx[[0, 2]] = [1e-4, 2e-4]
+    a, b, fast = _jit_pair(table1, dx)
+    assert fast.jit_status == "compiled" and b.info["jit"] == "compiled"
+    span = 2 * fast.input_limits
+    # the same expressions compiled to C: agreement to round-off of the converged SQP
+    np.testing.assert_allclose(b.u / span, a.u / span, atol=1e-9)
+
+
+def test_jit_without_a_compiler_falls_back_visibly(table1, monkeypatch):
+    import fpcontrol.controllers.nmpc as nmpc_mod
+
+    monkeypatch.setattr(nmpc_mod, "_JIT_COMPILER", "no-such-c-compiler")
+    dx = np.zeros(12)
+    dx[2] = 2e-4
+    a, b, fast = _jit_pair(table1, dx)
+    assert fast.jit_status == "fallback" and b.info["jit"] == "fallback"
+    assert "JIT compilation failed" in b.info["jit_note"]
+    assert b.status == "solved" and not b.fallback
+    np.testing.assert_allclose(b.u, a.u, rtol=0, atol=0)  # the interpreted function, unchanged

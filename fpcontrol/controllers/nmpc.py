@@ -67,6 +67,9 @@ __all__ = [
     "QP_SOLVERS",
 ]
 
+#: C compiler used by ``[control.nmpc] jit = true`` (CasADi's "shell" JIT back end).
+_JIT_COMPILER = "gcc"
+
 #: QP solvers (CasADi ``conic`` plugins) the real-time iteration can use.
 QP_SOLVERS = ("daqp", "qrqp")
 
@@ -510,13 +513,17 @@ class NonlinearMPC:
         if n_cor:
             path.append(_corridor(Xk1, c, tan_a) / pos_scale)
         pv = ca.vertcat(*path) if path else ca.SX(0, 1)
-        stage = ca.Function(
-            "fpcontrol_nmpc_stage", [xk, uk, xk1, p],
+        stage_def = (
+            [xk, uk, xk1, p],
             [ca.densify(ca.jacobian(Fs, xk)), ca.densify(ca.jacobian(Fs, uk)), Fs - xk1,
              ek1, ca.densify(ca.jacobian(ek1, xk1)), pv, ca.densify(ca.jacobian(pv, xk1))],
             ["x", "u", "x_next", "p"], ["A", "B", "defect", "e", "E", "path", "C"],
         )
+        stage = ca.Function("fpcontrol_nmpc_stage", *stage_def)
         self._stage = stage.map(N)
+        self._stage_def = stage_def  # kept for the optional JIT build (compiled at first use)
+        self._stage_jit_state = "off" if not getattr(self.settings, "jit", False) else "pending"
+        self._stage_jit_note = ""
         self._Lq, self._Lp = Lq, Lp
         self._Lru = Lr * us[None, :]  # input residual Jacobian in scaled inputs
         self._Huu = self._Lru.T @ self._Lru
@@ -524,6 +531,35 @@ class NonlinearMPC:
         self._Lr = Lr
         self._ws = ws
         self._qp_dense = _DenseQP(self.qp_solver, N * nu + ns, N * npath)
+
+    def _compile_stage(self, N: int) -> None:
+        """Replace the mapped stage function by a JIT-compiled one (``[control.nmpc] jit``).
+
+        Compiling takes seconds, so it happens at the first step, not at synthesis. Without a
+        working C compiler the interpreted function stays, and the reason is recorded in
+        :attr:`jit_status` and every step's ``info["jit"]`` instead of failing the step.
+        """
+        import casadi as ca
+
+        try:
+            fast = ca.Function(
+                "fpcontrol_nmpc_stage_jit", *self._stage_def,
+                {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                 "jit_options": {"compiler": _JIT_COMPILER, "flags": ["-O1"], "verbose": False}},
+            ).map(N)
+            probe = [np.zeros(fast.size_in(i)) for i in range(fast.n_in())]
+            fast(*probe)
+        except Exception as e:  # casadi raises RuntimeError for a missing or failing compiler
+            self._stage_jit_state = "fallback"
+            self._stage_jit_note = f"JIT compilation failed, interpreted stage function kept: {e}"[:300]
+            return
+        self._stage = fast
+        self._stage_jit_state = "compiled"
+
+    @property
+    def jit_status(self) -> str:
+        """``"off"``, ``"pending"`` (compiled at the first step), ``"compiled"`` or ``"fallback"``."""
+        return self._stage_jit_state
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
@@ -609,7 +645,10 @@ class NonlinearMPC:
             # keep the shifted guess as next warm start (a failed iterate is not kept)
             self._w = w
             self._lam_g, self._lam_w = np.zeros(L.ng), np.zeros(L.nw)
-        info = {"u_absolute": u_abs, "u_reference": u_ref, "cold_start": cold}
+        info = {"u_absolute": u_abs, "u_reference": u_ref, "cold_start": cold,
+                "jit": self._stage_jit_state}
+        if self._stage_jit_note:
+            info["jit_note"] = self._stage_jit_note
         if L.ns and self._w is not None:
             info["slack"] = float(self._w[L.s][0]) * self._pos_scale
         return StepResult(u=u_abs - self._u_e, status=status, fallback=fallback, iterations=iters,
@@ -633,6 +672,8 @@ class NonlinearMPC:
             blk = w[:N * nb].reshape(N, nb)
             Xw = np.vstack([blk[:, :_N_X], w[N * nb:N * nb + _N_X]])  # (N+1, 13)
             Uw = blk[:, _N_X:_N_X + nu]
+            if self._stage_jit_state == "pending":
+                self._compile_stage(N)
             out = self._stage(Xw[:N].T, Uw.T, Xw[1:].T, pval)
             A, B, d, e, E, pv, C = (np.asarray(o, dtype=float) for o in out)
             A = A.reshape(_N_X, N, _N_X).transpose(1, 0, 2)  # per stage (13, 13)
