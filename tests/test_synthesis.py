@@ -16,7 +16,6 @@ from fpcontrol.controllers.base import Controller, SynthesisError
 from fpcontrol.controllers.export import ExportError, export_controllers
 from fpcontrol.controllers.synthesis import (
     SAMPLES_PER_PERIOD,
-    _optional_builder,
     reference_state,
     synthesize,
 )
@@ -105,12 +104,6 @@ def test_undetectable_from_the_sensors():
     d = loads_design(text, where="designs/rates.toml")
     with pytest.raises(SynthesisError, match=r"theta_z/omega_z mode .* not detectable from \[sensors\]"):
         synthesize(d)
-
-
-def test_missing_builder_module_is_a_note_not_a_crash():
-    notes = []
-    assert _optional_builder("no_such_module", "build", notes, "thing") is None
-    assert notes == ["thing skipped: fpcontrol.controllers.no_such_module is not available yet"]
 
 
 def test_reference_state_from_settings():

@@ -20,7 +20,6 @@ Checks made here because they need the plant (one-line :class:`SynthesisError`, 
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass, field
 
@@ -189,32 +188,6 @@ def reference_state(states, reference: ReferenceSettings | None) -> np.ndarray:
     return r
 
 
-def _optional_builder(module: str, function: str, notes: list, what: str):
-    try:
-        mod = importlib.import_module(f"fpcontrol.controllers.{module}")
-    except ModuleNotFoundError as e:
-        if e.name in (f"fpcontrol.controllers.{module}",):
-            notes.append(f"{what} skipped: fpcontrol.controllers.{module} is not available yet")
-            return None
-        notes.append(f"{what} skipped: fpcontrol.controllers.{module} needs {e.name!r}, "
-                     "which is not installed")
-        return None
-    fn = getattr(mod, function, None)
-    if fn is None:
-        notes.append(f"{what} skipped: fpcontrol.controllers.{module} has no {function}() yet")
-    return fn
-
-
-def _accepted(fn, **kwargs) -> dict:
-    """The keyword arguments among ``kwargs`` that ``fn`` accepts (builders evolve)."""
-    import inspect
-
-    params = inspect.signature(fn).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return kwargs
-    return {k: v for k, v in kwargs.items() if k in params}
-
-
 def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = True,
                nmpc: bool = True) -> ControllerSet:
     """Build every controller the design declares.
@@ -298,18 +271,18 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
         if not mpc:
             out.notes.append("linear MPC skipped on request")
         else:
-            build = _optional_builder("mpc", "build_mpc", out.notes, "linear MPC")
-            if build is not None:
-                # the fallback gain on the kept states (dropped columns are zero)
-                k_kept = out.controllers["dlqr"].K[:, keep]
-                out.controllers["mpc"] = build(plant, settings.mpc, design, weights, k_kept)
+            from .mpc import build_mpc
+
+            # the fallback gain on the kept states (dropped columns are zero)
+            k_kept = out.controllers["dlqr"].K[:, keep]
+            out.controllers["mpc"] = build_mpc(plant, settings.mpc, design, weights, k_kept)
     if settings.nmpc is not None:
         if not nmpc:
             out.notes.append("nonlinear MPC skipped on request")
         else:
-            build = _optional_builder("nmpc", "build_nmpc", out.notes, "nonlinear MPC")
-            if build is not None:
-                extra = _accepted(build, terminal_weight=out.controllers["dlqr"].P,
-                                  mpc_settings=settings.mpc)
-                out.controllers["nmpc"] = build(design, settings.nmpc, weights, **extra)
+            from .nmpc import build_nmpc
+
+            out.controllers["nmpc"] = build_nmpc(design, settings.nmpc, weights,
+                                                 terminal_weight=out.controllers["dlqr"].P,
+                                                 mpc_settings=settings.mpc)
     return out
