@@ -1,7 +1,7 @@
 """Linearization: closed-form Jacobians against CasADi AD and central finite differences.
 
 Ours
-    ``fpcontrol.linearize.state_matrices(..., method="closed_form")``: the paper's
+    ``fpcontrol.plant.linearization.state_matrices(..., method="closed_form")``: the paper's
     Jacobians (eqs. 11, 13-20, 37-40, 47-49) in numpy, vectorized over all magnet/image pairs.
 Peer (a), "CasADi AD"
     Automatic differentiation of the one nonlinear image model (``Interface._rhs`` on the
@@ -25,8 +25,8 @@ import numpy as np
 from _harness import measure_interleaved, optional_import, peer_unavailable, relative_error, row
 from bench_model import array16x4_interface, table1_interface
 
-from fpcontrol.equilibrium import find_equilibrium
-from fpcontrol.linearize import casadi_jacobian_function, state_matrices
+from fpcontrol.plant.equilibrium import find_equilibrium
+from fpcontrol.plant.linearization import casadi_jacobian_function, state_matrices
 
 PEER_AD = "CasADi AD of the nonlinear model (build graph + jacobian + evaluate)"
 PEER_AD_EVAL = "CasADi AD, prebuilt Jacobian Function (evaluate only)"

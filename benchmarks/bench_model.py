@@ -2,7 +2,7 @@
 
 Ours
     ``Interface.wrench`` / ``Interface.dynamics`` (numpy, vectorized over a leading batch
-    axis) and the CasADi Functions of :mod:`fpcontrol.symbolic` (single state).
+    axis) and the CasADi Functions of :mod:`fpcontrol.plant.symbolic` (single state).
 Peer (a), "plain loop"
     The same equations written plainly: loop over magnets i, superconductors k, magnets j,
     frozen and mobile image, numpy 3-vectors. Frozen images are computed once (they are
@@ -28,7 +28,7 @@ import numpy as np
 from _harness import measure_interleaved, optional_import, peer_unavailable, relative_error, row
 
 from fpcontrol import Interface, Magnet, RigidBody, Superconductor
-from fpcontrol.dipole import K_MU, MU0
+from fpcontrol.plant.dipole import K_MU, MU0
 
 #: Central-difference step for the magpylib force, m. The images are ≥ 10 mm away, so the
 #: truncation error is ~(1e-6/1e-2)² = 1e-8 relative and round-off ~1e-16·1e-2/1e-6 = 1e-12.
@@ -301,7 +301,7 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
     F_ref = _force_reference(ref, X)
     rhs_ref = np.array([ref.dynamics(x) for x in X])
     if casadi_ok:
-        from fpcontrol.symbolic import dynamics_function, wrench_function
+        from fpcontrol.plant.symbolic import dynamics_function, wrench_function
 
         fw, fd = wrench_function(iface), dynamics_function(iface)
         fmap = fd.map(N)

@@ -63,7 +63,7 @@ def run(quick: bool) -> list[dict]:
     design = load_design(DESIGN)
     cs = synthesize(design, mpc=False, nmpc=False)
     plant, ctrl = cs.plant, cs["dlqr"]
-    req, unc = design.extra["requirements"], design.extra["uncertainty"]
+    req, unc = design.requirements, design.uncertainty
     dt = ctrl.sample_time
     duration = 0.05 if quick else 2.0
     n_runs = 8 if quick else 1000

@@ -41,7 +41,7 @@ import fpcontrol as fp
 from fpcontrol.controllers.mpc import build_mpc
 from fpcontrol.controllers.weights import weight_matrices
 from fpcontrol.design import load_design
-from fpcontrol.settings import MPCSettings
+from fpcontrol.design.control import MPCSettings
 
 DESIGN = Path(__file__).resolve().parents[1] / "designs" / "zhu2018_table1.toml"
 HORIZON = 20

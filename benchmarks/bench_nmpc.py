@@ -36,7 +36,7 @@ from _harness import optional_import, peer_unavailable, row
 
 from fpcontrol.controllers.nmpc import build_nmpc, deviation_function, gap_function, rk4_function
 from fpcontrol.design import load_design
-from fpcontrol.settings import MPCSettings, NMPCSettings
+from fpcontrol.design.control import MPCSettings, NMPCSettings
 
 DESIGN = Path(__file__).resolve().parents[1] / "designs" / "zhu2018_table1.toml"
 MIN_GAP_M = 9.3e-3

@@ -22,7 +22,7 @@ import sys
 import numpy as np
 
 import fpcontrol as fp
-from fpcontrol.settings import ControlSettings, LQISettings, MPCSettings, WeightSettings
+from fpcontrol.design.control import ControlSettings, LQISettings, MPCSettings, WeightSettings
 
 #: Zhu & Peck (2018), Table I ("0.8815 T" read as A·m², as Table II implies), and the
 #: authors' inertia 2/5·M·(0.01905 m)² (see designs/zhu2018_table1.toml).

@@ -1,85 +1,54 @@
 """fpcontrol: control design for docking across flux-pinned interfaces.
 
-The pipeline, one module per stage: design file -> :mod:`fpcontrol.interface` (image model)
--> equilibrium -> linear plant -> controllers -> closed-loop verification -> reports.
+The pipeline, one subpackage per stage, imports pointing down only::
+
+    design file -> design (Design) -> plant (image model, equilibrium, linear plant)
+                -> controllers (LQR/LQI, MPC, NMPC) -> verify (nonlinear closed loop,
+                   margins, Monte Carlo, CI gate) -> report (HTML + PDF)
+
+The names below are the public API. They load on first use, so ``import fpcontrol`` costs
+only numpy: CasADi, python-control, scipy, matplotlib and WeasyPrint are imported by the
+stage that needs them.
 """
 
-from __future__ import annotations
-
-from .design import Design, load_design, loads_design
-from .dipole import moment_from_electromagnet, moment_from_surface_field
-from .errors import DesignError, FPControlError, ModelError, SimulationError
-from .interface import (
-    STATE_NAMES,
-    STATE_UNITS,
-    Actuator,
-    Interface,
-    Magnet,
-    RigidBody,
-    Superconductor,
-)
+import importlib as _importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "__version__",
-    "Actuator",
-    "Design",
-    "DesignError",
-    "FPControlError",
-    "Interface",
-    "Magnet",
-    "ModelError",
-    "RigidBody",
-    "STATE_NAMES",
-    "STATE_UNITS",
-    "SimulationError",
-    "Superconductor",
-    "load_design",
-    "loads_design",
-    "moment_from_electromagnet",
-    "moment_from_surface_field",
-]
+#: Public name -> module that defines it.
+_WHERE = {
+    # design
+    "Design": "design", "load_design": "design", "loads_design": "design",
+    # plant
+    "Actuator": "plant", "Interface": "plant", "Magnet": "plant", "RigidBody": "plant",
+    "Superconductor": "plant", "Equilibrium": "plant", "find_equilibrium": "plant",
+    "LinearPlant": "plant", "linearize": "plant", "ModalAnalysis": "plant",
+    "modal_analysis": "plant", "Envelope": "plant", "validity_envelope": "plant",
+    "Trajectory": "plant", "simulate": "plant",
+    # controllers
+    "ControllerSet": "controllers", "synthesize": "controllers",
+    # verify
+    "Verdict": "verify", "verify_design": "verify", "MonteCarloResult": "verify",
+    "run_monte_carlo": "verify", "GateResult": "verify", "check_designs": "verify",
+    # report
+    "write_report": "report",
+    # errors
+    "FPControlError": "errors", "DesignError": "errors", "ModelError": "errors",
+    "SimulationError": "errors", "EquilibriumError": "errors", "SynthesisError": "errors",
+    "MPCError": "errors", "ExportError": "errors", "ReportError": "errors",
+}
 
-# issue 3: equilibrium, linear plant, modes, validity envelope
-from .envelope import Envelope, validity_envelope  # noqa: E402
-from .equilibrium import Equilibrium, find_equilibrium  # noqa: E402
-from .errors import EquilibriumError  # noqa: E402
-from .linearize import LINEAR_STATE_NAMES, LinearPlant, linearize  # noqa: E402
-from .modes import ModalAnalysis, modal_analysis  # noqa: E402
+__all__ = ["__version__", *sorted(_WHERE)]
 
-__all__ += [
-    "EquilibriumError",
-    "Equilibrium",
-    "Envelope",
-    "LINEAR_STATE_NAMES",
-    "LinearPlant",
-    "ModalAnalysis",
-    "find_equilibrium",
-    "linearize",
-    "modal_analysis",
-    "validity_envelope",
-]
 
-# issue 4: designs in code, controller synthesis and export
-from .controllers import (  # noqa: E402
-    ControllerSet,
-    LinearMPC,
-    LQRController,
-    NonlinearMPC,
-    StepResult,
-    SynthesisError,
-    export_controllers,
-    synthesize,
-)
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'fpcontrol' has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
 
-__all__ += [
-    "ControllerSet",
-    "LinearMPC",
-    "LQRController",
-    "NonlinearMPC",
-    "StepResult",
-    "SynthesisError",
-    "export_controllers",
-    "synthesize",
-]
+
+def __dir__():
+    return sorted(set(__all__) | {"plant", "design", "controllers", "verify", "report", "errors"})

@@ -7,7 +7,17 @@ single lines that name what was wrong, where, and what is allowed.
 
 from __future__ import annotations
 
-__all__ = ["FPControlError", "DesignError", "ModelError", "SimulationError", "EquilibriumError"]
+__all__ = [
+    "FPControlError",
+    "DesignError",
+    "ModelError",
+    "SimulationError",
+    "EquilibriumError",
+    "SynthesisError",
+    "MPCError",
+    "ExportError",
+    "ReportError",
+]
 
 
 class FPControlError(Exception):
@@ -32,3 +42,24 @@ class SimulationError(FPControlError, RuntimeError):
 
 class EquilibriumError(FPControlError, RuntimeError):
     """No static equilibrium exists inside the pinning well, or it is unstable."""
+
+
+class SynthesisError(DesignError):
+    """A controller cannot be synthesized for this design (uncontrollable or undetectable
+    modes, a Riccati solver failure, an unstable closed loop, a bad sample time).
+
+    A :class:`DesignError`, so the CLI reports it in one line with exit code 2; the message
+    names the file and key to change and how.
+    """
+
+
+class MPCError(FPControlError, ValueError):
+    """The MPC cannot be built from these data, or a step was called with bad arguments."""
+
+
+class ExportError(FPControlError, OSError):
+    """An export directory cannot be written or read back."""
+
+
+class ReportError(FPControlError, RuntimeError):
+    """A report could not be rendered or written."""

@@ -10,7 +10,7 @@ import pytest
 
 from fpcontrol.cli import main
 from fpcontrol.commands import COMMANDS
-from fpcontrol.simulate import csv_header
+from fpcontrol.plant.simulation import csv_header
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE1 = ROOT / "designs" / "zhu2018_table1.toml"

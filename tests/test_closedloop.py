@@ -6,7 +6,7 @@ from conftest import ROOT
 
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
-from fpcontrol.interface import Interface, Magnet, RigidBody, stack_interfaces
+from fpcontrol.plant.interface import Interface, Magnet, RigidBody, stack_interfaces
 from fpcontrol.verify.closedloop import (
     RunStatus,
     Scenario,

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from fpcontrol import DesignError
 from fpcontrol.design import load_design, loads_design
-from fpcontrol.dipole import moment_from_surface_field
+from fpcontrol.plant.dipole import moment_from_surface_field
 
 ROOT = Path(__file__).resolve().parents[1]
 

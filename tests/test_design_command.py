@@ -12,7 +12,7 @@ from conftest import DESIGNS, ROOT
 
 from fpcontrol.cli import main
 from fpcontrol.design import load_design
-from fpcontrol.linearize import linearize
+from fpcontrol.plant.linearization import linearize
 
 TABLE1 = next(p for p in DESIGNS if p.stem == "zhu2018_table1")
 SCRIPT = ROOT / "designs" / "design_script_lqr_vs_mpc.py"

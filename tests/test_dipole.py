@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fpcontrol.dipole import (
+from fpcontrol.plant.dipole import (
     MU0,
     energy_vec,
     field_vec,

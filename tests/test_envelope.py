@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from _linear_cases import grid, zhu2018
 
-from fpcontrol.envelope import validity_envelope
 from fpcontrol.errors import ModelError
+from fpcontrol.plant.envelope import validity_envelope
 
 
 @pytest.fixture(scope="module")

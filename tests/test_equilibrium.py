@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from _linear_cases import ZHU_MASS_KG, grid, zhu2018
 
-from fpcontrol.equilibrium import find_equilibrium, quaternion_multiply, rotvec_quaternion
 from fpcontrol.errors import EquilibriumError, FPControlError
+from fpcontrol.plant.equilibrium import find_equilibrium, quaternion_multiply, rotvec_quaternion
 
 
 def _net(itf, eq):

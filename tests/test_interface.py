@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
 from fpcontrol import Interface, Magnet, ModelError, RigidBody, Superconductor
-from fpcontrol.symbolic import dynamics_function, energy_function, wrench_function
+from fpcontrol.plant.symbolic import dynamics_function, energy_function, wrench_function
 
 seeds = st.integers(0, 2**32 - 1)
 

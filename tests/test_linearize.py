@@ -12,9 +12,9 @@ from _linear_cases import grid, zhu2018
 
 from fpcontrol.cli import main
 from fpcontrol.design import load_design
-from fpcontrol.equilibrium import find_equilibrium
 from fpcontrol.errors import ModelError
-from fpcontrol.linearize import (
+from fpcontrol.plant.equilibrium import find_equilibrium
+from fpcontrol.plant.linearization import (
     LINEAR_STATE_NAMES,
     deviation_dynamics,
     linearize,

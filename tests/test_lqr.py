@@ -9,7 +9,6 @@ from conftest import DESIGNS
 from helpers import six_inputs, table1
 
 from fpcontrol import Design, load_design, loads_design
-from fpcontrol.controllers.base import SynthesisError
 from fpcontrol.controllers.checks import (
     check_stabilizable,
     partner_state,
@@ -19,8 +18,9 @@ from fpcontrol.controllers.checks import (
 from fpcontrol.controllers.lqr import augment_integrators, lqi, lqr, riccati_residual
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.controllers.weights import weight_matrices
-from fpcontrol.linearize import linearize
-from fpcontrol.settings import ControlSettings, LQISettings, WeightSettings
+from fpcontrol.design.control import ControlSettings, LQISettings, WeightSettings
+from fpcontrol.errors import SynthesisError
+from fpcontrol.plant.linearization import linearize
 
 TABLE1 = next(p for p in DESIGNS if p.stem == "zhu2018_table1")
 
@@ -235,7 +235,7 @@ def test_lqi_settings_reject_a_dropped_output():
 
 def test_weights_keep_mask_follows_plant_order():
     from fpcontrol.controllers.weights import weight_matrices
-    from fpcontrol.settings import WeightSettings
+    from fpcontrol.design.control import WeightSettings
 
     states = ("x", "y", "z", "theta_z", "omega_z")
     w = weight_matrices(states, ("fx",), [1.0], WeightSettings(drop_states=("theta_z",)))

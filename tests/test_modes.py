@@ -9,8 +9,8 @@ import numpy as np
 from _linear_cases import ZHU_MASS_KG, grid, zhu2018
 
 from fpcontrol.cli import main
-from fpcontrol.linearize import linearize
-from fpcontrol.modes import modal_analysis
+from fpcontrol.plant.linearization import linearize
+from fpcontrol.plant.modes import modal_analysis
 
 DESIGN = Path(__file__).resolve().parents[1] / "designs" / "zhu2018_table1.toml"
 

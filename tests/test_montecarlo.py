@@ -6,8 +6,8 @@ from conftest import ROOT
 
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
+from fpcontrol.design.requirements import Requirements, Uncertainty
 from fpcontrol.verify.montecarlo import ProgressBar, perturbed_interface, run_monte_carlo, sample_runs
-from fpcontrol.verify.requirements import Requirements, Uncertainty
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +18,7 @@ def table1():
 
 def test_draws_are_reproducible_and_independent_of_n(table1):
     d, cs = table1
-    unc, req = d.extra["uncertainty"], d.extra["requirements"]
+    unc, req = d.uncertainty, d.requirements
     a = sample_runs(d.interface, cs.plant.equilibrium, unc, req, 5, seed=7)
     b = sample_runs(d.interface, cs.plant.equilibrium, unc, req, 3, seed=7)
     c = sample_runs(d.interface, cs.plant.equilibrium, unc, req, 3, seed=8)
@@ -59,7 +59,7 @@ def test_field_cooling_error_shows_up_as_steady_state_error(table1):
 
 def test_statistics_and_seed(table1):
     d, cs = table1
-    req, unc = d.extra["requirements"], d.extra["uncertainty"]
+    req, unc = d.requirements, d.uncertainty
     short = Requirements(**{**req.__dict__, "duration": 0.3, "thresholds": {"settling_time_s": 0.2,
                                                                             "min_gap_mm": 9.0}})
     a = run_monte_carlo(d, cs.plant, cs["dlqr"], short, unc, runs=6, seed=3, progress=False)

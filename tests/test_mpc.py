@@ -29,7 +29,7 @@ from fpcontrol.controllers.mpc import (
 )
 from fpcontrol.controllers.weights import weight_matrices
 from fpcontrol.design import load_design
-from fpcontrol.settings import MPCSettings
+from fpcontrol.design.control import MPCSettings
 
 DESIGNS = Path(__file__).resolve().parents[1] / "designs"
 #: Sample time of the accuracy runs, s: the issue's upper bound (≤ 5 ms) with horizon 20.

@@ -22,10 +22,10 @@ from fpcontrol.controllers.nmpc import (
     rk4_function,
 )
 from fpcontrol.design import load_design
-from fpcontrol.equilibrium import quaternion_multiply, rotvec_quaternion
+from fpcontrol.design.control import MPCSettings, NMPCSettings
 from fpcontrol.errors import DesignError, FPControlError, ModelError
-from fpcontrol.settings import MPCSettings, NMPCSettings
-from fpcontrol.symbolic import dynamics_function
+from fpcontrol.plant.equilibrium import quaternion_multiply, rotvec_quaternion
+from fpcontrol.plant.symbolic import dynamics_function
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE1 = ROOT / "designs" / "zhu2018_table1.toml"
@@ -116,7 +116,7 @@ def test_build_gives_stabilizing_terminal_cost(nmpc_gap):
     assert P.shape == (12, 12)
     np.testing.assert_allclose(P, P.T, rtol=1e-12)
     assert np.min(np.linalg.eigvalsh(P)) > 0.0
-    from fpcontrol.linearize import linearize
+    from fpcontrol.plant.linearization import linearize
 
     d = load_design(TABLE1)
     plant = linearize(d, sample_time=d.sample_time)

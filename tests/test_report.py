@@ -17,7 +17,8 @@ import pypdf  # a dev dependency: the PDF checks always run
 import pytest
 
 from fpcontrol.design import loads_design
-from fpcontrol.report import ReportError, Unavailable, collect, render_html, write_report
+from fpcontrol.errors import ReportError
+from fpcontrol.report import Unavailable, collect_report, render_html, write_report
 from fpcontrol.report import render as render_mod
 from fpcontrol.report.collect import PAPER_TABLE_II, available
 
@@ -42,7 +43,7 @@ def design_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def zhu_data(design_file):
-    return collect(loads_design(design_file.read_text(encoding="utf-8"), where=str(design_file)),
+    return collect_report(loads_design(design_file.read_text(encoding="utf-8"), where=str(design_file)),
                    runs=RUNS, seed=7)
 
 
@@ -76,7 +77,7 @@ def zhu_report(tmp_path_factory, design_file, zhu_data, zhu_figures):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(cwd)
-        mp.setattr(report_pkg, "collect", fake_collect)
+        mp.setattr(report_pkg, "collect_report", fake_collect)
         mp.setattr(render_mod, "build_figures", lambda data: zhu_figures)
         assert main(["report", str(design_file), "--runs", str(RUNS)]) == 0
     assert calls == [("zhu2018_table1", RUNS, None)]  # seed: the design's, as for verify
@@ -239,14 +240,14 @@ def test_shipped_designs_declare_what_the_verification_sections_need():
 
     for path in DESIGNS:
         d = load_design(path)
-        assert "requirements" in d.extra and "uncertainty" in d.extra, path.name
-        assert "min_pass_rate_pct" in d.extra["requirements"].thresholds, path.name
+        assert d.requirements is not None and d.uncertainty is not None, path.name
+        assert "min_pass_rate_pct" in d.requirements.thresholds, path.name
 
 
 def test_maneuver_section_from_the_verification_stage(zhu_data, drawn):
     """A declared [control.maneuver] is flown by verify_design and shown as section 7.2."""
+    from fpcontrol.design.control import ManeuverSettings
     from fpcontrol.report.collect import ManeuverRun
-    from fpcontrol.settings import ManeuverSettings
 
     r = zhu_data.closed_loop.result  # stands in for the manoeuvre's run (drawn the same way)
     man = ManeuverRun(controller="dlqr", settings=ManeuverSettings(
@@ -265,7 +266,7 @@ def test_maneuver_section_from_the_verification_stage(zhu_data, drawn):
 
 def test_fly_maneuver_runs_the_declared_maneuver(zhu_data):
     """fly_maneuver starts at the declared offset and commands [control.reference]."""
-    from fpcontrol.settings import ManeuverSettings
+    from fpcontrol.design.control import ManeuverSettings
     from fpcontrol.verify.gate import fly_maneuver
 
     cs = zhu_data.controllers

@@ -5,9 +5,10 @@ import pytest
 from conftest import DESIGNS, ROOT
 
 from fpcontrol.design import loads_design
+from fpcontrol.design.requirements import Requirements
 from fpcontrol.errors import DesignError
 from fpcontrol.verify.metrics import Metrics
-from fpcontrol.verify.requirements import Requirements, check_metrics, judge
+from fpcontrol.verify.requirements import check_metrics, judge
 
 BASE = (ROOT / "designs" / "zhu2018_table1.toml").read_text().split("[requirements]")[0]
 
@@ -20,16 +21,16 @@ def test_every_design_declares_requirements(design_path):
     from fpcontrol.design import load_design
 
     d = load_design(design_path)
-    req = d.extra["requirements"]
+    req = d.requirements
     assert isinstance(req, Requirements) and req.thresholds
-    assert "min_pass_rate_pct" in req.thresholds and "uncertainty" in d.extra
+    assert "min_pass_rate_pct" in req.thresholds and d.uncertainty is not None
 
 
 def test_units_converted_to_si():
     d = _load("[requirements]\ninitial_offset_mm = [1.0, 0.0, 0.0]\ninitial_rotation_deg = [0.0, 90.0, 0.0]\n"
               "min_gap_mm = 9.0\n[uncertainty]\nfield_cooling_height_mm = 0.01\nmass_pct = 2.0\n"
               "attitude_noise_deg = 1.0\n")
-    req, unc = d.extra["requirements"], d.extra["uncertainty"]
+    req, unc = d.requirements, d.uncertainty
     np.testing.assert_allclose(req.initial_offset, [1e-3, 0, 0])
     np.testing.assert_allclose(req.initial_rotation, [0, np.pi / 2, 0])
     assert req.min_gap == pytest.approx(9e-3) and req.thresholds["min_gap_mm"] == 9.0

@@ -11,16 +11,17 @@ import pytest
 from conftest import DESIGNS
 from helpers import six_inputs, table1
 
-from fpcontrol import Design, StepResult, load_design, loads_design
-from fpcontrol.controllers.base import Controller, SynthesisError
-from fpcontrol.controllers.export import ExportError, export_controllers
+from fpcontrol import Design, load_design, loads_design
+from fpcontrol.controllers import StepResult
+from fpcontrol.controllers.base import Controller
+from fpcontrol.controllers.export import export_controllers
 from fpcontrol.controllers.synthesis import (
     SAMPLES_PER_PERIOD,
     reference_state,
     synthesize,
 )
-from fpcontrol.errors import DesignError
-from fpcontrol.settings import ControlSettings, ReferenceSettings, WeightSettings
+from fpcontrol.design.control import ControlSettings, ReferenceSettings, WeightSettings
+from fpcontrol.errors import DesignError, ExportError, SynthesisError
 
 TABLE1 = next(p for p in DESIGNS if p.stem == "zhu2018_table1")
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import sys
 
-from ..errors import FPControlError
 from ._common import add_design_argument
 
 NAME = "check"
@@ -34,38 +33,22 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    import xml.etree.ElementTree as ET
-
-    from ..design import load_design
-    from ..verify.gate import error_junit, format_table, verify_design, write_junit
+    from ..verify.gate import check_designs, format_table, write_junit
     from .verify import check_counts
 
     check_counts(args)
-    verdicts, errors = [], []
-    for path in args.designs:
-        try:
-            design = load_design(path)
-            v = verify_design(design, runs=args.runs, seed=args.seed, monte_carlo=not args.no_monte_carlo)
-        except FPControlError as e:
-            print(f"fpcontrol check: error: {e}", file=sys.stderr)
-            errors.append((path, str(e)))
-            continue
-        verdicts.append(v)
-        print(format_table(v))
+
+    def show(verdict):
+        print(format_table(verdict))
         print()
-    out = write_junit(verdicts, args.junit)
-    if errors:  # append the bad designs as errored testcases
-        tree = ET.parse(out)
-        root = tree.getroot()
-        for path, msg in errors:
-            tmp = error_junit(out.with_name(out.name + ".err"), path, msg)
-            root.extend(ET.parse(tmp).getroot())
-            tmp.unlink()
-        root.set("errors", str(len(errors)))
-        tree.write(out, encoding="utf-8", xml_declaration=True)
-    n_fail = sum(not v.passed for v in verdicts)
-    print(f"fpcontrol check: {len(verdicts) - n_fail} passed, {n_fail} failed, {len(errors)} bad input; "
-          f"wrote {out}")
-    if errors:
-        return 2
-    return 1 if n_fail else 0
+
+    def bad(path, message):
+        print(f"fpcontrol check: error: {message}", file=sys.stderr)
+
+    gate = check_designs(args.designs, runs=args.runs, seed=args.seed,
+                         monte_carlo=not args.no_monte_carlo, on_verdict=show, on_error=bad)
+    out = write_junit(gate.verdicts, args.junit, errors=gate.errors)
+    n_fail = sum(not v.passed for v in gate.verdicts)
+    print(f"fpcontrol check: {len(gate.verdicts) - n_fail} passed, {n_fail} failed, "
+          f"{len(gate.errors)} bad input; wrote {out}")
+    return gate.exit_code

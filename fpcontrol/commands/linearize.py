@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from ..linearize import CONVENTIONS, METHODS, linearize
+from ..plant.linearization import CONVENTIONS, METHODS, linearize
 from ._common import add_design_argument, design_from_args
 
 NAME = "linearize"

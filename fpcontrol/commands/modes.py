@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from ..linearize import CONVENTIONS, linearize
-from ..modes import modal_analysis
+from ..plant.linearization import CONVENTIONS, linearize
+from ..plant.modes import modal_analysis
 from ._common import add_design_argument, design_from_args
 
 NAME = "modes"

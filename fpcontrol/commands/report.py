@@ -25,7 +25,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..report import collect, write_report
+    from ..report import collect_report, write_report
     from ..report.collect import available
     from ..report.render import check_target
 
@@ -33,7 +33,7 @@ def run(args) -> int:
     if args.out is not None:
         check_target(args.out)
     t0 = time.perf_counter()
-    data = collect(design, runs=args.runs, seed=args.seed)
+    data = collect_report(design, runs=args.runs, seed=args.seed)
     out = write_report(design, args.out, data=data)
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""

@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import DesignError
-from ..simulate import simulate, write_csv
+from ..plant.simulation import simulate, write_csv
 from ._common import add_design_argument, design_from_args
 
 NAME = "simulate"

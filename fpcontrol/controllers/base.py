@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import DesignError
+from ..errors import SynthesisError
 
 __all__ = ["StepResult", "Controller", "SynthesisError", "STATUS_OK", "STATUS_FALLBACK"]
 
@@ -29,15 +29,6 @@ __all__ = ["StepResult", "Controller", "SynthesisError", "STATUS_OK", "STATUS_FA
 STATUS_OK = "ok"
 #: Status prefix used when a controller fell back to its backup law.
 STATUS_FALLBACK = "fallback"
-
-
-class SynthesisError(DesignError):
-    """A controller cannot be synthesized for this design (uncontrollable or undetectable
-    modes, a Riccati solver failure, an unstable closed loop, a bad sample time).
-
-    A :class:`~fpcontrol.errors.DesignError`, so the CLI reports it in one line with exit
-    code 2; the message names the file and key to change and how.
-    """
 
 
 @dataclass(frozen=True)

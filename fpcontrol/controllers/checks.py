@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..plant.states import RATE_OF
 from .base import SynthesisError
 
 __all__ = [
@@ -42,10 +43,7 @@ PBH_RTOL = 1.5e-8
 #: tested: the undamped plant's eigenvalues sit on the boundary up to round-off (~1e-14).
 BOUNDARY_RTOL = 1e-8
 
-_PARTNERS = {
-    "x": "vx", "y": "vy", "z": "vz",
-    "theta_x": "omega_x", "theta_y": "omega_y", "theta_z": "omega_z",
-}
+_PARTNERS = dict(RATE_OF)
 _PARTNERS.update({v: k for k, v in list(_PARTNERS.items())})
 
 

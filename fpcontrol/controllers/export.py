@@ -16,14 +16,14 @@ other files is refused). A controller contributes ``to_dict()`` (JSON) and ``arr
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
 from .._files import staged_directory
-from ..errors import FPControlError
+from .._json import json_number, jsonable
+from ..errors import ExportError
 
 __all__ = ["export_controllers", "ExportError", "MANIFEST", "controller_summary"]
 
@@ -32,43 +32,15 @@ MANIFEST = "controllers.json"
 _FILES = ("controllers.json", "controllers.npz", "plant.json", "plant.npz")
 
 
-class ExportError(FPControlError, OSError):
-    """The output directory cannot be written."""
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, complex | np.complexfloating):
-        return [float(v.real), float(v.imag)]
-    if isinstance(v, np.floating | float):
-        f = float(v)
-        return f if np.isfinite(f) else str(f)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        return {f.name: _jsonable(getattr(v, f.name)) for f in dataclasses.fields(v)
-                if not f.name.startswith("_")}
-    if v is None or isinstance(v, str | int | bool):
-        return v
-    return repr(v)
-
-
 def controller_summary(ctrl) -> dict:
     """JSON-ready description of one controller (its ``to_dict()`` or its settings)."""
     if hasattr(ctrl, "to_dict"):
-        return _jsonable(ctrl.to_dict())
+        return jsonable(ctrl.to_dict())
     out = {"type": type(ctrl).__name__, "name": getattr(ctrl, "name", None),
            "sample_time_s": getattr(ctrl, "sample_time", None)}
     for attr in ("settings", "horizon"):
         if hasattr(ctrl, attr):
-            out[attr] = _jsonable(getattr(ctrl, attr))
+            out[attr] = jsonable(getattr(ctrl, attr))
     return out
 
 
@@ -134,7 +106,7 @@ def export_controllers(cset, out_dir) -> Path:
         "states": list(cset.plant.states),
         "state_units": list(cset.plant.state_units),
         "inputs": list(cset.plant.inputs),
-        "input_limits": [float(v) if np.isfinite(v) else None for v in design.interface.input_limits],
+        "input_limits": [json_number(v) for v in design.interface.input_limits],
         "reference_state": cset.reference.tolist(),
         "weights": {
             "source": w.source, "states": list(w.states), "inputs": list(w.inputs),
@@ -143,7 +115,7 @@ def export_controllers(cset, out_dir) -> Path:
             "state_scale": np.asarray(w.state_scale).tolist(),
             "input_scale": np.asarray(w.input_scale).tolist(),
         },
-        "control_settings": _jsonable(design.control),
+        "control_settings": jsonable(design.control),
         "controllers": {name: controller_summary(c) for name, c in cset.controllers.items()},
         "notes": list(cset.notes),
         "files": list(_FILES),
@@ -152,8 +124,8 @@ def export_controllers(cset, out_dir) -> Path:
     for name, c in cset.controllers.items():
         arrays.update(_controller_arrays(name, c))
     with staged_directory(out, _FILES, ExportError) as tmp:
-        (tmp / "controllers.json").write_text(json.dumps(_jsonable(doc), indent=1) + "\n")
+        (tmp / "controllers.json").write_text(json.dumps(jsonable(doc), indent=1) + "\n")
         np.savez(tmp / "controllers.npz", **arrays)
-        (tmp / "plant.json").write_text(json.dumps(_jsonable(cset.plant.to_dict()), indent=1) + "\n")
+        (tmp / "plant.json").write_text(json.dumps(jsonable(cset.plant.to_dict()), indent=1) + "\n")
         np.savez(tmp / "plant.npz", **_plant_arrays(cset.plant))
     return out

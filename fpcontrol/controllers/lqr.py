@@ -456,7 +456,7 @@ def lqr(
     plant, weights, *, discrete: bool = False, method: str | None = None, where: str = "design",
     saturate: bool = True, sample_time: float | None = None, input_limits=None,
 ) -> LQRController:
-    """LQR on a :class:`~fpcontrol.linearize.LinearPlant`.
+    """LQR on a :class:`~fpcontrol.plant.linearization.LinearPlant`.
 
     Parameters
     ----------

@@ -62,7 +62,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import FPControlError
+from ..errors import MPCError
+from ..plant.states import LINEAR_STATE_NAMES, POSE_STATES
 from ._qp import DAQPBackend, OSQPBackend, _ScaledProblem
 from .base import StepResult
 
@@ -79,15 +80,9 @@ __all__ = [
     "CORRIDOR_FACES",
 ]
 
-#: Linear states a reference may command (held at rest): position and attitude.
-POSE_STATES = ("x", "y", "z", "theta_x", "theta_y", "theta_z")
 #: Faces of the polyhedral (inscribed) approximation of the approach cone.
 CORRIDOR_FACES = 8
 _SOLVERS = ("osqp", "daqp")
-
-
-class MPCError(FPControlError, ValueError):
-    """The MPC cannot be built from these data, or a step was called with bad arguments."""
 
 
 # ---------------------------------------------------------------------------- constraints
@@ -167,7 +162,7 @@ def gap_constraints(interface, equilibrium, min_gap: float, *, scale: float = 1e
     """Linearized gap of every magnet to every superconductor surface, ``≥ min_gap``.
 
     ``gap_jk = n_kᵀ (r + R(q) b_j) − n_kᵀ O_k``; about the equilibrium ``(r_e, R_e)`` with
-    ``R = R_e (1 + [δθ]ₓ)`` (body-axis rotation vector, :mod:`fpcontrol.linearize`)::
+    ``R = R_e (1 + [δθ]ₓ)`` (body-axis rotation vector, :mod:`fpcontrol.plant.linearization`)::
 
         gap_jk ≈ gap_jk,e + n_kᵀ δr + (b_j × R_eᵀ n_k)ᵀ δθ
 
@@ -186,7 +181,7 @@ def gap_constraints(interface, equilibrium, min_gap: float, *, scale: float = 1e
     StateConstraints
         ``M·K`` rows ordered magnet-major, on the 12 linear states.
     """
-    from ..interface import _rot_np
+    from ..plant.interface import _rot_np
 
     if not (np.isfinite(min_gap) and min_gap > 0):
         raise MPCError(f"min_gap = {min_gap!r} m must be finite and > 0")
@@ -248,15 +243,14 @@ def envelope_constraints(envelope, state_scale, *, level: float = 0.05, states=N
     Parameters
     ----------
     envelope : Envelope
-        From :func:`fpcontrol.envelope.validity_envelope`.
+        From :func:`fpcontrol.plant.envelope.validity_envelope`.
     state_scale : (12,) array
         Slack scale of each state (its characteristic magnitude, state units).
     level : float
         Error level of the envelope crossings (0.05 = 5 %).
     """
     lo, hi = envelope.state_bounds(level)
-    names = states or ("x", "y", "z", "vx", "vy", "vz", "theta_x", "theta_y", "theta_z",
-                       "omega_x", "omega_y", "omega_z")
+    names = states or LINEAR_STATE_NAMES
     idx = [i for i in range(12) if np.isfinite(lo[i]) or np.isfinite(hi[i])]
     G = np.eye(12)[idx]
     return StateConstraints(G, lo[idx], hi[idx], np.asarray(state_scale, dtype=float)[idx],
@@ -733,7 +727,7 @@ def build_mpc(plant_discrete, settings, design, weights, lqr_gain_discrete=None,
     limits = np.asarray(interface.input_limits, dtype=float)
     need_pose = settings.min_gap is not None or settings.corridor_half_angle is not None
     if need_pose and equilibrium is None:
-        from ..equilibrium import find_equilibrium
+        from ..plant.equilibrium import find_equilibrium
 
         equilibrium = find_equilibrium(interface)
     xscale_full = np.ones(len(states))
@@ -749,7 +743,7 @@ def build_mpc(plant_discrete, settings, design, weights, lqr_gain_discrete=None,
                                           scale=pos_scale))
     if settings.envelope_bounds:
         if envelope is None:
-            from ..envelope import validity_envelope
+            from ..plant.envelope import validity_envelope
 
             envelope = validity_envelope(interface, equilibrium)
         parts.append(envelope_constraints(envelope, xscale_full, states=states))

@@ -1,7 +1,7 @@
 """Nonlinear MPC on the full image model (CasADi): multiple shooting, RTI-SQP or IPOPT.
 
-The prediction model is the one image model of :mod:`fpcontrol.interface`, reached through
-:func:`fpcontrol.symbolic.dynamics_function` (no physics is written here), integrated by
+The prediction model is the one image model of :mod:`fpcontrol.plant.interface`, reached through
+:func:`fpcontrol.plant.symbolic.dynamics_function` (no physics is written here), integrated by
 RK4 with ``integrator_steps`` steps per sample. The optimal-control problem is written once
 and solved in one of two ways (``NMPCSettings.solver``):
 
@@ -26,7 +26,7 @@ are hard, one slack per soft path constraint and stage. The cost is
     + ½ e_Nᵀ P e_N + w_s Σ (s + ½ s²)
 
 with ``e = [δr, δv, δθ, δω]`` the 12-element deviation from the reference in the linear
-plant's convention (:mod:`fpcontrol.linearize`): ``δθ = 2 vec(q_r* ⊗ q)/|q|``, the small
+plant's convention (:mod:`fpcontrol.plant.linearization`): ``δθ = 2 vec(q_r* ⊗ q)/|q|``, the small
 body-axis rotation vector of ``q = q_r ⊗ exp(δθ/2)``. ``P`` is the discrete Riccati
 matrix of the linear plant at the same sample time unless given. ``u_r`` holds the body at
 rest at the reference pose (least squares, clipped to the limits).
@@ -49,12 +49,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._backend import CASADI
-from ..equilibrium import find_equilibrium, rotvec_quaternion
+from ..design.control import MPCSettings, NMPCSettings
 from ..errors import DesignError, ModelError
-from ..interface import Interface, _rotation
-from ..settings import MPCSettings, NMPCSettings
-from ..symbolic import dynamics_function
+from ..plant._backend import CASADI
+from ..plant.equilibrium import find_equilibrium, rotvec_quaternion
+from ..plant.interface import Interface, _rotation
+from ..plant.states import LINEAR_STATE_NAMES
+from ..plant.symbolic import dynamics_function
 from .base import STATUS_FALLBACK, StepResult
 from .weights import DEFAULT_BRYSON_STATE_MAX, Weights, weight_matrices
 
@@ -97,7 +98,7 @@ def deviation_function(interface: Interface | None = None):
 
     ``e = [r − r_r (m), v − v_r (m/s), δθ (rad), ω − ω_r (rad/s)]`` with
     ``δθ = 2 vec(q_r* ⊗ q) / (|q| |q_r|)``: the body-axis rotation vector of
-    ``q = q_r ⊗ exp(δθ/2)`` to first order (the convention of :mod:`fpcontrol.linearize`),
+    ``q = q_r ⊗ exp(δθ/2)`` to first order (the convention of :mod:`fpcontrol.plant.linearization`),
     exact in direction and equal to ``2 sin(|δθ|/2)`` in size. It assumes ``q`` and ``q_r``
     in the same hemisphere (``q · q_r ≥ 0``). ``interface`` is accepted for symmetry with
     the other builders and unused.
@@ -141,7 +142,7 @@ def rk4_function(interface: Interface, sample_time: float, steps: int = 1):
     """``casadi.Function('fpcontrol_rk4', [x (13), u], [x_next (13)])``: ZOH over one sample.
 
     Classical fourth-order Runge–Kutta with ``steps`` equal steps on
-    :func:`fpcontrol.symbolic.dynamics_function`.
+    :func:`fpcontrol.plant.symbolic.dynamics_function`.
     """
     import casadi as ca
 
@@ -170,7 +171,6 @@ def _sqrt_psd(M: np.ndarray) -> np.ndarray:
 
 def _full_state_scale(weights: Weights) -> np.ndarray:
     """Characteristic magnitude of each of the 12 linear states (dropped ones by default)."""
-    from ..linearize import LINEAR_STATE_NAMES
 
     scale = dict(zip(weights.states, weights.state_scale, strict=True))
     return np.array([scale.get(n, DEFAULT_BRYSON_STATE_MAX[n]) for n in LINEAR_STATE_NAMES])
@@ -178,7 +178,6 @@ def _full_state_scale(weights: Weights) -> np.ndarray:
 
 def _embed(weights: Weights, M_kept: np.ndarray) -> np.ndarray:
     """A matrix on the kept states embedded in the 12 linear states (zeros elsewhere)."""
-    from ..linearize import LINEAR_STATE_NAMES
 
     idx = [LINEAR_STATE_NAMES.index(n) for n in weights.states]
     out = np.zeros((_N_E, _N_E))
@@ -904,7 +903,7 @@ def build_nmpc(
     EquilibriumError
         When the design has no equilibrium inside the pinning well.
     """
-    from ..linearize import linearize
+    from ..plant.linearization import linearize
 
     interface = getattr(design, "interface", None)
     if not isinstance(interface, Interface):

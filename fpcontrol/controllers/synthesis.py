@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..settings import ReferenceSettings
+from ..design.control import ReferenceSettings
 from .base import SynthesisError
 from .checks import check_detectable
 from .lqr import LQRController, lqi, lqr
@@ -197,7 +197,7 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
     design : Design
         A loaded design (or one built with :meth:`Design.from_interface`).
     plant : LinearPlant, optional
-        The plant to design on; :func:`~fpcontrol.linearize.linearize` of the design (about
+        The plant to design on; :func:`~fpcontrol.plant.linearization.linearize` of the design (about
         its equilibrium, gravity included) by default. A plant without a discrete model is
         discretized at the design's sample time.
     method : {None, "slycot", "scipy"}, keyword-only
@@ -218,7 +218,7 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
     """
     import control
 
-    from ..linearize import linearize
+    from ..plant.linearization import linearize
 
     where = design_label(design)
     settings = design.control

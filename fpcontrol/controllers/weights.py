@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..design.control import WeightSettings
 from ..errors import DesignError
-from ..settings import WeightSettings
 
 __all__ = ["Weights", "weight_matrices", "DEFAULT_BRYSON_STATE_MAX"]
 

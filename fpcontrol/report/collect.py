@@ -15,7 +15,6 @@ reason, and the report shows a labelled box instead of the section.
 from __future__ import annotations
 
 import datetime as _dt
-import importlib
 import importlib.metadata as _md
 import platform
 import subprocess
@@ -27,8 +26,11 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..controllers import synthesize
 from ..design import Design
 from ..errors import FPControlError
+from ..plant import find_equilibrium, linearize, modal_analysis, validity_envelope
+from ..verify.gate import requirements_of, uncertainty_of, verify_design
 
 __all__ = [
     "Unavailable",
@@ -42,7 +44,7 @@ __all__ = [
     "ManeuverRun",
     "MC_BAND_POINTS",
     "PAPER_TABLE_II",
-    "collect",
+    "collect_report",
     "available",
 ]
 
@@ -277,15 +279,11 @@ class ReportData:
 
 # ---------------------------------------------------------------------------- stages
 def _stage(what: str, fn, *args, **kwargs):
-    """Run one pipeline stage; a refusal or a missing module becomes :class:`Unavailable`."""
+    """Run one pipeline stage; a refusal (bad input for that stage) becomes :class:`Unavailable`."""
     try:
         return fn(*args, **kwargs)
     except FPControlError as e:
         return Unavailable(f"{what}: {e}")
-    except ModuleNotFoundError as e:
-        if e.name and e.name.startswith("fpcontrol"):
-            return Unavailable(f"{what}: module {e.name} is not part of this version of fpcontrol")
-        raise
 
 
 def _after(needs: tuple, what: str, fn, *args, **kwargs):
@@ -295,10 +293,6 @@ def _after(needs: tuple, what: str, fn, *args, **kwargs):
         if isinstance(v, Unavailable):
             return v
     return _stage(what, fn, *args, **kwargs)
-
-
-def _module(name: str):
-    return importlib.import_module(f"fpcontrol.{name}")
 
 
 def _parameters(design: Design) -> list:
@@ -360,9 +354,7 @@ def _geometry(design: Design, eq) -> Geometry:
 
 
 def _table_ii(design: Design, physical_modes):
-    lin = _module("linearize")
-    modes = _module("modes")
-    authors = modes.modal_analysis(lin.linearize(design, convention="zhu2018"))
+    authors = modal_analysis(linearize(design, convention="zhu2018"))
     return TableIIComparison(paper=PAPER_TABLE_II, authors=authors, physical=physical_modes)
 
 
@@ -405,7 +397,7 @@ def _provenance(design: Design, *, seed: int | None, runs: int) -> Provenance:
 
 
 # ---------------------------------------------------------------------------- entry point
-def collect(design: Design, *, runs: int = 100, seed: int | None = None) -> ReportData:
+def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) -> ReportData:
     """Run the pipeline on a design and gather the results a report shows.
 
     Parameters
@@ -435,17 +427,16 @@ def collect(design: Design, *, runs: int = 100, seed: int | None = None) -> Repo
                              or seed < 0):
         raise DesignError(f"seed = {seed!r} must be an integer >= 0")
     itf = design.interface
-    eqm = _module("equilibrium")
-    eq = _stage("equilibrium", eqm.find_equilibrium, itf)
+    eq = _stage("equilibrium", find_equilibrium, itf)
     geometry = _after((eq,), "configuration", _geometry, design, eq)
     gaps = _after((eq,), "gaps", lambda: itf.gaps(eq.position, eq.quaternion))
-    plant = _after((eq,), "linearization", _module("linearize").linearize, design,
+    plant = _after((eq,), "linearization", linearize, design,
                    equilibrium=eq)
-    modes = _after((plant,), "modal analysis", _module("modes").modal_analysis, plant)
+    modes = _after((plant,), "modal analysis", modal_analysis, plant)
     table_ii = None
     if is_table1_design(design):
         table_ii = _after((modes,), "Table II comparison", _table_ii, design, modes)
-    envelope = _after((eq,), "validity envelope", _module("envelope").validity_envelope, itf, eq)
+    envelope = _after((eq,), "validity envelope", validity_envelope, itf, eq)
     data = ReportData(
         design=design, parameters=_parameters(design), geometry=geometry, equilibrium=eq,
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
@@ -457,7 +448,7 @@ def collect(design: Design, *, runs: int = 100, seed: int | None = None) -> Repo
 
 
 def _synthesize(design: Design, plant):
-    return _module("controllers.synthesis").synthesize(design, plant)
+    return synthesize(design, plant)
 
 
 #: Time samples kept for the Monte Carlo envelopes over time.
@@ -548,13 +539,11 @@ class ManeuverRun:
 
 
 def _verify(design: Design, cset, *, runs: int, seed: int | None):
-    gate = _module("verify.gate")
-    return gate.verify_design(design, runs=runs, seed=seed, controllers=cset, maneuver=True,
+    return verify_design(design, runs=runs, seed=seed, controllers=cset, maneuver=True,
                               bands=MC_BAND_POINTS)
 
 
 def _margins(design: Design, verdict) -> MarginsData:
-    gate = _module("verify.gate")
     forms = dict(verdict.margins)
     disc = forms.get("discrete")
     omega = (disc if disc is not None else next(iter(forms.values()))).frequency_grid()
@@ -567,19 +556,18 @@ def _margins(design: Design, verdict) -> MarginsData:
     return MarginsData(forms=forms, omega=omega, response=response,
                        channels=tuple(a.name for a in acts),
                        units=tuple(a.unit.replace("*", "·") for a in acts),
-                       thresholds=dict(gate.requirements_of(design).margins))
+                       thresholds=dict(requirements_of(design).margins))
 
 
 def _downstream_of(verdict, design: Design) -> dict:
     """The report's verification sections from one :class:`~fpcontrol.verify.gate.Verdict`."""
-    gate = _module("verify.gate")
-    req = gate.requirements_of(design)
-    unc = gate.uncertainty_of(design)
+    req = requirements_of(design)
+    unc = uncertainty_of(design)
     out = {
         "margins": _stage("stability margins", _margins, design, verdict),
         "closed_loop": NominalRun(controller=verdict.controller, requirements=req,
                                   result=verdict.nominal,
-                                  declared="requirements" in design.extra),
+                                  declared=design.requirements is not None),
         "requirements": list(verdict.results),
     }
     if verdict.monte_carlo is not None:

@@ -217,7 +217,7 @@ def envelope_figure(envelope) -> Figure:
     Parameters
     ----------
     envelope : Envelope
-        From :func:`fpcontrol.envelope.validity_envelope`.
+        From :func:`fpcontrol.plant.envelope.validity_envelope`.
 
     Returns
     -------

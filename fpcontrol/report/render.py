@@ -19,19 +19,16 @@ import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
 
 from .._files import staged_directory
-from ..errors import FPControlError
+from ..errors import ReportError
+from ..plant.states import LINEAR_STATE_UNIT
 from . import figures as _fig
-from .collect import ReportData, Unavailable, available, collect
+from .collect import ReportData, Unavailable, available, collect_report
 
 __all__ = ["ReportError", "build_figures", "check_target", "render_html", "render_pdf", "write_report",
            "REPORT_FILES", "default_report_dir"]
 
 #: The files a report consists of.
 REPORT_FILES = ("report.html", "report.pdf")
-
-
-class ReportError(FPControlError, RuntimeError):
-    """A report could not be rendered or written."""
 
 
 # ---------------------------------------------------------------------------- formatting
@@ -102,6 +99,7 @@ def _environment() -> Environment:
     env.globals["available"] = available
     env.globals["Unavailable"] = Unavailable
     env.globals["inf"] = math.inf
+    env.globals["state_units"] = LINEAR_STATE_UNIT
     return env
 
 
@@ -246,7 +244,7 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
     target = check_target(default_report_dir(design) if out_dir is None else out_dir)
     with staged_directory(target, REPORT_FILES, ReportError) as tmp:
         if data is None:
-            data = collect(design, runs=runs, seed=seed)
+            data = collect_report(design, runs=runs, seed=seed)
         html = render_html(data)
         (tmp / "report.html").write_text(html, encoding="utf-8")
         render_pdf(html, tmp / "report.pdf")

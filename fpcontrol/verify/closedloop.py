@@ -18,11 +18,11 @@ The loop, per sample ``k`` (period ``T``, the controller's sample time):
 Integrators
 -----------
 ``"dop853"`` (single runs): :func:`scipy.integrate.solve_ivp` DOP853 per ZOH interval on the
-CasADi Function of the model (:func:`fpcontrol.symbolic.dynamics_function`), ``rtol=1e-10``,
+CasADi Function of the model (:func:`fpcontrol.plant.symbolic.dynamics_function`), ``rtol=1e-10``,
 ``atol=1e-13`` by default, terminal events for contact and escape.
 
 ``"rk4"`` (batches, Monte Carlo): classical fixed-step RK4 with ``substeps`` steps per
-sample, vectorized over runs with per-run parameters (:func:`fpcontrol.interface.stack_interfaces`).
+sample, vectorized over runs with per-run parameters (:func:`fpcontrol.plant.interface.stack_interfaces`).
 On the Table I design at T = 1 ms (fastest mode 146 rad/s, ``ωT = 0.15``) one substep
 agrees with DOP853 (rtol 1e-10) to 3e-6 of the largest position deviation over a 2 s LQR
 run (0.15 nm on a 0.05 mm step; 2e-9 rad in attitude); ``tests/test_closedloop.py`` bounds
@@ -40,10 +40,10 @@ from enum import Enum
 
 import numpy as np
 
-from .._backend import NUMPY
-from ..equilibrium import quaternion_multiply, rotvec_quaternion
 from ..errors import SimulationError
-from ..interface import Interface, stack_interfaces
+from ..plant._backend import NUMPY
+from ..plant.equilibrium import quaternion_multiply, rotvec_quaternion
+from ..plant.interface import Interface, stack_interfaces
 from .metrics import MetricAccumulator, Metrics
 
 __all__ = [
@@ -132,7 +132,7 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
     """12-state deviation ``[δr, δv, δθ, δω]`` of nonlinear states ``x (..., 13)``.
 
     ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
-    :mod:`fpcontrol.linearize`), taken on the short way round.
+    :mod:`fpcontrol.plant.linearization`), taken on the short way round.
     """
     x = np.asarray(x, dtype=float)
     qe = np.asarray(equilibrium.quaternion, dtype=float)
@@ -307,7 +307,7 @@ def as_policy(controller, *, full_state: bool | None = None, batched: bool | Non
 def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=None):
     """Default ``(contact_gap, escape_distance)``, m: 5 % and 5× the smallest field-cooling gap.
 
-    The escape distance is that of :func:`fpcontrol.simulate.simulate`.
+    The escape distance is that of :func:`fpcontrol.plant.simulation.simulate`.
     """
     g0 = float(interface.gaps(interface.fc_position, interface.fc_quaternion).min())
     return (0.05 * g0 if contact_gap is None else float(contact_gap),
@@ -465,7 +465,7 @@ class _DOP853:
     """solve_ivp DOP853 per ZOH interval (one run), terminal contact and escape events."""
 
     def __init__(self, interface, dist_force, dist_torque, h, rtol, atol, contact_gap, escape):
-        from ..symbolic import dynamics_function
+        from ..plant.symbolic import dynamics_function
 
         self.itf = interface
         self.f = dynamics_function(interface)

@@ -26,31 +26,25 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design.requirements import Requirements, Uncertainty
 from ..errors import DesignError
 from .closedloop import ClosedLoopResult, Scenario, simulate_closed_loop, state_from_deviation
 from .margins import loop_margins
 from .montecarlo import MonteCarloResult, run_monte_carlo
-from .requirements import (
-    RequirementResult,
-    Requirements,
-    Uncertainty,
-    check_margins,
-    check_metrics,
-    judge,
-)
+from .requirements import RequirementResult, check_margins, check_metrics, judge
 
-__all__ = ["Verdict", "verify_design", "fly_maneuver", "write_junit", "format_table",
-           "requirements_of", "uncertainty_of"]
+__all__ = ["Verdict", "GateResult", "verify_design", "check_designs", "fly_maneuver", "write_junit",
+           "format_table", "requirements_of", "uncertainty_of"]
 
 
 def requirements_of(design) -> Requirements:
     """The design's ``[requirements]`` (defaults when the table is absent)."""
-    return design.extra.get("requirements") or Requirements()
+    return design.requirements or Requirements()
 
 
 def uncertainty_of(design) -> Uncertainty | None:
     """The design's ``[uncertainty]``, or None."""
-    return design.extra.get("uncertainty")
+    return design.uncertainty
 
 
 @dataclass
@@ -285,8 +279,86 @@ def _num(v: float) -> str:
     return f"{v:.4g}"
 
 
-def write_junit(verdicts, path) -> Path:
-    """JUnit XML: a testsuite per design, a testcase per requirement (failures named)."""
+@dataclass
+class GateResult:
+    """The CI gate over several designs (:func:`check_designs`).
+
+    Attributes
+    ----------
+    verdicts : list of Verdict
+        One per design that could be verified.
+    errors : list of (str, str)
+        ``(design file, one-line message)`` for each design that could not be read or
+        verified (bad input).
+    """
+
+    verdicts: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return not self.errors and all(v.passed for v in self.verdicts)
+
+    @property
+    def exit_code(self) -> int:
+        """0 all pass, 1 a requirement failed, 2 a design was bad input."""
+        if self.errors:
+            return 2
+        return 0 if self.passed else 1
+
+
+def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
+                  monte_carlo: bool = True, on_verdict=None, on_error=None) -> GateResult:
+    """The CI gate: verify every design; a bad design is recorded and the others go on.
+
+    Parameters
+    ----------
+    designs : sequence of Design, str or Path
+        Loaded designs or design files.
+    runs, seed : int, optional
+        Monte Carlo overrides for every design.
+    monte_carlo : bool
+        Run the Monte Carlo where a design declares ``[uncertainty]``.
+    on_verdict : callable, optional
+        Called with each :class:`Verdict` as soon as it is known (the CLI prints it).
+    on_error : callable, optional
+        Called with ``(design file, message)`` for each design that is bad input.
+
+    Returns
+    -------
+    GateResult
+    """
+    from ..design import Design, load_design
+    from ..errors import FPControlError
+
+    out = GateResult()
+    for item in designs:
+        where = str(getattr(item, "source", None) or getattr(item, "name", item))
+        try:
+            design = item if isinstance(item, Design) else load_design(item)
+            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo)
+        except FPControlError as e:
+            out.errors.append((where, str(e)))
+            if on_error is not None:
+                on_error(where, str(e))
+            continue
+        out.verdicts.append(v)
+        if on_verdict is not None:
+            on_verdict(v)
+    return out
+
+
+def write_junit(verdicts, path, errors=()) -> Path:
+    """JUnit XML: a testsuite per design, a testcase per requirement (failures named).
+
+    Parameters
+    ----------
+    verdicts : sequence of Verdict
+    path : str or Path
+        The file to write (atomically; its directory is created).
+    errors : sequence of (str, str), optional
+        Designs that could not be verified: an errored ``load`` testcase each.
+    """
     path = Path(path)
     root = ET.Element("testsuites", name="fpcontrol check")
     total = fails = 0
@@ -304,22 +376,16 @@ def write_junit(verdicts, path) -> Path:
                 ET.SubElement(case, "system-out").text = f"{r.text}. {r.detail}"
         total += len(v.results)
         fails += len(v.failures)
+    for design, message in errors:
+        suite = ET.SubElement(root, "testsuite", name=str(design), tests="1", failures="0", errors="1")
+        case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{design}", name="load")
+        ET.SubElement(case, "error", message=message, type="bad_input")
+        total += 1
     root.set("tests", str(total))
     root.set("failures", str(fails))
+    root.set("errors", str(len(errors)))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
     tmp.replace(path)
-    return path
-
-
-def error_junit(path, design: str, message: str) -> Path:
-    """JUnit XML for a design that could not be verified (bad input)."""
-    path = Path(path)
-    root = ET.Element("testsuites", name="fpcontrol check", tests="1", failures="0", errors="1")
-    suite = ET.SubElement(root, "testsuite", name=design, tests="1", failures="0", errors="1")
-    case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{design}", name="load")
-    ET.SubElement(case, "error", message=message, type="bad_input")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
     return path

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._json import jsonable
 from ..errors import SimulationError
 
 __all__ = [
@@ -198,18 +199,15 @@ class LoopMargins:
         return f"{what} {self.spectral_abscissa:.6g}"
 
     def to_dict(self) -> dict:
-        from .requirements import _json_number as j
-
-        return {
+        return jsonable({
             "form": self.form, "stable": self.stable,
-            "spectral_abscissa": j(self.spectral_abscissa), "delay_samples": self.delay_samples,
-            "gain_margin_db": j(self.gain_margin_db), "phase_margin_deg": j(self.phase_margin_deg),
-            "disk_margin": j(self.disk_margin), "disk_gain_margin_db": j(self.disk_gain_margin_db),
-            "disk_phase_margin_deg": j(self.disk_phase_margin_deg),
-            "disk_frequency_rad_s": j(self.disk_frequency_rad_s),
-            "channels": [{k: (j(v) if isinstance(v, float) else v) for k, v in c.__dict__.items()}
-                         for c in self.channels],
-        }
+            "spectral_abscissa": self.spectral_abscissa, "delay_samples": self.delay_samples,
+            "gain_margin_db": self.gain_margin_db, "phase_margin_deg": self.phase_margin_deg,
+            "disk_margin": self.disk_margin, "disk_gain_margin_db": self.disk_gain_margin_db,
+            "disk_phase_margin_deg": self.disk_phase_margin_deg,
+            "disk_frequency_rad_s": self.disk_frequency_rad_s,
+            "channels": [dict(c.__dict__) for c in self.channels],
+        })
 
 
 # ---------------------------------------------------------------------------- the loop

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._json import json_number
+
 __all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION"]
 
 #: Share of the run at its end over which steady-state errors are averaged.
@@ -103,14 +105,13 @@ class Metrics:
         return ""
 
     def to_dict(self) -> dict:
-        from .requirements import _json_number
 
         out = {}
         for k, v in self.__dict__.items():
             if isinstance(v, np.ndarray):
-                out[k] = [_json_number(x) for x in v]
+                out[k] = [json_number(x) for x in v]
             elif isinstance(v, float):
-                out[k] = _json_number(v)
+                out[k] = json_number(v)
             else:
                 out[k] = v
         return out

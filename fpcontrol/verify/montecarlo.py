@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..interface import Interface, Magnet, RigidBody, Superconductor
+from .._json import jsonable
+from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
+from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
 from .closedloop import simulate_batch, state_from_deviation
-from .requirements import REQUIREMENT_KEYS, Requirements, Uncertainty, check_metrics
+from .requirements import check_metrics
 
 __all__ = ["MonteCarloResult", "MonteCarloBands", "run_monte_carlo", "perturbed_interface",
            "sample_runs", "ProgressBar", "PERCENTILES", "bands_of"]
@@ -222,16 +224,12 @@ class MonteCarloResult:
     bands: MonteCarloBands | None = field(repr=False, default=None)
 
     def to_dict(self) -> dict:
-        from .requirements import _json_number as j
-
-        return {
+        return jsonable({
             "runs": self.runs, "seed": self.seed, "pass_rate_pct": self.pass_rate_pct,
             "lost_pinning_runs": self.lost_pinning, "wall_time_s": self.wall_time_s,
-            "integrator": self.integrator,
-            "per_requirement": {k: {kk: (j(vv) if isinstance(vv, float) else vv) for kk, vv in v.items()}
-                                for k, v in self.per_requirement.items()},
+            "integrator": self.integrator, "per_requirement": self.per_requirement,
             "failed_runs": [int(i) for i in np.flatnonzero(~self.passed)][:50],
-        }
+        })
 
 
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,

@@ -2,7 +2,7 @@
 
 One definition serves numpy (simulation, batches of poses) and CasADi (automatic
 differentiation, nonlinear MPC): the private ``_terms`` and ``_rhs`` methods are written on
-component tuples and a :class:`~fpcontrol._backend.Backend`.
+component tuples and a :class:`~fpcontrol.plant._backend.Backend`.
 
 Frames and conventions
 ----------------------
@@ -35,7 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _checks
+from .. import _checks
+from ..errors import DesignError, ModelError
 from ._backend import NUMPY, Backend
 from .dipole import (
     cross3,
@@ -45,7 +46,6 @@ from .dipole import (
     moment_from_electromagnet,
     moment_from_surface_field,
 )
-from .errors import DesignError, ModelError
 
 __all__ = [
     "Magnet",
@@ -53,17 +53,8 @@ __all__ = [
     "RigidBody",
     "Actuator",
     "Interface",
-    "STATE_NAMES",
-    "STATE_UNITS",
     "stack_interfaces",
 ]
-
-#: Names of the 13 nonlinear states.
-STATE_NAMES = (
-    "x", "y", "z", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "omega_x", "omega_y", "omega_z",
-)
-#: Units of the 13 nonlinear states, for headers and axes.
-STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "1", "1", "1", "1", "rad/s", "rad/s", "rad/s")
 
 _MIN_SEPARATION_M = 1e-9
 #: Smallest magnet-to-surface gap accepted at field cooling and at the initial pose, m.

@@ -61,8 +61,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _checks
-from .errors import DesignError
+from .. import _checks
+from ..errors import DesignError
+from ..plant.states import LINEAR_STATE_NAMES, STATE_UNIT_SUFFIX
 
 __all__ = [
     "ControlSettings",
@@ -73,17 +74,9 @@ __all__ = [
     "ReferenceSettings",
     "ManeuverSettings",
     "read_control",
-    "STATE_UNIT_SUFFIX",
 ]
 
-#: Unit suffix used in Bryson keys for each linear state name.
-STATE_UNIT_SUFFIX = {
-    "x": "m", "y": "m", "z": "m",
-    "vx": "m_s", "vy": "m_s", "vz": "m_s",
-    "theta_x": "rad", "theta_y": "rad", "theta_z": "rad",
-    "omega_x": "rad_s", "omega_y": "rad_s", "omega_z": "rad_s",
-}
-_STATES = tuple(STATE_UNIT_SUFFIX)
+_STATES = LINEAR_STATE_NAMES
 
 
 @dataclass(frozen=True)

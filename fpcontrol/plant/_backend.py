@@ -1,6 +1,6 @@
 """Array back ends that let one definition of the image model run in numpy and CasADi.
 
-The physics in :mod:`fpcontrol.dipole` and :mod:`fpcontrol.interface` is written on
+The physics in :mod:`fpcontrol.plant.dipole` and :mod:`fpcontrol.plant.interface` is written on
 *component tuples*: a 3-vector is ``(x, y, z)`` where each component is either a numpy
 array (any batch shape, broadcasting over pairs on the last axis) or a CasADi ``SX``/``MX``
 column (one entry per pair). Plain arithmetic (``+ - * /`` and powers) works on both; the

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ModelError
+from .._json import json_number
+from ..errors import ModelError
 
 __all__ = ["Mode", "ModalAnalysis", "modal_analysis"]
 
@@ -54,7 +55,7 @@ class Mode:
             "eigenvalue": [float(self.eigenvalue.real), float(self.eigenvalue.imag)],
             "frequency_rad_s": self.frequency_rad_s,
             "frequency_Hz": self.frequency_Hz,
-            "damping_ratio": None if np.isnan(self.damping_ratio) else self.damping_ratio,
+            "damping_ratio": json_number(self.damping_ratio),
             "rigid_body": self.rigid_body,
             "dominant_states": list(self.dominant_states),
             "shape_abs": np.abs(self.shape).tolist(),

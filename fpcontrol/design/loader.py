@@ -10,27 +10,21 @@ naming the file, the key, the value and what is allowed, for example::
 
 from __future__ import annotations
 
-import difflib
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from . import _checks
-from .errors import DesignError
-from .interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
-from .settings import ControlSettings, read_control
+from .. import _checks
+from ..errors import DesignError
+from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
+from ..plant.states import LINEAR_STATE_NAMES
+from ._toml import Table
+from .control import ControlSettings, read_control
+from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 
-__all__ = ["Design", "load_design", "loads_design", "LINEAR_STATE_NAMES"]
-
-#: Names of the 12 linear deviation states, the vocabulary of sensors and weights.
-LINEAR_STATE_NAMES = (
-    "x", "y", "z", "vx", "vy", "vz",
-    "theta_x", "theta_y", "theta_z", "omega_x", "omega_y", "omega_z",
-)
+__all__ = ["Design", "load_design", "loads_design"]
 
 _AXES = ("x", "y", "z")
 
@@ -55,6 +49,11 @@ class Design:
         Measured linear states; ``None`` means all 12 states.
     control : ControlSettings
         Validated ``[control]`` settings (weights, LQI, MPC, NMPC, reference, manoeuvre).
+    requirements : Requirements or None
+        Validated ``[requirements]``: the verification scenario and thresholds; None when
+        the design declares none.
+    uncertainty : Uncertainty or None
+        Validated ``[uncertainty]`` (Monte Carlo); None when absent.
     source : Path or None
         The file the design was read from.
     """
@@ -66,7 +65,8 @@ class Design:
     sample_time: float | None = None
     sensors: tuple[str, ...] | None = None
     control: ControlSettings = field(default_factory=ControlSettings)
-    extra: dict = field(default_factory=dict)
+    requirements: Requirements | None = None
+    uncertainty: Uncertainty | None = None
     source: Path | None = None
 
     @classmethod
@@ -74,6 +74,7 @@ class Design:
         cls, interface: Interface, *, name: str = "design", initial_state=None,
         sample_time: float | None = None, description: str = "",
         sensors: tuple[str, ...] | None = None, control: ControlSettings | None = None,
+        requirements: Requirements | None = None, uncertainty: Uncertainty | None = None,
     ) -> Design:
         """A design built in code. ``initial_state`` defaults to rest at field cooling."""
         x0 = interface.field_cooled_state() if initial_state is None else initial_state
@@ -89,142 +90,8 @@ class Design:
         if sample_time is None:
             sample_time = control.sample_time
         return cls(name=name, interface=interface, initial_state=x0, description=description,
-                   sample_time=sample_time, sensors=sensors, control=control)
-
-
-# ---------------------------------------------------------------------------- key checking
-class _Table:
-    """A TOML table being read: tracks which keys were consumed, labels errors."""
-
-    def __init__(self, data: dict, label: str, where: str):
-        self.data = data
-        self.label = label  # e.g. "[body]" or '[[magnets]] #1 "m1"'
-        self.where = where  # file path
-        self.used: set[str] = set()
-
-    def what(self, key: str) -> str:
-        return f"{self.where}: {self.label} {key}".replace(": [top] ", ": ")
-
-    def error(self, key: str, value, message: str) -> DesignError:
-        return DesignError(f"{self.what(key)} = {_show(value)} {message}")
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str, default=None):
-        self.used.add(key)
-        return self.data.get(key, default)
-
-    def string(self, key: str, default: str | None = None) -> str | None:
-        if key not in self.data:
-            return default
-        v = self.raw(key)
-        if not isinstance(v, str):
-            raise self.error(key, v, "must be a string")
-        return v
-
-    def number(self, key: str, default: float | None = None, *, positive=False, nonneg=False):
-        if key not in self.data:
-            return default
-        v = self.raw(key)
-        what = self.what(key)
-        if positive:
-            return _checks.positive(v, what)
-        if nonneg:
-            return _checks.nonnegative(v, what)
-        return _checks.finite_scalar(v, what)
-
-    def integer(self, key: str, default: int | None = None, *, minimum: int | None = None):
-        if key not in self.data:
-            return default
-        v = self.raw(key)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, v, "must be an integer")
-        if minimum is not None and v < minimum:
-            raise self.error(key, v, f"must be >= {minimum}")
-        return v
-
-    def boolean(self, key: str, default: bool | None = None):
-        if key not in self.data:
-            return default
-        v = self.raw(key)
-        if not isinstance(v, bool):
-            raise self.error(key, v, "must be true or false")
-        return v
-
-    def vector(self, key: str, n: int, default=None):
-        if key not in self.data:
-            return None if default is None else np.asarray(default, dtype=float)
-        return _checks.vector(self.raw(key), n, self.what(key))
-
-    def direction(self, key: str, default=None):
-        if key not in self.data:
-            return None if default is None else np.asarray(default, dtype=float)
-        return _checks.unit_vector(self.raw(key), self.what(key))
-
-    def names(self, key: str, allowed, default=None) -> tuple[str, ...] | None:
-        if key not in self.data:
-            return default
-        v = self.raw(key)
-        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-            raise self.error(key, v, "must be a list of names")
-        for s in v:
-            if s not in allowed:
-                raise self.error(key, v, f"names {s!r}, which is not one of {', '.join(allowed)}")
-        return tuple(v)
-
-    def table(self, key: str, label: str | None = None) -> _Table | None:
-        if key not in self.data:
-            return None
-        v = self.raw(key)
-        lab = label or (f"[{key}]" if self.label == "[top]" else f"{self.label[:-1]}.{key}]")
-        if not isinstance(v, dict):
-            raise DesignError(f"{self.where}: {lab} must be a table, got {_show(v)}")
-        return _Table(v, lab, self.where)
-
-    def array_of_tables(self, key: str) -> list[_Table]:
-        if key not in self.data:
-            return []
-        v = self.raw(key)
-        if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
-            raise DesignError(f"{self.where}: {key} must be an array of tables [[{key}]]")
-        out = []
-        for i, t in enumerate(v):
-            nm = t.get("name")
-            tag = f' "{nm}"' if isinstance(nm, str) else ""
-            out.append(_Table(t, f"[[{key}]] #{i + 1}{tag}", self.where))
-        return out
-
-    def check_keys(self, allowed: tuple[str, ...]) -> None:
-        """Refuse unknown keys up front, with a suggestion for a near miss."""
-        for key in self.data:
-            if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise DesignError(
-                    f"{self.where}: {self.label} unknown key {key!r}{hint} (allowed: {', '.join(allowed)})"
-                )
-
-    def finish(self, allowed: tuple[str, ...] | None = None):
-        """Refuse keys that were not read."""
-        for key in self.data:
-            if key not in self.used:
-                known = allowed if allowed is not None else tuple(sorted(self.used))
-                close = difflib.get_close_matches(key, known, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                allowed_txt = ", ".join(known) if known else "none"
-                raise DesignError(
-                    f"{self.where}: {self.label} unknown key {key!r}{hint} (allowed: {allowed_txt})"
-                )
-
-
-def _show(v) -> str:
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)
-    if isinstance(v, np.ndarray):
-        v = v.tolist()
-    text = repr(v)
-    return text if len(text) <= 80 else text[:77] + "..."
+                   sample_time=sample_time, sensors=sensors, control=control,
+                   requirements=requirements, uncertainty=uncertainty)
 
 
 # ---------------------------------------------------------------------------- sections
@@ -243,25 +110,10 @@ _ENV_KEYS = (
 _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
-    "environment", "actuators", "sensors", "control",
+    "environment", "actuators", "sensors", "control", "requirements", "uncertainty",
 )
 
-#: Sections owned by later pipeline stages: name -> reader(_Table) -> value stored in
-#: ``Design.extra[name]``. Registered by :func:`register_section`.
-_EXTRA_SECTIONS: dict[str, Any] = {}
-
-
-def register_section(name: str, reader) -> None:
-    """Let a pipeline stage read its own top-level table (e.g. ``requirements``).
-
-    ``reader(table)`` receives a key-tracking table and returns plain settings data, which
-    the loader stores in ``Design.extra[name]``. Readers must raise ``DesignError`` through
-    the table's helpers and consume every key they accept.
-    """
-    _EXTRA_SECTIONS[name] = reader
-
-
-def _read_body(t: _Table) -> RigidBody:
+def _read_body(t: Table) -> RigidBody:
     t.check_keys(_BODY_KEYS)
     mass = t.number("mass_kg", positive=True)
     if mass is None:
@@ -273,7 +125,7 @@ def _read_body(t: _Table) -> RigidBody:
     return RigidBody(mass, inertia)
 
 
-def _read_magnet(t: _Table, index: int) -> tuple[Magnet, float | None]:
+def _read_magnet(t: Table, index: int) -> tuple[Magnet, float | None]:
     t.check_keys(_MAGNET_KEYS)
     name = t.string("name", f"magnet{index + 1}")
     pos = t.vector("position_m", 3)
@@ -315,7 +167,7 @@ def _read_magnet(t: _Table, index: int) -> tuple[Magnet, float | None]:
     return magnet, current_limit
 
 
-def _read_superconductor(t: _Table, index: int) -> Superconductor:
+def _read_superconductor(t: Table, index: int) -> Superconductor:
     t.check_keys(_SC_KEYS)
     name = t.string("name", f"superconductor{index + 1}")
     point = t.vector("point_m", 3)
@@ -328,7 +180,7 @@ def _read_superconductor(t: _Table, index: int) -> Superconductor:
     return Superconductor(point, normal, name=name)
 
 
-def _read_quaternion(t: _Table):
+def _read_quaternion(t: Table):
     q = t.vector("quaternion_xyzw", 4)
     if q is None:
         return None
@@ -338,7 +190,7 @@ def _read_quaternion(t: _Table):
     return q / n
 
 
-def _prefixed(t: _Table, reader, *args):
+def _prefixed(t: Table, reader, *args):
     """Run a reader; errors raised by in-code constructors get the file and table prefix."""
     try:
         return reader(*args)
@@ -349,8 +201,8 @@ def _prefixed(t: _Table, reader, *args):
 
 
 def _read(data: dict, where: str) -> Design:
-    top = _Table(data, "[top]", where)
-    top.check_keys(_TOP_KEYS + tuple(_EXTRA_SECTIONS))
+    top = Table(data, "[top]", where)
+    top.check_keys(_TOP_KEYS)
     name = top.string("name", Path(where).stem if where != "<string>" else "design")
     description = top.string("description", "")
     body_t = top.table("body")
@@ -444,12 +296,11 @@ def _read(data: dict, where: str) -> Design:
         control = read_control(ctrl, [a.name for a in actuators], [a.unit for a in actuators])
     sample_time = control.sample_time
 
-    extra = {}
-    for key, reader in _EXTRA_SECTIONS.items():
-        t = top.table(key)
-        if t is not None:
-            extra[key] = reader(t)
-    top.finish(_TOP_KEYS + tuple(_EXTRA_SECTIONS))
+    req_t = top.table("requirements")
+    requirements = None if req_t is None else read_requirements(req_t)
+    unc_t = top.table("uncertainty")
+    uncertainty = None if unc_t is None else read_uncertainty(unc_t)
+    top.finish(_TOP_KEYS)
 
     try:
         interface = Interface(
@@ -477,7 +328,8 @@ def _read(data: dict, where: str) -> Design:
         )
     return Design(
         name=name, description=description, interface=interface, initial_state=x0,
-        sample_time=sample_time, sensors=sensors, control=control, extra=extra,
+        sample_time=sample_time, sensors=sensors, control=control,
+        requirements=requirements, uncertainty=uncertainty,
         source=None if where == "<string>" else Path(where),
     )
 
@@ -522,10 +374,3 @@ def load_design(path) -> Design:
     except UnicodeDecodeError:
         raise DesignError(f"{p}: design file is not UTF-8 text") from None
     return loads_design(text, where=str(p))
-
-
-# Sections owned by the verification stage: plain data schemas (no simulation imports).
-from .verify.requirements import read_requirements, read_uncertainty  # noqa: E402
-
-register_section("requirements", read_requirements)
-register_section("uncertainty", read_uncertainty)

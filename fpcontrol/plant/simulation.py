@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from .errors import SimulationError
-from .interface import STATE_NAMES, STATE_UNITS, Interface
+from ..errors import SimulationError
+from .interface import Interface
+from .states import STATE_NAMES, STATE_UNITS, column_name
 
 __all__ = ["Trajectory", "simulate", "write_csv", "csv_header"]
 
@@ -120,6 +120,8 @@ def simulate(
     escaped.terminal = True
     escaped.direction = -1
 
+    from scipy.integrate import solve_ivp
+
     n = int(np.floor(duration / sample_time + 1e-9)) + 1
     t_eval = np.arange(n) * sample_time
     sol = solve_ivp(rhs, (0.0, t_eval[-1]), x0, method=method, t_eval=t_eval, rtol=rtol,
@@ -146,10 +148,7 @@ def simulate(
 
 def csv_header() -> list[str]:
     """Column names with units: ``time_s, x_m, ..., qw, omega_z_rad_s``."""
-    cols = ["time_s"]
-    for name, unit in zip(STATE_NAMES, STATE_UNITS, strict=True):
-        cols.append(name if unit == "1" else f"{name}_{unit.replace('/', '_')}")
-    return cols
+    return ["time_s"] + [column_name(n, u) for n, u in zip(STATE_NAMES, STATE_UNITS, strict=True)]
 
 
 def write_csv(traj: Trajectory, path) -> Path:

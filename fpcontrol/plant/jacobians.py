@@ -16,7 +16,7 @@ consistent* rotation: a body vector ``v`` becomes ``R_e (1 + [δθ]ₓ) v``, i.e
 ``q = q_e ⊗ exp(δθ/2)`` with ``δθ`` a small rotation vector in **body** axes. Internally
 the chain rule runs in the inertial small rotation ``φ = R_e δθ`` and is mapped to body
 axes at the end. The paper instead perturbs the moment vector directly
-(``δm = |m| δq_v``); see :mod:`fpcontrol.linearize` for that variant.
+(``δm = |m| δq_v``); see :mod:`fpcontrol.plant.linearization` for that variant.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """CasADi functions of the image model, built from the same definition as the numpy model.
 
 These are named :class:`casadi.Function` objects on ``SX`` symbols: automatic
-differentiation (:mod:`fpcontrol.linearize`) and nonlinear MPC use them. No physics is
+differentiation (:mod:`fpcontrol.plant.linearization`) and nonlinear MPC use them. No physics is
 written here: it calls :meth:`Interface._rhs`, :meth:`Interface._terms` and
 :meth:`Interface._energy` with the CasADi back end.
 """

@@ -18,8 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._json import json_number
+from ..errors import ModelError
 from .equilibrium import Equilibrium, find_equilibrium, quaternion_multiply, rotvec_quaternion
-from .errors import ModelError
 from .interface import Interface
 from .jacobians import wrench_jacobian
 
@@ -110,7 +111,7 @@ class Envelope:
 
     def to_dict(self) -> dict:
         def clean(a):
-            return [None if not np.isfinite(v) else float(v) for v in np.asarray(a)]
+            return [json_number(v) for v in np.asarray(a)]
 
         return {
             "levels": list(self.levels),
@@ -179,7 +180,7 @@ def validity_envelope(
     Notes
     -----
     Zhu & Peck 2018, Section V-D and Figs. 5–9. The linear prediction uses the closed-form
-    wrench Jacobian of :func:`fpcontrol.jacobians.wrench_jacobian`; rotations are applied
+    wrench Jacobian of :func:`fpcontrol.plant.jacobians.wrench_jacobian`; rotations are applied
     exactly, ``q = q_e ⊗ exp(δθ/2)``.
     """
     eq = find_equilibrium(interface) if equilibrium is None else equilibrium

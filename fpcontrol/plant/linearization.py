@@ -4,7 +4,7 @@ Three ways to the same matrices, which the tests hold against each other:
 
 * ``"closed_form"`` — the paper's Jacobians (Zhu & Peck 2018, eqs. 11, 13–20 and the
   state-matrix blocks 37–40 in the M-magnet / N-superconductor form 47–49), in numpy,
-  vectorized over magnets and superconductors (:mod:`fpcontrol.jacobians`);
+  vectorized over magnets and superconductors (:mod:`fpcontrol.plant.jacobians`);
 * ``"casadi"`` — automatic differentiation of the one nonlinear image model
   (:meth:`Interface._rhs` on the CasADi back end);
 * ``"finite_difference"`` — central differences of the same nonlinear model in numpy.
@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import ModelError
 from ._backend import CASADI
 from .equilibrium import (
     Equilibrium,
@@ -44,14 +45,11 @@ from .equilibrium import (
     interface_force_inputs,
     interface_torque_inputs,
 )
-from .errors import ModelError
 from .interface import Interface, _rot_np
 from .jacobians import pair_field_jacobians, pair_force_jacobians, skew, wrench_jacobian
+from .states import LINEAR_STATE_NAMES, LINEAR_STATE_UNITS, ZHU2018_STATE_NAMES, ZHU2018_STATE_UNITS
 
 __all__ = [
-    "LINEAR_STATE_NAMES",
-    "LINEAR_STATE_UNITS",
-    "ZHU2018_STATE_NAMES",
     "CONVENTIONS",
     "METHODS",
     "LinearPlant",
@@ -62,17 +60,6 @@ __all__ = [
     "casadi_jacobian_function",
 ]
 
-#: Names of the 12 linear deviation states.
-LINEAR_STATE_NAMES = (
-    "x", "y", "z", "vx", "vy", "vz",
-    "theta_x", "theta_y", "theta_z", "omega_x", "omega_y", "omega_z",
-)
-#: Units of the 12 linear deviation states.
-LINEAR_STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3
-#: Names of the 13 states of the authors' convention.
-ZHU2018_STATE_NAMES = (
-    "x", "y", "z", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "omega_x", "omega_y", "omega_z",
-)
 #: Attitude conventions: the physically consistent default and the paper authors' own.
 CONVENTIONS = ("physical", "zhu2018")
 #: Ways to compute the Jacobians.
@@ -474,7 +461,7 @@ def linearize(
         A loaded design (its ``interface``, ``sample_time`` and ``sensors`` are used) or an
         interface.
     equilibrium : Equilibrium, optional
-        The pose; :func:`~fpcontrol.equilibrium.find_equilibrium` (with gravity and loads)
+        The pose; :func:`~fpcontrol.plant.equilibrium.find_equilibrium` (with gravity and loads)
         by default.
     method : {"closed_form", "casadi", "finite_difference"}
         How to compute the Jacobians (they agree; see :func:`state_matrices`).
@@ -524,7 +511,7 @@ def linearize(
         A, B = zhu2018_matrices(interface, eq)
         method = "closed_form"
         names = ZHU2018_STATE_NAMES
-        units = ("m",) * 3 + ("m/s",) * 3 + ("1",) * 4 + ("rad/s",) * 3
+        units = ZHU2018_STATE_UNITS
         sensors = None
     n = len(names)
     if sensors is None:

@@ -3,8 +3,8 @@
 The loads are the image force and torque (:meth:`Interface.wrench`), uniform gravity and
 the declared constant external force and torque. The root is found by Newton's method on
 the six pose coordinates ``[δr, δθ]`` (``δθ`` a body-axis rotation vector, the same
-convention as :mod:`fpcontrol.linearize`) started at the field-cooled pose, with the
-closed-form stiffness of :mod:`fpcontrol.jacobians`. Zero-stiffness directions (rotation of
+convention as :mod:`fpcontrol.plant.linearization`) started at the field-cooled pose, with the
+closed-form stiffness of :mod:`fpcontrol.plant.jacobians`. Zero-stiffness directions (rotation of
 an axisymmetric magnet about its own axis) make that Jacobian singular: each Newton step is
 the minimum-norm least-squares step, which leaves such a direction where it started.
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import EquilibriumError
+from ..errors import EquilibriumError
 from .interface import Interface
 from .jacobians import wrench_jacobian
 

@@ -1,6 +1,6 @@
 """Point magnetic dipoles: field, force, torque and interaction energy.
 
-All functions are written once on component tuples (see :mod:`fpcontrol._backend`), so
+All functions are written once on component tuples (see :mod:`fpcontrol.plant._backend`), so
 that the same definition is evaluated by numpy for simulation and by CasADi for automatic
 differentiation and nonlinear MPC. The public ``*_vec`` wrappers take and return numpy
 arrays with a trailing axis of length 3.
@@ -100,7 +100,7 @@ def dipole_torque(a, b, rho, be: Backend = NUMPY):
     """Torque on dipole ``a`` about its own centre from dipole ``b`` (eq. 12), N·m.
 
     ``τ = a × B_b(ρ)``. Eq. (12) of the paper is this expression with the roles of the two
-    dipoles as printed; see :mod:`fpcontrol.linearize` for the authors' swapped variant.
+    dipoles as printed; see :mod:`fpcontrol.plant.linearization` for the authors' swapped variant.
     """
     return cross3(a, dipole_field(b, rho, be))
 

@@ -1,0 +1,287 @@
+"""The ``[requirements]`` and ``[uncertainty]`` tables of a design file, as typed settings.
+
+Two top-level tables, read by :func:`fpcontrol.design.load_design` (units in every key;
+SI inside)::
+
+    [requirements]
+    controller = "dlqr"              # which synthesized controller is verified
+    duration_s = 2.0                 # length of each closed-loop run
+    initial_offset_mm = [0.05, 0.05, 0.02]   # nominal start: offset from the equilibrium
+    initial_rotation_deg = [0.0, 0.0, 0.0]
+    delay_samples = 1                # computation delay, whole samples
+    settling_band_pct = 5.0          # band: % of the initial position error ...
+    settling_band_mm = 0.002         # ... but never tighter than this
+    reference_offset_mm = [0.0, 0.0, 0.0]    # optional: overrides [control.reference]
+    reference_rotation_deg = [0.0, 0.0, 0.0]
+    settling_time_s = 0.5            # the thresholds (all optional):
+    max_overshoot_pct = 20.0
+    max_steady_state_error_mm = 0.005
+    max_steady_state_attitude_error_deg = 0.5
+    min_gap_mm = 9.5
+    max_effort_pct = 100.0
+    max_saturated_pct = 50.0
+    max_fallbacks = 0
+    min_gain_margin_db = 6.0
+    min_phase_margin_deg = 30.0
+    min_disk_margin = 0.3
+    min_pass_rate_pct = 95.0         # Monte Carlo: runs that meet every time-domain requirement
+
+    [uncertainty]                    # Monte Carlo; numbers are half-widths (uniform) or 1-sigma
+    distribution = "uniform"         # or "normal"
+    runs = 100
+    seed = 1
+    magnet_moment_pct = 2.0
+    field_cooling_height_mm = 0.01
+    mass_pct = 2.0
+    inertia_pct = 5.0
+    superconductor_tilt_deg = 0.2
+    initial_offset_mm = [0.02, 0.02, 0.01]
+    initial_rotation_deg = [0.1, 0.1, 0.1]
+    initial_velocity_mm_s = [0.0, 0.0, 0.0]
+    position_noise_mm = 0.0005       # white sensor noise, 1-sigma, every sample
+    velocity_noise_mm_s = 0.01
+    attitude_noise_deg = 0.001
+    rate_noise_deg_s = 0.01
+    disturbance_force_N = [0.0, 0.0, 0.0]      # constant per run, inertial frame
+    disturbance_torque_N_m = [0.0, 0.0, 0.0]   # constant per run, body frame
+
+The pass/fail checks against these thresholds live in :mod:`fpcontrol.verify.requirements`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "Requirements",
+    "Uncertainty",
+    "REQUIREMENT_KEYS",
+    "TIME_DOMAIN_KEYS",
+    "MARGIN_KEYS",
+    "CONTROLLER_NAMES",
+    "read_requirements",
+    "read_uncertainty",
+]
+
+#: Controllers that ``[requirements] controller`` may name (those of ``synthesize``).
+CONTROLLER_NAMES = ("dlqr", "lqr", "dlqi", "lqi", "mpc", "nmpc")
+
+#: Threshold keys: name -> (comparison, unit, what is measured). ``max`` passes when
+#: measured <= threshold, ``min`` when measured >= threshold.
+REQUIREMENT_KEYS = {
+    "settling_time_s": ("max", "s", "settling time of the position error into the band"),
+    "max_overshoot_pct": ("max", "%", "overshoot past the reference along the approach"),
+    "max_steady_state_error_mm": ("max", "mm", "mean position error over the last 10 % of the run"),
+    "max_steady_state_attitude_error_deg": ("max", "deg", "mean attitude error over the last 10 %"),
+    "min_gap_mm": ("min", "mm", "smallest magnet-to-superconductor gap over the run"),
+    "max_effort_pct": ("max", "%", "peak controller input over its actuator limit"),
+    "max_saturated_pct": ("max", "%", "share of samples with an input at its limit"),
+    "max_fallbacks": ("max", "steps", "controller steps that fell back or failed"),
+    "min_gain_margin_db": ("min", "dB", "loop-at-a-time gain margin at the plant input"),
+    "min_phase_margin_deg": ("min", "deg", "loop-at-a-time phase margin at the plant input"),
+    "min_disk_margin": ("min", "1", "MIMO disk margin alpha (skew 0) at the plant input"),
+    "min_pass_rate_pct": ("min", "%", "Monte Carlo runs meeting every time-domain requirement"),
+}
+#: Requirements checked on closed-loop runs (nominal and each Monte Carlo run).
+TIME_DOMAIN_KEYS = ("settling_time_s", "max_overshoot_pct", "max_steady_state_error_mm",
+                    "max_steady_state_attitude_error_deg", "min_gap_mm", "max_effort_pct",
+                    "max_saturated_pct", "max_fallbacks")
+#: Requirements checked on the stability margins.
+MARGIN_KEYS = ("min_gain_margin_db", "min_phase_margin_deg", "min_disk_margin")
+
+_SCENARIO_KEYS = ("controller", "duration_s", "initial_offset_mm", "initial_rotation_deg",
+                  "delay_samples", "settling_band_pct", "settling_band_mm", "reference_offset_mm",
+                  "reference_rotation_deg")
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """The verification scenario and the thresholds of ``[requirements]`` (SI inside).
+
+    Attributes
+    ----------
+    controller : str
+        Name of the verified controller in the synthesized set (``"dlqr"`` by default).
+    duration : float, s
+    initial_offset : (3,) array, m
+        Start of the nominal run: offset of the centre of mass from the equilibrium.
+    initial_rotation : (3,) array, rad
+        Start attitude: body-axis rotation vector from the equilibrium attitude.
+    delay_samples : int
+        Computation delay: the input computed at sample k is applied from sample k + d.
+    settling_band_pct : float, %
+    settling_band : float, m
+        The settling band is ``max(settling_band_pct/100 · |e(0)|, settling_band)``.
+    thresholds : dict of str to float
+        The declared thresholds by key (file units: s, %, mm, deg, dB, steps).
+    reference : (12,) array or None
+        Commanded deviation of the verification runs (``reference_offset_mm``,
+        ``reference_rotation_deg``); None: the design's ``[control.reference]``.
+    """
+
+    controller: str = "dlqr"
+    duration: float = 2.0
+    initial_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    initial_rotation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    delay_samples: int = 1
+    settling_band_pct: float = 5.0
+    settling_band: float = 2e-6
+    thresholds: dict = field(default_factory=dict)
+    reference: np.ndarray | None = None
+
+    @property
+    def time_domain(self) -> dict:
+        return {k: v for k, v in self.thresholds.items() if k in TIME_DOMAIN_KEYS}
+
+    @property
+    def margins(self) -> dict:
+        return {k: v for k, v in self.thresholds.items() if k in MARGIN_KEYS}
+
+    @property
+    def min_gap(self) -> float | None:
+        """Required smallest gap, m (None when not declared)."""
+        v = self.thresholds.get("min_gap_mm")
+        return None if v is None else v * 1e-3
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Monte Carlo uncertainty of ``[uncertainty]``, SI inside.
+
+    Scalars are half-widths of a uniform distribution or standard deviations of a normal
+    one (``distribution``); per-axis vectors likewise per component. Sensor noise is always
+    white Gaussian with the given standard deviation, drawn every sample.
+    """
+
+    distribution: str = "uniform"
+    runs: int = 100
+    seed: int = 1
+    magnet_moment: float = 0.0  # relative
+    field_cooling_height: float = 0.0  # m
+    mass: float = 0.0  # relative
+    inertia: float = 0.0  # relative, per principal axis
+    superconductor_tilt: float = 0.0  # rad
+    initial_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m
+    initial_rotation: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad
+    initial_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
+    position_noise: float = 0.0  # m
+    velocity_noise: float = 0.0  # m/s
+    attitude_noise: float = 0.0  # rad
+    rate_noise: float = 0.0  # rad/s
+    disturbance_force: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N
+    disturbance_torque: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N·m
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        """Sensor-noise standard deviation of the 12 deviation states (SI)."""
+        return np.r_[np.full(3, self.position_noise), np.full(3, self.velocity_noise),
+                     np.full(3, self.attitude_noise), np.full(3, self.rate_noise)]
+
+
+# ---------------------------------------------------------------------------- reading
+def _vec3(t, key, default):
+    v = t.vector(key, 3)
+    return np.asarray(default, dtype=float) if v is None else v
+
+
+def read_requirements(t) -> Requirements:
+    """Read ``[requirements]`` (a key-tracking table of the design loader)."""
+    allowed = _SCENARIO_KEYS + tuple(REQUIREMENT_KEYS)
+    t.check_keys(allowed)
+    controller = t.string("controller", "dlqr")
+    if controller not in CONTROLLER_NAMES:
+        raise t.error("controller", controller,
+                      f"must be one of {', '.join(repr(c) for c in CONTROLLER_NAMES)}")
+    duration = t.number("duration_s", 2.0, positive=True)
+    offset = _vec3(t, "initial_offset_mm", np.zeros(3)) * 1e-3
+    rotation = np.deg2rad(_vec3(t, "initial_rotation_deg", np.zeros(3)))
+    delay = t.integer("delay_samples", 1, minimum=0)
+    if delay > 100:
+        raise t.error("delay_samples", delay, "must be <= 100")
+    band_pct = t.number("settling_band_pct", 5.0, positive=True)
+    if band_pct >= 100.0:
+        raise t.error("settling_band_pct", band_pct, "must be < 100")
+    band = t.number("settling_band_mm", 0.002, positive=True) * 1e-3
+    reference = None
+    if t.has("reference_offset_mm") or t.has("reference_rotation_deg"):
+        reference = np.r_[_vec3(t, "reference_offset_mm", np.zeros(3)) * 1e-3, np.zeros(3),
+                          np.deg2rad(_vec3(t, "reference_rotation_deg", np.zeros(3))), np.zeros(3)]
+    thresholds = {}
+    for key, (_, unit, _) in REQUIREMENT_KEYS.items():
+        if not t.has(key):
+            continue
+        if key == "max_fallbacks":
+            v = float(t.integer(key, minimum=0))
+        elif key in ("min_gain_margin_db", "min_phase_margin_deg"):
+            v = t.number(key)
+        else:
+            v = t.number(key, nonneg=True)
+        if unit == "%" and v > 100.0 and key.startswith("min_"):
+            raise t.error(key, v, "must be <= 100")
+        if key == "min_phase_margin_deg" and not (0.0 <= v < 180.0):
+            raise t.error(key, v, "must be in [0, 180)")
+        if key == "min_disk_margin" and v >= 2.0:
+            raise t.error(key, v, "must be < 2 (alpha of a balanced disk margin)")
+        if key == "settling_time_s" and v > duration:
+            raise t.error(key, v, f"must be <= duration_s = {duration:g}")
+        thresholds[key] = v
+    t.finish(allowed)
+    return Requirements(controller=controller, duration=duration, initial_offset=offset,
+                        initial_rotation=rotation, delay_samples=delay, settling_band_pct=band_pct,
+                        settling_band=band, thresholds=thresholds, reference=reference)
+
+
+_UNCERTAINTY_KEYS = (
+    "distribution", "runs", "seed", "magnet_moment_pct", "field_cooling_height_mm", "mass_pct",
+    "inertia_pct", "superconductor_tilt_deg", "initial_offset_mm", "initial_rotation_deg",
+    "initial_velocity_mm_s", "position_noise_mm", "velocity_noise_mm_s", "attitude_noise_deg",
+    "rate_noise_deg_s", "disturbance_force_N", "disturbance_torque_N_m",
+)
+
+
+def read_uncertainty(t) -> Uncertainty:
+    """Read ``[uncertainty]`` (a key-tracking table of the design loader)."""
+    t.check_keys(_UNCERTAINTY_KEYS)
+    dist = t.string("distribution", "uniform")
+    if dist not in ("uniform", "normal"):
+        raise t.error("distribution", dist, "must be 'uniform' or 'normal'")
+    runs = t.integer("runs", 100, minimum=1)
+    seed = t.integer("seed", 1, minimum=0)
+
+    def pct(key, limit):
+        v = t.number(key, 0.0, nonneg=True)
+        if v >= limit:
+            raise t.error(key, v, f"must be < {limit:g}")
+        return v / 100.0
+
+    def nonneg_vec(key, scale):
+        v = _vec3(t, key, np.zeros(3))
+        if np.any(v < 0):
+            raise t.error(key, v, "entries must be >= 0 (half-widths or standard deviations)")
+        return v * scale
+
+    deg = math.pi / 180.0
+    tilt = t.number("superconductor_tilt_deg", 0.0, nonneg=True)
+    if tilt >= 45.0:
+        raise t.error("superconductor_tilt_deg", tilt, "must be < 45")
+    out = Uncertainty(
+        distribution=dist, runs=runs, seed=seed,
+        magnet_moment=pct("magnet_moment_pct", 50.0),
+        field_cooling_height=t.number("field_cooling_height_mm", 0.0, nonneg=True) * 1e-3,
+        mass=pct("mass_pct", 50.0), inertia=pct("inertia_pct", 50.0),
+        superconductor_tilt=tilt * deg,
+        initial_offset=nonneg_vec("initial_offset_mm", 1e-3),
+        initial_rotation=nonneg_vec("initial_rotation_deg", deg),
+        initial_velocity=nonneg_vec("initial_velocity_mm_s", 1e-3),
+        position_noise=t.number("position_noise_mm", 0.0, nonneg=True) * 1e-3,
+        velocity_noise=t.number("velocity_noise_mm_s", 0.0, nonneg=True) * 1e-3,
+        attitude_noise=t.number("attitude_noise_deg", 0.0, nonneg=True) * deg,
+        rate_noise=t.number("rate_noise_deg_s", 0.0, nonneg=True) * deg,
+        disturbance_force=nonneg_vec("disturbance_force_N", 1.0),
+        disturbance_torque=nonneg_vec("disturbance_torque_N_m", 1.0),
+    )
+    t.finish(_UNCERTAINTY_KEYS)
+    return out
