@@ -17,6 +17,7 @@ __all__ = [
     "MPCError",
     "ExportError",
     "ReportError",
+    "CampaignError",
 ]
 
 
@@ -63,3 +64,8 @@ class ExportError(FPControlError, OSError):
 
 class ReportError(FPControlError, RuntimeError):
     """A report could not be rendered or written."""
+
+
+class CampaignError(FPControlError, RuntimeError):
+    """A campaign cannot run: an unreachable scheduler, a store directory of another
+    campaign, a bad sweep parameter, a chunk that kept killing its workers."""

@@ -92,7 +92,7 @@ def test_batch_equals_single_runs_and_is_reproducible(table1):
     kw = dict(duration=0.2, reference=cs.reference, delay_samples=1, noise_std=np.full(12, 1e-7),
               noise_seeds=[11, 12, 13])
     b = simulate_batch([d.interface] * n, cs.plant, cs["dlqr"], X0, **kw)
-    b2 = simulate_batch([d.interface] * n, cs.plant, cs["dlqr"], X0, workers=1, **kw)
+    b2 = simulate_batch([d.interface] * n, cs.plant, cs["dlqr"], X0, **kw)
     np.testing.assert_array_equal(b.final_state, b2.final_state)
     one = simulate_batch([d.interface], cs.plant, cs["dlqr"], X0[2:], **{**kw, "noise_seeds": [13]})
     np.testing.assert_allclose(one.final_state[0], b.final_state[2], rtol=0, atol=1e-15)

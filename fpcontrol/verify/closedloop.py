@@ -792,7 +792,6 @@ def simulate_batch(
     settling_band: float = 2e-6,
     min_gap_required: float | None = None,
     progress=None,
-    workers: int | None = None,
     trace_every: int = 0,
 ) -> BatchResult:
     """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
@@ -823,9 +822,6 @@ def simulate_batch(
         Metric settings.
     progress : callable, optional
         ``progress(done_fraction)`` now and then.
-    workers : int, optional
-        Processes (fork) sharing a batched policy's runs; default 2 for 200 runs or more
-        on a machine with two usable cores, else 1. Results do not depend on it.
     trace_every : int
         Keep the deviations and gaps of every run every ``trace_every`` samples
         (:attr:`BatchResult.trace`); 0 keeps none.
@@ -833,6 +829,11 @@ def simulate_batch(
     Returns
     -------
     BatchResult
+
+    Notes
+    -----
+    One process, one batch: spreading runs over processes or machines is the campaign
+    engine's job (:mod:`fpcontrol.verify.campaign`), which calls this on chunks of runs.
     """
     t_start = time.perf_counter()
     items = list(interfaces)
@@ -854,16 +855,13 @@ def simulate_batch(
                esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
                band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)))
-    if workers is None:
-        workers = _default_workers(n) if policy.batched else 1
-    workers = max(1, min(int(workers), n))
     if policy.batched:
-        groups = [np.array(c) for c in np.array_split(np.arange(n), workers) if len(c)]
+        groups = [np.arange(n)]
     else:
         groups = [np.array([i]) for i in range(n)]
     metrics: list[Metrics] = [None] * n
     final = np.zeros((n, 13))
-    results = _run_groups(job, groups, workers, progress, n)
+    results = _run_groups(job, groups, progress, n)
     every = job["trace_every"]
     trace = None
     if every:
@@ -876,24 +874,9 @@ def simulate_batch(
             metrics[j] = mm
         if trace is not None:
             trace["dx"][g], trace["gap"][g] = tr
-    how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
-           + (f" over {workers} processes" if workers > 1 else ""))
+    how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
     return BatchResult(metrics=metrics, final_state=final, integrator=how,
                        wall_time_s=time.perf_counter() - t_start, trace=trace)
-
-
-def _default_workers(n: int) -> int:
-    """Two processes (this machine's cores) for big batches; fork is needed to share the job."""
-    import multiprocessing as mp
-    import os
-
-    if n < 200 or "fork" not in mp.get_all_start_methods():
-        return 1
-    return max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1))
-
-
-_JOB: dict = {}
-_PROGRESS = None
 
 
 def _run_group(job, g, progress=None):
@@ -928,46 +911,14 @@ def _run_group(job, g, progress=None):
     return fin, acc.finish(reason, msgs), kept
 
 
-def _worker(index):
-    g = _JOB["groups"][index]
-    counter = _PROGRESS
-
-    def tick(k):
-        if counter is not None and k % 50 == 0:
-            with counter.get_lock():
-                counter.value += 50 * g.size
-    return _run_group(_JOB["job"], g, tick)
-
-
-def _run_groups(job, groups, workers, progress, n):
+def _run_groups(job, groups, progress, n):
     total = n * job["n_steps"]
-    if workers == 1:
-        out = []
-        done = 0
-        for g in groups:
-            def tick(k, g=g, base=done):
-                if progress is not None and (k % 20 == 0 or k == job["n_steps"]):
-                    progress((base + g.size * k) / total)
-            out.append(_run_group(job, g, tick))
-            done += g.size * job["n_steps"]
-        return out
-    import multiprocessing as mp
-
-    global _PROGRESS
-    ctx = mp.get_context("fork")
-    _JOB["job"], _JOB["groups"] = job, groups
-    _PROGRESS = ctx.Value("d", 0.0)
-    try:
-        with ctx.Pool(workers) as pool:
-            pending = pool.map_async(_worker, range(len(groups)))
-            while not pending.ready():
-                pending.wait(0.1)
-                if progress is not None:
-                    progress(min(1.0, _PROGRESS.value / total))
-            out = pending.get()
-    finally:
-        _JOB.clear()
-        _PROGRESS = None
-    if progress is not None:
-        progress(1.0)
+    out = []
+    done = 0
+    for g in groups:
+        def tick(k, g=g, base=done):
+            if progress is not None and (k % 20 == 0 or k == job["n_steps"]):
+                progress((base + g.size * k) / total)
+        out.append(_run_group(job, g, tick))
+        done += g.size * job["n_steps"]
     return out

@@ -108,7 +108,7 @@ class Verdict:
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, controller=None, controllers=None,
                   progress: bool | None = None, workers: int | None = None,
-                  maneuver: bool = False, bands: int = 0) -> Verdict:
+                  maneuver: bool = False, bands: int = 0, campaign=None) -> Verdict:
     """Verify one design against its requirements.
 
     Parameters
@@ -125,13 +125,15 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     progress : bool, optional
         Monte Carlo progress bar (default: when stderr is a terminal).
     workers : int, optional
-        Monte Carlo processes.
+        Monte Carlo LocalCluster workers.
     maneuver : bool
         Also fly the design's ``[control.maneuver]`` when it declares one
         (:func:`fly_maneuver`); no requirement is checked on it.
     bands : int
         Keep the Monte Carlo envelopes over time on about this many samples
         (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs and its store (:mod:`fpcontrol.verify.campaign`).
 
     Returns
     -------
@@ -196,7 +198,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         if monte_carlo:
             mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                  reference=reference, progress=progress, workers=workers,
-                                 bands=bands)
+                                 bands=bands, campaign=campaign)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -208,7 +210,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     elif unc is not None and monte_carlo and runs:
         verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                               reference=reference, progress=progress, workers=workers,
-                                              bands=bands)
+                                              bands=bands, campaign=campaign)
     if man is not None:
         verdict.maneuver_controller = man.controller
         verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples)
@@ -308,7 +310,7 @@ class GateResult:
 
 
 def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
-                  monte_carlo: bool = True, on_verdict=None, on_error=None) -> GateResult:
+                  monte_carlo: bool = True, on_verdict=None, on_error=None, campaign=None) -> GateResult:
     """The CI gate: verify every design; a bad design is recorded and the others go on.
 
     Parameters
@@ -323,6 +325,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         Called with each :class:`Verdict` as soon as it is known (the CLI prints it).
     on_error : callable, optional
         Called with ``(design file, message)`` for each design that is bad input.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs; a store gets one sub-directory per design name.
 
     Returns
     -------
@@ -336,7 +340,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         where = str(getattr(item, "source", None) or getattr(item, "name", item))
         try:
             design = item if isinstance(item, Design) else load_design(item)
-            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo)
+            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo,
+                              campaign=None if campaign is None else campaign.for_design(design.name))
         except FPControlError as e:
             out.errors.append((where, str(e)))
             if on_error is not None:

@@ -13,24 +13,44 @@ run ``i`` is the same whatever N and however the runs are batched), in this orde
 Its sensor noise comes from ``SeedSequence([seed, i, 1])``. Scalars are half-widths of a
 uniform distribution or standard deviations of a normal one (``Uncertainty.distribution``).
 The controller is the nominal one; it does not know the perturbations.
+
+The runs are a campaign (:mod:`fpcontrol.verify.campaign`): chunks of consecutive runs,
+each a pure function of (design, controller, seed, run range) computed by
+:func:`monte_carlo_chunk` on the batched simulator, in-process or on ``dask.distributed``,
+optionally kept in a resumable store. A chunk returns one row per run: the
+:class:`~fpcontrol.verify.metrics.Metrics` fields (units in the names), the measured value
+and pass flag of every declared requirement (``measured[KEY]``, ``pass[KEY]``) and
+``passed``; with ``bands`` also the deviations and gaps on a coarse time grid.
 """
 
 from __future__ import annotations
 
-import sys
-import time
+import dataclasses
+import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .._json import jsonable
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
-from .closedloop import simulate_batch, state_from_deviation
+from .campaign import Campaign, CampaignOptions, CampaignStats, content_hash, design_hash, run_campaign
+from .closedloop import as_policy, simulate_batch, state_from_deviation
+from .metrics import Metrics
 from .requirements import check_metrics
 
-__all__ = ["MonteCarloResult", "MonteCarloBands", "run_monte_carlo", "perturbed_interface",
-           "sample_runs", "ProgressBar", "PERCENTILES", "bands_of"]
+__all__ = ["MonteCarloResult", "MonteCarloBands", "MonteCarloTask", "run_monte_carlo",
+           "monte_carlo_campaign", "monte_carlo_chunk", "metrics_columns", "metrics_from_table",
+           "perturbed_interface", "sample_runs", "summarize", "PERCENTILES", "bands_of", "CHUNK_RUNS"]
+
+#: Runs per chunk: a batched controller (LQR/LQI) amortizes the per-sample Python overhead
+#: over the batch (Table I, 2 s: 31 ms/run at 100 runs, 11 ms/run at 1000); a controller
+#: stepped one run at a time (MPC, NMPC) gains nothing from a big chunk.
+CHUNK_RUNS = {"batched": 1000, "stepped": 10}
+#: Estimated compute per run and sample (s), batched and stepped controllers (this
+#: machine; picks in-process or a cluster, see :data:`~fpcontrol.verify.campaign.IN_PROCESS_BELOW_S`).
+COST_PER_RUN_SAMPLE_S = {"batched": 5e-6, "stepped": 3e-4}
 
 #: Percentiles reported for every metric.
 PERCENTILES = (5, 50, 95)
@@ -85,11 +105,12 @@ def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
 
 
 def sample_runs(nominal: Interface, equilibrium, unc: Uncertainty, requirements: Requirements,
-                runs: int, seed: int):
-    """Draw ``runs`` perturbed models, initial states, disturbances and noise seeds."""
+                runs: int, seed: int, *, start: int = 0):
+    """Draw perturbed models, initial states, disturbances and noise seeds of runs
+    ``start .. start + runs - 1`` (run ``i`` from ``SeedSequence([seed, i, ·])`` only)."""
     items, x0, fd, td, noise = [], [], [], [], []
     d = unc.distribution
-    for i in range(runs):
+    for i in range(int(start), int(start) + int(runs)):
         rng = np.random.default_rng(np.random.SeedSequence([seed, i, 0]))
         items.append(perturbed_interface(nominal, unc, rng))
         off = requirements.initial_offset + _draw(rng, d, unc.initial_offset)
@@ -101,33 +122,6 @@ def sample_runs(nominal: Interface, equilibrium, unc: Uncertainty, requirements:
         td.append(_draw(rng, d, unc.disturbance_torque))
         noise.append(np.random.SeedSequence([seed, i, 1]))
     return items, np.array(x0), np.array(fd), np.array(td), noise
-
-
-class ProgressBar:
-    """A one-line progress bar on a terminal's stderr; silent when stderr is not a TTY."""
-
-    def __init__(self, label: str, stream=None, enabled: bool | None = None):
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
-        self.label = label
-        self.t0 = time.perf_counter()
-        self.last = -1
-
-    def __call__(self, fraction: float) -> None:
-        if not self.enabled:
-            return
-        pct = int(100 * min(max(fraction, 0.0), 1.0))
-        if pct == self.last:
-            return
-        self.last = pct
-        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        self.stream.write(f"\r{self.label} [{bar}] {pct:3d}% {time.perf_counter() - self.t0:5.1f} s")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 @dataclass(frozen=True)
@@ -187,6 +181,231 @@ def bands_of(trace: dict) -> MonteCarloBands:
             pinned=alive.sum(axis=0).astype(int))
 
 
+
+# ---------------------------------------------------------------------------- per-run columns
+def _array_columns(name: str, inputs) -> list[str]:
+    if name == "impulse":
+        return [f"impulse[{n}]_{u.replace('*', '_')}_s" for n, u in inputs]
+    return [f"{name}[{n}]" for n, _ in inputs]
+
+
+def metrics_columns(metrics, inputs) -> dict:
+    """Columns of a list of :class:`~fpcontrol.verify.metrics.Metrics` (one row per run).
+
+    Parameters
+    ----------
+    metrics : sequence of Metrics
+    inputs : sequence of (str, str)
+        ``(name, unit)`` of each input, naming the per-input columns
+        (``impulse[fx]_N_s``).
+
+    Returns
+    -------
+    dict of str to numpy array
+    """
+    out = {}
+    for f in dataclasses.fields(Metrics):
+        vals = [getattr(m, f.name) for m in metrics]
+        first = vals[0] if vals else None
+        if isinstance(first, np.ndarray):
+            arr = np.array(vals, dtype=float).reshape(len(vals), -1)
+            for j, col in enumerate(_array_columns(f.name, inputs)):
+                out[col] = arr[:, j]
+        elif isinstance(first, bool | np.bool_):
+            out[f.name] = np.array(vals, dtype=bool)
+        elif isinstance(first, int | np.integer):
+            out[f.name] = np.array(vals, dtype=np.int64)
+        elif isinstance(first, float | np.floating):
+            out[f.name] = np.array(vals, dtype=float)
+        else:
+            out[f.name] = np.array([str(v) for v in vals], dtype=object)
+    return out
+
+
+def metrics_from_table(table, inputs) -> list:
+    """:class:`~fpcontrol.verify.metrics.Metrics` of each row (inverse of :func:`metrics_columns`)."""
+    cols = {}
+    for f in dataclasses.fields(Metrics):
+        names = _array_columns(f.name, inputs)
+        if names[0] in table.column_names:
+            cols[f.name] = np.column_stack([table.column(n).to_numpy() for n in names])
+        elif f.name in table.column_names:
+            cols[f.name] = table.column(f.name).to_pylist()
+    n = table.num_rows
+    out = []
+    for i in range(n):
+        kw = {k: (v[i].copy() if isinstance(v, np.ndarray) else v[i]) for k, v in cols.items()}
+        out.append(Metrics(**kw))
+    return out
+
+
+# ---------------------------------------------------------------------------- the chunk
+@dataclass(frozen=True)
+class MonteCarloTask:
+    """Everything one Monte Carlo chunk needs (the campaign payload, pickled to workers).
+
+    Attributes
+    ----------
+    design : Design
+    plant : LinearPlant
+        Nominal plant of the controller.
+    controller
+        The controller flown; None on a worker when it could not be pickled (the MPCs hold
+        their solver), which then synthesizes ``controller_name`` from ``design``.
+    controller_name : str
+    requirements : Requirements
+    uncertainty : Uncertainty
+    seed : int
+    reference : (12,) array or None
+    substeps : int
+    trace_every : int
+        Keep deviations and gaps every ``trace_every`` samples (0: none).
+    """
+
+    design: object
+    plant: object
+    controller: object
+    controller_name: str
+    requirements: Requirements
+    uncertainty: Uncertainty
+    seed: int
+    reference: np.ndarray | None = None
+    substeps: int = 1
+    trace_every: int = 0
+    rebuild: bool = False
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        if state.get("rebuild"):
+            state["controller"] = None  # rebuilt on the worker (see resolved_controller)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+
+    def resolved_controller(self):
+        if self.controller is not None:
+            return self.controller
+        return _synthesized(self.design, self.controller_name)
+
+
+_SYNTHESIZED: dict = {}
+
+
+def _synthesized(design, name: str):
+    """The design's controller ``name``, synthesized once per process (a worker's cache)."""
+    key = (design_hash(design), name)
+    if key not in _SYNTHESIZED:
+        from ..controllers.synthesis import synthesize
+
+        cs = synthesize(design, mpc=name == "mpc", nmpc=name == "nmpc")
+        if len(_SYNTHESIZED) > 4:
+            _SYNTHESIZED.clear()
+        _SYNTHESIZED[key] = cs[name]
+    return _SYNTHESIZED[key]
+
+
+def _inputs(interface) -> list[tuple[str, str]]:
+    return [(a.name, a.unit) for a in interface.actuators]
+
+
+def monte_carlo_chunk(task: MonteCarloTask, start: int, stop: int, progress=None) -> dict:
+    """Runs ``start .. stop-1`` of a Monte Carlo: one batch on the batched simulator.
+
+    Parameters
+    ----------
+    task : MonteCarloTask
+    start, stop : int
+        Run range.
+    progress : callable, optional
+        ``progress(fraction)`` of this chunk (in-process only).
+
+    Returns
+    -------
+    dict of str to array
+        ``run``, the metrics columns, ``measured[KEY]``/``pass[KEY]`` for ``pinning`` and every
+        declared time-domain requirement, ``passed``; with ``trace_every`` also ``trace_dx``
+        (K·12 deviations per run, SI) and ``trace_gap_m`` (K per run).
+    """
+    design, req, unc = task.design, task.requirements, task.uncertainty
+    eq = task.plant.equilibrium
+    n = int(stop) - int(start)
+    items, x0, fd, td, noise = sample_runs(design.interface, eq, unc, req, n, task.seed, start=start)
+    batch = simulate_batch(
+        items, task.plant, task.resolved_controller(), x0, duration=req.duration, reference=task.reference,
+        delay_samples=req.delay_samples, noise_std=unc.noise_std, noise_seeds=noise,
+        disturbance_force=fd, disturbance_torque=td, substeps=task.substeps,
+        settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
+        min_gap_required=req.min_gap, progress=progress, trace_every=task.trace_every)
+    cols = {"run": np.arange(start, stop, dtype=np.int64)}
+    cols.update(metrics_columns(batch.metrics, _inputs(design.interface)))
+    checks = [check_metrics(m, req) for m in batch.metrics]
+    keys = ["pinning"] + list(req.time_domain)
+    for j, key in enumerate(keys):
+        cols[f"measured[{key}]"] = np.array([c[j].measured for c in checks], dtype=float)
+        cols[f"pass[{key}]"] = np.array([c[j].passed for c in checks], dtype=bool)
+    cols["passed"] = np.array([all(r.passed for r in c) for c in checks], dtype=bool)
+    if batch.trace is not None:
+        import pyarrow as pa
+
+        k = batch.trace["gap"].shape[1]
+        cols["trace_dx"] = pa.FixedSizeListArray.from_arrays(
+            pa.array(batch.trace["dx"].reshape(-1)), k * 12)
+        cols["trace_gap_m"] = pa.FixedSizeListArray.from_arrays(pa.array(batch.trace["gap"].reshape(-1)), k)
+    return cols
+
+
+# ---------------------------------------------------------------------------- the campaign
+def monte_carlo_campaign(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
+                         *, runs: int, seed: int, reference=None, substeps: int = 1, bands: int = 0,
+                         chunk_size: int | None = None) -> Campaign:
+    """The Monte Carlo as a :class:`~fpcontrol.verify.campaign.Campaign` (see :func:`run_monte_carlo`).
+
+    Parameters
+    ----------
+    design, plant, controller, requirements, uncertainty
+        As :func:`run_monte_carlo`.
+    runs, seed : int
+    reference : (12,) array, optional
+    substeps : int
+    bands : int
+        Trace points kept per run (0: none).
+    chunk_size : int, optional
+        Runs per chunk; default :data:`CHUNK_RUNS` by the controller's kind.
+
+    Returns
+    -------
+    Campaign
+    """
+    import cloudpickle
+
+    policy = as_policy(controller)
+    kind = "batched" if policy.batched else "stepped"
+    name = getattr(controller, "name", type(controller).__name__)
+    rebuild = False
+    try:
+        cloudpickle.dumps(controller)
+    except Exception:  # noqa: BLE001 - e.g. an OSQP solver inside: rebuilt on the worker
+        rebuild = True
+    every = _trace_every(requirements.duration, plant, controller, bands)
+    ref = None if reference is None else np.asarray(reference, dtype=float).reshape(12)
+    task = MonteCarloTask(design=design, plant=plant, controller=controller, controller_name=str(name),
+                          requirements=requirements, uncertainty=uncertainty, seed=int(seed), reference=ref,
+                          substeps=int(substeps), trace_every=every, rebuild=rebuild)
+    dt = getattr(controller, "sample_time", None) or plant.sample_time or 1e-3
+    steps = max(1, int(round(requirements.duration / float(dt)))) * int(substeps)
+    cost = runs * steps * COST_PER_RUN_SAMPLE_S[kind]
+    identity = {
+        "design_sha256": design_hash(design), "controller": str(name),
+        "controller_sha256": content_hash(controller), "seed": int(seed),
+        "reference": None if ref is None else [float(x).hex() for x in ref],
+        "substeps": int(substeps), "trace_every_samples": int(every),
+    }
+    return Campaign(kind="monte_carlo", label=f"{design.name} Monte Carlo", chunk_fn=monte_carlo_chunk,
+                    payload=task, size=int(runs), chunk_size=int(chunk_size or CHUNK_RUNS[kind]),
+                    identity=identity, unit="run", cost_s=cost)
+
+
 @dataclass(frozen=True)
 class MonteCarloResult:
     """Statistics of a Monte Carlo verification.
@@ -194,8 +413,8 @@ class MonteCarloResult:
     Attributes
     ----------
     runs, seed : int
-    metrics : list of Metrics
-        One per run.
+    table : pyarrow.Table
+        One row per run (``run``, metrics, ``measured[KEY]``, ``pass[KEY]``, ``passed``).
     passed : (runs,) bool array
         Run meets every declared time-domain requirement and kept pinning.
     pass_rate_pct : float
@@ -209,12 +428,16 @@ class MonteCarloResult:
     uncertainty : Uncertainty
     bands : MonteCarloBands or None
         Envelopes over time, when asked for (``run_monte_carlo(..., bands=K)``).
+    campaign : CampaignStats or None
+        Where the runs ran and where the time went.
+    store : Path or None
+        The campaign directory, when kept.
     """
 
     runs: int
     seed: int
-    metrics: list
-    passed: np.ndarray
+    table: object = field(repr=False)
+    passed: np.ndarray = field(repr=False)
     pass_rate_pct: float
     per_requirement: dict
     lost_pinning: int
@@ -222,6 +445,14 @@ class MonteCarloResult:
     integrator: str
     uncertainty: Uncertainty = field(repr=False, default=None)
     bands: MonteCarloBands | None = field(repr=False, default=None)
+    campaign: CampaignStats | None = field(repr=False, default=None)
+    store: object = None
+    inputs: tuple = field(repr=False, default=())
+
+    @cached_property
+    def metrics(self) -> list:
+        """One :class:`~fpcontrol.verify.metrics.Metrics` per run (built from :attr:`table`)."""
+        return metrics_from_table(self.table, self.inputs)
 
     def to_dict(self) -> dict:
         return jsonable({
@@ -229,13 +460,16 @@ class MonteCarloResult:
             "lost_pinning_runs": self.lost_pinning, "wall_time_s": self.wall_time_s,
             "integrator": self.integrator, "per_requirement": self.per_requirement,
             "failed_runs": [int(i) for i in np.flatnonzero(~self.passed)][:50],
+            "campaign": None if self.campaign is None else self.campaign.to_dict(),
+            "store": None if self.store is None else str(self.store),
         })
 
 
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
                     *, runs: int | None = None, seed: int | None = None, reference=None,
                     progress: bool | None = None, workers: int | None = None,
-                    substeps: int = 1, bands: int = 0) -> MonteCarloResult:
+                    substeps: int = 1, bands: int = 0,
+                    campaign: CampaignOptions | None = None) -> MonteCarloResult:
     """N closed-loop runs with the declared uncertainty; statistics per requirement.
 
     Parameters
@@ -251,14 +485,17 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
         Override ``uncertainty.runs`` / ``uncertainty.seed``.
     reference : (12,) array, optional
     progress : bool, optional
-        Progress bar on stderr; default: only when stderr is a terminal.
+        Progress on stderr (a bar on a terminal, a line per 10 % otherwise); False: silent.
+        Overrides ``campaign.progress`` when given.
     workers : int, optional
-        Processes (see :func:`~fpcontrol.verify.closedloop.simulate_batch`).
+        LocalCluster workers (overrides ``campaign.workers``); results do not depend on it.
     substeps : int
         RK4 steps per sample.
     bands : int
         Keep envelopes over time (:class:`MonteCarloBands`) on about this many samples;
         0 keeps none.
+    campaign : CampaignOptions, optional
+        Scheduler, store, chunk size (default: automatic, no store).
 
     Returns
     -------
@@ -266,45 +503,86 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     """
     n = int(uncertainty.runs if runs is None else runs)
     s = int(uncertainty.seed if seed is None else seed)
-    eq = plant.equilibrium
-    items, x0, fd, td, noise = sample_runs(design.interface, eq, uncertainty, requirements, n, s)
-    bar = ProgressBar(f"{design.name}: Monte Carlo {n} runs", enabled=progress)
+    opts = campaign or CampaignOptions()
+    if progress is not None:
+        opts = dataclasses.replace(opts, progress=progress)
+    if workers is not None:
+        opts = dataclasses.replace(opts, workers=int(workers))
+    camp = monte_carlo_campaign(design, plant, controller, requirements, uncertainty, runs=n, seed=s,
+                                reference=reference, substeps=substeps, bands=bands,
+                                chunk_size=opts.chunk_size or _stored_chunk_size(opts.store))
+    res = run_campaign(camp, opts)
+    return summarize(res, requirements, uncertainty, design, plant, controller, runs=n, seed=s,
+                     substeps=substeps, chunk_size=camp.chunk_size, trace_every=camp.payload.trace_every)
+
+
+def _stored_chunk_size(store) -> int | None:
+    """A resumed store keeps its chunk layout unless one is given."""
+    if store is None:
+        return None
+    import json
+    from pathlib import Path
+
+    p = Path(store) / "manifest.json"
     try:
-        batch = simulate_batch(
-            items, plant, controller, x0, duration=requirements.duration, reference=reference,
-            delay_samples=requirements.delay_samples, noise_std=uncertainty.noise_std, noise_seeds=noise,
-            disturbance_force=fd, disturbance_torque=td, substeps=substeps,
-            settling_band_pct=requirements.settling_band_pct, settling_band=requirements.settling_band,
-            min_gap_required=requirements.min_gap, progress=bar, workers=workers,
-            trace_every=_trace_every(requirements.duration, plant, controller, bands))
-    finally:
-        bar.close()
-    checks = [check_metrics(m, requirements) for m in batch.metrics]
-    passed = np.array([all(r.passed for r in c) for c in checks], dtype=bool)
+        v = json.loads(p.read_text()).get("chunk_size")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return int(v) if isinstance(v, int) and v >= 1 else None
+
+
+def summarize(res, requirements: Requirements, uncertainty: Uncertainty, design, plant, controller, *,
+              runs: int, seed: int, substeps: int = 1, chunk_size: int | None = None,
+              trace_every: int = 0) -> MonteCarloResult:
+    """:class:`MonteCarloResult` of a finished Monte Carlo campaign's rows.
+
+    Parameters
+    ----------
+    res : CampaignResult
+    requirements, uncertainty, design, plant, controller
+        As :func:`run_monte_carlo`.
+    runs, seed, substeps, chunk_size, trace_every : int
+        The campaign's settings.
+
+    Returns
+    -------
+    MonteCarloResult
+    """
+    t = res.table
+    passed = res.column("passed").astype(bool)
+    run_ids = res.column("run")
     per = {}
-    keys = ["pinning"] + list(requirements.time_domain)
-    for key in keys:
-        col = [next(r for r in c if r.name == key) for c in checks]
-        vals = np.array([r.measured for r in col], dtype=float)
-        ok = np.array([r.passed for r in col])
+    for key in ["pinning"] + list(requirements.time_domain):
+        vals = res.column(f"measured[{key}]").astype(float)
+        ok = res.column(f"pass[{key}]").astype(bool)
         if key == "pinning":
             per[key] = {"pass_rate_pct": float(100.0 * ok.mean()), "unit": "1",
-                        "worst_run": int(np.argmin(vals)), "worst": float(vals.min()), "threshold": 1.0}
+                        "worst_run": int(run_ids[int(np.argmin(vals))]), "worst": float(vals.min()),
+                        "threshold": 1.0}
             continue
         comparison, unit, _ = REQUIREMENT_KEYS[key]
         worst_i = int(np.argmax(vals) if comparison == "max" else np.argmin(vals))
         fin = vals[np.isfinite(vals)]
         entry = {"pass_rate_pct": float(100.0 * ok.mean()), "worst": float(vals[worst_i]),
-                 "worst_run": worst_i, "threshold": float(requirements.thresholds[key]), "unit": unit}
+                 "worst_run": int(run_ids[worst_i]), "threshold": float(requirements.thresholds[key]),
+                 "unit": unit}
         for p in PERCENTILES:
-            entry[f"p{p}"] = float(np.percentile(fin, p)) if fin.size else float("inf")
+            entry[f"p{p}"] = float(np.percentile(fin, p)) if fin.size else math.inf
         per[key] = entry
+    dt = getattr(controller, "sample_time", None) or plant.sample_time
+    how = (f"fixed-step RK4, {int(substeps)} step(s) of {float(dt) / substeps:g} s per sample, batched "
+           f"in chunks of {chunk_size} runs")
+    bands = None
+    if "trace_dx" in t.column_names:
+        gap = np.asarray(t.column("trace_gap_m").combine_chunks().flatten()).reshape(t.num_rows, -1)
+        k = gap.shape[1]
+        dx = np.asarray(t.column("trace_dx").combine_chunks().flatten()).reshape(t.num_rows, k, 12)
+        bands = bands_of({"t": np.arange(k) * trace_every * float(dt), "dx": dx, "gap": gap})
     return MonteCarloResult(
-        runs=n, seed=s, metrics=batch.metrics, passed=passed,
-        pass_rate_pct=float(100.0 * passed.mean()), per_requirement=per,
-        lost_pinning=int(sum(m.lost_pinning for m in batch.metrics)), wall_time_s=batch.wall_time_s,
-        integrator=batch.integrator, uncertainty=uncertainty,
-        bands=None if batch.trace is None else bands_of(batch.trace))
+        runs=runs, seed=seed, table=t, passed=passed, pass_rate_pct=float(100.0 * passed.mean()),
+        per_requirement=per, lost_pinning=int(res.column("lost_pinning").astype(bool).sum()),
+        wall_time_s=res.stats.wall_s, integrator=how, uncertainty=uncertainty, bands=bands,
+        campaign=res.stats, store=res.store, inputs=tuple(_inputs(design.interface)))
 
 
 def _trace_every(duration: float, plant, controller, points: int) -> int:
@@ -314,4 +592,3 @@ def _trace_every(duration: float, plant, controller, points: int) -> int:
     dt = getattr(controller, "sample_time", None) or plant.sample_time
     n_steps = max(1, int(round(duration / float(dt)))) if dt else 1
     return max(1, n_steps // int(points))
-
