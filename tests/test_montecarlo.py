@@ -7,7 +7,8 @@ from conftest import ROOT
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
 from fpcontrol.design.requirements import Requirements, Uncertainty
-from fpcontrol.verify.montecarlo import ProgressBar, perturbed_interface, run_monte_carlo, sample_runs
+from fpcontrol.verify.campaign import Progress
+from fpcontrol.verify.montecarlo import perturbed_interface, run_monte_carlo, sample_runs
 
 
 @pytest.fixture(scope="module")
@@ -72,14 +73,24 @@ def test_statistics_and_seed(table1):
     assert a.to_dict()["runs"] == 6
 
 
-def test_progress_bar_only_on_a_terminal(capsys):
+def test_progress_log_lines_without_a_terminal_and_silent_when_off():
     import io
 
-    buf = io.StringIO()
-    bar = ProgressBar("mc", stream=buf)
-    bar(0.5)
-    bar.close()
-    assert buf.getvalue() == ""  # StringIO is not a TTY
-    forced = ProgressBar("mc", stream=buf, enabled=True)
-    forced(0.5)
-    assert "50%" in buf.getvalue()
+    buf = io.StringIO()  # not a TTY: one line per 10 %
+    p = Progress("mc", 100, "run", stream=buf)
+    for _ in range(4):
+        p.advance(25)
+    p.close()
+    lines = buf.getvalue().splitlines()
+    assert [ln.split(":")[1].split("%")[0].strip() for ln in lines] == ["25", "50", "75", "100"]
+    assert "runs/s" in lines[0] and "(100/100 runs)" in lines[-1]
+    quiet = io.StringIO()
+    q = Progress("mc", 10, stream=quiet, enabled=False)
+    q.advance(10)
+    q.message("dashboard")
+    assert quiet.getvalue() == ""
+    bar = io.StringIO()
+    b = Progress("mc", 10, stream=bar, enabled=True)  # forced: the tqdm bar with its rate
+    b.advance(5)
+    b.close()
+    assert "5/10" in bar.getvalue() and "run/s" in bar.getvalue()

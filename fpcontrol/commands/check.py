@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument
 
 NAME = "check"
@@ -30,6 +31,7 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=None, metavar="S", help="Monte Carlo seed")
     p.add_argument("--no-monte-carlo", action="store_true",
                    help="skip the Monte Carlo (min_pass_rate_pct is then not checked)")
+    add_campaign_arguments(p)
 
 
 def run(args) -> int:
@@ -37,6 +39,7 @@ def run(args) -> int:
     from .verify import check_counts
 
     check_counts(args)
+    campaign = campaign_options(args)
 
     def show(verdict):
         print(format_table(verdict))
@@ -46,7 +49,8 @@ def run(args) -> int:
         print(f"fpcontrol check: error: {message}", file=sys.stderr)
 
     gate = check_designs(args.designs, runs=args.runs, seed=args.seed,
-                         monte_carlo=not args.no_monte_carlo, on_verdict=show, on_error=bad)
+                         monte_carlo=not args.no_monte_carlo, on_verdict=show, on_error=bad,
+                         campaign=campaign)
     out = write_junit(gate.verdicts, args.junit, errors=gate.errors)
     n_fail = sum(not v.passed for v in gate.verdicts)
     print(f"fpcontrol check: {len(gate.verdicts) - n_fail} passed, {n_fail} failed, "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument, design_from_args
 
 NAME = "report"
@@ -22,6 +23,7 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="Monte Carlo seed (default: the design's [uncertainty] seed, as for "
                         "fpcontrol verify)")
+    add_campaign_arguments(p)
 
 
 def run(args) -> int:
@@ -29,11 +31,12 @@ def run(args) -> int:
     from ..report.collect import available
     from ..report.render import check_target
 
+    campaign = campaign_options(args)
     design = design_from_args(args)
     if args.out is not None:
         check_target(args.out)
     t0 = time.perf_counter()
-    data = collect_report(design, runs=args.runs, seed=args.seed)
+    data = collect_report(design, runs=args.runs, seed=args.seed, campaign=campaign)
     out = write_report(design, args.out, data=data)
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""

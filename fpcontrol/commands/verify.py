@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from ..errors import DesignError
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument, design_from_args
 
 NAME = "verify"
@@ -22,6 +23,7 @@ def add_arguments(p):
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
     p.add_argument("--maneuver", action="store_true",
                    help="also fly the design's [control.maneuver] on the nonlinear model and report it")
+    add_campaign_arguments(p)
 
 
 def check_counts(args) -> None:
@@ -34,6 +36,8 @@ def check_counts(args) -> None:
 def monte_carlo_text(mc) -> str:
     lines = [f"Monte Carlo: {mc.runs} runs, seed {mc.seed}, {mc.integrator}, {mc.wall_time_s:.2f} s: "
              f"pass rate {mc.pass_rate_pct:.4g} %, {mc.lost_pinning} run(s) lost pinning"]
+    if mc.campaign is not None:
+        lines.append("  " + mc.campaign.summary() + (f"; store {mc.store}" if mc.store else ""))
     head = ("requirement", "pass %", "worst", "p5", "p50", "p95", "threshold", "unit", "worst run")
     rows = [head]
     for k, v in mc.per_requirement.items():
@@ -53,12 +57,13 @@ def run(args) -> int:
     from ..verify.gate import format_table, verify_design, write_junit
 
     check_counts(args)
+    campaign = campaign_options(args)
     design = design_from_args(args)
     runs = args.runs
     if args.maneuver and design.control.maneuver is None:
         raise DesignError(f"{design.source or design.name}: --maneuver needs a [control.maneuver] table")
     verdict = verify_design(design, runs=runs, seed=args.seed, monte_carlo=runs != 0,
-                            maneuver=args.maneuver)
+                            maneuver=args.maneuver, campaign=campaign)
     if args.junit:
         write_junit([verdict], args.junit)
     if args.json:

@@ -279,9 +279,16 @@ class ReportData:
 
 # ---------------------------------------------------------------------------- stages
 def _stage(what: str, fn, *args, **kwargs):
-    """Run one pipeline stage; a refusal (bad input for that stage) becomes :class:`Unavailable`."""
+    """Run one pipeline stage; a refusal (bad input for that stage) becomes :class:`Unavailable`.
+
+    A campaign error (unreachable scheduler, a store of another campaign) is no refusal of
+    the design: it stops the report."""
+    from ..errors import CampaignError
+
     try:
         return fn(*args, **kwargs)
+    except CampaignError:
+        raise
     except FPControlError as e:
         return Unavailable(f"{what}: {e}")
 
@@ -397,7 +404,8 @@ def _provenance(design: Design, *, seed: int | None, runs: int) -> Provenance:
 
 
 # ---------------------------------------------------------------------------- entry point
-def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) -> ReportData:
+def collect_report(design: Design, *, runs: int = 100, seed: int | None = None,
+                   campaign=None) -> ReportData:
     """Run the pipeline on a design and gather the results a report shows.
 
     Parameters
@@ -409,6 +417,8 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
     seed : int, optional
         Monte Carlo seed (``>= 0``); the design's ``[uncertainty] seed`` by default, as for
         ``fpcontrol verify``. The seed used is recorded in the provenance.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs and its store (:mod:`fpcontrol.verify.campaign`).
 
     Returns
     -------
@@ -441,7 +451,7 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
         design=design, parameters=_parameters(design), geometry=geometry, equilibrium=eq,
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
     )
-    _collect_downstream(data, runs=runs, seed=seed)
+    _collect_downstream(data, runs=runs, seed=seed, campaign=campaign)
     mc = data.monte_carlo
     data.provenance = _provenance(design, seed=mc.result.seed if available(mc) else seed, runs=runs)
     return data
@@ -538,9 +548,9 @@ class ManeuverRun:
     result: Any
 
 
-def _verify(design: Design, cset, *, runs: int, seed: int | None):
+def _verify(design: Design, cset, *, runs: int, seed: int | None, campaign=None):
     return verify_design(design, runs=runs, seed=seed, controllers=cset, maneuver=True,
-                              bands=MC_BAND_POINTS)
+                         bands=MC_BAND_POINTS, campaign=campaign)
 
 
 def _margins(design: Design, verdict) -> MarginsData:
@@ -589,13 +599,13 @@ def _downstream_of(verdict, design: Design) -> dict:
     return out
 
 
-def _collect_downstream(data: ReportData, *, runs: int, seed: int | None) -> None:
+def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campaign=None) -> None:
     """Controllers, then the verification stage once (what ``fpcontrol verify`` runs)."""
     design = data.design
     data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
                               data.plant)
     data.verification = _after((data.controllers,), "closed-loop verification", _verify,
-                               design, data.controllers, runs=runs, seed=seed)
+                               design, data.controllers, runs=runs, seed=seed, campaign=campaign)
     if isinstance(data.verification, Unavailable):
         for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
             setattr(data, key, data.verification)

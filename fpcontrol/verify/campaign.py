@@ -68,7 +68,7 @@ from ..errors import CampaignError
 
 __all__ = ["Campaign", "CampaignOptions", "CampaignResult", "CampaignStats", "CampaignStore",
            "Progress", "run_campaign", "content_hash", "design_hash", "IN_PROCESS_BELOW_S",
-           "SCHEDULER_ENV", "CONNECT_TIMEOUT_S", "STORE_FORMAT"]
+           "SCHEDULER_ENV", "CONNECT_TIMEOUT_S", "STORE_FORMAT", "check_scheduler"]
 
 #: Environment variable naming the default scheduler (an address, ``local`` or ``in-process``).
 SCHEDULER_ENV = "FPCONTROL_SCHEDULER"
@@ -452,7 +452,7 @@ class Progress:
             rate = (now - self.start_done) / dt if dt > 0 else math.inf
             left = (self.total - now) / rate if rate > 0 else math.inf
             eta = "" if not math.isfinite(left) or now >= self.total else f", ETA {_duration(left)}"
-            print(f"{self.label}: {10 * decile} % ({int(now)}/{self.total} {self.unit}s), "
+            print(f"{self.label}: {100 * now / self.total:.0f} % ({int(now)}/{self.total} {self.unit}s), "
                   f"{rate:.4g} {self.unit}s/s{eta}", file=self.stream, flush=True)
 
     def close(self) -> None:
@@ -662,6 +662,42 @@ def _resolve_mode(options: CampaignOptions, pending: int, campaign: Campaign) ->
         raise CampaignError(f"--scheduler {s!r} must be a Dask scheduler address tcp://HOST:PORT, "
                             "'local' (a LocalCluster here) or 'in-process'")
     return s
+
+
+def check_scheduler(scheduler: str | None) -> None:
+    """Fail fast (within :data:`CONNECT_TIMEOUT_S`) when a scheduler address does not answer.
+
+    Parameters
+    ----------
+    scheduler : str or None
+        As :attr:`CampaignOptions.scheduler`; only a ``tcp://HOST:PORT`` address (given or
+        from ``$FPCONTROL_SCHEDULER``) is probed.
+
+    Raises
+    ------
+    CampaignError
+        A malformed address, or nothing listening there.
+    """
+    import socket
+
+    s = scheduler if scheduler is not None else (os.environ.get(SCHEDULER_ENV) or None)
+    if s is None:
+        return
+    mode = _resolve_mode(CampaignOptions(scheduler=s), 2, None)
+    if not mode.startswith("tcp://"):
+        return
+    hostport = mode[len("tcp://"):].rstrip("/")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise CampaignError(f"--scheduler {s!r}: expected tcp://HOST:PORT")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as e:
+        raise CampaignError(
+            f"--scheduler {mode}: cannot reach the Dask scheduler ({e.strerror or e}); start one "
+            "(dask scheduler; dask worker ADDRESS), check the address, or drop --scheduler to run "
+            "here") from None
 
 
 class _Cluster:
