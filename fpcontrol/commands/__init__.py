@@ -12,4 +12,5 @@ COMMANDS = [
     "report",
     "verify",
     "check",
+    "sweep",
 ]

@@ -24,7 +24,7 @@ from ._toml import Table
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 
-__all__ = ["Design", "load_design", "loads_design"]
+__all__ = ["Design", "load_design", "loads_design", "design_from_data"]
 
 _AXES = ("x", "y", "z")
 
@@ -374,3 +374,26 @@ def load_design(path) -> Design:
     except UnicodeDecodeError:
         raise DesignError(f"{p}: design file is not UTF-8 text") from None
     return loads_design(text, where=str(p))
+
+
+def design_from_data(data: dict, *, where: str = "<string>") -> Design:
+    """Read a design from already-parsed TOML data (a dict, e.g. a sweep's modified file).
+
+    Parameters
+    ----------
+    data : dict
+        What :func:`tomllib.loads` returns for a design file.
+    where : str
+        Labels error messages (the file it came from).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+    """
+    if not isinstance(data, dict):
+        raise DesignError(f"{where}: design data must be a table, got {type(data).__name__}")
+    return _read(data, where)
