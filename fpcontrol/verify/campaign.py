@@ -51,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import hashlib
+import importlib
 import json
 import math
 import os
@@ -703,7 +704,7 @@ def check_scheduler(scheduler: str | None) -> None:
 class _Cluster:
     """A dask client on a LocalCluster or an existing scheduler."""
 
-    def __init__(self, mode: str, workers: int | None, progress: Progress):
+    def __init__(self, mode: str, workers: int | None, progress: Progress, warm: str = ""):
         import logging
 
         t0 = time.perf_counter()
@@ -736,6 +737,11 @@ class _Cluster:
                 raise CampaignError(f"--scheduler {mode}: the scheduler has no worker after "
                                     f"{WORKER_WAIT_S:g} s; start some with dask worker {mode}") from None
             self.mode = mode
+        if warm:  # import the chunk's module on every worker now: start-up, not chunk time
+            try:
+                self.client.run(importlib.import_module, warm)
+            except Exception:  # noqa: BLE001 - a worker that cannot import fails its chunk loudly
+                pass
         info = self.client.scheduler_info()
         self.workers = max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
         self.dashboard = self.client.dashboard_link if _has_dashboard() else ""
@@ -851,7 +857,7 @@ def run_campaign(campaign: Campaign, options: CampaignOptions | None = None) -> 
                     table = _table(cols, stop - start)
                     finish(i, table, time.perf_counter() - t0)
             elif pending:
-                cl = _Cluster(mode, opts.workers, progress)
+                cl = _Cluster(mode, opts.workers, progress, warm=campaign.chunk_fn.__module__)
                 startup_s, workers, dashboard, label_mode = cl.startup_s, cl.workers, cl.dashboard, cl.mode
                 try:
                     t_run = time.perf_counter()
