@@ -196,8 +196,10 @@ def test_sigint_keeps_finished_chunks_and_resumes_to_the_same_numbers(short_desi
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        _wait_for(lambda: len(list((store / "chunks").glob("chunk-*.parquet"))) >= 2 or proc.poll() is not None,
-                  120, "two chunks in the store")
+        def two_chunks():
+            return len(list((store / "chunks").glob("chunk-*.parquet"))) >= 2 or proc.poll() is not None
+
+        _wait_for(two_chunks, 120, "two chunks in the store")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
