@@ -61,6 +61,14 @@ def synthetic_chunk(payload, start, stop, progress=None):
     return cols
 
 
+def sleeping_chunk(payload, start, stop, progress=None):
+    """A chunk that takes ``payload`` seconds without using the CPU (dispatch overhead)."""
+    import time
+
+    time.sleep(payload)
+    return {"item": np.arange(start, stop)}
+
+
 def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -97,6 +105,20 @@ def run(quick: bool) -> list[dict]:
             bit_identical_to_in_process=True,
             note="timed once (a full run takes minutes); the machine is shared, so compare ratios",
         ))
+    # engine overhead alone: chunks that sleep (no CPU, so the machine's load hardly matters)
+    n_sleep, nap = (4, 0.2) if quick else (20, 1.0)
+    camp = Campaign(kind="bench", label="dispatch", chunk_fn=sleeping_chunk, payload=nap, size=n_sleep * 1000,
+                    chunk_size=1000, identity={"bench": 2})
+    res = run_campaign(camp, CampaignOptions(scheduler="local", workers=1, progress=False))
+    over = (res.stats.run_s - res.stats.compute_s) / n_sleep
+    ours = {"median": over, "spread": 0.0, "repeats": n_sleep, "spread_kind": "iqr"}
+    rows.append(row(
+        "campaign.dispatch.localcluster1.overhead_per_chunk", "s/chunk", ours, "none (overhead figure)", None,
+        ours_label=f"LocalCluster, 1 worker, {n_sleep} chunks of {nap:g} s sleep, 1000 rows each",
+        engine_overhead_per_chunk_s=over,
+        share_of_1000_run_chunk=over / (1000 * s_base) if not quick else None,
+        note="run time minus the chunks' own time, per chunk; share against a 1000-run chunk of "
+             "the in-process row above"))
     # memory: rows streamed through the store
     n_mem = 10_000 if quick else 1_000_000
     camp = Campaign(kind="bench", label="memory", chunk_fn=synthetic_chunk, payload={"float_columns": 40},
