@@ -30,7 +30,7 @@ import resource
 import tempfile
 from pathlib import Path
 
-import numpy as np
+from _bench_chunks import sleeping_chunk, synthetic_chunk
 from _harness import row
 
 from fpcontrol.controllers.synthesis import synthesize
@@ -47,26 +47,6 @@ def _mc(design, cs, req, runs, chunk, scheduler, workers=None):
                         campaign=CampaignOptions(scheduler=scheduler, workers=workers, chunk_size=chunk,
                                                  progress=False))
     return r
-
-
-def synthetic_chunk(payload, start, stop, progress=None):
-    """Monte-Carlo-shaped columns (about 40 floats, flags and a message), no simulation."""
-    n = stop - start
-    rng = np.random.default_rng(start)
-    cols = {"run": np.arange(start, stop)}
-    for k in range(payload["float_columns"]):
-        cols[f"f{k}"] = rng.random(n)
-    cols["passed"] = rng.random(n) > 0.05
-    cols["message"] = np.array(["completed 2 s"] * n, dtype=object)
-    return cols
-
-
-def sleeping_chunk(payload, start, stop, progress=None):
-    """A chunk that takes ``payload`` seconds without using the CPU (dispatch overhead)."""
-    import time
-
-    time.sleep(payload)
-    return {"item": np.arange(start, stop)}
 
 
 def _peak_rss_mib() -> float:

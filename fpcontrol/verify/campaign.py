@@ -293,7 +293,7 @@ class CampaignStats:
     startup_s : float
         Starting or connecting to the cluster.
     run_s : float
-        From the first chunk sent to the last one stored.
+        From the first chunk sent to the last one stored (cluster start and shut-down excluded).
     compute_s : float
         Sum of the chunks' own compute times (in the workers).
     store_read_s, store_write_s : float
@@ -738,10 +738,7 @@ class _Cluster:
                                     f"{WORKER_WAIT_S:g} s; start some with dask worker {mode}") from None
             self.mode = mode
         if warm:  # import the chunk's module on every worker now: start-up, not chunk time
-            try:
-                self.client.run(importlib.import_module, warm)
-            except Exception:  # noqa: BLE001 - a worker that cannot import fails its chunk loudly
-                pass
+            self._warm(warm)
         info = self.client.scheduler_info()
         self.workers = max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
         self.dashboard = self.client.dashboard_link if _has_dashboard() else ""
@@ -749,6 +746,17 @@ class _Cluster:
         where = f"{self.mode} of {self.workers} worker(s)"
         progress.message(f"{progress.label}: {where}; dashboard {self.dashboard}" if self.dashboard
                          else f"{progress.label}: {where} (dashboard needs bokeh)")
+
+    def _warm(self, module: str) -> None:
+        """Import the chunk function's module on every worker; a worker that cannot would
+        never run a chunk (dask cannot even deserialize the task), so that is an error."""
+        try:
+            self.client.run(importlib.import_module, module)
+        except ImportError as e:
+            self.close()
+            raise CampaignError(
+                f"the workers cannot import {module} ({e}); they need the same fpcontrol and "
+                "Python environment as this process (see docs/campaigns.md)") from None
 
     def close(self) -> None:
         try:
@@ -833,7 +841,7 @@ def run_campaign(campaign: Campaign, options: CampaignOptions | None = None) -> 
     pending = [i for i in range(campaign.n_chunks) if tables[i] is None]
     mode = _resolve_mode(opts, len(pending), campaign) if pending else "in-process"
     workers, dashboard, label_mode = 1, "", "in-process"
-    t_run = time.perf_counter()
+    t_run = t_end = time.perf_counter()
 
     def finish(i, table, dt):
         nonlocal write_s, compute_s
@@ -856,12 +864,14 @@ def run_campaign(campaign: Campaign, options: CampaignOptions | None = None) -> 
                                              progress=lambda f, n=stop - start: progress.within(n, f))
                     table = _table(cols, stop - start)
                     finish(i, table, time.perf_counter() - t0)
+                t_end = time.perf_counter()
             elif pending:
                 cl = _Cluster(mode, opts.workers, progress, warm=campaign.chunk_fn.__module__)
                 startup_s, workers, dashboard, label_mode = cl.startup_s, cl.workers, cl.dashboard, cl.mode
                 try:
                     t_run = time.perf_counter()
                     _run_on_cluster(cl.client, campaign, pending, finish)
+                    t_end = time.perf_counter()
                 finally:
                     cl.close()
     except KeyboardInterrupt:
@@ -873,7 +883,7 @@ def run_campaign(campaign: Campaign, options: CampaignOptions | None = None) -> 
         raise
     finally:
         progress.close()
-    run_s = time.perf_counter() - t_run if pending else 0.0
+    run_s = t_end - t_run if pending else 0.0
     table = pa.concat_tables(tables, promote_options="default") if len(tables) > 1 else tables[0]
     stats = CampaignStats(
         label=campaign.label, unit=campaign.unit, mode=label_mode, items=int(campaign.size),
