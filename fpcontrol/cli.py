@@ -1,3 +1,4 @@
+# PYTHON_ARGCOMPLETE_OK  (lets argcomplete's global completion find this entry point)
 """The ``fpcontrol`` command line.
 
 Exit codes: 0 ok, 1 a check failed, 2 bad input. Errors raised on purpose
@@ -9,6 +10,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+import argcomplete
 
 from . import __version__
 from .commands import COMMANDS
@@ -39,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2

@@ -12,4 +12,6 @@ COMMANDS = [
     "report",
     "verify",
     "check",
+    "init",
+    "completion",
 ]
