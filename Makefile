@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 lint: $(STAMP)
-	$(PY) -m ruff check fpcontrol tests benchmarks designs
+	$(PY) -m ruff check fpcontrol tests benchmarks designs _build_designs.py
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q

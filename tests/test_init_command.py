@@ -105,7 +105,7 @@ def test_a_failed_write_leaves_no_half_written_file(tmp_path, monkeypatch, capsy
         """A file object whose write fails as on a full disk."""
 
         def __init__(self, path, mode):
-            self._fh = open(path, mode)  # noqa: SIM115 - closed in __exit__
+            self._fh = open(path, mode)  # closed in __exit__
 
         def write(self, data):
             self._fh.write(data[:10])

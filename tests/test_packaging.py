@@ -194,7 +194,8 @@ def test_installed_wheel_finds_its_designs_without_the_checkout(built, tmp_path)
     r = subprocess.run([sys.executable, "-m", "fpcontrol", "init", "lab_gravity", "start"],
                        capture_output=True, text=True, cwd=work, env=env, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert (work / "start" / "lab_gravity.toml").read_bytes() == (ROOT / "designs" / "lab_gravity.toml").read_bytes()
+    copied = (work / "start" / "lab_gravity.toml").read_bytes()
+    assert copied == (ROOT / "designs" / "lab_gravity.toml").read_bytes()
 
 
 def test_editable_build_uses_a_plain_pth_and_warns_nothing(built, tmp_path):
