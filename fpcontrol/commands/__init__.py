@@ -13,4 +13,6 @@ COMMANDS = [
     "verify",
     "check",
     "sweep",
+    "init",
+    "completion",
 ]
