@@ -422,6 +422,7 @@ class Progress:
         """``n`` items were read from the store (not counted in the rate)."""
         self.done += int(n)
         self.start_done = self.done
+        self.last_decile = int(10 * self.done / self.total) if self.total else 10
         if self.bar is not None:
             self.bar.initial = self.done  # the rate counts what is computed now
             self.bar.n = self.done
