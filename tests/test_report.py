@@ -71,8 +71,8 @@ def zhu_report(tmp_path_factory, design_file, zhu_data, zhu_figures):
     cwd = tmp_path_factory.mktemp("cli")
     calls = []
 
-    def fake_collect(design, *, runs, seed):
-        calls.append((design.name, runs, seed))
+    def fake_collect(design, *, runs, seed, campaign=None):
+        calls.append((design.name, runs, seed, campaign.store, campaign.scheduler))
         return zhu_data
 
     with pytest.MonkeyPatch.context() as mp:
@@ -80,7 +80,8 @@ def zhu_report(tmp_path_factory, design_file, zhu_data, zhu_figures):
         mp.setattr(report_pkg, "collect_report", fake_collect)
         mp.setattr(render_mod, "build_figures", lambda data: zhu_figures)
         assert main(["report", str(design_file), "--runs", str(RUNS)]) == 0
-    assert calls == [("zhu2018_table1", RUNS, None)]  # seed: the design's, as for verify
+    # seed: the design's, as for verify; no store, the scheduler chosen automatically
+    assert calls == [("zhu2018_table1", RUNS, None, None, None)]
     out = cwd / "reports" / "zhu2018_table1"  # the default: reports/<design name>/
     assert out.is_dir()
     return out
