@@ -249,3 +249,13 @@ def test_separate_scheduler_and_worker_on_loopback(short_design, tmp_path, capsy
     rc2, out2, _ = _cli(args + ["--scheduler", "in-process"], capsys)
     here = json.loads(out2)["monte_carlo"]
     assert rc == rc2 and remote["per_requirement"] == here["per_requirement"]
+
+
+def test_check_keeps_one_store_per_design(short_design, tmp_path, capsys):
+    store = tmp_path / "ci"
+    rc, out, err = _cli(["check", str(short_design), "--runs", "6", "--chunk", "3", "--store", str(store),
+                         "--scheduler", "in-process", "--junit", str(tmp_path / "j.xml")], capsys)
+    assert rc in (0, 1), err
+    m = json.loads((store / "zhu2018_table1" / "manifest.json").read_text())
+    assert m["kind"] == "monte_carlo" and m["size"] == 6 and m["n_chunks"] == 2
+    assert len(list((store / "zhu2018_table1" / "chunks").glob("chunk-*.parquet"))) == 2
