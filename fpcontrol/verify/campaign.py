@@ -767,6 +767,14 @@ class _Cluster:
                 self.cluster.close()
 
 
+def _quiet_dask() -> None:
+    """Silence distributed's loggers (a stop in progress is reported by us, in one line)."""
+    import logging
+
+    for name in ("distributed", "tornado"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 def _has_dashboard() -> bool:
     try:
         import bokeh  # noqa: F401
@@ -873,6 +881,9 @@ def run_campaign(campaign: Campaign, options: CampaignOptions | None = None) -> 
                     t_run = time.perf_counter()
                     _run_on_cluster(cl.client, campaign, pending, finish)
                     t_end = time.perf_counter()
+                except KeyboardInterrupt:
+                    _quiet_dask()  # Ctrl-C also hit the workers: their nannies' shutdown noise
+                    raise
                 finally:
                     cl.close()
     except KeyboardInterrupt:
