@@ -259,3 +259,17 @@ def test_check_keeps_one_store_per_design(short_design, tmp_path, capsys):
     m = json.loads((store / "zhu2018_table1" / "manifest.json").read_text())
     assert m["kind"] == "monte_carlo" and m["size"] == 6 and m["n_chunks"] == 2
     assert len(list((store / "zhu2018_table1" / "chunks").glob("chunk-*.parquet"))) == 2
+
+
+def test_unpicklable_mpc_is_rebuilt_on_the_worker_with_the_same_rows(tmp_path):
+    """The linear MPC holds an OSQP solver (not picklable): workers synthesize it from the design."""
+    d = load_design(TABLE1)
+    cs = synthesize(d, mpc=True, nmpc=False)
+    req = dataclasses.replace(d.requirements, duration=0.03)
+    camp = monte_carlo_campaign(d, cs.plant, cs["mpc"], req, d.uncertainty, runs=4, seed=2)
+    assert camp.payload.rebuild and camp.chunk_size == 10  # stepped controllers: small chunks
+    tables = [run_monte_carlo(d, cs.plant, cs["mpc"], req, d.uncertainty, runs=4, seed=2,
+                              campaign=CampaignOptions(scheduler=s, workers=1, chunk_size=2,
+                                                       progress=False)).table
+              for s in ("in-process", "local")]
+    assert tables[0].equals(tables[1])
