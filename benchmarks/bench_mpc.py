@@ -59,7 +59,8 @@ def _problem(dt):
 
 
 def _trajectory(plant, design, weights, steps):
-    mpc = build_mpc(plant, MPCSettings(horizon=HORIZON, solver="daqp", min_gap=MIN_GAP_M), design, weights)
+    mpc = build_mpc(plant, MPCSettings(horizon=HORIZON, solver="daqp", min_gap=MIN_GAP_M), weights,
+                    interface=design.interface)
     A, B = np.asarray(plant.discrete.A), np.asarray(plant.discrete.B)
     x = np.zeros(12)
     x[0], x[2], x[6] = 1.5e-3, 1.5e-3, 0.01
@@ -168,7 +169,8 @@ def _bench(dt, quick):
     limits = np.asarray(design.interface.input_limits, dtype=float)
     steps = 20 if quick else 60
     xs, daqp_mpc = _trajectory(plant, design, weights, steps)
-    ours = {s: build_mpc(plant, MPCSettings(horizon=HORIZON, solver=s, min_gap=MIN_GAP_M), design, weights)
+    ours = {s: build_mpc(plant, MPCSettings(horizon=HORIZON, solver=s, min_gap=MIN_GAP_M), weights,
+                         interface=design.interface)
             for s in ("osqp", "daqp")}
     cp = optional_import("cvxpy")
     clar = optional_import("clarabel")

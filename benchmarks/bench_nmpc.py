@@ -158,7 +158,7 @@ def run(quick: bool) -> list[dict]:
             error_reference="fpcontrol IPOPT, tol 1e-10, cold start, same state",
             error_kind="max |u - u_ref| / input range over the steps",
             horizon=horizon, steps=len(states) - 1, sample_time_s=design.sample_time,
-            min_gap_m=MIN_GAP_M, qp_backend=rti._qp_dense.backend if label == "rti" else None,
+            min_gap_m=MIN_GAP_M, qp_backend=rti.qp_backend if label == "rti" else None,
             ours_first_step_s=ours_t[0], peer_first_step_s=peer_t[0] if peer_t else None,
             peer_formulation="discrete-time do-mpc model = fpcontrol RK4 Function; multiple "
                              "shooting; IPOPT",

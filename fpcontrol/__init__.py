@@ -35,7 +35,8 @@ _WHERE = {
     # errors
     "FPControlError": "errors", "DesignError": "errors", "ModelError": "errors",
     "SimulationError": "errors", "EquilibriumError": "errors", "SynthesisError": "errors",
-    "MPCError": "errors", "ExportError": "errors", "ReportError": "errors",
+    "MPCError": "errors", "SolverStatusError": "errors", "ExportError": "errors",
+    "ReportError": "errors",
 }
 
 __all__ = ["__version__", *sorted(_WHERE)]

@@ -15,6 +15,7 @@ __all__ = [
     "EquilibriumError",
     "SynthesisError",
     "MPCError",
+    "SolverStatusError",
     "ExportError",
     "ReportError",
 ]
@@ -55,6 +56,13 @@ class SynthesisError(DesignError):
 
 class MPCError(FPControlError, ValueError):
     """The MPC cannot be built from these data, or a step was called with bad arguments."""
+
+
+class SolverStatusError(FPControlError, RuntimeError):
+    """A solver returned a status code that its table in
+    :mod:`fpcontrol.controllers.status` does not map (a new solver version, or a controller
+    whose step reports something other than a :class:`~fpcontrol.controllers.status.SolveStatus`).
+    """
 
 
 class ExportError(FPControlError, OSError):

@@ -15,7 +15,8 @@ from fpcontrol.controllers.checks import (
     uncontrollable_modes,
     unobservable_modes,
 )
-from fpcontrol.controllers.lqr import augment_integrators, lqi, lqr, riccati_residual
+from fpcontrol.controllers.lqr import LQRSettings, augment_integrators, lqi, lqr
+from fpcontrol.controllers.riccati import riccati_residual
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.controllers.weights import weight_matrices
 from fpcontrol.design.control import ControlSettings, LQISettings, WeightSettings
@@ -47,7 +48,7 @@ def _scaled(A, B, Q, R, w, n_extra=0, extra_scale=()):
 @pytest.mark.parametrize("discrete", [False, True], ids=["continuous", "discrete"])
 def test_lqr_closed_loop_is_stable_and_solves_riccati(path, discrete):
     d, p, w = _plant_and_weights(path)
-    c = lqr(p, w, discrete=discrete, where=path.name)
+    c = lqr(p, LQRSettings(discrete=discrete), w, where=path.name)
     A = np.asarray(p.discrete.A) if discrete else p.A
     B = np.asarray(p.discrete.B) if discrete else p.B
     eig = np.linalg.eigvals(A - B @ c.K)
@@ -77,7 +78,7 @@ def test_lqr_closed_loop_is_stable_and_solves_riccati(path, discrete):
 @pytest.mark.parametrize("discrete", [False, True], ids=["continuous", "discrete"])
 def test_lqr_matches_an_independent_scipy_riccati_solve(discrete):
     _, p, w = _plant_and_weights()
-    c = lqr(p, w, discrete=discrete, method="slycot")
+    c = lqr(p, LQRSettings(discrete=discrete, method="slycot"), w)
     A = np.asarray(p.discrete.A) if discrete else p.A
     B = np.asarray(p.discrete.B) if discrete else p.B
     As, Bs, Qs, Rs, Tx = _scaled(A, B, w.Q, w.R, w)
@@ -91,7 +92,7 @@ def test_lqr_matches_an_independent_scipy_riccati_solve(discrete):
 @pytest.mark.parametrize("discrete", [False, True], ids=["continuous", "discrete"])
 def test_lqi_augmented_loop_and_integrator_form(discrete):
     d, p, w = _plant_and_weights()
-    c = lqi(p, w, d.control.lqi, discrete=discrete)
+    c = lqi(p, d.control.lqi, w, lqr_settings=LQRSettings(discrete=discrete))
     assert c.integrated == ("x", "y", "z")
     A = np.asarray(p.discrete.A) if discrete else p.A
     B = np.asarray(p.discrete.B) if discrete else p.B
@@ -115,7 +116,8 @@ def test_lqi_removes_the_offset_that_lqr_leaves_against_a_constant_load():
     load = np.zeros(6)
     load[2] = 5e-3  # N along z, applied like an input
     final = {}
-    for name, ctrl in (("dlqr", lqr(p, w, discrete=True)), ("dlqi", lqi(p, w, d.control.lqi, discrete=True))):
+    sampled = LQRSettings(discrete=True)
+    for name, ctrl in (("dlqr", lqr(p, sampled, w)), ("dlqi", lqi(p, d.control.lqi, w, lqr_settings=sampled))):
         ctrl.reset()
         x = np.zeros(12)
         for _ in range(4000):  # 4 s; slowest integrator pole ~6.5 rad/s
@@ -130,7 +132,7 @@ def test_lqi_removes_the_offset_that_lqr_leaves_against_a_constant_load():
 
 def test_reference_feedforward_holds_an_offset_against_the_spring():
     d, p, w = _plant_and_weights()
-    ctrl = lqr(p, w, discrete=True)
+    ctrl = lqr(p, LQRSettings(discrete=True), w)
     r = np.zeros(12)
     r[2] = 5e-5  # m
     Ad, Bd = np.asarray(p.discrete.A), np.asarray(p.discrete.B)
@@ -230,7 +232,7 @@ def test_lqi_settings_reject_a_dropped_output():
     w2 = weight_matrices(p.states, p.inputs, np.r_[[0.05] * 3, [2e-4] * 3],
                          WeightSettings(drop_states=("theta_z", "omega_z")))
     with pytest.raises(SynthesisError, match="dropped by drop_states"):
-        lqi(p, w2, LQISettings(outputs=("theta_z",)))
+        lqi(p, LQISettings(outputs=("theta_z",)), w2)
 
 
 def test_weights_keep_mask_follows_plant_order():

@@ -20,13 +20,14 @@ from scipy.spatial.transform import Rotation
 
 import fpcontrol as fp
 from fpcontrol.controllers.mpc import (
-    LinearMPC,
     MPCError,
+    MPCProblem,
     StateConstraints,
     build_mpc,
     corridor_constraints,
     gap_constraints,
 )
+from fpcontrol.controllers.status import SolveStatus
 from fpcontrol.controllers.weights import weight_matrices
 from fpcontrol.design import load_design
 from fpcontrol.design.control import MPCSettings
@@ -61,7 +62,7 @@ def _x0():
 
 def _mpc(t, solver="osqp", **kw):
     settings = MPCSettings(horizon=HORIZON, solver=solver, min_gap=kw.pop("min_gap", MIN_GAP), **kw)
-    return build_mpc(t.plant, settings, t.design, t.weights)
+    return build_mpc(t.plant, settings, t.weights, interface=t.design.interface)
 
 
 # ---------------------------------------------------------------------------- reference QP
@@ -188,7 +189,7 @@ def test_first_input_matches_clarabel_over_a_constrained_closed_loop(table1, sol
     errs, saturated, slack_active = [], 0, 0
     for _ in range(40):
         res = mpc.step(x)
-        assert not res.fallback and res.status == "solved", res.status
+        assert not res.fallback and res.status is SolveStatus.SOLVED, res.status
         u_ref = ref.first_input(x)
         errs.append(np.max(np.abs(res.u - u_ref) / (2 * t.limits)))
         saturated += bool(np.any(np.abs(u_ref) >= t.limits * (1 - 1e-6)))
@@ -209,7 +210,7 @@ def test_exact_penalty_recovers_the_hard_solution(table1):
     hard = _mpc(t, "daqp", min_gap=9.99e-3, hard_state_constraints=True)
     free = _mpc(t, "daqp", min_gap=None)
     rs, rh = soft.step(x), hard.step(x)
-    assert rs.status == rh.status == "solved"
+    assert rs.status is rh.status is SolveStatus.SOLVED
     assert np.abs(free.step(x).u - rh.u).max() > 1e-3  # the row changes the input ...
     assert np.abs(rh.u).max() < 0.9 * t.limits.max()  # ... which is not saturated
     Uh, Xh = hard.plan()
@@ -229,7 +230,7 @@ def test_infeasible_hard_gap_falls_back_to_saturated_lqr(table1, solver):
     x[2] = -1.5e-3  # 8.5 mm gap, below the 9.2 mm hard limit at the start
     res = mpc.step(x)
     assert res.fallback
-    assert "infeasible" in res.status or "max_iter" in res.status, res.status
+    assert res.status in (SolveStatus.INFEASIBLE, SolveStatus.ITERATION_LIMIT), res.status
     np.testing.assert_allclose(res.u, np.clip(-mpc.K @ x, -t.limits, t.limits), rtol=0, atol=0)
     assert np.all(np.isfinite(res.u)) and mpc.plan() is None
     # the same state is fine with soft limits
@@ -285,11 +286,11 @@ def test_bad_arguments_raise_one_line_errors(table1):
     with pytest.raises(MPCError, match="at rest"):
         mpc.step(np.zeros(12), moving)
     with pytest.raises(MPCError, match="solver"):
-        build_mpc(t.plant, MPCSettings(solver="cplex"), t.design, t.weights)
+        build_mpc(t.plant, MPCSettings(solver="cplex"), t.weights, interface=t.design.interface)
     with pytest.raises(MPCError, match="discrete"):
-        build_mpc(t.plant.continuous, MPCSettings(), t.design, t.weights)
+        build_mpc(t.plant.continuous, MPCSettings(), t.weights, interface=t.design.interface)
     with pytest.raises(MPCError, match="positive definite"):
-        LinearMPC(t.A, t.B, t.weights.Q, -t.weights.R, t.limits, horizon=5, sample_time=DT)
+        MPCProblem(t.A, t.B, t.weights.Q, -t.weights.R, t.limits, horizon=5, sample_time=DT)
     with pytest.raises(MPCError):
         StateConstraints(np.zeros((2, 12)), [0.0], [1.0], [1.0])
     for e in (MPCError("x"),):
@@ -302,7 +303,7 @@ def test_build_from_settings_with_corridor_and_envelope(table1):
     settings = MPCSettings(horizon=10, solver="osqp", min_gap=5e-3, envelope_bounds=True,
                            corridor_half_angle=np.deg2rad(30.0), corridor_axis=np.array([0.0, 0.0, 1.0]),
                            corridor_apex=np.zeros(3))
-    mpc = build_mpc(t.plant, settings, t.design, t.weights, envelope=env)
+    mpc = build_mpc(t.plant, settings, t.weights, interface=t.design.interface, envelope=env)
     names = mpc.constraints.names
     assert names[0] == "gap m1/sc1" and sum("corridor" in n for n in names) == 8
     assert any(n == "envelope z" for n in names)
@@ -312,6 +313,6 @@ def test_build_from_settings_with_corridor_and_envelope(table1):
     assert np.abs(res).max() < 1e-8 * np.abs(P).max()  # DARE residual, round-off
     assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0
     out = mpc.step(_x0() * 0.1)
-    assert out.status == "solved" and out.u.shape == (6,)
+    assert out.status is SolveStatus.SOLVED and out.u.shape == (6,)
     d = mpc.to_dict()
     assert d["horizon"] == 10 and d["state_constraints"]["names"] == list(names)

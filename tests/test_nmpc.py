@@ -14,6 +14,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fpcontrol.controllers.base import StepResult
+from fpcontrol.controllers.status import SolverResult, SolveStatus
 from fpcontrol.controllers.nmpc import (
     NonlinearMPC,
     build_nmpc,
@@ -163,7 +164,7 @@ def test_state_forms_and_quaternion_sign_give_the_same_input(nmpc_gap):
     x_flip[6:10] *= -2.0  # the same attitude: other sign, other norm
     nmpc_gap.reset()
     res = nmpc_gap.step(x_flip)
-    assert isinstance(res, StepResult) and not res.fallback and res.status == "solved"
+    assert isinstance(res, StepResult) and not res.fallback and res.status is SolveStatus.SOLVED
     span = 2 * nmpc_gap.input_limits
     # the cold start iterates the SQP to a 1e-6 (scaled) step: agreement to ~1e-6 of range
     np.testing.assert_allclose(u12 / span, u13 / span, atol=1e-6)
@@ -181,7 +182,8 @@ def test_ipopt_and_rti_solve_the_same_problem(table1, nmpc_gap):
     nmpc_gap.reset()
     r1 = nmpc_gap.step(x)
     r2 = ip.step(x)
-    assert r2.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not r2.fallback
+    assert r2.status is SolveStatus.SOLVED and not r2.fallback
+    assert r2.message in ("ipopt: Solve_Succeeded", "ipopt: Solved_To_Acceptable_Level")
     span = 2 * nmpc_gap.input_limits
     # IPOPT tol 1e-8 and the SQP stop at a 1e-6 scaled step: 1e-4 of the range is generous
     np.testing.assert_allclose(r1.u / span, r2.u / span, atol=1e-4)
@@ -199,9 +201,10 @@ def test_solver_failure_falls_back_visibly(table1, monkeypatch):
     _, U = ctrl.plan
     expected = np.clip(U[1], -ctrl.input_limits, ctrl.input_limits)  # the shifted plan's first
     monkeypatch.setattr(ctrl._qp_dense, "solve",
-                        lambda *a: (False, "max_iter_reached", 10, np.full(a[1].size, np.nan)))
+                        lambda *a: SolverResult(SolveStatus.ITERATION_LIMIT, "daqp: iteration limit", 10))
     res = ctrl.step(x)
-    assert res.fallback and res.status == "fallback: max_iter_reached"
+    assert res.fallback and res.status is SolveStatus.ITERATION_LIMIT and not res.ok
+    assert res.message == "daqp: iteration limit"
     np.testing.assert_allclose(res.u, expected - ctrl.equilibrium.inputs, rtol=0, atol=1e-15)
     # without any plan (after reset) the fallback is the saturated LQR input
     ctrl.reset()
@@ -273,5 +276,5 @@ def test_jit_without_a_compiler_falls_back_visibly(table1, monkeypatch):
     a, b, fast = _jit_pair(table1, dx)
     assert fast.jit_status == "fallback" and b.info["jit"] == "fallback"
     assert "JIT compilation failed" in b.info["jit_note"]
-    assert b.status == "solved" and not b.fallback
+    assert b.status is SolveStatus.SOLVED and not b.fallback
     np.testing.assert_allclose(b.u, a.u, rtol=0, atol=0)  # the interpreted function, unchanged

@@ -12,7 +12,7 @@ from conftest import DESIGNS
 from helpers import six_inputs, table1
 
 from fpcontrol import Design, load_design, loads_design
-from fpcontrol.controllers import StepResult
+from fpcontrol.controllers import SolveStatus, StepResult
 from fpcontrol.controllers.base import Controller
 from fpcontrol.controllers.export import export_controllers
 from fpcontrol.controllers.synthesis import (
@@ -126,7 +126,7 @@ def test_step_interface(table1_set):
     x[2] = 1e-5
     res = c.step(x)
     assert isinstance(res, StepResult)
-    assert res.u.shape == (6,) and res.status == "ok" and not res.fallback and res.iterations == 0
+    assert res.u.shape == (6,) and res.status is SolveStatus.CLOSED_FORM and not res.fallback and res.iterations == 0
     assert res.solve_time >= 0.0
     assert np.abs(c.integrator_state).max() > 0
     c.reset()

@@ -2,10 +2,12 @@
 from .base import Controller, StepResult
 from .export import export_controllers
 from .lqr import LQRController
-from .mpc import LinearMPC, build_mpc
-from .nmpc import NonlinearMPC, build_nmpc
+from .mpc import LinearMPC, MPCProblem, build_mpc
+from .nmpc import NMPCProblem, NonlinearMPC, build_nmpc
+from .status import SolveStatus
 from .synthesis import ControllerSet, synthesize
 from .weights import Weights, weight_matrices
 
-__all__ = ["Controller", "ControllerSet", "LQRController", "LinearMPC", "NonlinearMPC", "StepResult",
-           "Weights", "build_mpc", "build_nmpc", "export_controllers", "synthesize", "weight_matrices"]
+__all__ = ["Controller", "ControllerSet", "LQRController", "LinearMPC", "MPCProblem", "NMPCProblem",
+           "NonlinearMPC", "SolveStatus", "StepResult", "Weights", "build_mpc", "build_nmpc",
+           "export_controllers", "synthesize", "weight_matrices"]

@@ -1,9 +1,12 @@
-"""QP back ends of the linear MPC: OSQP (sparse or condensed) and DAQP (dense, condensed).
+"""QP back ends of the linear MPC (OSQP sparse or condensed, DAQP dense) and the one DAQP
+wrapper that the linear MPC and the NMPC's real-time iteration share.
 
-Private helpers of :mod:`fpcontrol.controllers.mpc`. Each back end is built once from the
-scaled, condensed problem data of :class:`_ScaledProblem` and then called every step with
-the current scaled initial deviation ``xi0`` and the constraint offsets; it returns the
-optimal scaled input sequence and a solver status.
+Private helpers of :mod:`fpcontrol.controllers.mpc` and :mod:`fpcontrol.controllers.nmpc`.
+Each MPC back end is built once from the scaled, condensed problem data of
+:class:`_ScaledProblem` and then called every step with the current scaled initial
+deviation ``xi0`` and the constraint offsets; every back end returns a
+:class:`~fpcontrol.controllers.status.SolverResult` whose status went through that
+solver's table in :mod:`fpcontrol.controllers.status`.
 
 The QP (scaled variables, see ``mpc.py`` for the physical statement) is::
 
@@ -15,8 +18,12 @@ The QP (scaled variables, see ``mpc.py`` for the physical statement) is::
 
 from __future__ import annotations
 
+from ctypes import c_int
+
 import numpy as np
 import scipy.sparse as sp
+
+from .status import SolverResult, SolveStatus, resolve_status
 
 __all__: list[str] = []  # private module
 
@@ -39,18 +46,97 @@ OSQP_SETTINGS = dict(
     scaling=10,
 )
 
-DAQP_OK = (1, 2)  # optimal, soft-optimal
-DAQP_STATUS = {
-    1: "solved",
-    2: "solved_soft",
-    -1: "primal_infeasible",
-    -2: "cycling",
-    -3: "unbounded",
-    -4: "max_iter_reached",
-    -5: "nonconvex",
-    -6: "overdetermined_initial_active_set",
-    -7: "time_limit_reached",
-}
+
+class DAQPSolver:
+    """The one DAQP wrapper: ``min ½ zᵀHz + fᵀz`` s.t. ``blower ≤ [z; A z] ≤ bupper``.
+
+    Two ways to use it, one result: :meth:`setup` once and :meth:`resolve` after
+    :meth:`update` of the vectors (the linear MPC, whose matrices never change: DAQP keeps
+    its factorization and hot-starts from the previous active set), or :meth:`solve` with
+    new matrices every call (the NMPC's real-time iteration). The first ``n`` bounds are
+    simple bounds on ``z``; the rest apply to the rows of ``A``.
+
+    Parameters
+    ----------
+    max_iterations : int, optional
+        DAQP ``iter_limit`` of the set-up model; DAQP's default (1000) when None.
+    """
+
+    name = "daqp"
+
+    def __init__(self, max_iterations: int | None = None):
+        import daqp
+
+        self._daqp = daqp
+        self.max_iterations = max_iterations
+        self._model = None
+
+    def setup(self, H, f, A, bupper, blower) -> None:
+        """Set up the persistent model (matrices fixed from now on).
+
+        Parameters
+        ----------
+        H : (n, n) array
+            Positive definite cost matrix.
+        f : (n,) array
+            Cost vector.
+        A : (r, n) array
+            General constraint rows.
+        bupper, blower : (n + r,) arrays
+            Bounds: simple bounds on ``z`` first, then the rows of ``A`` (``±inf`` for none).
+        """
+        self._model = self._daqp.Model()
+        sense = np.zeros(len(bupper), dtype=np.int32)
+        self._model.setup(H, f, A, bupper, blower, sense)
+        if self.max_iterations is not None:
+            s = self._model.settings
+            s["iter_limit"] = int(self.max_iterations)
+            self._model.settings = s
+
+    def update(self, f, bupper, blower) -> None:
+        """New cost vector and bounds for the set-up model (same shapes as :meth:`setup`).
+
+        Parameters
+        ----------
+        f : (n,) array
+        bupper, blower : (n + r,) arrays
+        """
+        self._model.update(f=f, bupper=bupper, blower=blower)
+
+    def resolve(self) -> SolverResult:
+        """Solve the set-up model with its current data (hot start from the last active set)."""
+        x, _, flag, info = self._model.solve()
+        return self._result(x, flag, info)
+
+    def solve(self, H, f, A, bupper, blower) -> SolverResult:
+        """One-shot solve with new matrices (no persistent model).
+
+        Parameters
+        ----------
+        H, f, A, bupper, blower
+            As :meth:`setup`.
+        """
+        sense = np.zeros(len(bupper), dtype=c_int)
+        x, _, flag, info = self._daqp.solve(H, f, A, bupper, blower, sense)
+        return self._result(x, flag, info)
+
+    def reset(self) -> None:
+        """Forget the set-up model (the next use must call :meth:`setup` again)."""
+        self._model = None
+
+    @property
+    def is_setup(self) -> bool:
+        """Whether :meth:`setup` has been called since the last :meth:`reset`."""
+        return self._model is not None
+
+    @staticmethod
+    def _result(x, flag, info) -> SolverResult:
+        status, message = resolve_status("daqp", flag)
+        iters = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
+        z = np.asarray(x, dtype=float)
+        if status.ok and not np.all(np.isfinite(z)):
+            status, message = SolveStatus.NUMERICAL_FAILURE, f"{message}, non-finite solution"
+        return SolverResult(status, message, iters, z if status.ok else None)
 
 
 class _ScaledProblem:
@@ -108,8 +194,6 @@ class DAQPBackend:
     name = "daqp"
 
     def __init__(self, prob: _ScaledProblem, max_iterations: int):
-        import daqp
-
         self.p = prob
         N, m, r = prob.N, prob.m, prob.r
         nu = N * m
@@ -143,10 +227,8 @@ class DAQPBackend:
             self.bl[nu:nv] = 0.0
         self.soft = soft
         self.nv = nv
-        self.model = daqp.Model()
         self._H = H
-        self._setup = False
-        self.max_iterations = max_iterations
+        self.qp = DAQPSolver(max_iterations)
 
     def _bounds(self, nu_lo, nu_hi, row_lo, row_hi):
         nu, nv = self.nu, self.nv
@@ -160,38 +242,28 @@ class DAQPBackend:
             self.bl[nv:] = row_lo[self.sel]
             self.bu[nv:] = row_hi[self.sel]
 
-    def solve(self, xi0, nu_lo, nu_hi, row_lo, row_hi):
-        """Return ``(solution or None, status, ok, iterations)``; the solution is the
-        scaled inputs ν (N·m) followed by the slacks."""
+    def solve(self, xi0, nu_lo, nu_hi, row_lo, row_hi, K=None) -> SolverResult:
+        """Solve from ``xi0``; the solution is the scaled inputs ν (N·m) followed by the
+        slacks. ``K`` (the warm-start tail of OSQP) is not used: DAQP hot-starts from its
+        previous active set."""
         self.f[:self.nu] = self.p.F @ xi0
         if self.n_general:
             shift = self.p.GP @ xi0
             row_lo = row_lo - shift
             row_hi = row_hi - shift
         self._bounds(nu_lo, nu_hi, row_lo, row_hi)
-        if not self._setup:
-            sense = np.zeros(self.nv + self.n_general, dtype=np.int32)
-            self.model.setup(self._H, self.f, self.Arows, self.bu, self.bl, sense)
-            s = self.model.settings
-            s["iter_limit"] = int(self.max_iterations)
-            self.model.settings = s
-            self._setup = True
+        if not self.qp.is_setup:
+            self.qp.setup(self._H, self.f, self.Arows, self.bu, self.bl)
         else:
-            self.model.update(f=self.f, bupper=self.bu, blower=self.bl)
-        x, _, flag, info = self.model.solve()
-        flag = int(flag)
-        ok = flag in DAQP_OK
-        return (np.array(x) if ok else None), DAQP_STATUS.get(flag, f"daqp_exitflag_{flag}"), ok, \
-            int(info["iterations"])
+            self.qp.update(self.f, self.bu, self.bl)
+        return self.qp.resolve()
 
     def forget(self):
-        pass
+        """Nothing to drop: the active set stays a valid hot start for a new target."""
 
     def reset(self):
-        import daqp
-
-        self.model = daqp.Model()
-        self._setup = False
+        """Forget the model and its active set (set up again at the next solve)."""
+        self.qp.reset()
 
 
 class OSQPBackend:
@@ -364,9 +436,9 @@ class OSQPBackend:
             i += N * blk
         return zs, ys
 
-    def solve(self, xi0, nu_lo, nu_hi, row_lo, row_hi, K=None):
-        """Return ``(solution or None, status, ok, iterations)``; the solution is the
-        scaled inputs ν (N·m) followed by the slacks."""
+    def solve(self, xi0, nu_lo, nu_hi, row_lo, row_hi, K=None) -> SolverResult:
+        """Solve from ``xi0``; the solution is the scaled inputs ν (N·m) followed by the
+        slacks. ``K`` (scaled LQR gain) completes the last stage of the shifted warm start."""
         self._fill(xi0, nu_lo, nu_hi, row_lo, row_hi)
         if self.form == "sparse":
             self.solver.update(l=self.l, u=self.u)
@@ -376,13 +448,12 @@ class OSQPBackend:
             zs, ys = self._warm(K)
             self.solver.warm_start(x=zs, y=ys)
         res = self.solver.solve(raise_error=False)
-        st = self._osqp.SolverStatus(res.info.status_val)
-        ok = st == self._osqp.SolverStatus.OSQP_SOLVED
-        if ok:
+        status, message = resolve_status("osqp", self._osqp.SolverStatus(res.info.status_val).name)
+        if status.ok:
             self._z = np.array(res.x)
             self._y = np.array(res.y)
             nu = self._z[self.nx:]
         else:
             self._z = None
             nu = None
-        return nu, res.info.status, ok, int(res.info.iter)
+        return SolverResult(status, message, int(res.info.iter), nu)

@@ -30,9 +30,11 @@ __all__ = [
     "unobservable_modes",
     "check_stabilizable",
     "check_detectable",
+    "check_decoupled",
     "partner_state",
     "PBH_RTOL",
     "BOUNDARY_RTOL",
+    "COUPLING_RTOL",
 ]
 
 #: Relative smallest-singular-value threshold of the PBH matrix (scaled problem): below it
@@ -42,6 +44,14 @@ PBH_RTOL = 1.5e-8
 #: Modes with ``Re λ >= −BOUNDARY_RTOL·max(1, |λ|max)`` (or ``|z| >= 1 − BOUNDARY_RTOL``) are
 #: tested: the undamped plant's eigenvalues sit on the boundary up to round-off (~1e-14).
 BOUNDARY_RTOL = 1e-8
+
+#: Largest coupling ``|A[kept, dropped]|`` accepted when states are dropped, relative to the
+#: largest ``|A|`` entry. A decoupled mode (the free rotation about an axisymmetric magnet's
+#: axis) has exact zeros there up to round-off (1e-18 relative on the shipped designs); a mode
+#: decoupled only by symmetry inherits the equilibrium's own error, converged to 1e-10 of the
+#: force scale (``find_equilibrium(rtol=1e-10)``). 1e-9 accepts both and refuses any coupling
+#: a kept state could feel.
+COUPLING_RTOL = 1e-9
 
 _PARTNERS = dict(RATE_OF)
 _PARTNERS.update({v: k for k, v in list(_PARTNERS.items())})
@@ -281,3 +291,42 @@ def check_detectable(
     raise SynthesisError(
         f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not detectable from {seen_by}: {fix}"
     )
+
+
+def check_decoupled(A, state_names, keep, *, where: str = "design") -> None:
+    """Raise :class:`SynthesisError` when the kept states depend on the dropped ones.
+
+    Dropping states (``[control.weights] drop_states``) is exact only when the kept rows of
+    ``A`` have no entry in the dropped columns: ``|A[kept, dropped]| <=``
+    :data:`COUPLING_RTOL` ``· max |A|``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+        State matrix (continuous or discrete) in the order of ``state_names``.
+    state_names : sequence of str
+        Names of the n states.
+    keep : (n,) bool array
+        True for the kept states.
+    where : str
+        Prefix of the error message (the design file).
+
+    Raises
+    ------
+    SynthesisError
+        Naming the dropped states, the coupling and the largest entry.
+    """
+    A = np.asarray(A, dtype=float)
+    keep = np.asarray(keep, dtype=bool)
+    drop = ~keep
+    if not drop.any() or not keep.any():
+        return
+    coupling = float(np.abs(A[np.ix_(keep, drop)]).max())
+    ref = max(float(np.abs(A).max()), 1e-300)
+    if coupling > COUPLING_RTOL * ref:
+        cols = [s for s, d in zip(state_names, drop, strict=True) if d]
+        raise SynthesisError(
+            f"{where}: [control.weights] drop_states = {cols} cannot be dropped: the kept states "
+            f"depend on them (|A| coupling {coupling:.3g} against {ref:.3g}); drop only decoupled "
+            "modes such as the free rotation about an axisymmetric magnet's axis"
+        )

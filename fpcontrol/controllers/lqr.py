@@ -1,12 +1,9 @@
 """LQR and LQI, continuous and discrete, on the named linear plant (python-control).
 
-The Riccati equations are solved in scaled coordinates: with ``x = Tx x̃`` and ``u = Tu ũ``
-(``Tx``, ``Tu`` diagonal, from :attr:`Weights.state_scale` / :attr:`Weights.input_scale`,
-the Bryson maxima) the weights become ``Q̃ = Tx Q Tx`` and ``R̃ = Tu R Tu`` — of order one
-instead of spanning ten decades — and the gain is unscaled as ``K = Tu K̃ Tx⁻¹``,
-``P = Tx⁻¹ P̃ Tx⁻¹``. The closed-loop eigenvalues are always recomputed from the unscaled
-gain (``eig(A − B K)``) and must be strictly stable; the relative Riccati residual is
-reported.
+The Riccati equations are solved by :func:`fpcontrol.controllers.riccati.solve_riccati`
+in coordinates scaled by :attr:`Weights.state_scale` / :attr:`Weights.input_scale` (the
+Bryson maxima), which checks the residual and that ``eig(A − B K)`` (unscaled) is strictly
+stable; the relative Riccati residual is reported.
 
 LQI adds integrators ``ż = y_I − r_I`` of chosen state outputs (holding an offset against
 the flux-pinning spring needs them):
@@ -23,38 +20,38 @@ The control law is ``u = u_ff(r) − K (x − r) − K_I z`` with the steady-sta
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..design.control import LQISettings
 from .base import StepResult, SynthesisError
-from .checks import check_detectable, check_stabilizable
+from .checks import check_decoupled, check_detectable, check_stabilizable
+from .riccati import solve_riccati
+from .status import SolveStatus
+from .weights import Weights
 
 __all__ = [
     "LQRController",
+    "LQRSettings",
     "lqr",
     "lqi",
-    "riccati_residual",
     "augment_integrators",
     "DEFAULT_INTEGRAL_TIME_S",
-    "RICCATI_RTOL",
 ]
 
 #: Default integral time τ (s) when ``[control.lqi]`` gives no integral weights: the
 #: integral of the error is allowed to reach ``x_max · τ`` (Bryson), i.e. ``Q_I = Q / τ²``.
 DEFAULT_INTEGRAL_TIME_S = 0.1
-#: Largest accepted relative Riccati residual (scaled problem). The solvers reach ~1e-13 on
-#: the order-one scaled problems; 1e-8 leaves room for the ill-conditioned DARE of a fast
-#: sample time without accepting a wrong solution.
-RICCATI_RTOL = 1e-8
 
 
 @dataclass
 class LQRController:
     """An LQR or LQI law with its synthesis data; a sampled controller with a step method.
 
-    Attributes
+    Built by :func:`lqr` and :func:`lqi`.
+
+    Parameters
     ----------
     name : str
         ``"lqr"`` (continuous design), ``"dlqr"`` (discrete), ``"lqi"`` or ``"dlqi"``.
@@ -88,6 +85,9 @@ class LQRController:
     input_limits : (m,) array
         Actuator limits, input units (``inf`` = none); ``step`` clips to them when
         ``saturate`` is True.
+    saturate : bool
+        Whether ``step`` clips the input to ``input_limits`` (and holds the integrators
+        while it does).
     """
 
     name: str
@@ -131,7 +131,22 @@ class LQRController:
         self._z = np.zeros(len(self.integrated))
 
     def law(self, x, reference=None, z=None) -> np.ndarray:
-        """The unsaturated input ``u_ff − K (x − r) − K_I z`` (no state update)."""
+        """The unsaturated input ``u_ff − K (x − r) − K_I z`` (no state update).
+
+        Parameters
+        ----------
+        x : (n,) array
+            State deviation from the equilibrium, plant order (SI).
+        reference : (n,) array, optional
+            Commanded state deviation (zeros when None).
+        z : (n_i,) array, optional
+            Integrator state, state unit·s; the controller's own when None.
+
+        Returns
+        -------
+        (m,) array
+            Input, input units.
+        """
         x = self._vector(x, "x")
         r = np.zeros_like(x) if reference is None else self._vector(reference, "reference")
         z = self._z if z is None else np.asarray(z, dtype=float)
@@ -150,8 +165,9 @@ class LQRController:
         Returns
         -------
         StepResult
-            ``status="ok"``, never a fallback; ``info["saturated"]`` tells whether the input
-            was clipped (then the integrators hold: conditional anti-windup).
+            ``status=SolveStatus.CLOSED_FORM``, never a fallback; ``info["saturated"]``
+            tells whether the input was clipped (then the integrators hold: conditional
+            anti-windup).
         """
         t0 = time.perf_counter()
         x = self._vector(x, "x")
@@ -167,7 +183,7 @@ class LQRController:
                 raise SynthesisError(f"{self.name}.step: integral action needs a sample time")
             idx = [self.states.index(s) for s in self.integrated]
             self._z = self._z + float(self.sample_time) * (x[idx] - r[idx])
-        return StepResult(u=u, status="ok", fallback=False, iterations=0,
+        return StepResult(u=u, status=SolveStatus.CLOSED_FORM, fallback=False, iterations=0,
                           solve_time=time.perf_counter() - t0, info={"saturated": saturated})
 
     def _vector(self, v, what) -> np.ndarray:
@@ -236,55 +252,6 @@ class LQRController:
 
 
 # ---------------------------------------------------------------------------- numerics
-def riccati_residual(A, B, Q, R, P, *, discrete: bool) -> float:
-    """Relative residual of the algebraic Riccati equation.
-
-    ``CARE: AᵀP + PA − PBR⁻¹BᵀP + Q``; ``DARE: AᵀPA − P − AᵀPB (R + BᵀPB)⁻¹ BᵀPA + Q``; the
-    Frobenius norm of the residual divided by the sum of the norms of the terms.
-    """
-    A, B, Q, R, P = (np.asarray(M, dtype=float) for M in (A, B, Q, R, P))
-    if discrete:
-        G = R + B.T @ P @ B
-        terms = [A.T @ P @ A, -P, -A.T @ P @ B @ np.linalg.solve(G, B.T @ P @ A), Q]
-    else:
-        terms = [A.T @ P, P @ A, -P @ B @ np.linalg.solve(R, B.T @ P), Q]
-    res = sum(terms)
-    return float(np.linalg.norm(res) / max(sum(np.linalg.norm(t) for t in terms), 1e-300))
-
-
-def _solve(A, B, Q, R, *, discrete: bool, method: str | None, where: str, name: str):
-    """Riccati solve through python-control; retry with scipy if slycot complains."""
-    import control
-
-    fn = control.dlqr if discrete else control.lqr
-    methods = [method] if method is not None else [None, "scipy"]
-    last = None
-    for m in methods:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error")
-                K, P, _ = fn(A, B, Q, R) if m is None else fn(A, B, Q, R, method=m)
-            used = m or ("slycot" if _has_slycot() else "scipy")
-            return np.asarray(K, dtype=float), np.asarray(P, dtype=float), used
-        except (Warning, ValueError, np.linalg.LinAlgError, ArithmeticError) as e:
-            last = e
-        except Exception as e:  # slycot raises its own error types
-            last = e
-    msg = str(last).splitlines()[0] if str(last) else type(last).__name__
-    raise SynthesisError(
-        f"{where}: {name} Riccati solve failed ({msg}): check that Q and R are positive "
-        "(semi)definite and every mode is controllable and weighted"
-    ) from last
-
-
-def _has_slycot() -> bool:
-    try:
-        import slycot  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def augment_integrators(A, B, states, integrated, *, discrete: bool, sample_time=None):
     """The LQI augmented plant.
 
@@ -352,73 +319,96 @@ def _check_Q(Q, where):
                              f"(smallest eigenvalue {ev.min():.3g})")
 
 
-def _design(
-    A, B, Q, R, *, states_full, keep, inputs, integrated, discrete, sample_time, xscale,
-    uscale, name, where, method, input_limits, saturate, feedforward_A,
-) -> LQRController:
+# ---------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class LQRSettings:
+    """How an LQR or LQI law is synthesized (filled by :func:`synthesize`, not a file section).
+
+    Parameters
+    ----------
+    discrete : bool
+        Design on the ZOH plant with the DARE instead of the CARE.
+    method : {None, "slycot", "scipy"}
+        Riccati solver (:func:`~fpcontrol.controllers.riccati.solve_riccati`); None tries
+        python-control's default and falls back to scipy on a warning or failure.
+    saturate : bool
+        Whether ``step`` clips to the actuator limits.
+    sample_time : float, optional
+        Step period of a continuous design, s (defaults to the plant's).
+    input_limits : (m,) array, optional
+        Actuator limits in input units for ``step``'s saturation (none when omitted).
+    """
+
+    discrete: bool = False
+    method: str | None = None
+    saturate: bool = True
+    sample_time: float | None = None
+    input_limits: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class _Synthesis:
+    """One LQR/LQI synthesis problem on the kept (and, for LQI, augmented) states."""
+
+    A: np.ndarray  # kept (augmented) state matrix, continuous or discrete
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    states: tuple[str, ...]  # the plant's full state names
+    keep: np.ndarray  # bool over ``states``
+    inputs: tuple[str, ...]
+    integrated: tuple[str, ...]
+    state_scale: np.ndarray  # kept (augmented) states
+    input_scale: np.ndarray
+    feedforward: tuple[np.ndarray, np.ndarray]  # (A_ff, B_ff): B_ff u = −A_ff r on the kept states
+    sample_time: float | None
+    input_limits: np.ndarray
+    name: str
+
+
+def _design(prob: _Synthesis, settings: LQRSettings, where: str) -> LQRController:
     """Synthesis on the kept (and augmented) states; returns a full-state controller."""
-    n_full = len(states_full)
-    kept = [s for s, k in zip(states_full, keep, strict=True) if k]
-    aug_names = kept + [f"int_{s}" for s in integrated]
+    discrete, name = settings.discrete, prob.name
+    n_full = len(prob.states)
+    kept = [s for s, k in zip(prob.states, prob.keep, strict=True) if k]
+    aug_names = kept + [f"int_{s}" for s in prob.integrated]
+    A, B, Q, R = prob.A, prob.B, prob.Q, prob.R
     _check_R(R, where)
     _check_Q(Q, where)
-    check_stabilizable(A, B, aug_names, inputs, discrete=discrete, state_scale=xscale,
-                       input_scale=uscale, where=where)
+    check_stabilizable(A, B, aug_names, prob.inputs, discrete=discrete, state_scale=prob.state_scale,
+                       input_scale=prob.input_scale, where=where)
     # Riccati: (A, Q^½) must have no unobservable mode on the boundary
     qd = np.sqrt(np.clip(np.diag(Q), 0.0, None))
     Cq = np.diag(qd)[qd > 0]
     if Cq.shape[0] < Q.shape[0]:
         check_detectable(
-            A, Cq, aug_names, discrete=discrete, state_scale=xscale, output_scale=np.ones(Cq.shape[0]),
-            where=where, seen_by=f"the {name} state weights Q",
+            A, Cq, aug_names, discrete=discrete, state_scale=prob.state_scale,
+            output_scale=np.ones(Cq.shape[0]), where=where, seen_by=f"the {name} state weights Q",
             fix="give those states a weight in [control.weights] state (or use bryson_state_max)",
         )
-    Tx = np.diag(xscale)
-    Tu = np.diag(uscale)
-    Tx_inv = np.diag(1.0 / xscale)
-    As = Tx_inv @ A @ Tx
-    Bs = Tx_inv @ B @ Tu
-    Qs = Tx @ Q @ Tx
-    Rs = Tu @ R @ Tu
-    Ks, Ps, used = _solve(As, Bs, Qs, Rs, discrete=discrete, method=method, where=where, name=name)
-    residual = riccati_residual(As, Bs, Qs, Rs, Ps, discrete=discrete)
-    if not np.isfinite(residual) or residual > RICCATI_RTOL:
-        raise SynthesisError(
-            f"{where}: {name} Riccati residual {residual:.3g} exceeds {RICCATI_RTOL:g}: the "
-            "weights are too ill-conditioned; widen the spread of [control.weights]"
-        )
-    K = Tu @ Ks @ Tx_inv
-    P = Tx_inv @ Ps @ Tx_inv
-    poles = np.linalg.eigvals(A - B @ K)
-    stable = np.all(np.abs(poles) < 1.0) if discrete else np.all(poles.real < 0.0)
-    if not stable:
-        worst = poles[np.argmax(np.abs(poles) if discrete else poles.real)]
-        bound = "|z| < 1" if discrete else "Re < 0"
-        raise SynthesisError(
-            f"{where}: {name} closed loop is not stable: pole {worst:.6g} violates {bound}; "
-            "check the weights and the sample time"
-        )
+    sol = solve_riccati(A, B, Q, R, discrete=discrete, state_scale=prob.state_scale,
+                        input_scale=prob.input_scale, method=settings.method, where=where, name=name)
     # back to the full plant state (dropped states get zero gain)
+    keep = prob.keep
     nk = len(kept)
-    ni = len(integrated)
+    ni = len(prob.integrated)
     m = B.shape[1]
     Kfull = np.zeros((m, n_full))
-    Kfull[:, keep] = K[:, :nk]
-    Ki = K[:, nk:] if ni else np.zeros((m, 0))
+    Kfull[:, keep] = sol.K[:, :nk]
+    Ki = sol.K[:, nk:] if ni else np.zeros((m, 0))
     idx = np.r_[np.flatnonzero(keep), n_full + np.arange(ni)].astype(int)
     Pfull = np.zeros((n_full + ni, n_full + ni))
-    Pfull[np.ix_(idx, idx)] = P
+    Pfull[np.ix_(idx, idx)] = sol.P
     # steady-state feedforward on the kept states: B u = -A r  (or B_d u = (I - A_d) r)
-    Ak, Bk = feedforward_A
-    Nu_k = -np.linalg.pinv(Bk) @ Ak
+    Ak, Bk = prob.feedforward
     Nu = np.zeros((m, n_full))
-    Nu[:, keep] = Nu_k
+    Nu[:, keep] = -np.linalg.pinv(Bk) @ Ak
     return LQRController(
-        name=name, discrete=discrete, sample_time=sample_time, states=tuple(states_full),
-        inputs=tuple(inputs), dropped=tuple(s for s, k in zip(states_full, keep, strict=True) if not k),
-        integrated=tuple(integrated), K=Kfull, K_i=Ki, P=Pfull, Q=np.asarray(Q, float),
-        R=np.asarray(R, float), poles=poles, riccati_residual=residual, method=used,
-        feedforward=Nu, input_limits=np.asarray(input_limits, dtype=float), saturate=saturate,
+        name=name, discrete=discrete, sample_time=prob.sample_time, states=tuple(prob.states),
+        inputs=tuple(prob.inputs), dropped=tuple(s for s, k in zip(prob.states, keep, strict=True) if not k),
+        integrated=tuple(prob.integrated), K=Kfull, K_i=Ki, P=Pfull, Q=np.asarray(Q, float),
+        R=np.asarray(R, float), poles=sol.poles, riccati_residual=sol.residual, method=sol.method,
+        feedforward=Nu, input_limits=prob.input_limits, saturate=settings.saturate,
     )
 
 
@@ -436,47 +426,34 @@ def _plant_parts(plant, weights, discrete: bool, where: str):
         T = float(plant.discrete.dt)
     else:
         A, B, T = plant.A, plant.B, plant.sample_time
-    Ac = plant.A
-    drop = ~keep
-    if drop.any():
-        # dropping is exact only when the kept dynamics do not depend on the dropped states
-        coupling = np.abs(Ac[np.ix_(keep, drop)]).max() if keep.any() else 0.0
-        ref = max(np.abs(Ac).max(), 1e-300)
-        if coupling > 1e-9 * ref:
-            cols = [s for s, d in zip(states, drop, strict=True) if d]
-            raise SynthesisError(
-                f"{where}: [control.weights] drop_states = {cols} cannot be dropped: the kept states "
-                f"depend on them (|A| coupling {coupling:.3g} against {ref:.3g}); drop only decoupled "
-                "modes such as the free rotation about an axisymmetric magnet's axis"
-            )
+    # dropping is exact only when the kept dynamics do not depend on the dropped states
+    check_decoupled(plant.A, states, keep, where=where)
     return states, keep, A[np.ix_(keep, keep)], B[keep], T
 
 
-def lqr(
-    plant, weights, *, discrete: bool = False, method: str | None = None, where: str = "design",
-    saturate: bool = True, sample_time: float | None = None, input_limits=None,
-) -> LQRController:
+def _common(plant, settings: LQRSettings, keep, A, B, T):
+    """Input limits, feedforward data and step period shared by :func:`lqr` and :func:`lqi`."""
+    lim = _limits(plant, settings.input_limits)
+    Ac, Bc = plant.A[np.ix_(keep, keep)], plant.B[keep]
+    ff = (A - np.eye(A.shape[0]), B) if settings.discrete else (Ac, Bc)
+    period = T if settings.discrete else (settings.sample_time or T)
+    return lim, ff, period
+
+
+def lqr(plant, settings: LQRSettings | None, weights: Weights, *, where: str = "design") -> LQRController:
     """LQR on a :class:`~fpcontrol.plant.linearization.LinearPlant`.
 
     Parameters
     ----------
     plant : LinearPlant
-        Named plant; ``plant.discrete`` is used when ``discrete``.
+        Named plant; ``plant.discrete`` is used when ``settings.discrete``.
+    settings : LQRSettings or None
+        Continuous or discrete design, Riccati method, saturation, step period and input
+        limits; None for the defaults (continuous, no limits).
     weights : Weights
         Q on the kept states, R on the inputs, scales (:func:`weight_matrices`).
-    discrete : bool
-        Design on the ZOH plant with ``control.dlqr`` instead of ``control.lqr``.
-    method : {None, "slycot", "scipy"}, keyword-only
-        Riccati solver; None tries python-control's default and falls back to scipy on a
-        warning or failure.
-    where : str
+    where : str, keyword-only
         Prefix of error messages (the design file).
-    saturate : bool
-        Whether ``step`` clips to the actuator limits.
-    sample_time : float, optional
-        Step period of a continuous design, s (defaults to the plant's).
-    input_limits : (m,) array, optional
-        Actuator limits in input units for ``step``'s saturation (none when omitted).
 
     Returns
     -------
@@ -485,20 +462,19 @@ def lqr(
     Raises
     ------
     SynthesisError
-        Uncontrollable or unweighted boundary modes, R not positive definite, a failed
-        Riccati solve, an unstable closed loop.
+        Uncontrollable or unweighted boundary modes, R not positive definite, a dropped
+        state the kept ones depend on, a failed Riccati solve, an unstable closed loop.
     """
-    states, keep, A, B, T = _plant_parts(plant, weights, discrete, where)
-    lim = _limits(plant, input_limits)
-    Ac, Bc = plant.A[np.ix_(keep, keep)], plant.B[keep]
-    ff = (A - np.eye(A.shape[0]), B) if discrete else (Ac, Bc)
-    return _design(
-        A, B, weights.Q, weights.R, states_full=states, keep=keep, inputs=plant.inputs,
-        integrated=(), discrete=discrete, sample_time=T if discrete else (sample_time or T),
-        xscale=np.asarray(weights.state_scale, float), uscale=np.asarray(weights.input_scale, float),
-        name="dlqr" if discrete else "lqr", where=where, method=method, input_limits=lim,
-        saturate=saturate, feedforward_A=ff,
+    settings = settings or LQRSettings()
+    states, keep, A, B, T = _plant_parts(plant, weights, settings.discrete, where)
+    lim, ff, period = _common(plant, settings, keep, A, B, T)
+    prob = _Synthesis(
+        A=A, B=B, Q=weights.Q, R=weights.R, states=states, keep=keep, inputs=tuple(plant.inputs),
+        integrated=(), state_scale=np.asarray(weights.state_scale, float),
+        input_scale=np.asarray(weights.input_scale, float), feedforward=ff, sample_time=period,
+        input_limits=lim, name="dlqr" if settings.discrete else "lqr",
     )
+    return _design(prob, settings, where)
 
 
 def _limits(plant, input_limits):
@@ -510,25 +486,25 @@ def _limits(plant, input_limits):
     return lim
 
 
-def lqi(
-    plant, weights, settings, *, discrete: bool = False, method: str | None = None,
-    where: str = "design", saturate: bool = True, sample_time: float | None = None,
-    input_limits=None,
-) -> LQRController:
+def lqi(plant, settings: LQISettings, weights: Weights, *, lqr_settings: LQRSettings | None = None,
+        where: str = "design") -> LQRController:
     """LQR with integral action on chosen states (LQI).
 
     Parameters
     ----------
     plant : LinearPlant
-    weights : Weights
+        Named plant; ``plant.discrete`` is used for a discrete design.
     settings : LQISettings
         ``outputs`` (states to integrate) and ``integral`` (explicit weights, 1/(unit·s)²)
         or ``bryson_integral_max`` (allowed integral, unit·s); by default
         ``Q_I = Q_out / τ²`` with τ = :data:`DEFAULT_INTEGRAL_TIME_S`.
-    discrete : bool
-        Discrete integrator form ``z[k+1] = z[k] + T (x_I[k] − r_I)`` on the ZOH plant.
-    method, where, saturate, sample_time, input_limits
-        As for :func:`lqr`.
+    weights : Weights
+        Q on the kept states, R on the inputs, scales.
+    lqr_settings : LQRSettings, optional, keyword-only
+        As for :func:`lqr`; with ``discrete`` the integrator is the discrete form
+        ``z[k+1] = z[k] + T (x_I[k] − r_I)`` on the ZOH plant.
+    where : str, keyword-only
+        Prefix of error messages (the design file).
 
     Returns
     -------
@@ -541,7 +517,8 @@ def lqi(
         As :func:`lqr`; an integrated state that is dropped; integrators that cannot be
         driven (a transmission zero at 0 / 1).
     """
-    states, keep, A, B, T = _plant_parts(plant, weights, discrete, where)
+    opts = lqr_settings or LQRSettings()
+    states, keep, A, B, T = _plant_parts(plant, weights, opts.discrete, where)
     kept = [s for s, k in zip(states, keep, strict=True) if k]
     outs = tuple(settings.outputs)
     for s in outs:
@@ -550,7 +527,7 @@ def lqi(
                 f"{where}: [control.lqi] outputs names {s!r}, which is "
                 f"{'dropped by drop_states' if s in states else 'not a plant state'}"
             )
-    Aa, Ba, _ = augment_integrators(A, B, kept, outs, discrete=discrete, sample_time=T)
+    Aa, Ba, _ = augment_integrators(A, B, kept, outs, discrete=opts.discrete, sample_time=T)
     qi = np.empty(len(outs))
     zscale = np.empty(len(outs))
     xs = np.asarray(weights.state_scale, dtype=float)
@@ -568,13 +545,10 @@ def lqi(
     Qa = np.zeros((len(kept) + len(outs),) * 2)
     Qa[: len(kept), : len(kept)] = weights.Q
     Qa[len(kept):, len(kept):] = np.diag(qi)
-    lim = _limits(plant, input_limits)
-    Ac, Bc = plant.A[np.ix_(keep, keep)], plant.B[keep]
-    ff = (A - np.eye(A.shape[0]), B) if discrete else (Ac, Bc)
-    return _design(
-        Aa, Ba, Qa, weights.R, states_full=states, keep=keep, inputs=plant.inputs,
-        integrated=outs, discrete=discrete, sample_time=T if discrete else (sample_time or T),
-        xscale=np.r_[xs, zscale], uscale=np.asarray(weights.input_scale, float),
-        name="dlqi" if discrete else "lqi", where=where, method=method, input_limits=lim,
-        saturate=saturate, feedforward_A=ff,
+    lim, ff, period = _common(plant, opts, keep, A, B, T)
+    prob = _Synthesis(
+        A=Aa, B=Ba, Q=Qa, R=weights.R, states=states, keep=keep, inputs=tuple(plant.inputs),
+        integrated=outs, state_scale=np.r_[xs, zscale], input_scale=np.asarray(weights.input_scale, float),
+        feedforward=ff, sample_time=period, input_limits=lim, name="dlqi" if opts.discrete else "lqi",
     )
+    return _design(prob, opts, where)

@@ -1,13 +1,15 @@
 """Linear MPC on the discrete plant: soft state limits, gap and corridor constraints, OSQP/DAQP.
 
-The controller is built once (:func:`build_mpc` or :class:`LinearMPC`) and then driven
-sample by sample with :meth:`LinearMPC.step`, which returns a
-:class:`~fpcontrol.controllers.base.StepResult`.
+A controller is described separately from its solver: :class:`MPCProblem` is the
+optimization (prediction model, weights, terminal cost, input limits, soft state rows,
+scaling) and :class:`LinearMPC` solves it each sample with one back end
+(``solver="daqp"`` or ``"osqp"``). :func:`build_mpc` builds both from a design's settings;
+:meth:`LinearMPC.step` returns a :class:`~fpcontrol.controllers.base.StepResult`.
 
 The QP solved at every step (physical units)
 --------------------------------------------
 With the current state deviation ``x`` (from the plant's equilibrium), the steady-state
-target ``(x_ss, u_ss)`` of the commanded reference (:meth:`LinearMPC.steady_state`) and
+target ``(x_ss, u_ss)`` of the commanded reference (:meth:`MPCProblem.steady_state`) and
 horizon ``N``::
 
     minimize    Σ_{k=0}^{N-1} (x_k − x_ss)ᵀ Q (x_k − x_ss) + (u_k − u_ss)ᵀ R (u_k − u_ss)
@@ -18,12 +20,13 @@ horizon ``N``::
                 lower_i − σ_i s_{k,i} ≤ G_i x_k ≤ upper_i + σ_i s_{k,i},
                 s_{k,i} ≥ 0                                            (k = 1..N)
 
-``P`` is the discrete Riccati (DARE) solution of ``(A, B, Q, R)``; the rows ``G`` are the
-linearized magnet-to-surface gaps, the approach-corridor faces and the validity-envelope
-bounds (:class:`StateConstraints`), each with its slack scale ``σ_i``. The slacks carry an
-exact (l1) penalty ``ρ = slack_weight`` plus a small quadratic ``ρ₂`` that keeps the
-Hessian positive definite; with ``hard_state_constraints`` there are no slacks. Only the
-first input ``u_0`` is applied.
+``P`` is the discrete Riccati (DARE) solution of ``(A, B, Q, R)``
+(:func:`~fpcontrol.controllers.riccati.solve_riccati`); the rows ``G`` are the linearized
+magnet-to-surface gaps, the approach-corridor faces and the validity-envelope bounds
+(:class:`StateConstraints`), each with its slack scale ``σ_i``. The slacks carry an exact
+(l1) penalty ``ρ = slack_weight`` plus a small quadratic ``ρ₂`` that keeps the Hessian
+positive definite; with ``hard_state_constraints`` there are no slacks. Only the first
+input ``u_0`` is applied.
 
 How it is solved
 ----------------
@@ -35,16 +38,17 @@ limit, ``x̂ = x / d_x``, ``û = u / d_u``. Then:
 * ``solver="osqp"``: OSQP on the sparse formulation (states, inputs and slacks as
   variables, dynamics as equality rows), set up once; each step updates ``l``/``u`` with the
   new initial state and target and warm-starts primal and dual from the previous solution
-  shifted one stage (the last stage completed by the LQR law); tight ``eps`` and solution
-  polishing make the first input exact to the active set.
+  shifted one stage (the last stage completed by the LQR law). A small relative tolerance
+  (``_qp.OSQP_SETTINGS``) keeps the first input within a few 1e-5 of the range without
+  polishing.
 * ``solver="daqp"``: the condensed, inputs-and-slacks-only QP (states eliminated through
   the prediction matrices) solved by the dense dual active-set solver DAQP, set up once and
   hot-started from the previous active set. It is exact (an active-set solve) and, on this
   plant, several times faster than OSQP.
 
-On any solver status other than success (infeasible, iteration limit, ...) the step returns
-the saturated LQR input ``sat(u_ss − K (x − x_ss))`` with ``fallback=True`` and the
-solver's status.
+When the solve's :class:`~fpcontrol.controllers.status.SolveStatus` is not ``ok``
+(infeasible, iteration limit, ...) the step returns the saturated LQR input
+``sat(u_ss − K (x − x_ss))`` with ``fallback=True`` and that status.
 
 References
 ----------
@@ -66,11 +70,14 @@ from ..errors import MPCError
 from ..plant.states import LINEAR_STATE_NAMES, POSE_STATES
 from ._qp import DAQPBackend, OSQPBackend, _ScaledProblem
 from .base import StepResult
+from .checks import check_decoupled
+from .riccati import solve_riccati
 
 __all__ = [
     "MPCError",
     "StateConstraints",
     "SteadyState",
+    "MPCProblem",
     "LinearMPC",
     "build_mpc",
     "gap_constraints",
@@ -78,11 +85,13 @@ __all__ = [
     "envelope_constraints",
     "POSE_STATES",
     "CORRIDOR_FACES",
+    "SOLVERS",
 ]
 
 #: Faces of the polyhedral (inscribed) approximation of the approach cone.
 CORRIDOR_FACES = 8
-_SOLVERS = ("osqp", "daqp")
+#: QP back ends of :class:`LinearMPC`.
+SOLVERS = ("osqp", "daqp")
 
 
 # ---------------------------------------------------------------------------- constraints
@@ -90,7 +99,7 @@ _SOLVERS = ("osqp", "daqp")
 class StateConstraints:
     """Linear state rows ``lower ≤ G δx ≤ upper`` applied at stages 1..N.
 
-    Attributes
+    Parameters
     ----------
     G : (r, n) array
         Row coefficients on the state deviation (plant state order and units).
@@ -131,14 +140,31 @@ class StateConstraints:
 
     @property
     def n_rows(self) -> int:
+        """Number of rows r."""
         return self.G.shape[0]
 
     @classmethod
     def empty(cls, n: int) -> StateConstraints:
+        """No rows, on ``n`` states.
+
+        Parameters
+        ----------
+        n : int
+            Number of states.
+        """
         return cls(np.zeros((0, n)), np.zeros(0), np.zeros(0), np.zeros(0), ())
 
     @classmethod
     def stack(cls, parts, n: int) -> StateConstraints:
+        """The rows of several sets, in order.
+
+        Parameters
+        ----------
+        parts : sequence of StateConstraints or None
+            Sets to stack (None and empty sets are skipped).
+        n : int
+            Number of states (for an empty result).
+        """
         parts = [p for p in parts if p is not None and p.n_rows]
         if not parts:
             return cls.empty(n)
@@ -147,15 +173,12 @@ class StateConstraints:
                    sum((p.names for p in parts), ()))
 
     def to_dict(self) -> dict:
+        """JSON-ready rows (``None`` for an absent bound)."""
         def clean(a):
             return [None if not np.isfinite(v) else float(v) for v in np.asarray(a)]
 
         return {"G": self.G.tolist(), "lower": clean(self.lower), "upper": clean(self.upper),
                 "scale": self.scale.tolist(), "names": list(self.names)}
-
-
-def _skew(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def gap_constraints(interface, equilibrium, min_gap: float, *, scale: float = 1e-3) -> StateConstraints:
@@ -169,6 +192,7 @@ def gap_constraints(interface, equilibrium, min_gap: float, *, scale: float = 1e
     Parameters
     ----------
     interface : Interface
+        Geometry: magnet positions (body frame) and superconductor planes.
     equilibrium : Equilibrium
         Pose linearized about (``position``, m; ``quaternion``).
     min_gap : float, m
@@ -210,6 +234,21 @@ def corridor_constraints(equilibrium, half_angle: float, axis, apex, *, scale: f
     axis at ``2π i / faces``, each face is ``(d_i − cos(π/faces) tan(α) e)ᵀ w ≤ 0``: the
     polygon inscribed in the cone's circular section, so the polyhedron lies inside the cone.
 
+    Parameters
+    ----------
+    equilibrium : Equilibrium
+        Pose linearized about (its ``position``, m).
+    half_angle : float, rad
+        Cone half-angle, in (0, π/2).
+    axis : (3,) array
+        Cone axis (normalized here), inertial frame.
+    apex : (3,) array, m
+        Cone apex, inertial frame.
+    scale : float, m
+        Slack scale ``σ`` of every face.
+    faces : int
+        Number of planar faces of the inscribed polyhedron.
+
     Returns
     -------
     StateConstraints
@@ -248,6 +287,13 @@ def envelope_constraints(envelope, state_scale, *, level: float = 0.05, states=N
         Slack scale of each state (its characteristic magnitude, state units).
     level : float
         Error level of the envelope crossings (0.05 = 5 %).
+    states : sequence of str, optional
+        Names of the 12 states for the row labels (the linear state names by default).
+
+    Returns
+    -------
+    StateConstraints
+        One two-sided row per state with a finite envelope bound.
     """
     lo, hi = envelope.state_bounds(level)
     names = states or LINEAR_STATE_NAMES
@@ -287,9 +333,12 @@ class SteadyState:
     holdable: bool
 
 
-# ---------------------------------------------------------------------------- controller
-class LinearMPC:
-    """Linear MPC on a discrete plant (see the module docstring for the QP).
+# ---------------------------------------------------------------------------- problem
+class MPCProblem:
+    """The linear MPC's optimization problem, without a solver (see the module docstring).
+
+    Built once; it checks its data, scales the problem, solves the DARE of the terminal
+    cost and forms the condensed prediction matrices that every back end shares.
 
     Parameters
     ----------
@@ -298,14 +347,14 @@ class LinearMPC:
     B : (n, m) array
         Discrete input matrix.
     Q : (n, n) array
-        State weight, 1/(state unit)².
+        State weight, 1/(state unit)², positive semidefinite.
     R : (m, m) array
         Input weight, 1/(input unit)², positive definite.
     input_limits : (m,) array
         Symmetric input limits, input units (``inf`` for none).
-    horizon : int
+    horizon : int, keyword-only
         Prediction horizon N, samples (≥ 1).
-    sample_time : float, s
+    sample_time : float, s, keyword-only
         Sample time of ``A``, ``B``.
     constraints : StateConstraints, optional
         State rows (gaps, corridor, envelope); none by default.
@@ -315,18 +364,22 @@ class LinearMPC:
         Exact-penalty weight ``ρ`` on normalized slacks.
     slack_quadratic_weight : float
         Quadratic weight ``ρ₂`` on normalized slacks (keeps the Hessian definite).
-    solver : {"osqp", "daqp"}
-    max_iterations : int
-        Solver iteration limit; reaching it falls back to LQR.
-    state_scale, input_scale : (n,), (m,) arrays, optional
-        Characteristic magnitudes for scaling; defaults ``1/sqrt(diag Q)`` (1 where zero)
-        and the input limits (``1/sqrt(diag R)`` where unlimited).
+    state_scale : (n,) array, optional
+        Characteristic state magnitudes for scaling; default ``1/sqrt(diag Q)`` (1 where
+        zero).
+    input_scale : (m,) array, optional
+        Characteristic input magnitudes; default the input limits (``1/sqrt(diag R)``
+        where unlimited).
     fallback_gain : (m, n) array, optional
         LQR gain ``K`` of the fallback ``u = u_ss − K (x − x_ss)``; by default the DARE gain
         of ``(A, B, Q, R)``.
-    states, inputs : sequence of str, optional
-        Names (default ``x0..``, ``u0..``).
-    name : str
+    states : sequence of str, optional
+        State names (default ``x0..``).
+    inputs : sequence of str, optional
+        Input names (default ``u0..``).
+    full_states : sequence of str, optional
+        The plant's state names when ``states`` is a subset (dropped states): ``step``
+        and :meth:`steady_state` then also accept full-length vectors.
 
     Attributes
     ----------
@@ -334,17 +387,25 @@ class LinearMPC:
         Terminal weight, the DARE solution.
     K : (m, n) array
         Fallback gain.
-    last_solution : dict or None
-        Scaled optimal input sequence of the last successful solve and its target.
+    riccati : RiccatiSolution
+        The checked DARE solution of the scaled problem (residual, poles).
+    reference_outputs : tuple of str
+        The pose states a reference may set.
+
+    Raises
+    ------
+    MPCError
+        Wrong shapes, non-finite values, R not positive definite, Q not positive
+        semidefinite, a bad horizon, sample time, slack weight or input limit.
+    SynthesisError
+        The terminal-cost Riccati equation has no stabilizing solution.
     """
 
     def __init__(self, A, B, Q, R, input_limits, *, horizon: int, sample_time: float,
                  constraints: StateConstraints | None = None, hard_state_constraints: bool = False,
                  slack_weight: float = 1e4, slack_quadratic_weight: float = 1.0,
-                 solver: str = "osqp", max_iterations: int = 4000,
                  state_scale=None, input_scale=None, fallback_gain=None,
-                 states=None, inputs=None, name: str = "mpc", full_states=None,
-                 osqp_form: str = "sparse", osqp_settings: dict | None = None):
+                 states=None, inputs=None, full_states=None):
         A = _matrix(A, "A")
         n = A.shape[0]
         if A.shape != (n, n):
@@ -365,8 +426,6 @@ class LinearMPC:
             raise MPCError(f"horizon = {horizon!r} must be an integer >= 1")
         if not (isinstance(sample_time, int | float) and np.isfinite(sample_time) and sample_time > 0):
             raise MPCError(f"sample_time = {sample_time!r} s must be finite and > 0")
-        if solver not in _SOLVERS:
-            raise MPCError(f"solver = {solver!r} must be one of {', '.join(map(repr, _SOLVERS))}")
         if not (np.isfinite(slack_weight) and slack_weight > 0):
             raise MPCError(f"slack_weight = {slack_weight!r} must be finite and > 0")
         if not (np.isfinite(slack_quadratic_weight) and slack_quadratic_weight > 0):
@@ -379,14 +438,11 @@ class LinearMPC:
         if len(self.states) != n or len(self.inputs) != m:
             raise MPCError(f"{len(self.states)} state and {len(self.inputs)} input names for a "
                            f"{n}-state, {m}-input plant")
-        self.name = name
         self.sample_time = float(sample_time)
         self.horizon = int(horizon)
-        self.solver = solver
         self.hard_state_constraints = bool(hard_state_constraints)
         self.slack_weight = float(slack_weight)
         self.slack_quadratic_weight = float(slack_quadratic_weight)
-        self.max_iterations = int(max_iterations)
         self.A, self.B, self.Q, self.R = A, B, 0.5 * (Q + Q.T), 0.5 * (R + R.T)
         self.input_limits = lim
         self.constraints = constraints if constraints is not None else StateConstraints.empty(n)
@@ -407,7 +463,9 @@ class LinearMPC:
         Qh = self.Q * dx[:, None] * dx[None, :]
         Rh = self.R * du[:, None] * du[None, :]
         # ------------------------------------------------------------ terminal cost (DARE)
-        Ph, Kh = _dare(Ah, Bh, Qh, Rh)
+        self.riccati = solve_riccati(Ah, Bh, Qh, Rh, discrete=True, where="linear MPC",
+                                     name="terminal cost (DARE)")
+        Ph, Kh = self.riccati.P, self.riccati.K
         self.P = Ph / dx[:, None] / dx[None, :]
         if fallback_gain is None:
             self.K = Kh * du[:, None] / dx[None, :]
@@ -423,15 +481,9 @@ class LinearMPC:
         self._Gh = c.G * dx[None, :] / sig[:, None]
         self._clo = c.lower / sig
         self._chi = c.upper / sig
-        self._prob = _ScaledProblem(Ah, Bh, Qh, Rh, Ph, self._Gh, self._clo, self._chi, self.horizon,
-                                    self.slack_weight, self.slack_quadratic_weight,
-                                    self.hard_state_constraints)
-        self._Ah, self._Bh = Ah, Bh
-        if solver == "daqp":
-            self._backend = DAQPBackend(self._prob, self.max_iterations)
-        else:
-            self._backend = OSQPBackend(self._prob, self.max_iterations, form=osqp_form,
-                                        settings=osqp_settings)
+        self.qp = _ScaledProblem(Ah, Bh, Qh, Rh, Ph, self._Gh, self._clo, self._chi, self.horizon,
+                                 self.slack_weight, self.slack_quadratic_weight,
+                                 self.hard_state_constraints)
         # ------------------------------------------------------------ steady-state map
         self._full_states = tuple(full_states) if full_states is not None else self.states
         self._keep = np.array([s in self.states for s in self._full_states])
@@ -446,23 +498,21 @@ class LinearMPC:
         M = np.block([[Ah - np.eye(n), Bh], [Ch, np.zeros((p, m))]])
         self._ss_map = np.linalg.pinv(M)[:, n:]  # [x̂; û] = map · (r / d_x,pose)
         self._ss_M = M
-        self._target_key = None
-        self._target = None
-        self.last_solution = None
 
-    # ------------------------------------------------------------------ public
     @property
     def n_states(self) -> int:
+        """Number of (kept) states n."""
         return self.A.shape[0]
 
     @property
     def n_inputs(self) -> int:
+        """Number of inputs m."""
         return self.B.shape[1]
 
-    def reset(self) -> None:
-        """Forget the warm start (the solver is set up again on the same data)."""
-        self._backend.reset()
-        self.last_solution = None
+    @property
+    def full_states(self) -> tuple[str, ...]:
+        """The plant's state names (``states`` plus any dropped ones)."""
+        return self._full_states
 
     def steady_state(self, reference=None) -> SteadyState:
         """Target ``(x_ss, u_ss)`` holding the commanded pose against the pinning spring.
@@ -477,6 +527,10 @@ class LinearMPC:
             Commanded state deviation in the plant's state order (velocities and rates must
             be zero: a held pose is at rest), or just the pose components
             :attr:`reference_outputs` (m, rad). None: the equilibrium.
+
+        Returns
+        -------
+        SteadyState
 
         Raises
         ------
@@ -520,82 +574,40 @@ class LinearMPC:
         return SteadyState(requested=r.copy(), achieved=r * ratio, ratio=ratio,
                            x=xh * self.state_scale * ratio, u=u * ratio, holdable=worst <= 1.0)
 
-    def step(self, x_dev, reference_dev=None) -> StepResult:
-        """One MPC step: solve the QP from ``x_dev`` and return the first input.
+    def reduce(self, x) -> np.ndarray:
+        """The kept states of ``x`` (the full plant state when states were dropped).
 
         Parameters
         ----------
-        x_dev : (n,) array
-            State deviation from the equilibrium, plant state order (m, m/s, rad, rad/s);
-            the full plant state when states were dropped from the design.
-        reference_dev : array, optional
-            Commanded deviation, see :meth:`steady_state`; None for the equilibrium.
+        x : (n,) or (n_full,) array
+            State deviation, kept or full plant order.
 
-        Returns
-        -------
-        StepResult
-            ``u`` (input units), the solver ``status``, ``fallback`` (True when the LQR
-            input replaced a failed solve), ``iterations``, ``solve_time`` (s, the whole
-            step) and ``info`` (``solver``, ``target``: the :class:`SteadyState`,
-            ``max_slack``: largest normalized slack of the plan).
+        Raises
+        ------
+        MPCError
+            Wrong length or non-finite entries.
         """
-        t0 = time.perf_counter()
-        x = np.asarray(x_dev, dtype=float).reshape(-1)
+        x = np.asarray(x, dtype=float).reshape(-1)
         if x.size == len(self._full_states) and x.size != self.n_states:
             x = x[self._keep]
         if x.size != self.n_states:
             raise MPCError(f"x_dev has {x.size} entries; the plant has {self.n_states} states")
         if not np.all(np.isfinite(x)):
             raise MPCError(f"x_dev contains non-finite values: {x.tolist()}")
-        tgt = self._prepare(reference_dev)
-        ss, xh_ss, uh_ss, nu_lo, nu_hi, row_lo, row_hi = tgt
-        xi0 = x / self.state_scale - xh_ss
-        if self.solver == "osqp":
-            nu, status, ok, iters = self._backend.solve(xi0, nu_lo, nu_hi, row_lo, row_hi, self._Kh)
-        else:
-            nu, status, ok, iters = self._backend.solve(xi0, nu_lo, nu_hi, row_lo, row_hi)
-        if ok:
-            u = (nu[:self.n_inputs] + uh_ss) * self.input_scale
-            u = np.clip(u, -self.input_limits, self.input_limits)  # round-off at an active bound
-            self.last_solution = {"nu": nu, "xi0": xi0, "target": ss}
-        else:
-            u = np.clip(ss.u - self.K @ (x - ss.x), -self.input_limits, self.input_limits)
-            self.last_solution = None
-        info = {"solver": self.solver, "target": ss}
-        return StepResult(u=u, status=str(status), fallback=not ok, iterations=iters,
-                          solve_time=time.perf_counter() - t0, info=info)
-
-    def plan(self):
-        """Predicted inputs ``(N, m)`` and states ``(N + 1, n)`` of the last successful solve,
-        physical deviation units; None when the last step fell back."""
-        s = self.last_solution
-        if s is None:
-            return None
-        N, n, m = self.horizon, self.n_states, self.n_inputs
-        nu = s["nu"][:N * m]
-        xi = np.concatenate([s["xi0"], self._prob.Phi @ s["xi0"] + self._prob.Gam @ nu])
-        ss = s["target"]
-        xh_ss = ss.x / self.state_scale
-        uh_ss = ss.u / self.input_scale
-        U = (nu.reshape(N, m) + uh_ss) * self.input_scale
-        X = (xi.reshape(N + 1, n) + xh_ss) * self.state_scale
-        return U, X
+        return x
 
     def to_dict(self) -> dict:
-        """JSON-ready settings and names (for ``fpcontrol design`` exports; matrices are in
-        :meth:`arrays`)."""
+        """JSON-ready description (names, limits, scales, weights of the slacks, rows)."""
         def clean(a):
             return [None if not np.isfinite(v) else float(v) for v in np.asarray(a).reshape(-1)]
 
         return {
-            "type": "LinearMPC", "name": self.name, "solver": self.solver,
             "sample_time_s": self.sample_time, "horizon": self.horizon,
             "states": list(self.states), "inputs": list(self.inputs),
             "input_limits": clean(self.input_limits),
             "state_scale": self.state_scale.tolist(), "input_scale": self.input_scale.tolist(),
             "hard_state_constraints": self.hard_state_constraints,
             "slack_weight": self.slack_weight, "slack_quadratic_weight": self.slack_quadratic_weight,
-            "max_iterations": self.max_iterations,
             "state_constraints": self.constraints.to_dict(),
             "reference_outputs": list(self.reference_outputs),
             "terminal_cost": "discrete Riccati solution (DARE) of (A, B, Q, R)",
@@ -609,22 +621,198 @@ class LinearMPC:
                 "input_limits": self.input_limits, "G": c.G, "lower": c.lower, "upper": c.upper,
                 "scale": c.scale}
 
+    def __repr__(self) -> str:
+        return (f"MPCProblem({self.n_states} states, {self.n_inputs} inputs, horizon {self.horizon}, "
+                f"sample time {self.sample_time:g} s, {self.constraints.n_rows} state row(s), "
+                f"{'hard' if self.hard_state_constraints else 'soft'})")
+
+
+# ---------------------------------------------------------------------------- controller
+def _from_problem(attr: str, doc: str) -> property:
+    return property(lambda self: getattr(self.problem, attr), doc=doc)
+
+
+class LinearMPC:
+    """A linear MPC: an :class:`MPCProblem` solved each sample by one QP back end.
+
+    Parameters
+    ----------
+    problem : MPCProblem
+        The optimization (model, weights, terminal cost, limits, soft rows, scaling).
+    solver : {"osqp", "daqp"}
+        QP back end (see the module docstring).
+    max_iterations : int, keyword-only
+        Solver iteration limit; reaching it falls back to LQR.
+    osqp_form : {"sparse", "condensed"}, keyword-only
+        OSQP formulation: states as variables with the dynamics as equality rows, or
+        inputs only through the prediction matrices (the DAQP form).
+    osqp_settings : dict, optional, keyword-only
+        OSQP settings replacing ``_qp.OSQP_SETTINGS`` (``max_iter`` is always
+        ``max_iterations``).
+    name : str, keyword-only
+        Controller name (``"mpc"``).
+
+    Attributes
+    ----------
+    last_solution : dict or None
+        Scaled optimal input sequence of the last successful solve and its target.
+
+    Raises
+    ------
+    MPCError
+        ``problem`` is not an :class:`MPCProblem`, or an unknown ``solver``.
+    """
+
+    def __init__(self, problem: MPCProblem, solver: str = "osqp", *, max_iterations: int = 4000,
+                 osqp_form: str = "sparse", osqp_settings: dict | None = None, name: str = "mpc"):
+        if not isinstance(problem, MPCProblem):
+            raise MPCError(f"LinearMPC needs an MPCProblem, not {type(problem).__name__}")
+        if solver not in SOLVERS:
+            raise MPCError(f"solver = {solver!r} must be one of {', '.join(map(repr, SOLVERS))}")
+        if isinstance(max_iterations, bool) or int(max_iterations) < 1:
+            raise MPCError(f"max_iterations = {max_iterations!r} must be an integer >= 1")
+        self.problem = problem
+        self.solver = solver
+        self.max_iterations = int(max_iterations)
+        self.name = name
+        if solver == "daqp":
+            self._backend = DAQPBackend(problem.qp, self.max_iterations)
+        else:
+            self._backend = OSQPBackend(problem.qp, self.max_iterations, form=osqp_form,
+                                        settings=osqp_settings)
+        self._target_key = None
+        self._target = None
+        self.last_solution = None
+
+    sample_time = _from_problem("sample_time", "Sample time, s.")
+    horizon = _from_problem("horizon", "Prediction horizon N, samples.")
+    states = _from_problem("states", "Names of the (kept) states.")
+    inputs = _from_problem("inputs", "Names of the inputs.")
+    input_limits = _from_problem("input_limits", "Symmetric input limits, input units.")
+    constraints = _from_problem("constraints", "The state rows (StateConstraints).")
+    hard_state_constraints = _from_problem("hard_state_constraints", "State rows without slacks.")
+    slack_weight = _from_problem("slack_weight", "Exact-penalty weight ρ on normalized slacks.")
+    slack_quadratic_weight = _from_problem("slack_quadratic_weight", "Quadratic slack weight ρ₂.")
+    state_scale = _from_problem("state_scale", "Characteristic state magnitudes, state units.")
+    input_scale = _from_problem("input_scale", "Characteristic input magnitudes, input units.")
+    reference_outputs = _from_problem("reference_outputs", "The pose states a reference may set.")
+    n_states = _from_problem("n_states", "Number of (kept) states n.")
+    n_inputs = _from_problem("n_inputs", "Number of inputs m.")
+    A = _from_problem("A", "Discrete state matrix.")
+    B = _from_problem("B", "Discrete input matrix.")
+    Q = _from_problem("Q", "State weight.")
+    R = _from_problem("R", "Input weight.")
+    P = _from_problem("P", "Terminal weight, the DARE solution.")
+    K = _from_problem("K", "Fallback gain.")
+
+    def reset(self) -> None:
+        """Forget the warm start (the solver is set up again on the same data)."""
+        self._backend.reset()
+        self.last_solution = None
+
+    def steady_state(self, reference=None) -> SteadyState:
+        """The target of a reference: :meth:`MPCProblem.steady_state`.
+
+        Parameters
+        ----------
+        reference : (n,) or (p,) array, optional
+            Commanded deviation (pose components only may be non-zero); None: the
+            equilibrium.
+        """
+        return self.problem.steady_state(reference)
+
+    def step(self, x_dev, reference_dev=None) -> StepResult:
+        """One MPC step: solve the QP from ``x_dev`` and return the first input.
+
+        Parameters
+        ----------
+        x_dev : (n,) array
+            State deviation from the equilibrium, plant state order (m, m/s, rad, rad/s);
+            the full plant state when states were dropped from the design.
+        reference_dev : array, optional
+            Commanded deviation, see :meth:`MPCProblem.steady_state`; None for the
+            equilibrium.
+
+        Returns
+        -------
+        StepResult
+            ``u`` (input units), the solver's ``status`` (a SolveStatus) and ``message``,
+            ``fallback`` (True when the LQR input replaced a failed solve), ``iterations``,
+            ``solve_time`` (s, the whole step) and ``info`` (``solver``, ``target``: the
+            :class:`SteadyState`).
+
+        Raises
+        ------
+        MPCError
+            A state or reference of the wrong size, non-finite, or not holdable.
+        SolverStatusError
+            The solver returned a status its table does not map.
+        """
+        t0 = time.perf_counter()
+        p = self.problem
+        x = p.reduce(x_dev)
+        ss, xh_ss, uh_ss, nu_lo, nu_hi, row_lo, row_hi = self._prepare(reference_dev)
+        xi0 = x / p.state_scale - xh_ss
+        res = self._backend.solve(xi0, nu_lo, nu_hi, row_lo, row_hi, p._Kh)
+        if res.ok:
+            nu = res.solution
+            u = (nu[:p.n_inputs] + uh_ss) * p.input_scale
+            u = np.clip(u, -p.input_limits, p.input_limits)  # round-off at an active bound
+            self.last_solution = {"nu": nu, "xi0": xi0, "target": ss}
+        else:
+            u = np.clip(ss.u - p.K @ (x - ss.x), -p.input_limits, p.input_limits)
+            self.last_solution = None
+        info = {"solver": self.solver, "target": ss}
+        return StepResult(u=u, status=res.status, fallback=not res.ok, iterations=res.iterations,
+                          solve_time=time.perf_counter() - t0, message=res.message, info=info)
+
+    def plan(self):
+        """Predicted inputs ``(N, m)`` and states ``(N + 1, n)`` of the last successful solve,
+        physical deviation units; None when the last step fell back."""
+        s = self.last_solution
+        if s is None:
+            return None
+        N, n, m = self.horizon, self.n_states, self.n_inputs
+        nu = s["nu"][:N * m]
+        qp = self.problem.qp
+        xi = np.concatenate([s["xi0"], qp.Phi @ s["xi0"] + qp.Gam @ nu])
+        ss = s["target"]
+        xh_ss = ss.x / self.state_scale
+        uh_ss = ss.u / self.input_scale
+        U = (nu.reshape(N, m) + uh_ss) * self.input_scale
+        X = (xi.reshape(N + 1, n) + xh_ss) * self.state_scale
+        return U, X
+
+    def to_dict(self) -> dict:
+        """JSON-ready settings and names (for ``fpcontrol design`` exports; matrices are in
+        :meth:`arrays`)."""
+        return {"type": "LinearMPC", "name": self.name, "solver": self.solver,
+                "max_iterations": self.max_iterations, **self.problem.to_dict()}
+
+    def arrays(self) -> dict:
+        """Matrices of the QP: :meth:`MPCProblem.arrays`."""
+        return self.problem.arrays()
+
+    def __repr__(self) -> str:
+        return f"LinearMPC({self.problem!r}, solver={self.solver!r})"
+
     # ------------------------------------------------------------------ private
     def _prepare(self, reference):
         """Target and constraint offsets, cached while the reference does not change."""
         key = None if reference is None else np.asarray(reference, dtype=float).tobytes()
         if self._target is not None and key == self._target_key:
             return self._target
-        ss = self.steady_state(reference)
-        N = self.horizon
-        xh_ss = ss.x / self.state_scale
-        uh_ss = ss.u / self.input_scale
-        lim_h = self.input_limits / self.input_scale
+        p = self.problem
+        ss = p.steady_state(reference)
+        N = p.horizon
+        xh_ss = ss.x / p.state_scale
+        uh_ss = ss.u / p.input_scale
+        lim_h = p.input_limits / p.input_scale
         nu_lo = np.tile(-lim_h - uh_ss, N)
         nu_hi = np.tile(lim_h - uh_ss, N)
-        g_ss = self._Gh @ xh_ss
-        row_lo = np.tile(self._clo - g_ss, N)
-        row_hi = np.tile(self._chi - g_ss, N)
+        g_ss = p._Gh @ xh_ss
+        row_lo = np.tile(p._clo - g_ss, N)
+        row_hi = np.tile(p._chi - g_ss, N)
         if self._target is not None:
             self._backend.forget()
         self._target_key = key
@@ -642,49 +830,34 @@ def _matrix(a, what):
     return arr
 
 
-def _dare(A, B, Q, R):
-    """Scaled DARE: terminal weight P and gain K; checks the closed loop is stable."""
-    import scipy.linalg
-
-    try:
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as e:
-        raise MPCError(f"discrete Riccati equation has no stabilizing solution ({e}): a mode is "
-                       f"uncontrollable with these inputs or unobservable in Q; drop it "
-                       f"([control.weights] drop_states) or weight it") from e
-    P = 0.5 * (P + P.T)
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    rad = float(np.max(np.abs(np.linalg.eigvals(A - B @ K))))
-    if not rad < 1.0:
-        raise MPCError(f"LQR closed loop of the MPC terminal cost is not stable (spectral radius {rad:.6g})")
-    return P, K
-
-
 # ---------------------------------------------------------------------------- builder
-def build_mpc(plant_discrete, settings, design, weights, lqr_gain_discrete=None, *,
-              equilibrium=None, envelope=None, name: str = "mpc") -> LinearMPC:
+def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equilibrium=None,
+              envelope=None, name: str = "mpc") -> LinearMPC:
     """Build the linear MPC of a design from its discrete plant and settings.
 
     Parameters
     ----------
-    plant_discrete : LinearPlant or control.StateSpace
+    plant : LinearPlant or control.StateSpace
         The linear plant (its ``discrete`` model and ``equilibrium`` are used) or the
-        discrete ``StateSpace`` itself (then give ``equilibrium`` or it is found from the
-        design when the gap or corridor constraints need it).
+        discrete ``StateSpace`` itself (then give ``equilibrium`` or it is found from
+        ``interface`` when the gap or corridor constraints need it).
     settings : MPCSettings
         Horizon, solver, gap/corridor/envelope constraints, slack weights, iteration limit.
-    design : Design
-        Geometry for the gap rows (``design.interface``) and the input limits.
     weights : Weights
         Q and R (:func:`~fpcontrol.controllers.weights.weight_matrices`); their
         ``state_scale`` / ``input_scale`` scale the QP. Dropped states are removed from the
         plant (they must not drive the kept ones).
-    lqr_gain_discrete : (m, n) array, optional
+    interface : Interface, keyword-only
+        The design's model: geometry of the gap rows and the input limits.
+    fallback_gain : (m, n) array, optional, keyword-only
         Discrete LQR gain for the fallback (on the kept states); the DARE gain of the
         terminal cost by default.
-    equilibrium : Equilibrium, optional
-    envelope : Envelope, optional
+    equilibrium : Equilibrium, optional, keyword-only
+        Pose of the gap and corridor rows; the plant's by default.
+    envelope : Envelope, optional, keyword-only
         Validity envelope for ``settings.envelope_bounds``; computed when needed and absent.
+    name : str, keyword-only
+        Controller name.
 
     Returns
     -------
@@ -693,22 +866,25 @@ def build_mpc(plant_discrete, settings, design, weights, lqr_gain_discrete=None,
     Raises
     ------
     MPCError
-        A continuous plant, mismatched names, a dropped state that drives a kept one, or a
-        Riccati failure.
+        A continuous plant, mismatched names, or a bad setting.
+    SynthesisError
+        A dropped state that drives a kept one, or a Riccati failure.
     """
-    sysd = getattr(plant_discrete, "discrete", plant_discrete)
+    sysd = getattr(plant, "discrete", plant)
     if sysd is None:
         raise MPCError("the plant has no discrete model: give [control] sample_time_s")
     dt = getattr(sysd, "dt", None)
     if dt is None or dt is True or not (isinstance(dt, int | float) and dt > 0):
         raise MPCError(f"build_mpc needs a discrete plant with a sample time, got dt = {dt!r}")
+    if settings.solver not in SOLVERS:
+        raise MPCError(f"[control.mpc] solver = {settings.solver!r} must be one of "
+                       f"{', '.join(map(repr, SOLVERS))}")
     if equilibrium is None:
-        equilibrium = getattr(plant_discrete, "equilibrium", None)
+        equilibrium = getattr(plant, "equilibrium", None)
     A = np.asarray(sysd.A, dtype=float)
     B = np.asarray(sysd.B, dtype=float)
     states = tuple(sysd.state_labels)
     inputs = tuple(sysd.input_labels)
-    interface = design.interface
     if tuple(weights.inputs) != inputs:
         raise MPCError(f"weights are on inputs {list(weights.inputs)}, the plant has {list(inputs)}")
     kept = tuple(weights.states)
@@ -718,12 +894,7 @@ def build_mpc(plant_discrete, settings, design, weights, lqr_gain_discrete=None,
     keep = np.array([s in kept for s in states])
     if tuple(s for s in states if s in kept) != kept:
         raise MPCError(f"weights list states {list(kept)} in another order than the plant {list(states)}")
-    if not keep.all():
-        drive = np.abs(A[np.ix_(keep, ~keep)]).max(initial=0.0)
-        if drive > 1e-12 * max(1.0, np.abs(A).max()):
-            dropped = [s for s, k in zip(states, keep, strict=True) if not k]
-            raise MPCError(f"dropped states {dropped} drive the kept states (|A| up to {drive:.3g}): "
-                           f"they cannot be removed from the MPC model")
+    check_decoupled(A, states, keep, where="linear MPC")
     limits = np.asarray(interface.input_limits, dtype=float)
     need_pose = settings.min_gap is not None or settings.corridor_half_angle is not None
     if need_pose and equilibrium is None:
@@ -753,15 +924,13 @@ def build_mpc(plant_discrete, settings, design, weights, lqr_gain_discrete=None,
             # rows on dropped states (a tilt about a dropped axis): keep them out, say so
             raise MPCError("a state constraint depends on a dropped state; keep that state in the design")
         cons = StateConstraints(cons.G[:, keep], cons.lower, cons.upper, cons.scale, cons.names)
-    return LinearMPC(
+    problem = MPCProblem(
         A[np.ix_(keep, keep)], B[keep], weights.Q, weights.R, limits,
         horizon=settings.horizon, sample_time=float(dt), constraints=cons,
         hard_state_constraints=settings.hard_state_constraints,
         slack_weight=settings.slack_weight,
         slack_quadratic_weight=settings.slack_quadratic_weight,
-        solver=settings.solver, max_iterations=settings.max_iterations,
         state_scale=weights.state_scale, input_scale=None,
-        fallback_gain=lqr_gain_discrete, states=kept, inputs=inputs, name=name,
-        full_states=states,
+        fallback_gain=fallback_gain, states=kept, inputs=inputs, full_states=states,
     )
-
+    return LinearMPC(problem, settings.solver, max_iterations=settings.max_iterations, name=name)

@@ -2,15 +2,18 @@
 
 The prediction model is the one image model of :mod:`fpcontrol.plant.interface`, reached through
 :func:`fpcontrol.plant.symbolic.dynamics_function` (no physics is written here), integrated by
-RK4 with ``integrator_steps`` steps per sample. The optimal-control problem is written once
-and solved in one of two ways (``NMPCSettings.solver``):
+RK4 with ``integrator_steps`` steps per sample. The problem (:class:`NMPCProblem`: model,
+horizon, weights, terminal cost, constraints) is described separately from its solver;
+:class:`NonlinearMPC` writes the optimal-control problem once and solves it in one of two
+ways (``solver``):
 
 * ``"rti"`` — a real-time iteration (Diehl 2005, Gros et al. 2016): each sample solves one
   sparse QP from the Gauss–Newton linearization of the shooting problem about the previous
   plan shifted by one stage, and takes the full step. The QP matrices come from one named
-  ``casadi.Function`` (``fpcontrol_nmpc_qp``); the QP is solved by CasADi's ``qrqp``
-  (exact, active set) or ``osqp``. After :meth:`NonlinearMPC.reset` the first sample
-  iterates the same SQP to convergence from an LQR roll-out.
+  ``casadi.Function`` (``fpcontrol_nmpc_stage``, mapped over the horizon); the condensed
+  dense QP is solved by DAQP (the wrapper the linear MPC uses) or CasADi's ``qrqp``, both
+  exact active-set solvers. After :meth:`NonlinearMPC.reset` the first sample iterates the
+  same SQP to convergence from an LQR roll-out.
 * ``"ipopt"`` — the same NLP solved to convergence by IPOPT (exact Hessian), warm-started
   from the shifted previous primal and dual solution.
 
@@ -28,7 +31,8 @@ are hard, one slack per soft path constraint and stage. The cost is
 with ``e = [δr, δv, δθ, δω]`` the 12-element deviation from the reference in the linear
 plant's convention (:mod:`fpcontrol.plant.linearization`): ``δθ = 2 vec(q_r* ⊗ q)/|q|``, the small
 body-axis rotation vector of ``q = q_r ⊗ exp(δθ/2)``. ``P`` is the discrete Riccati
-matrix of the linear plant at the same sample time unless given. ``u_r`` holds the body at
+matrix of the linear plant at the same sample time unless given
+(:func:`~fpcontrol.controllers.riccati.solve_riccati`). ``u_r`` holds the body at
 rest at the reference pose (least squares, clipped to the limits).
 
 Constraints: the shooting defects; hard input limits; for every magnet i, superconductor k
@@ -45,7 +49,7 @@ quaternion is normalized and its sign chosen in the hemisphere of the reference 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -56,28 +60,34 @@ from ..plant.equilibrium import find_equilibrium, rotvec_quaternion
 from ..plant.interface import Interface, _rotation
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.symbolic import dynamics_function
-from .base import STATUS_FALLBACK, StepResult
+from ._qp import DAQPSolver
+from .base import StepResult
+from .riccati import solve_riccati
+from .status import SolverResult, SolveStatus, resolve_status
 from .weights import DEFAULT_BRYSON_STATE_MAX, Weights, weight_matrices
 
 __all__ = [
+    "NMPCProblem",
     "NonlinearMPC",
     "build_nmpc",
     "deviation_function",
     "gap_function",
     "rk4_function",
     "QP_SOLVERS",
+    "SOLVERS",
 ]
 
 #: C compiler used by ``[control.nmpc] jit = true`` (CasADi's "shell" JIT back end).
 _JIT_COMPILER = "gcc"
 
-#: QP solvers (CasADi ``conic`` plugins) the real-time iteration can use.
+#: Dense QP solvers of the real-time iteration: DAQP (its Python package, the wrapper shared
+#: with the linear MPC) or CasADi's qrqp.
 QP_SOLVERS = ("daqp", "qrqp")
+#: Solvers of the optimal-control problem.
+SOLVERS = ("rti", "ipopt")
 
 _N_X = 13
 _N_E = 12
-#: IPOPT return statuses accepted as a solution.
-_IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 # ---------------------------------------------------------------------------- CasADi pieces
@@ -93,15 +103,14 @@ def _qmul(p, q):
     )
 
 
-def deviation_function(interface: Interface | None = None):
+def deviation_function():
     """``casadi.Function('fpcontrol_deviation', [x (13), x_ref (13)], [e (12)])``.
 
     ``e = [r − r_r (m), v − v_r (m/s), δθ (rad), ω − ω_r (rad/s)]`` with
     ``δθ = 2 vec(q_r* ⊗ q) / (|q| |q_r|)``: the body-axis rotation vector of
     ``q = q_r ⊗ exp(δθ/2)`` to first order (the convention of :mod:`fpcontrol.plant.linearization`),
     exact in direction and equal to ``2 sin(|δθ|/2)`` in size. It assumes ``q`` and ``q_r``
-    in the same hemisphere (``q · q_r ≥ 0``). ``interface`` is accepted for symmetry with
-    the other builders and unused.
+    in the same hemisphere (``q · q_r ≥ 0``).
     """
     import casadi as ca
 
@@ -122,6 +131,11 @@ def gap_function(interface: Interface):
     Signed distance of every magnet to every superconductor plane, ordered magnet-major
     (``i * K + k``) like ``Interface.gaps(...).ravel()``; positive in front of the surface.
     Geometry only: ``n_k · (r + R(q) b_i − O_k)``, with the model's own rotation matrix.
+
+    Parameters
+    ----------
+    interface : Interface
+        Magnet positions (body frame) and superconductor planes.
     """
     import casadi as ca
 
@@ -143,6 +157,15 @@ def rk4_function(interface: Interface, sample_time: float, steps: int = 1):
 
     Classical fourth-order Runge–Kutta with ``steps`` equal steps on
     :func:`fpcontrol.plant.symbolic.dynamics_function`.
+
+    Parameters
+    ----------
+    interface : Interface
+        The model integrated.
+    sample_time : float, s
+        The ZOH interval.
+    steps : int
+        RK4 steps per interval.
     """
     import casadi as ca
 
@@ -185,38 +208,6 @@ def _embed(weights: Weights, M_kept: np.ndarray) -> np.ndarray:
     return out
 
 
-def _dlqr(A, B, Q, R, xs, us, labels):
-    """Discrete LQR on a scaled system: ``P`` (state units) and gain ``K`` (u = −K x).
-
-    Scaling ``x = diag(xs) x̃``, ``u = diag(us) ũ`` brings the ten decades of this plant's
-    weights to order one before the Riccati solve; the closed loop is checked afterwards.
-    """
-    from scipy.linalg import solve_discrete_are
-
-    Sx, Su = np.diag(xs), np.diag(us)
-    Sxi = np.diag(1.0 / xs)
-    As, Bs = Sxi @ A @ Sx, Sxi @ B @ Su
-    Qs, Rs = Sx @ Q @ Sx, Su @ R @ Su
-    try:
-        Ps = solve_discrete_are(As, Bs, Qs, Rs)
-    except (np.linalg.LinAlgError, ValueError) as e:
-        raise DesignError(
-            f"NMPC terminal cost: the discrete Riccati equation on states {list(labels)} has no "
-            f"stabilizing solution ({e}); drop uncontrollable states ([control.weights] "
-            "drop_states) or pass terminal_weight"
-        ) from e
-    Ks = np.linalg.solve(Rs + Bs.T @ Ps @ Bs, Bs.T @ Ps @ As)
-    rho = float(np.max(np.abs(np.linalg.eigvals(As - Bs @ Ks))))
-    if not rho < 1.0:
-        raise DesignError(
-            f"NMPC terminal cost: the discrete LQR loop is not stable (spectral radius {rho:.6g}); "
-            "check the weights or pass terminal_weight"
-        )
-    P = Sxi @ Ps @ Sxi
-    K = Su @ Ks @ Sxi
-    return 0.5 * (P + P.T), K
-
-
 def _corridor(x, c, tan_a):
     """Approach cone ``tan(α) c·d − |d − (c·d) c|`` (m, ≥ 0 inside) on the centre of mass."""
     import casadi as ca
@@ -230,54 +221,42 @@ def _corridor(x, c, tan_a):
 
 
 class _DenseQP:
-    """Dense convex QP ``min ½zᵀHz + gᵀz, Cz ≥ lba, lbz ≤ z ≤ ubz`` by DAQP.
+    """Dense convex QP ``min ½zᵀHz + gᵀz, Cz ≥ lba, lbz ≤ z ≤ ubz`` of the RTI.
 
-    DAQP (a dual active-set solver, exact to round-off) through its own Python package when
-    installed, else the copy bundled with CasADi (``casadi.conic('daqp')``, slower by the
-    matrix conversions); ``"qrqp"`` selects CasADi's qrqp on the same dense QP.
+    ``"daqp"``: the DAQP wrapper shared with the linear MPC (one-shot solves: the matrices
+    change every sample); ``"qrqp"``: CasADi's qrqp on the same dense QP. Both map their
+    native status through their table in :mod:`fpcontrol.controllers.status`.
     """
 
     def __init__(self, solver: str, n: int, m: int):
         self.n, self.m = n, m
-        self._daqp = None
+        self.solver = solver
         if solver == "daqp":
-            try:
-                import daqp
-
-                self._daqp = daqp
-            except ImportError:
-                self._daqp = None
-        self.backend = "daqp" if self._daqp is not None else f"casadi.conic({solver!r})"
-        if self._daqp is None:
+            self._daqp = DAQPSolver()
+            self.backend = "daqp"
+        else:
             import casadi as ca
 
-            opts = {"error_on_fail": False}
-            if solver == "qrqp":
-                opts.update({"print_iter": False, "print_header": False, "print_info": False})
+            self.backend = f"casadi.conic({solver!r})"
+            opts = {"error_on_fail": False, "print_iter": False, "print_header": False,
+                    "print_info": False}
             self._conic = ca.conic("fpcontrol_nmpc_dense_qp", solver,
                                    {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}, opts)
 
-    def solve(self, H, g, C, lba, lbz, ubz):
-        """Returns ``(ok, status, iterations, z)``."""
-        if self._daqp is not None:
-            from ctypes import c_int
-
+    def solve(self, H, g, C, lba, lbz, ubz) -> SolverResult:
+        """Solve the QP; the solution is ``z`` (None unless the status is ok)."""
+        if self.solver == "daqp":
             big = 1e30  # DAQP's "no bound"
             bu = np.r_[np.minimum(ubz, big), np.full(self.m, big)]
             bl = np.r_[np.maximum(lbz, -big), np.maximum(lba, -big)]
-            sense = np.zeros(self.n + self.m, dtype=c_int)
-            z, _, flag, info = self._daqp.solve(H, g, C, bu, bl, sense)
-            ok = flag in (1, 2) and np.all(np.isfinite(z))
-            status = {1: "solved", 2: "solved (soft)", -1: "primal_infeasible", -2: "cycling",
-                      -3: "unbounded", -4: "max_iter_reached", -5: "nonconvex",
-                      -6: "overdetermined_working_set"}.get(int(flag), f"daqp_exitflag_{flag}")
-            return ok, status, int(info.get("iterations", 0) if isinstance(info, dict) else 0), \
-                np.asarray(z, dtype=float)
+            return self._daqp.solve(H, g, C, bu, bl)
         sol = self._conic(h=H, g=g, a=C, lba=lba, uba=np.full(self.m, np.inf), lbx=lbz, ubx=ubz)
         st = self._conic.stats()
+        status, message = resolve_status(self.solver, st.get("return_status"))
         z = np.asarray(sol["x"], dtype=float).ravel()
-        ok = bool(st.get("success", False)) and np.all(np.isfinite(z))
-        return ok, str(st.get("return_status", "unknown")), int(st.get("iter_count", 0) or 0), z
+        if status.ok and not np.all(np.isfinite(z)):
+            status, message = SolveStatus.NUMERICAL_FAILURE, f"{message}, non-finite solution"
+        return SolverResult(status, message, int(st.get("iter_count", 0) or 0), z if status.ok else None)
 
 
 @dataclass(frozen=True)
@@ -340,56 +319,172 @@ class _Layout:
         return out
 
 
-# ---------------------------------------------------------------------------- controller
-class NonlinearMPC:
-    """Nonlinear MPC of a flux-pinned body on the full image model.
+# ---------------------------------------------------------------------------- problem
+def _count(value, what: str, exc=DesignError) -> int:
+    """A positive integer setting, or a one-line error naming it."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
+        raise exc(f"{what} = {value!r} must be >= 1")
+    return int(value)
 
-    Build it with :func:`build_nmpc`; then call :meth:`reset` and :meth:`step` once per
-    sample.
 
-    Attributes
+@dataclass(frozen=True)
+class NMPCProblem:
+    """The nonlinear MPC's optimal-control problem, without a solver (module docstring).
+
+    Parameters
     ----------
-    name : str
-        ``"nmpc"``.
-    sample_time : float, s
-    horizon : int
-        Shooting intervals N.
-    settings : NMPCSettings
-    constraints : MPCSettings
-        The constraint settings shared with the linear MPC (min gap, corridor, softness).
+    interface : Interface
+        The prediction model (the one image model) and its input limits.
     equilibrium : Equilibrium
-        The pose deviations and returned inputs are measured from.
-    input_names : tuple of str
-    input_limits : (m,) array
-        Hard limits, input units (``inf`` where none).
+        Pose and inputs the deviations and returned inputs are measured from.
+    sample_time : float, s
+        Shooting interval.
+    weights : Weights
+        Q (on the kept linear states, embedded in the 12 deviation states) and R; their
+        scales scale the decision variables.
     terminal_weight : (12, 12) array
-        ``P`` on the deviation ``e``.
+        ``P`` on the deviation ``e``, symmetric positive semidefinite.
     lqr_gain : (m, 12) array
-        Discrete LQR gain used for the initial roll-out and as the last-resort fallback.
+        Discrete LQR gain of the initial roll-out and the last-resort fallback.
+    horizon : int
+        Shooting intervals N (≥ 1).
+    integrator_steps : int
+        RK4 steps per sample (≥ 1).
+    constraints : MPCSettings
+        The constraint settings shared with the linear MPC: ``min_gap`` (m), approach
+        corridor, ``hard_state_constraints``, ``slack_weight``.
+
+    Raises
+    ------
+    DesignError
+        A bad count, sample time or matrix shape, or a terminal weight that is not
+        positive semidefinite.
     """
 
-    name = "nmpc"
+    interface: Interface
+    equilibrium: object
+    sample_time: float
+    weights: Weights
+    terminal_weight: np.ndarray
+    lqr_gain: np.ndarray
+    horizon: int = 20
+    integrator_steps: int = 1
+    constraints: MPCSettings = field(default_factory=MPCSettings)
 
-    def __init__(self, *, interface, equilibrium, sample_time, settings, constraints, weights,
-                 terminal_weight, lqr_gain, qp_solver):
-        self.interface = interface
-        self.equilibrium = equilibrium
-        self.sample_time = float(sample_time)
-        self.settings = settings
-        self.constraints = constraints
-        self.weights = weights
-        self.horizon = int(settings.horizon)
-        self.input_names = interface.input_names
-        self.input_limits = interface.input_limits
-        self.terminal_weight = terminal_weight
-        self.lqr_gain = lqr_gain
+    def __post_init__(self):
+        if not isinstance(self.interface, Interface):
+            raise DesignError(f"NMPCProblem needs an Interface, not {type(self.interface).__name__}")
+        if self.interface.n_inputs == 0:
+            raise DesignError("the NMPC needs at least one actuator")
+        if not isinstance(self.weights, Weights):
+            raise DesignError(
+                f"weights must be a fpcontrol Weights object, not {type(self.weights).__name__}")
+        dt = self.sample_time
+        if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt) and dt > 0):
+            raise DesignError(f"NMPC sample_time = {dt!r} s must be finite and > 0")
+        object.__setattr__(self, "sample_time", float(dt))
+        object.__setattr__(self, "horizon", _count(self.horizon, "NMPC horizon"))
+        object.__setattr__(self, "integrator_steps", _count(self.integrator_steps, "NMPC integrator_steps"))
+        P = np.asarray(self.terminal_weight, dtype=float)
+        if P.shape != (_N_E, _N_E) or not np.all(np.isfinite(P)):
+            raise DesignError(f"terminal_weight must be a finite (12, 12) array, got shape {P.shape}")
+        P = 0.5 * (P + P.T)
+        if np.min(np.linalg.eigvalsh(P)) < -1e-12 * max(1.0, np.max(np.abs(P))):
+            raise DesignError("terminal_weight must be positive semi-definite")
+        object.__setattr__(self, "terminal_weight", P)
+        K = np.asarray(self.lqr_gain, dtype=float)
+        if K.shape != (self.interface.n_inputs, _N_E) or not np.all(np.isfinite(K)):
+            raise DesignError(f"lqr_gain must be a finite ({self.interface.n_inputs}, 12) array, "
+                              f"got shape {K.shape}")
+        object.__setattr__(self, "lqr_gain", K)
+
+
+# ---------------------------------------------------------------------------- controller
+def _from_problem(attr: str, doc: str) -> property:
+    return property(lambda self: getattr(self.problem, attr), doc=doc)
+
+
+class NonlinearMPC:
+    """Nonlinear MPC of a flux-pinned body on the full image model: an :class:`NMPCProblem`
+    solved each sample by the real-time iteration or IPOPT.
+
+    Build it with :func:`build_nmpc` (or from a problem); then call :meth:`reset` and
+    :meth:`step` once per sample.
+
+    Parameters
+    ----------
+    problem : NMPCProblem
+        Model, horizon, weights, terminal cost and constraints.
+    solver : {"rti", "ipopt"}
+        Real-time iteration (one condensed Gauss–Newton QP per sample) or IPOPT to
+        convergence.
+    max_iterations : int, keyword-only
+        SQP iterations of the cold start (RTI) or IPOPT iterations per sample.
+    qp_solver : {"daqp", "qrqp"}, keyword-only
+        Dense QP solver of the real-time iteration.
+    jit : bool, keyword-only
+        Compile the RTI stage function to C at the first step (needs a C compiler; falls
+        back visibly to the interpreted function).
+    name : str, keyword-only
+        Controller name.
+
+    Raises
+    ------
+    DesignError
+        ``problem`` is not an :class:`NMPCProblem`, or a bad solver or iteration limit.
+    """
+
+    def __init__(self, problem: NMPCProblem, solver: str = "rti", *, max_iterations: int = 50,
+                 qp_solver: str = "daqp", jit: bool = False, name: str = "nmpc"):
+        if not isinstance(problem, NMPCProblem):
+            raise DesignError(f"NonlinearMPC needs an NMPCProblem, not {type(problem).__name__}")
+        if solver not in SOLVERS:
+            raise DesignError(f"solver = {solver!r} must be 'rti' or 'ipopt'")
+        if qp_solver not in QP_SOLVERS:
+            raise DesignError(f"qp_solver = {qp_solver!r} must be one of {', '.join(QP_SOLVERS)}")
+        self.problem = problem
+        self.solver = solver
+        self.max_iterations = _count(max_iterations, "NMPC max_iterations")
         self.qp_solver = qp_solver
-        nu = interface.n_inputs
+        self.jit = bool(jit)
+        self.name = name
+        nu = problem.interface.n_inputs
         self._nu = nu
-        self._x_e = equilibrium.state
-        self._u_e = np.asarray(equilibrium.inputs, dtype=float).reshape(nu)
+        self._x_e = problem.equilibrium.state
+        self._u_e = np.asarray(problem.equilibrium.inputs, dtype=float).reshape(nu)
         self._build()
         self.reset()
+
+    interface = _from_problem("interface", "The prediction model.")
+    equilibrium = _from_problem("equilibrium", "The pose deviations and returned inputs are measured from.")
+    sample_time = _from_problem("sample_time", "Shooting interval, s.")
+    horizon = _from_problem("horizon", "Shooting intervals N.")
+    weights = _from_problem("weights", "Q and R (Weights).")
+    terminal_weight = _from_problem("terminal_weight", "P on the deviation e, (12, 12).")
+    lqr_gain = _from_problem("lqr_gain", "Discrete LQR gain of the roll-out and last-resort fallback.")
+    constraints = _from_problem("constraints", "Constraint settings shared with the linear MPC.")
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Names of the inputs."""
+        return self.problem.interface.input_names
+
+    @property
+    def input_limits(self) -> np.ndarray:
+        """Hard input limits, input units (``inf`` where none)."""
+        return self.problem.interface.input_limits
+
+    @property
+    def settings(self) -> NMPCSettings:
+        """The ``[control.nmpc]`` settings this controller realizes."""
+        return NMPCSettings(horizon=self.horizon, solver=self.solver,
+                            integrator_steps=self.problem.integrator_steps,
+                            max_iterations=self.max_iterations, jit=self.jit)
+
+    @property
+    def qp_backend(self) -> str:
+        """The dense QP solver the real-time iteration uses (``"daqp"``, ``casadi.conic('qrqp')``)."""
+        return self._qp_dense.backend
 
     # ------------------------------------------------------------------ set-up
     def _scales(self):
@@ -407,8 +502,8 @@ class NonlinearMPC:
         c = self.constraints
         xs, us, pos_scale = self._scales()
         self._xs, self._us, self._pos_scale = xs, us, pos_scale
-        F = rk4_function(interface, self.sample_time, self.settings.integrator_steps)
-        dev = deviation_function(interface)
+        F = rk4_function(interface, self.sample_time, self.problem.integrator_steps)
+        dev = deviation_function()
         gaps = gap_function(interface)
         self._F, self._dev, self._gaps = F, dev, gaps
         n_gap = interface.n_magnets * interface.n_superconductors if c.min_gap is not None else 0
@@ -487,12 +582,12 @@ class NonlinearMPC:
 
         self._nlp_problem = {"x": w, "p": p, "f": f, "g": g}
         self._nlp = None
-        if self.settings.solver == "ipopt":
+        if self.solver == "ipopt":
             opts = {
                 "print_time": False,
                 "ipopt.print_level": 0,
                 "ipopt.sb": "yes",
-                "ipopt.max_iter": int(self.settings.max_iterations),
+                "ipopt.max_iter": self.max_iterations,
                 "ipopt.tol": 1e-8,
                 "ipopt.warm_start_init_point": "yes",
                 "ipopt.warm_start_bound_push": 1e-9,
@@ -521,7 +616,7 @@ class NonlinearMPC:
         stage = ca.Function("fpcontrol_nmpc_stage", *stage_def)
         self._stage = stage.map(N)
         self._stage_def = stage_def  # kept for the optional JIT build (compiled at first use)
-        self._stage_jit_state = "off" if not getattr(self.settings, "jit", False) else "pending"
+        self._stage_jit_state = "pending" if self.jit else "off"
         self._stage_jit_note = ""
         self._Lq, self._Lp = Lq, Lp
         self._Lru = Lr * us[None, :]  # input residual Jacobian in scaled inputs
@@ -591,15 +686,18 @@ class NonlinearMPC:
         -------
         StepResult
             ``u`` is the input deviation from the equilibrium input (input units), clipped
-            to the limits. ``status`` is the QP or IPOPT status; on failure ``fallback`` is
-            True and ``u`` is the first input of the shifted previous plan (or the LQR
-            input when there is none). ``info`` holds ``u_absolute``, ``min_gap_m`` of the
-            plan, ``slack_max`` and ``cost``.
+            to the limits. ``status`` is the QP's (RTI) or IPOPT's outcome as a SolveStatus,
+            ``message`` its native wording; when it is not ok ``fallback`` is True and ``u``
+            is the first input of the shifted previous plan (or the LQR input when there is
+            none). ``info`` holds ``u_absolute``, ``u_reference``, ``cold_start``, ``jit``
+            and, with soft constraints, ``slack`` (m).
 
         Raises
         ------
         ModelError
             A state or reference of the wrong size or with non-finite entries.
+        SolverStatusError
+            The solver returned a status its table does not map.
         """
         t0 = time.perf_counter()
         x_ref = self._reference_state(reference)
@@ -628,19 +726,17 @@ class NonlinearMPC:
         ubw[L.x(0)] = x0s
 
         # ---- solve
-        if self.settings.solver == "ipopt":
-            ok, status, iters, w_new, lam_g, lam_w = self._solve_ipopt(w, pval, lbw, ubw, lam_g, lam_w)
+        if self.solver == "ipopt":
+            res = self._solve_ipopt(w, pval, lbw, ubw, lam_g, lam_w)
         else:
-            n_iter = int(self.settings.max_iterations) if cold else 1
-            ok, status, iters, w_new, lam_g, lam_w = self._solve_rti(w, pval, lbw, ubw, n_iter)
-        if ok:
-            self._w, self._lam_g, self._lam_w = w_new, lam_g, lam_w
+            res = self._solve_rti(w, pval, lbw, ubw, self.max_iterations if cold else 1)
+        if res.ok:
+            w_new = res.solution
+            self._w = w_new
+            self._lam_g, self._lam_w = res.multipliers
             u_abs = self._clip(self._u_e + self._us * w_new[L.u(0)])
-            fallback = False
         else:
             u_abs = backup
-            fallback = True
-            status = f"{STATUS_FALLBACK}: {status}"
             # keep the shifted guess as next warm start (a failed iterate is not kept)
             self._w = w
             self._lam_g, self._lam_w = np.zeros(L.ng), np.zeros(L.nw)
@@ -650,8 +746,9 @@ class NonlinearMPC:
             info["jit_note"] = self._stage_jit_note
         if L.ns and self._w is not None:
             info["slack"] = float(self._w[L.s][0]) * self._pos_scale
-        return StepResult(u=u_abs - self._u_e, status=status, fallback=fallback, iterations=iters,
-                          solve_time=time.perf_counter() - t0, info=info)
+        return StepResult(u=u_abs - self._u_e, status=res.status, fallback=not res.ok,
+                          iterations=res.iterations, solve_time=time.perf_counter() - t0,
+                          message=res.message, info=info)
 
     # ------------------------------------------------------------------ solvers
     def _solve_rti(self, w, pval, lbw, ubw, n_iter):
@@ -664,7 +761,8 @@ class NonlinearMPC:
         L = self._layout
         N, nu, ns, npath, nb = L.N, L.nu, L.ns, L.npath, L.nb
         nU = N * nu
-        status, iters = "not run", 0
+        res = SolverResult(SolveStatus.NOT_RUN, "no SQP iteration", 0)
+        iters = 0
         Lru, Huu = self._Lru, self._Huu
         for it in range(n_iter):
             # ---- linearize every stage about the current plan
@@ -724,10 +822,11 @@ class NonlinearMPC:
             else:
                 Ca, lba = np.zeros((0, H.shape[0])), np.zeros(0)
             # ---- solve the dense QP
-            ok, status, n_it, z = self._qp_dense.solve(H, g, Ca, lba, lbz, ubz)
-            iters += n_it
-            if not ok:
-                return False, status, iters, None, None, None
+            res = self._qp_dense.solve(H, g, Ca, lba, lbz, ubz)
+            iters += res.iterations
+            if not res.ok:
+                return SolverResult(res.status, res.message, iters)
+            z = res.solution
             # ---- full step
             dx = (G.reshape(N * _N_X, nU) @ z[:nU] + t.ravel()).reshape(N, _N_X)
             w = w.copy()
@@ -741,19 +840,22 @@ class NonlinearMPC:
             if it > 0 and (float(np.max(np.abs(z))) if z.size else 0.0) < 1e-6:  # converged
                 break
         self._last_path = pv if npath else None
-        return True, status, iters, w, np.zeros(L.ng), np.zeros(L.nw)
+        return SolverResult(res.status, res.message, iters, w, (np.zeros(L.ng), np.zeros(L.nw)))
 
     def _solve_ipopt(self, w, pval, lbw, ubw, lam_g, lam_w):
         sol = self._nlp(x0=w, p=pval, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
                         lam_g0=lam_g, lam_x0=lam_w)
         stats = self._nlp.stats()
-        status = str(stats.get("return_status", "unknown"))
+        status, message = resolve_status("ipopt", stats.get("return_status"))
         iters = int(stats.get("iter_count", 0) or 0)
         w_new = np.asarray(sol["x"], dtype=float).ravel()
-        ok = status in _IPOPT_OK and np.all(np.isfinite(w_new))
-        return (ok, status, iters, w_new if ok else None,
-                np.asarray(sol["lam_g"], dtype=float).ravel(),
-                np.asarray(sol["lam_x"], dtype=float).ravel())
+        if status.ok and not np.all(np.isfinite(w_new)):
+            status, message = SolveStatus.NUMERICAL_FAILURE, f"{message}, non-finite solution"
+        if not status.ok:
+            return SolverResult(status, message, iters)
+        return SolverResult(status, message, iters, w_new,
+                            (np.asarray(sol["lam_g"], dtype=float).ravel(),
+                             np.asarray(sol["lam_x"], dtype=float).ravel()))
 
     # ------------------------------------------------------------------ pieces
     def _unpack(self, w):
@@ -856,7 +958,7 @@ class NonlinearMPC:
 
     def __repr__(self) -> str:
         return (f"NonlinearMPC(horizon {self.horizon}, sample time {self.sample_time:g} s, "
-                f"solver {self.settings.solver!r}, {self._nu} input(s))")
+                f"solver {self.solver!r}, {self._nu} input(s))")
 
 
 # ---------------------------------------------------------------------------- builder
@@ -869,7 +971,7 @@ def build_nmpc(
     mpc_settings: MPCSettings | None = None,
     qp_solver: str = "daqp",
 ) -> NonlinearMPC:
-    """Build a nonlinear MPC for a design.
+    """Build a nonlinear MPC for a design: its :class:`NMPCProblem` and the solver.
 
     Parameters
     ----------
@@ -877,20 +979,20 @@ def build_nmpc(
         The loaded design: its interface (the prediction model), ``sample_time`` (s) and
         ``control`` settings (used for any argument left None).
     settings : NMPCSettings, optional
-        Horizon, solver (``"rti"`` or ``"ipopt"``), RK4 steps per sample, iteration limit.
-        Defaults to ``design.control.nmpc`` or :class:`NMPCSettings`.
+        Horizon, solver (``"rti"`` or ``"ipopt"``), RK4 steps per sample, iteration limit,
+        JIT. Defaults to ``design.control.nmpc`` or :class:`NMPCSettings`.
     weights : Weights, optional
-        Q (on the 12 deviation states) and R; from ``design.control.weights`` by default.
-    terminal_weight : (12, 12) or (n_kept, n_kept) array, optional
+        Q (on the kept linear states) and R; from ``design.control.weights`` by default.
+    terminal_weight : (12, 12) or (n_kept, n_kept) array, optional, keyword-only
         Terminal weight ``P`` on the deviation (or on the states ``weights`` keeps); the
         discrete LQR (Riccati) matrix of the linear plant at the sample time by default.
-    mpc_settings : MPCSettings, optional
+    mpc_settings : MPCSettings, optional, keyword-only
         The constraint settings shared with the linear MPC (``min_gap``, corridor,
         ``hard_state_constraints``, ``slack_weight``). Defaults to ``design.control.mpc``;
         without either there are no state constraints, only the input limits.
-    qp_solver : {"daqp", "qrqp"}
-        Dense QP solver of the real-time iteration on the condensed QP: DAQP (its Python
-        package when installed, else the copy bundled with CasADi) or CasADi's qrqp.
+    qp_solver : {"daqp", "qrqp"}, keyword-only
+        Dense QP solver of the real-time iteration on the condensed QP: DAQP (the wrapper
+        shared with the linear MPC) or CasADi's qrqp.
 
     Returns
     -------
@@ -899,7 +1001,8 @@ def build_nmpc(
     Raises
     ------
     DesignError
-        No sample time, no inputs, a bad setting, or a terminal cost that cannot be built.
+        No sample time, no inputs, a bad setting, or a terminal cost that cannot be built
+        (a :class:`~fpcontrol.errors.SynthesisError` when its Riccati solve fails).
     EquilibriumError
         When the design has no equilibrium inside the pinning well.
     """
@@ -919,14 +1022,11 @@ def build_nmpc(
         raise DesignError(f"{where}: [control] sample_time_s is required for the NMPC")
     if interface.n_inputs == 0:
         raise DesignError(f"{where}: the NMPC needs at least one actuator")
-    if isinstance(settings.horizon, bool) or int(settings.horizon) < 1:
-        raise DesignError(f"{where}: [control.nmpc] horizon = {settings.horizon!r} must be >= 1")
-    if settings.solver not in ("rti", "ipopt"):
+    _count(settings.horizon, f"{where}: [control.nmpc] horizon")
+    if settings.solver not in SOLVERS:
         raise DesignError(f"{where}: [control.nmpc] solver = {settings.solver!r} must be 'rti' or 'ipopt'")
     for key in ("integrator_steps", "max_iterations"):
-        value = getattr(settings, key)
-        if isinstance(value, bool) or int(value) < 1:
-            raise DesignError(f"{where}: [control.nmpc] {key} = {value!r} must be >= 1")
+        _count(getattr(settings, key), f"{where}: [control.nmpc] {key}")
     if qp_solver not in QP_SOLVERS:
         raise DesignError(f"qp_solver = {qp_solver!r} must be one of {', '.join(QP_SOLVERS)}")
     eq = find_equilibrium(interface)
@@ -939,24 +1039,23 @@ def build_nmpc(
     keep = [plant.states.index(n) for n in weights.states]
     Ad = np.asarray(plant.discrete.A)[np.ix_(keep, keep)]
     Bd = np.asarray(plant.discrete.B)[keep, :]
-    xs_kept = _full_state_scale(weights)[keep]
-    P_kept, K_kept = _dlqr(Ad, Bd, np.asarray(weights.Q, dtype=float), np.asarray(weights.R, dtype=float),
-                           xs_kept, np.asarray(weights.input_scale, dtype=float), weights.states)
+    lqr_kept = solve_riccati(Ad, Bd, weights.Q, weights.R, discrete=True,
+                             state_scale=_full_state_scale(weights)[keep],
+                             input_scale=weights.input_scale, where=where, name="NMPC terminal cost (DARE)")
     K = np.zeros((interface.n_inputs, _N_E))
-    K[:, keep] = K_kept
+    K[:, keep] = lqr_kept.K
     if terminal_weight is None:
-        P = _embed(weights, P_kept)
+        P = _embed(weights, lqr_kept.P)
     else:
         P = np.asarray(terminal_weight, dtype=float)
         n_kept = len(weights.states)
         if P.shape == (n_kept, n_kept) and n_kept != _N_E:
             P = _embed(weights, P)  # given on the kept states (a DLQR on the reduced plant)
-        if P.shape != (_N_E, _N_E) or not np.all(np.isfinite(P)):
+        if P.shape != (_N_E, _N_E):
             raise DesignError(f"terminal_weight must be a finite (12, 12) array or ({n_kept}, {n_kept}) "
                               f"on the kept states, got shape {P.shape}")
-        P = 0.5 * (P + P.T)
-        if np.min(np.linalg.eigvalsh(P)) < -1e-12 * max(1.0, np.max(np.abs(P))):
-            raise DesignError("terminal_weight must be positive semi-definite")
-    return NonlinearMPC(interface=interface, equilibrium=eq, sample_time=Ts, settings=settings,
-                        constraints=mpc_settings, weights=weights, terminal_weight=P, lqr_gain=K,
-                        qp_solver=qp_solver)
+    problem = NMPCProblem(interface=interface, equilibrium=eq, sample_time=Ts, weights=weights,
+                          terminal_weight=P, lqr_gain=K, horizon=settings.horizon,
+                          integrator_steps=settings.integrator_steps, constraints=mpc_settings)
+    return NonlinearMPC(problem, settings.solver, max_iterations=settings.max_iterations,
+                        qp_solver=qp_solver, jit=settings.jit)

@@ -3,8 +3,8 @@
 Always LQR, continuous and discrete; LQI (both) when ``[control.lqi]`` is present; the
 linear MPC (:func:`fpcontrol.controllers.mpc.build_mpc`) when ``[control.mpc]`` is present
 and the NMPC (:func:`fpcontrol.controllers.nmpc.build_nmpc`) when ``[control.nmpc]`` is. A
-builder whose module is not installed is skipped with a note in
-:attr:`ControllerSet.notes`, never silently.
+declared controller skipped on request (``mpc=False``, ``nmpc=False``) leaves a note in
+:attr:`ControllerSet.notes`.
 
 Checks made here because they need the plant (one-line :class:`SynthesisError`, a
 :class:`~fpcontrol.errors.DesignError`, naming file and key):
@@ -28,7 +28,7 @@ import numpy as np
 from ..design.control import ReferenceSettings
 from .base import SynthesisError
 from .checks import check_detectable
-from .lqr import LQRController, lqi, lqr
+from .lqr import LQRController, LQRSettings, lqi, lqr
 from .weights import Weights, weight_matrices
 
 __all__ = [
@@ -259,14 +259,15 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
             seen_by=f"[sensors] outputs {list(design.sensors)}",
             fix="measure one of them, or drop a decoupled mode with [control.weights] drop_states",
         )
-    common = dict(method=method, where=where, input_limits=limits)
+    emulated = LQRSettings(discrete=False, method=method, sample_time=dt, input_limits=limits)
+    sampled = LQRSettings(discrete=True, method=method, input_limits=limits)
     out = ControllerSet(design=design, plant=plant, weights=weights,
                         reference=reference_state(plant.states, settings.reference))
-    out.controllers["lqr"] = lqr(plant, weights, discrete=False, sample_time=dt, **common)
-    out.controllers["dlqr"] = lqr(plant, weights, discrete=True, **common)
+    out.controllers["lqr"] = lqr(plant, emulated, weights, where=where)
+    out.controllers["dlqr"] = lqr(plant, sampled, weights, where=where)
     if settings.lqi is not None:
-        out.controllers["lqi"] = lqi(plant, weights, settings.lqi, discrete=False, sample_time=dt, **common)
-        out.controllers["dlqi"] = lqi(plant, weights, settings.lqi, discrete=True, **common)
+        out.controllers["lqi"] = lqi(plant, settings.lqi, weights, lqr_settings=emulated, where=where)
+        out.controllers["dlqi"] = lqi(plant, settings.lqi, weights, lqr_settings=sampled, where=where)
     if settings.mpc is not None:
         if not mpc:
             out.notes.append("linear MPC skipped on request")
@@ -275,7 +276,8 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
 
             # the fallback gain on the kept states (dropped columns are zero)
             k_kept = out.controllers["dlqr"].K[:, keep]
-            out.controllers["mpc"] = build_mpc(plant, settings.mpc, design, weights, k_kept)
+            out.controllers["mpc"] = build_mpc(plant, settings.mpc, weights, interface=interface,
+                                               fallback_gain=k_kept)
     if settings.nmpc is not None:
         if not nmpc:
             out.notes.append("nonlinear MPC skipped on request")

@@ -90,10 +90,6 @@ class WeightSettings:
     bryson_input_max: dict[str, float] = field(default_factory=dict)
     drop_states: tuple[str, ...] = ()
 
-    @property
-    def uses_bryson(self) -> bool:
-        return bool(self.bryson_state_max)
-
 
 @dataclass(frozen=True)
 class LQISettings:

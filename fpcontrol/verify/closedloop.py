@@ -35,12 +35,14 @@ plant, no noise) comes with every single run for comparison.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
 
-from ..errors import SimulationError
+from ..controllers.status import SolveStatus
+from ..errors import SimulationError, SolverStatusError
 from ..plant._backend import NUMPY
 from ..plant.equilibrium import quaternion_multiply, rotvec_quaternion
 from ..plant.interface import Interface, stack_interfaces
@@ -63,10 +65,6 @@ __all__ = [
 
 #: Integrators of the nonlinear model.
 INTEGRATORS = ("dop853", "rk4")
-#: Words in a controller step's status that mark a failed solve (when the controller did
-#: not itself flag a fallback; a fallback always counts, under ``fallbacks``).
-FAILURE_WORDS = ("infeasible", "fail", "error", "max_iter", "maximum_iterations", "unknown", "nan",
-                 "diverg", "not_solved", "cycling", "restoration")
 
 
 class RunStatus(str, Enum):  # noqa: UP042 - str mixin: JSON-friendly values
@@ -227,14 +225,22 @@ class _GainPolicy(Policy):
 
 
 class _StepPolicy(Policy):
-    """Any object with ``reset()`` and ``step(x, reference) -> StepResult`` (one run)."""
+    """Any object with ``reset()`` and ``step(x, reference) -> StepResult`` (one run).
+
+    A step is a fallback when the result says so, and a solver failure when its status is
+    not ok without a fallback (the controller applied an input its solver did not
+    produce). A result whose ``status`` is not a
+    :class:`~fpcontrol.controllers.status.SolveStatus` stops the run with
+    :class:`~fpcontrol.errors.SolverStatusError`: an unmapped status is never counted as a
+    success or a failure by guesswork.
+    """
 
     def __init__(self, controller, *, full_state: bool):
         self.c = controller
         self.full_state = full_state
         self.name = getattr(controller, "name", type(controller).__name__)
         self.sample_time = getattr(controller, "sample_time", None)
-        self.statuses: list[str] = []
+        self.statuses: list[SolveStatus] = []
 
     def reset(self, n: int = 1) -> None:
         if n != 1:
@@ -245,15 +251,19 @@ class _StepPolicy(Policy):
 
     def step(self, dx, x, reference):
         res = self.c.step(x[0] if self.full_state else dx[0], reference)
-        u = np.asarray(getattr(res, "u", res), dtype=float).reshape(1, -1)
+        status = getattr(res, "status", None)
+        if not isinstance(status, SolveStatus):
+            raise SolverStatusError(
+                f"controller {self.name!r} returned step status {status!r}, not a SolveStatus: "
+                "its step must return a StepResult whose status went through the solver's table "
+                "in fpcontrol.controllers.status")
+        u = np.asarray(res.u, dtype=float).reshape(1, -1)
         if not np.all(np.isfinite(u)):
             raise SimulationError(
                 f"controller {self.name!r} returned a non-finite input {u.ravel().tolist()}")
-        status = str(getattr(res, "status", "ok"))
         self.statuses.append(status)
-        fb = bool(getattr(res, "fallback", False))
-        low = status.lower().replace(" ", "_")
-        failed = not fb and any(w in low for w in FAILURE_WORDS)
+        fb = bool(res.fallback)
+        failed = not fb and not status.ok
         return u, np.array([fb]), np.array([failed])
 
 
@@ -369,7 +379,9 @@ class ClosedLoopResult:
     metrics : Metrics
     linear_t, linear_dx, linear_u : arrays
         The linear model's prediction over the full duration (same controller and delay).
-    controller_statuses : list of str
+    controller_statuses : list of SolveStatus
+        Status of every controller step of a one-run-at-a-time controller (MPC, NMPC);
+        empty for a batched gain law.
     integrator : str
         What integrated the model and with which tolerance or step.
     """
@@ -512,9 +524,41 @@ class _DOP853:
 
 
 # ---------------------------------------------------------------------------- the loop
-def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, delay, limits,
-          saturate, noise_std, noise_rngs, contact_gap, escape, acc: MetricAccumulator,
-          history: bool, progress=None, trace=None):
+@dataclass(frozen=True)
+class _Stepper:
+    """Advances the runs over one ZOH interval: ``advance(X, U, t0) -> (X_next, bad)``;
+    ``loss(i) -> (reason, t)`` says why and when the integrator lost run ``i`` (None: it
+    only detects non-finite states, at the end of the sample)."""
+
+    advance: Callable
+    loss: Callable | None = None
+
+
+@dataclass(frozen=True)
+class _LoopSetup:
+    """Everything a closed loop flies that does not change during it (one run or a group)."""
+
+    policy: Policy
+    stepper: _Stepper
+    geometry: _Geometry
+    equilibrium: object
+    reference: np.ndarray  # (12,) commanded deviation
+    n_steps: int
+    dt: float  # s
+    delay: int  # samples
+    limits: np.ndarray  # (m,) input limits, input units
+    saturate: bool
+    noise_std: np.ndarray  # (12,) SI
+    contact_gap: float  # m
+    escape: float  # m
+
+
+def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history: bool,
+          progress=None, trace=None):
+    policy, stepper, geometry, equilibrium = setup.policy, setup.stepper, setup.geometry, setup.equilibrium
+    reference, n_steps, dt, delay = setup.reference, setup.n_steps, setup.dt, setup.delay
+    limits, saturate, noise_std = setup.limits, setup.saturate, setup.noise_std
+    contact_gap, escape = setup.contact_gap, setup.escape
     n, m = X0.shape[0], limits.size
     X = X0.copy()
     lost = np.zeros(n, dtype=bool)
@@ -530,12 +574,12 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
     policy.reset(n)
     final = X.copy()
 
-    def check_state(k, Xk, active):
+    def check_state(Xk, active):
         gmin, dist = geometry.measure(Xk)
         bad = active & ((gmin <= contact_gap) | (dist >= escape))
         return gmin, dist, bad
 
-    gmin, _, _ = check_state(0, X, ~lost)
+    gmin, _, _ = check_state(X, ~lost)
     if history:
         hist["gap"].append(gmin.copy())
     acc.state(0, X, gmin, ~lost)
@@ -561,16 +605,15 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
         acc.inputs(u_cmd, u_app, active, fb, failed)
-        Xn, bad = stepper(X, u_app + equilibrium.inputs, k * dt)
+        Xn, bad = stepper.advance(X, u_app + equilibrium.inputs, k * dt)
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
         Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
-        gmin, dist, geo_bad = check_state(k + 1, Xn, active & ~bad)
+        gmin, dist, geo_bad = check_state(Xn, active & ~bad)
         newly = active & (bad | geo_bad)
         for i in np.flatnonzero(newly):
             if bad[i]:
-                r = stepper.reason(i) if hasattr(stepper, "reason") else "non-finite"
-                t_ev = stepper.time(i) if hasattr(stepper, "time") else (k + 1) * dt
+                r, t_ev = stepper.loss(i) if stepper.loss is not None else ("non-finite", (k + 1) * dt)
             else:
                 r = "contact" if gmin[i] <= contact_gap else "escaped"
                 t_ev = (k + 1) * dt
@@ -683,30 +726,22 @@ def simulate_closed_loop(
                   interface.body.inertia[None], scenario.disturbance_force[None],
                   scenario.disturbance_torque[None], dt, int(substeps))
 
-        def stepper(X, U, t0):
-            return rk.advance(X, U)
-
+        stepper = _Stepper(lambda X, U, _t0: rk.advance(X, U))
         how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample"
     else:
         dop = _DOP853(interface, scenario.disturbance_force, scenario.disturbance_torque, dt, rtol,
                       atol, cg, esc)
-
-        class stepper:  # noqa: N801 - a callable with event accessors
-            def __new__(cls, X, U, t0):
-                return dop.advance(X, U, t0)
-
-            reason = staticmethod(lambda i: dop.event)
-            time = staticmethod(lambda i: dop.t_event)
-
+        stepper = _Stepper(dop.advance, lambda _i: (dop.event, dop.t_event))
         how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
     r_ref, q_ref = _reference_pose(eq, scenario.reference)
     acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
                             limits, settling_band_pct, settling_band, min_gap_required)
     rng = [np.random.default_rng(scenario.seed)]
-    final, reason, messages, hist = _loop(
-        policy, stepper, geometry, eq, X0, scenario.reference, n_steps, dt,
-        int(scenario.delay_samples), limits, scenario.saturate, scenario.noise_std, rng, cg, esc, acc,
-        history=True)
+    setup = _LoopSetup(policy=policy, stepper=stepper, geometry=geometry, equilibrium=eq,
+                       reference=scenario.reference, n_steps=n_steps, dt=dt,
+                       delay=int(scenario.delay_samples), limits=limits, saturate=scenario.saturate,
+                       noise_std=scenario.noise_std, contact_gap=cg, escape=esc)
+    final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True)
     status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
     message = messages[0] or f"completed {n_steps * dt:.6g} s"
     metrics = acc.finish(reason, [message])[0]
@@ -920,10 +955,12 @@ def _run_group(job, g, progress=None):
             if k % every == 0:
                 kept[0][alive, k // every] = deviation_from_state(X[alive], eq)
                 kept[1][alive, k // every] = gmin[alive]
-    fin, reason, messages, _ = _loop(
-        job["policy"], lambda X, U, t0: rk.advance(X, U), geometry, eq, job["X0"][g], job["ref"],
-        n_steps, dt, job["delay"], limits, job["saturate"], job["nstd"], rngs, job["cg"], job["esc"],
-        acc, history=False, progress=progress, trace=trace)
+    setup = _LoopSetup(policy=job["policy"], stepper=_Stepper(lambda X, U, _t0: rk.advance(X, U)),
+                       geometry=geometry, equilibrium=eq, reference=job["ref"], n_steps=n_steps, dt=dt,
+                       delay=job["delay"], limits=limits, saturate=job["saturate"],
+                       noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"])
+    fin, reason, messages, _ = _loop(setup, job["X0"][g], rngs, acc, history=False, progress=progress,
+                                     trace=trace)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
     return fin, acc.finish(reason, msgs), kept
 

@@ -17,7 +17,9 @@ Definitions (``e(t) = r(t) − r_ref``, the centre-of-mass position error, m):
   violation ``max(0, required − min gap)``;
 * **effort**: the peak controller output over its actuator limit (%), the share of samples
   with any input at its limit (%), and the impulse ``Σ |u| T`` per input (N·s, N·m·s);
-* **fallbacks** and **solver failures**: controller steps flagged as such;
+* **fallbacks** and **solver failures**: controller steps whose ``StepResult.fallback`` is
+  set, and steps whose :class:`~fpcontrol.controllers.status.SolveStatus` is not ``ok``
+  without a fallback (the closed loop decides both from the result, never from words);
 * **lost pinning**: the run left the potential well (or touched a surface); its metrics
   cover what came before.
 """
