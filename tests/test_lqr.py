@@ -117,7 +117,8 @@ def test_lqi_removes_the_offset_that_lqr_leaves_against_a_constant_load():
     load[2] = 5e-3  # N along z, applied like an input
     final = {}
     sampled = LQRSettings(discrete=True)
-    for name, ctrl in (("dlqr", lqr(p, sampled, w)), ("dlqi", lqi(p, d.control.lqi, w, lqr_settings=sampled))):
+    for name, ctrl in (("dlqr", lqr(p, sampled, w)),
+                       ("dlqi", lqi(p, d.control.lqi, w, lqr_settings=sampled))):
         ctrl.reset()
         x = np.zeros(12)
         for _ in range(4000):  # 4 s; slowest integrator pole ~6.5 rad/s

@@ -14,7 +14,6 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fpcontrol.controllers.base import StepResult
-from fpcontrol.controllers.status import SolverResult, SolveStatus
 from fpcontrol.controllers.nmpc import (
     NonlinearMPC,
     build_nmpc,
@@ -22,6 +21,7 @@ from fpcontrol.controllers.nmpc import (
     gap_function,
     rk4_function,
 )
+from fpcontrol.controllers.status import SolverResult, SolveStatus
 from fpcontrol.design import load_design
 from fpcontrol.design.control import MPCSettings, NMPCSettings
 from fpcontrol.errors import DesignError, FPControlError, ModelError

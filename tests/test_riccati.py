@@ -12,7 +12,7 @@ from conftest import DESIGNS
 from fpcontrol import load_design, synthesize
 from fpcontrol.controllers.checks import COUPLING_RTOL, check_decoupled
 from fpcontrol.controllers.mpc import MPCProblem, build_mpc
-from fpcontrol.controllers.riccati import riccati_residual, solve_riccati
+from fpcontrol.controllers.riccati import solve_riccati
 from fpcontrol.controllers.weights import weight_matrices
 from fpcontrol.design.control import MPCSettings, WeightSettings
 from fpcontrol.errors import SynthesisError

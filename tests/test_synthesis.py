@@ -126,7 +126,8 @@ def test_step_interface(table1_set):
     x[2] = 1e-5
     res = c.step(x)
     assert isinstance(res, StepResult)
-    assert res.u.shape == (6,) and res.status is SolveStatus.CLOSED_FORM and not res.fallback and res.iterations == 0
+    assert res.u.shape == (6,) and res.status is SolveStatus.CLOSED_FORM and not res.fallback
+    assert res.iterations == 0
     assert res.solve_time >= 0.0
     assert np.abs(c.integrator_state).max() > 0
     c.reset()

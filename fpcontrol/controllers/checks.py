@@ -61,7 +61,7 @@ _PARTNERS.update({v: k for k, v in list(_PARTNERS.items())})
 class Mode:
     """A mode that fails the PBH test.
 
-    Attributes
+    Parameters
     ----------
     eigenvalue : complex
         Eigenvalue of A, 1/s (continuous) or dimensionless (discrete).
@@ -76,6 +76,13 @@ class Mode:
     margin: float
 
     def describe(self, discrete: bool) -> str:
+        """One phrase naming the mode: ``the theta_z/omega_z mode (eigenvalue 0 1/s)``.
+
+        Parameters
+        ----------
+        discrete : bool
+            The eigenvalue is a z-plane one (no unit) instead of 1/s.
+        """
         z = self.eigenvalue
         unit = "" if discrete else " 1/s"
         if abs(z.imag) < 1e-9 * max(1.0, abs(z)):
@@ -98,7 +105,11 @@ def _split(name: str) -> tuple[str, str] | None:
 def partner_state(name: str) -> str | None:
     """The kinematic partner of a linear state name (``"theta_z"`` → ``"omega_z"``), or None.
 
-    Names may carry a prefix (``"chaser_x"`` → ``"chaser_vx"``)."""
+    Parameters
+    ----------
+    name : str
+        A linear state name, possibly prefixed (``"chaser_x"`` → ``"chaser_vx"``).
+    """
     split = _split(name)
     return None if split is None else split[0] + _PARTNERS[split[1]]
 
@@ -260,6 +271,21 @@ def check_stabilizable(
     ``... the theta_z/omega_z mode (eigenvalue 0 1/s) is not controllable with inputs fx,
     fy, fz, tx, ty: add a torque actuator about z ([actuators] torque_limit_N_m) or set
     [control.weights] drop_states = ["theta_z", "omega_z"]``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+    B : (n, m) array
+    state_names : sequence of str
+        Names of the n states.
+    input_names : sequence of str
+        Names of the m inputs, for the message.
+    discrete : bool
+        Test ``|λ| >= 1`` instead of ``Re λ >= 0``.
+    state_scale, input_scale : (n,), (m,) arrays, optional
+        Characteristic magnitudes used to scale the test.
+    where : str
+        Prefix of the message (the design file).
     """
     modes = uncontrollable_modes(A, B, state_names, discrete=discrete, state_scale=state_scale,
                                  input_scale=input_scale)
@@ -281,8 +307,23 @@ def check_detectable(
 ) -> None:
     """Raise :class:`SynthesisError` naming every boundary mode that ``C`` does not see.
 
-    ``seen_by`` names what C is (``"[sensors] outputs"``, ``"the state weights Q"``) and
-    ``fix`` says what to change."""
+    Parameters
+    ----------
+    A : (n, n) array
+    C : (p, n) array
+    state_names : sequence of str
+        Names of the n states.
+    discrete : bool
+        Test ``|λ| >= 1`` instead of ``Re λ >= 0``.
+    state_scale, output_scale : (n,), (p,) arrays, optional
+        Characteristic magnitudes used to scale the test.
+    where : str
+        Prefix of the message (the design file).
+    seen_by : str
+        What C is (``"[sensors] outputs"``, ``"the state weights Q"``).
+    fix : str
+        What to change, appended to the message.
+    """
     modes = unobservable_modes(A, C, state_names, discrete=discrete, state_scale=state_scale,
                                output_scale=output_scale)
     if not modes:

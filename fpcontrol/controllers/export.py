@@ -33,7 +33,13 @@ _FILES = ("controllers.json", "controllers.npz", "plant.json", "plant.npz")
 
 
 def controller_summary(ctrl) -> dict:
-    """JSON-ready description of one controller (its ``to_dict()`` or its settings)."""
+    """JSON-ready description of one controller (its ``to_dict()`` or its settings).
+
+    Parameters
+    ----------
+    ctrl : controller
+        LQR/LQI, MPC or NMPC, or any object with ``name`` and ``sample_time``.
+    """
     if hasattr(ctrl, "to_dict"):
         return jsonable(ctrl.to_dict())
     out = {"type": type(ctrl).__name__, "name": getattr(ctrl, "name", None),

@@ -308,7 +308,7 @@ def envelope_constraints(envelope, state_scale, *, level: float = 0.05, states=N
 class SteadyState:
     """Steady-state target of a reference: ``A x_ss + B u_ss = x_ss``, ``C x_ss = r``.
 
-    Attributes
+    Parameters
     ----------
     requested : (p,) array
         Commanded pose deviation, :data:`POSE_STATES` units (m, rad), of the kept states.

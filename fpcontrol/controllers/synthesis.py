@@ -48,9 +48,10 @@ SAMPLES_PER_PERIOD = 10
 class ControllerSet:
     """The controllers synthesized for one design, on one plant.
 
-    Attributes
+    Parameters
     ----------
     design : Design
+        The design they were synthesized for.
     plant : LinearPlant
         The plant the controllers were designed on (with its discrete model).
     weights : Weights
@@ -113,7 +114,13 @@ class ControllerSet:
 
 
 def design_label(design) -> str:
-    """The prefix of error messages: the design file, or the in-code design's name."""
+    """The prefix of error messages: the design file, or the in-code design's name.
+
+    Parameters
+    ----------
+    design : Design
+        A loaded design (``source`` set) or one built in code (``name``).
+    """
     src = getattr(design, "source", None)
     return str(src) if src is not None else f"design {getattr(design, 'name', 'design')!r}"
 

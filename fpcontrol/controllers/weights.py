@@ -28,9 +28,9 @@ DEFAULT_BRYSON_STATE_MAX = {
 
 @dataclass(frozen=True)
 class Weights:
-    """Diagonal weights on the kept states and the inputs.
+    """Diagonal weights on the kept states and the inputs (built by :func:`weight_matrices`).
 
-    Attributes
+    Parameters
     ----------
     Q : (n, n) array
         State weight, 1/(state unit)², on ``states``.
@@ -39,6 +39,7 @@ class Weights:
     states : tuple of str
         Names of the states kept (the plant's states minus ``dropped``).
     inputs : tuple of str
+        Names of the inputs, the plant's order.
     dropped : tuple of str
         States removed on request (``drop_states``).
     state_scale, input_scale : (n,), (m,) arrays
@@ -58,7 +59,13 @@ class Weights:
     source: str
 
     def keep_mask(self, plant_states) -> np.ndarray:
-        """Boolean mask over ``plant_states``, in the plant's order (True = kept)."""
+        """Boolean mask over ``plant_states``, in the plant's order (True = kept).
+
+        Parameters
+        ----------
+        plant_states : sequence of str
+            The plant's state names.
+        """
         return np.array([s not in self.dropped for s in plant_states])
 
 

@@ -122,8 +122,9 @@ def _net_wrench(interface: Interface, r, q, u):
     F, tau, J = wrench_jacobian(interface, r, q, u)
     R = _rot(q)
     mass = interface.body.mass
-    Fb = interface_force_inputs(interface) @ u
-    Tb = interface_torque_inputs(interface) @ u
+    F_per_u, T_per_u = interface.input_allocation()
+    Fb = F_per_u @ u
+    Tb = T_per_u @ u
     F = F + mass * interface.gravity + interface.external_force + R @ Fb
     tau = tau + interface.external_torque + R @ Tb
     K = -J[:, :6].copy()
@@ -133,24 +134,6 @@ def _net_wrench(interface: Interface, r, q, u):
     K[0:3, 3:6] += R @ skew(Fb)
     K[3:6, 3:6] += R @ skew(Tb)
     return F, tau, K
-
-
-def interface_force_inputs(interface: Interface) -> np.ndarray:
-    """Body-frame force per unit input, ``(3, n_inputs)``."""
-    out = np.zeros((3, interface.n_inputs))
-    for i, a in enumerate(interface.actuators):
-        if a.kind == "force":
-            out[:, i] = a.axis
-    return out
-
-
-def interface_torque_inputs(interface: Interface) -> np.ndarray:
-    """Body-frame torque per unit input, ``(3, n_inputs)``."""
-    out = np.zeros((3, interface.n_inputs))
-    for i, a in enumerate(interface.actuators):
-        if a.kind == "torque":
-            out[:, i] = a.axis
-    return out
 
 
 def _rot(q) -> np.ndarray:

@@ -439,6 +439,19 @@ class Interface:
         """Saturation limit of each input in its own unit (``inf`` where none)."""
         return np.array([a.limit for a in self.actuators], dtype=float)
 
+    def input_allocation(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body-frame force and torque per unit of each input, the one input allocation.
+
+        Returns
+        -------
+        force : (3, n_inputs) array
+            N per input unit: the axis of each ``"force"`` actuator, zero columns otherwise.
+        torque : (3, n_inputs) array
+            N·m per input unit: the axis of each ``"torque"`` actuator, zero columns
+            otherwise (electromagnet inputs act through the image model instead).
+        """
+        return self._B_force.copy(), self._B_torque.copy()
+
     @property
     def frozen_images(self) -> tuple[np.ndarray, np.ndarray]:
         """Frozen-image positions (m) and moments (A·m²), shape ``(K*M, 3)``, order (k, j)."""

@@ -39,12 +39,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ._backend import CASADI
-from .equilibrium import (
-    Equilibrium,
-    find_equilibrium,
-    interface_force_inputs,
-    interface_torque_inputs,
-)
+from .equilibrium import Equilibrium, find_equilibrium
 from .interface import Interface, _rot_np
 from .jacobians import pair_field_jacobians, pair_force_jacobians, skew, wrench_jacobian
 from .states import LINEAR_STATE_NAMES, LINEAR_STATE_UNITS, ZHU2018_STATE_NAMES, ZHU2018_STATE_UNITS
@@ -75,8 +70,7 @@ def _closed_form(interface: Interface, eq: Equilibrium):
     R = _rot_np(eq.quaternion)
     m = interface.body.mass
     Iinv = np.linalg.inv(interface.body.inertia)
-    Fb = interface_force_inputs(interface)
-    Tb = interface_torque_inputs(interface)
+    Fb, Tb = interface.input_allocation()
     A = np.zeros((12, 12))
     B = np.zeros((12, nu))
     eye = np.eye(3)
@@ -337,8 +331,9 @@ def zhu2018_matrices(
     R = _rot_np(eq.quaternion)
     nu = interface.n_inputs
     B = np.zeros((13, nu))
-    B[3:6, :] = R @ interface_force_inputs(interface) / m
-    B[10:13, :] = Iinv @ interface_torque_inputs(interface)
+    F_per_u, T_per_u = interface.input_allocation()
+    B[3:6, :] = R @ F_per_u / m
+    B[10:13, :] = Iinv @ T_per_u
     return A, B
 
 
