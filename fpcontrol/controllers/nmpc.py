@@ -450,6 +450,7 @@ class NonlinearMPC:
         self.name = name
         nu = problem.interface.n_inputs
         self._nu = nu
+        self._limits = problem.interface.input_limits
         self._x_e = problem.equilibrium.state
         self._u_e = np.asarray(problem.equilibrium.inputs, dtype=float).reshape(nu)
         self._build()
@@ -472,7 +473,7 @@ class NonlinearMPC:
     @property
     def input_limits(self) -> np.ndarray:
         """Hard input limits, input units (``inf`` where none)."""
-        return self.problem.interface.input_limits
+        return self._limits
 
     @property
     def settings(self) -> NMPCSettings:
