@@ -1,6 +1,6 @@
 """One copy of the controller maths (issue 10 §3): one scaled Riccati solve with one error
 type serves LQR/LQI, the MPC terminal cost and the NMPC; one dropped-state coupling check
-serves LQR and the MPC."""
+serves LQR and the MPC; one input allocation serves the model, equilibrium and linearization."""
 
 from __future__ import annotations
 
@@ -103,3 +103,30 @@ def test_the_mpc_refuses_a_coupled_dropped_state_like_the_lqr():
                         WeightSettings(drop_states=("x",)))
     with pytest.raises(SynthesisError, match=r"drop_states = \['x'\] cannot be dropped"):
         build_mpc(cs.plant, MPCSettings(horizon=5), w, interface=d.interface)
+
+
+# ---------------------------------------------------------------------------- input allocation
+def test_input_allocation_is_what_the_dynamics_apply():
+    """Each column of Interface.input_allocation() is the body-frame force (torque) that a
+    unit input adds in the nonlinear model, rotated by the attitude (an independent path:
+    the model's own right-hand side)."""
+    from scipy.spatial.transform import Rotation
+
+    itf = load_design(next(p for p in DESIGNS if p.stem == "cubesat_docking")).interface
+    F, T = itf.input_allocation()
+    assert F.shape == T.shape == (3, itf.n_inputs)
+    x = itf.field_cooled_state()
+    x[6:10] = Rotation.from_rotvec([0.1, -0.2, 0.3]).as_quat()
+    R = Rotation.from_quat(x[6:10]).as_matrix()
+    base = itf.dynamics(x, np.zeros(itf.n_inputs))
+    I = itf.body.inertia
+    for i in range(itf.n_inputs):
+        u = np.zeros(itf.n_inputs)
+        u[i] = 1.0
+        d = itf.dynamics(x, u) - base
+        # linear in u at rest (no gyroscopic term at ω = 0): round-off of the sums only
+        np.testing.assert_allclose(d[3:6], R @ F[:, i] / itf.body.mass, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(d[10:13], np.linalg.solve(I, T[:, i]), rtol=0, atol=1e-12)
+    assert np.abs(F).sum() > 0 and np.abs(T).sum() > 0  # both kinds exercised
+    F[0, 0] = 99.0  # a copy: the model's allocation cannot be changed from outside
+    assert itf.input_allocation()[0][0, 0] != 99.0
