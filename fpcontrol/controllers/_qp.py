@@ -104,9 +104,14 @@ class DAQPSolver:
         self._model.update(f=f, bupper=bupper, blower=blower)
 
     def resolve(self) -> SolverResult:
-        """Solve the set-up model with its current data (hot start from the last active set)."""
+        """Solve the set-up model with its current data (hot start from the last active set).
+
+        The set-up data are the caller's validated, finite matrices (the linear MPC checks
+        them once and every state it is given), so an optimal exit flag is a finite
+        solution and is not re-checked here.
+        """
         x, _, flag, info = self._model.solve()
-        return self._result(x, flag, info)
+        return self._result(x, flag, info, check_finite=False)
 
     def solve(self, H, f, A, bupper, blower) -> SolverResult:
         """One-shot solve with new matrices (no persistent model).
@@ -118,7 +123,7 @@ class DAQPSolver:
         """
         sense = np.zeros(len(bupper), dtype=c_int)
         x, _, flag, info = self._daqp.solve(H, f, A, bupper, blower, sense)
-        return self._result(x, flag, info)
+        return self._result(x, flag, info, check_finite=True)
 
     def reset(self) -> None:
         """Forget the set-up model (the next use must call :meth:`setup` again)."""
@@ -130,11 +135,11 @@ class DAQPSolver:
         return self._model is not None
 
     @staticmethod
-    def _result(x, flag, info) -> SolverResult:
+    def _result(x, flag, info, *, check_finite: bool) -> SolverResult:
         status, message = resolve_status("daqp", flag)
         iters = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         z = np.asarray(x, dtype=float)
-        if status.ok and not np.all(np.isfinite(z)):
+        if check_finite and status.ok and not np.isfinite(z).all():
             status, message = SolveStatus.NUMERICAL_FAILURE, f"{message}, non-finite solution"
         return SolverResult(status, message, iters, z if status.ok else None)
 

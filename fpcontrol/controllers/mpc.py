@@ -754,7 +754,8 @@ class LinearMPC:
         ss, xh_ss, uh_ss, nu_lo, nu_hi, row_lo, row_hi = self._prepare(reference_dev)
         xi0 = x / p.state_scale - xh_ss
         res = self._backend.solve(xi0, nu_lo, nu_hi, row_lo, row_hi, p._Kh)
-        if res.ok:
+        ok = res.status.ok
+        if ok:
             nu = res.solution
             u = (nu[:p.n_inputs] + uh_ss) * p.input_scale
             u = np.clip(u, -p.input_limits, p.input_limits)  # round-off at an active bound
@@ -763,7 +764,7 @@ class LinearMPC:
             u = np.clip(ss.u - p.K @ (x - ss.x), -p.input_limits, p.input_limits)
             self.last_solution = None
         info = {"solver": self.solver, "target": ss}
-        return StepResult(u=u, status=res.status, fallback=not res.ok, iterations=res.iterations,
+        return StepResult(u=u, status=res.status, fallback=not ok, iterations=res.iterations,
                           solve_time=time.perf_counter() - t0, message=res.message, info=info)
 
     def plan(self):

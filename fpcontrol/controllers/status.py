@@ -71,10 +71,12 @@ class SolveStatus(str, Enum):  # noqa: UP042 - str mixin: JSON-friendly values, 
     @property
     def ok(self) -> bool:
         """True when the result is a usable solution (solved, solved soft, closed form)."""
-        return self in _OK
+        return self._ok
 
 
-_OK = frozenset({SolveStatus.SOLVED, SolveStatus.SOLVED_SOFT, SolveStatus.CLOSED_FORM})
+for _member in SolveStatus:  # set once: ``ok`` runs several times per controller step
+    _member._ok = _member in (SolveStatus.SOLVED, SolveStatus.SOLVED_SOFT, SolveStatus.CLOSED_FORM)
+del _member
 
 S = SolveStatus
 
@@ -149,6 +151,9 @@ STATUS_TABLES: dict[str, dict] = {
 
 del S
 
+#: DAQP's outcome in words, formatted once.
+_DAQP_MESSAGES = {flag: f"daqp: {words} (exit flag {flag})" for flag, (_, words) in DAQP_STATUS.items()}
+
 
 def resolve_status(backend: str, native) -> tuple[SolveStatus, str]:
     """Map a back end's native status code through its table.
@@ -185,12 +190,11 @@ def resolve_status(backend: str, native) -> tuple[SolveStatus, str]:
             f"map (known: {', '.join(map(repr, table))}); add it to that table with its meaning"
         ) from None
     if backend == "daqp":
-        status, words = entry
-        return status, f"daqp: {words} (exit flag {key})"
+        return entry[0], _DAQP_MESSAGES[key]
     return entry, f"{backend}: {native}"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SolverResult:
     """What one solve returned, the same shape for every back end.
 
