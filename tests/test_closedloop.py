@@ -6,7 +6,8 @@ from conftest import ROOT
 
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
-from fpcontrol.plant.interface import Interface, Magnet, RigidBody, stack_interfaces
+from fpcontrol.plant.batch import stack_interfaces
+from fpcontrol.plant.interface import Interface, Magnet, RigidBody
 from fpcontrol.verify.closedloop import (
     RunStatus,
     Scenario,

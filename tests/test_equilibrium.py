@@ -7,7 +7,8 @@ import pytest
 from _linear_cases import ZHU_MASS_KG, grid, zhu2018
 
 from fpcontrol.errors import EquilibriumError, FPControlError
-from fpcontrol.plant.equilibrium import find_equilibrium, quaternion_multiply, rotvec_quaternion
+from fpcontrol.plant.equilibrium import find_equilibrium
+from fpcontrol.plant.rotations import quaternion_multiply, rotvec_to_quaternion
 
 
 def _net(itf, eq):
@@ -58,9 +59,9 @@ def test_stiffness_is_symmetric_without_external_torque():
 
 def test_axisymmetric_spin_is_a_free_direction_and_is_left_alone():
     itf = zhu2018(-9.80665)
-    q0 = rotvec_quaternion([0.0, 0.0, 0.7])
+    q0 = rotvec_to_quaternion([0.0, 0.0, 0.7])
     start = (itf.fc_position + [2e-4, -1e-4, 0.0],
-             quaternion_multiply(q0, rotvec_quaternion([0.01, -0.02, 0.0])))
+             quaternion_multiply(q0, rotvec_to_quaternion([0.01, -0.02, 0.0])))
     eq = find_equilibrium(itf, start=start)
     assert eq.zero_stiffness_directions == 1
     # the minimum-norm Newton step never turns the free spin: 0.7 rad about z is kept

@@ -24,7 +24,7 @@ from fpcontrol.controllers.nmpc import (
 from fpcontrol.design import load_design
 from fpcontrol.design.control import MPCSettings, NMPCSettings
 from fpcontrol.errors import DesignError, FPControlError, ModelError
-from fpcontrol.plant.equilibrium import quaternion_multiply, rotvec_quaternion
+from fpcontrol.plant.rotations import quaternion_multiply, rotvec_to_quaternion
 from fpcontrol.plant.symbolic import dynamics_function
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def test_casadi_functions_are_named_and_match_numpy(table1):
     x = interface.field_cooled_state()
     x[0:3] += rng.uniform(-3e-3, 3e-3, 3)
     x[3:6] = rng.normal(0, 1e-2, 3)
-    x[6:10] = quaternion_multiply(x[6:10], rotvec_quaternion(rng.normal(0, 0.05, 3)))
+    x[6:10] = quaternion_multiply(x[6:10], rotvec_to_quaternion(rng.normal(0, 0.05, 3)))
     x[10:13] = rng.normal(0, 0.1, 3)
     u = rng.uniform(-1, 1, interface.n_inputs) * interface.input_limits
     f = dynamics_function(interface)
@@ -95,12 +95,12 @@ def test_casadi_functions_are_named_and_match_numpy(table1):
 def test_deviation_is_the_linear_plant_rotation_vector():
     dev = deviation_function()
     assert dev.name() == "fpcontrol_deviation"
-    q_ref = rotvec_quaternion([0.3, -0.2, 0.1])
+    q_ref = rotvec_to_quaternion([0.3, -0.2, 0.1])
     theta = np.array([1e-3, -2e-3, 0.5e-3])
     x_ref = np.r_[0.1, 0.2, 0.3, np.zeros(3), q_ref, np.zeros(3)]
     x = x_ref.copy()
     x[0:3] += [1e-3, 0, -2e-3]
-    x[6:10] = 3.0 * quaternion_multiply(q_ref, rotvec_quaternion(theta))  # not normalized
+    x[6:10] = 3.0 * quaternion_multiply(q_ref, rotvec_to_quaternion(theta))  # not normalized
     x[10:13] = [0.1, 0.2, 0.3]
     e = np.asarray(dev(x, x_ref)).ravel()
     np.testing.assert_allclose(e[0:3], [1e-3, 0, -2e-3], atol=1e-15)
@@ -154,7 +154,7 @@ def test_state_forms_and_quaternion_sign_give_the_same_input(nmpc_gap):
     dx[[0, 2, 7]] = [2e-4, 5e-4, 0.01]
     x = eq.state
     x[0:3] += dx[0:3]
-    x[6:10] = quaternion_multiply(eq.quaternion, rotvec_quaternion(dx[6:9]))
+    x[6:10] = quaternion_multiply(eq.quaternion, rotvec_to_quaternion(dx[6:9]))
     nmpc_gap.reset()
     u13 = nmpc_gap.step(x).u
     nmpc_gap.reset()

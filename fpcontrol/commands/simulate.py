@@ -5,9 +5,9 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import DesignError
+from ..plant.rotations import compose_rotation_vector
 from ..plant.simulation import simulate, write_csv
 from ._common import add_design_argument, design_from_args
 
@@ -39,8 +39,7 @@ def run(args) -> int:
         raise DesignError(f"--duration = {args.duration} must be > 0 s")
     x0 = design.initial_state.copy()
     x0[:3] += np.asarray(args.offset) * 1e-3
-    rot = Rotation.from_quat(x0[6:10]) * Rotation.from_rotvec(np.deg2rad(args.rotation))
-    x0[6:10] = rot.as_quat()
+    x0[6:10] = compose_rotation_vector(x0[6:10], np.deg2rad(args.rotation))
     gaps = design.interface.gaps(x0[:3], x0[6:10])
     if gaps.min() <= 0:
         raise DesignError(

@@ -181,11 +181,11 @@ def gap_constraints(interface, equilibrium, min_gap: float, *, scale: float = 1e
     StateConstraints
         ``M·K`` rows ordered magnet-major, on the 12 linear states.
     """
-    from ..plant.interface import _rot_np
+    from ..plant.rotations import rotation_matrix
 
     if not (np.isfinite(min_gap) and min_gap > 0):
         raise MPCError(f"min_gap = {min_gap!r} m must be finite and > 0")
-    Re = _rot_np(equilibrium.quaternion)
+    Re = rotation_matrix(equilibrium.quaternion)
     gaps_e = np.asarray(interface.gaps(equilibrium.position, equilibrium.quaternion))
     rows, lo, names = [], [], []
     for j, mag in enumerate(interface.magnets):

@@ -51,9 +51,10 @@ import numpy as np
 
 from ..design.control import MPCSettings, NMPCSettings
 from ..errors import DesignError, ModelError
-from ..plant._backend import CASADI
-from ..plant.equilibrium import find_equilibrium, rotvec_quaternion
-from ..plant.interface import Interface, _rotation
+from ..plant.backends import CASADI
+from ..plant.equilibrium import find_equilibrium
+from ..plant.interface import Interface
+from ..plant.rotations import compose_rotation_vector, rotation_matrix_components, small_rotation_components
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.symbolic import dynamics_function
 from .base import STATUS_FALLBACK, StepResult
@@ -81,18 +82,6 @@ _IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 # ---------------------------------------------------------------------------- CasADi pieces
-def _qmul(p, q):
-    """Hamilton product ``p ⊗ q`` of scalar-last quaternions given as 4 components."""
-    px, py, pz, pw = p
-    qx, qy, qz, qw = q
-    return (
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-        pw * qw - px * qx - py * qy - pz * qz,
-    )
-
-
 def deviation_function(interface: Interface | None = None):
     """``casadi.Function('fpcontrol_deviation', [x (13), x_ref (13)], [e (12)])``.
 
@@ -109,10 +98,8 @@ def deviation_function(interface: Interface | None = None):
     xr = ca.SX.sym("x_ref", _N_X)
     q = [x[6 + i] for i in range(4)]
     qr = [xr[6 + i] for i in range(4)]
-    qe = _qmul((-qr[0], -qr[1], -qr[2], qr[3]), q)
-    norm = ca.sqrt((q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-                   * (qr[0] ** 2 + qr[1] ** 2 + qr[2] ** 2 + qr[3] ** 2))
-    e = ca.vertcat(x[0:6] - xr[0:6], 2.0 * ca.vertcat(*qe[0:3]) / norm, x[10:13] - xr[10:13])
+    dth = small_rotation_components(q, qr, CASADI)
+    e = ca.vertcat(x[0:6] - xr[0:6], *dth, x[10:13] - xr[10:13])
     return ca.Function("fpcontrol_deviation", [x, xr], [e], ["x", "x_ref"], ["e"])
 
 
@@ -126,7 +113,7 @@ def gap_function(interface: Interface):
     import casadi as ca
 
     x = ca.SX.sym("x", _N_X)
-    R = _rotation(tuple(x[6 + i] for i in range(4)), CASADI)
+    R = rotation_matrix_components(tuple(x[6 + i] for i in range(4)))
     out = []
     for mag in interface.magnets:
         b = [float(c) for c in mag.position]
@@ -800,7 +787,7 @@ class NonlinearMPC:
         if not np.all(np.isfinite(ref)):
             raise ModelError("NMPC reference contains non-finite values")
         if ref.size == _N_E:
-            q = _qmul(tuple(eq.quaternion), tuple(rotvec_quaternion(ref[6:9])))
+            q = compose_rotation_vector(eq.quaternion, ref[6:9])
             return np.r_[eq.position + ref[0:3], ref[3:6], q, ref[9:12]]
         if ref.size == _N_X:
             nq = np.linalg.norm(ref[6:10])
@@ -815,7 +802,7 @@ class NonlinearMPC:
             raise ModelError("NMPC state contains non-finite values")
         if x.size == _N_E:
             eq = self.equilibrium
-            q = _qmul(tuple(eq.quaternion), tuple(rotvec_quaternion(x[6:9])))
+            q = compose_rotation_vector(eq.quaternion, x[6:9])
             x = np.r_[eq.position + x[0:3], x[3:6], q, x[9:12]]
         elif x.size != _N_X:
             raise ModelError(f"NMPC state must have 13 (full) or 12 (deviation) entries, got {x.size}")

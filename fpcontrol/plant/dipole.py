@@ -1,6 +1,6 @@
 """Point magnetic dipoles: field, force, torque and interaction energy.
 
-All functions are written once on component tuples (see :mod:`fpcontrol.plant._backend`), so
+All functions are written once on component tuples (see :mod:`fpcontrol.plant.backends`), so
 that the same definition is evaluated by numpy for simulation and by CasADi for automatic
 differentiation and nonlinear MPC. The public ``*_vec`` wrappers take and return numpy
 arrays with a trailing axis of length 3.
@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ._backend import NUMPY, Backend
+from .backends import NUMPY, Backend
 
 __all__ = [
     "MU0",

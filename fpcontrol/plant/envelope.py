@@ -20,9 +20,10 @@ import numpy as np
 
 from .._json import json_number
 from ..errors import ModelError
-from .equilibrium import Equilibrium, find_equilibrium, quaternion_multiply, rotvec_quaternion
+from .equilibrium import Equilibrium, find_equilibrium
 from .interface import Interface
 from .jacobians import wrench_jacobian
+from .rotations import compose_rotation_vector
 
 __all__ = ["AxisEnvelope", "Envelope", "validity_envelope", "ENVELOPE_AXES"]
 
@@ -207,8 +208,7 @@ def validity_envelope(
             delta[:, a] = sign * d
             if rot:
                 pos = np.tile(eq.position, (n, 1))
-                quat = np.array([quaternion_multiply(eq.quaternion, rotvec_quaternion(x[3:]))
-                                 for x in delta])
+                quat = compose_rotation_vector(eq.quaternion, delta[:, 3:])
             else:
                 pos = eq.position + delta[:, :3]
                 quat = np.tile(eq.quaternion, (n, 1))

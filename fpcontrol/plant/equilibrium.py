@@ -23,31 +23,9 @@ import numpy as np
 from ..errors import EquilibriumError
 from .interface import Interface
 from .jacobians import wrench_jacobian
+from .rotations import compose_rotation_vector, rotation_matrix
 
-__all__ = ["Equilibrium", "find_equilibrium", "quaternion_multiply", "rotvec_quaternion"]
-
-
-def quaternion_multiply(p, q) -> np.ndarray:
-    """Hamilton product ``p ⊗ q`` of scalar-last quaternions."""
-    px, py, pz, pw = p
-    qx, qy, qz, qw = q
-    return np.array([
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-        pw * qw - px * qx - py * qy - pz * qz,
-    ])
-
-
-def rotvec_quaternion(theta) -> np.ndarray:
-    """Unit quaternion ``exp(θ/2)`` (scalar last) of a rotation vector ``θ`` (rad)."""
-    theta = np.asarray(theta, dtype=float)
-    angle = float(np.linalg.norm(theta))
-    if angle < 1e-8:  # series of sin(a/2)/a to well below round-off
-        s = 0.5 - angle * angle / 48.0
-    else:
-        s = np.sin(0.5 * angle) / angle
-    return np.concatenate([s * theta, [np.cos(0.5 * angle)]])
+__all__ = ["Equilibrium", "find_equilibrium"]
 
 
 @dataclass(frozen=True)
@@ -120,7 +98,7 @@ class Equilibrium:
 def _net_wrench(interface: Interface, r, q, u):
     """Net inertial force and torque (image + gravity + constant loads + inputs) and K."""
     F, tau, J = wrench_jacobian(interface, r, q, u)
-    R = _rot(q)
+    R = rotation_matrix(q)
     mass = interface.body.mass
     Fb = interface_force_inputs(interface) @ u
     Tb = interface_torque_inputs(interface) @ u
@@ -151,12 +129,6 @@ def interface_torque_inputs(interface: Interface) -> np.ndarray:
         if a.kind == "torque":
             out[:, i] = a.axis
     return out
-
-
-def _rot(q) -> np.ndarray:
-    from .interface import _rot_np
-
-    return _rot_np(q)
 
 
 def find_equilibrium(
@@ -245,7 +217,7 @@ def find_equilibrium(
         lam = 1.0
         while True:
             r_new = r + lam * step[:3]
-            q_new = quaternion_multiply(q, rotvec_quaternion(lam * step[3:]))
+            q_new = compose_rotation_vector(q, lam * step[3:])
             ok = bool(np.all(interface.gaps(r_new, q_new) > 0.0))
             if ok:
                 F_new, tau_new, K_new = _net_wrench(interface, r_new, q_new, u)
@@ -266,7 +238,7 @@ def find_equilibrium(
     if m0 > rtol:
         raise fail(f"no convergence in {max_iterations} iterations (relative residual {m0:.3g})")
     # Hessian of the potential: torque rows in body axes to match the body-axis δθ columns
-    R = _rot(q)
+    R = rotation_matrix(q)
     K_body = K.copy()
     K_body[3:6, :] = R.T @ K[3:6, :]
     Ksym = 0.5 * (K_body + K_body.T)

@@ -1,8 +1,14 @@
 """The nonlinear flux-pinned image model: magnets on a rigid body over superconducting planes.
 
 One definition serves numpy (simulation, batches of poses) and CasADi (automatic
-differentiation, nonlinear MPC): the private ``_terms`` and ``_rhs`` methods are written on
-component tuples and a :class:`~fpcontrol.plant._backend.Backend`.
+differentiation, nonlinear MPC): :meth:`Interface.rhs`, :meth:`Interface.terms` and
+:meth:`Interface.mechanical_energy` are written on component tuples and a
+:class:`~fpcontrol.plant.backends.Backend` (:data:`~fpcontrol.plant.backends.NUMPY` or
+:data:`~fpcontrol.plant.backends.CASADI`). The array methods (:meth:`Interface.dynamics`,
+:meth:`Interface.wrench`, :meth:`Interface.energy`, ...) check their input and call them on
+numpy; :mod:`fpcontrol.plant.symbolic` calls them on CasADi symbols;
+:func:`fpcontrol.plant.batch.stack_interfaces` evaluates them for a batch of perturbed
+interfaces.
 
 Frames and conventions
 ----------------------
@@ -37,7 +43,7 @@ import numpy as np
 
 from .. import _checks
 from ..errors import DesignError, ModelError
-from ._backend import NUMPY, Backend
+from .backends import NUMPY, Backend
 from .dipole import (
     cross3,
     dipole_field,
@@ -46,6 +52,7 @@ from .dipole import (
     moment_from_electromagnet,
     moment_from_surface_field,
 )
+from .rotations import rotation_matrix_components
 
 __all__ = [
     "Magnet",
@@ -53,7 +60,7 @@ __all__ = [
     "RigidBody",
     "Actuator",
     "Interface",
-    "stack_interfaces",
+    "MIN_GAP_M",
 ]
 
 _MIN_SEPARATION_M = 1e-9
@@ -150,6 +157,8 @@ class Superconductor:
         A point on the surface, inertial frame.
     normal : (3,) array
         Surface normal pointing toward the magnets; normalized on construction.
+    name : str
+        Label used in messages and reports.
     """
 
     point: np.ndarray
@@ -169,7 +178,15 @@ class Superconductor:
 
 @dataclass(frozen=True)
 class RigidBody:
-    """Mass (kg) and inertia about the centre of mass in body axes (kg·m²)."""
+    """Mass and inertia of the flux-pinned body.
+
+    Parameters
+    ----------
+    mass : float, kg
+        Positive.
+    inertia : (3, 3) array, kg·m²
+        Symmetric positive-definite inertia about the centre of mass, body axes.
+    """
 
     mass: float
     inertia: np.ndarray
@@ -218,17 +235,6 @@ class Actuator:
     @property
     def unit(self) -> str:
         return {"force": "N", "torque": "N*m", "current": "A"}[self.kind]
-
-
-def _rotation(q, be: Backend):
-    """Rotation matrix (nested tuples) of a scalar-last quaternion; tolerates |q| != 1."""
-    x, y, z, w = q
-    s = 2.0 / (x * x + y * y + z * z + w * w)
-    return (
-        (1.0 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)),
-        (s * (x * y + z * w), 1.0 - s * (x * x + z * z), s * (y * z - x * w)),
-        (s * (x * z - y * w), s * (y * z + x * w), 1.0 - s * (x * x + y * y)),
-    )
 
 
 def _rotate(R, v, be: Backend, *, lift: bool):
@@ -366,7 +372,7 @@ class Interface:
         self._pair_target = np.repeat(np.arange(M), S)
         self._pair_source = np.tile(np.arange(S), M)
         # frozen images, fixed at field cooling
-        R = _rot_np(self.fc_quaternion)
+        R = np.array(rotation_matrix_components(tuple(float(v) for v in self.fc_quaternion)))
         p_fc = self.fc_position + b @ R.T  # (M, 3)
         m_fc = mu @ R.T
         pj, mj = p_fc[jj], m_fc[jj]
@@ -398,16 +404,15 @@ class Interface:
         self._Iinv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(I))
 
     def _check_geometry(self):
-        for label, pos, quat in (("field-cooling", self.fc_position, self.fc_quaternion),):
-            gaps = self.gaps(pos, quat)  # (M, K)
-            for i, m in enumerate(self.magnets):
-                for k, s in enumerate(self.superconductors):
-                    if gaps[i, k] <= MIN_GAP_M:
-                        raise DesignError(
-                            f"magnet {m.name!r} is {gaps[i, k] * 1e3:.3g} mm from superconductor "
-                            f"{s.name!r} at the {label} pose: it must be in front of the surface "
-                            f"(on the side the normal points to, by more than {MIN_GAP_M * 1e3:g} mm)"
-                        )
+        gaps = self.gaps(self.fc_position, self.fc_quaternion)  # (M, K)
+        for i, m in enumerate(self.magnets):
+            for k, s in enumerate(self.superconductors):
+                if gaps[i, k] <= MIN_GAP_M:
+                    raise DesignError(
+                        f"magnet {m.name!r} is {gaps[i, k] * 1e3:.3g} mm from superconductor "
+                        f"{s.name!r} at the field-cooling pose: it must be in front of the surface "
+                        f"(on the side the normal points to, by more than {MIN_GAP_M * 1e3:g} mm)"
+                    )
         p = self._body_positions
         for i in range(self._M):
             for j in range(i + 1, self._M):
@@ -449,14 +454,43 @@ class Interface:
         return np.concatenate([self.fc_position, np.zeros(3), self.fc_quaternion, np.zeros(3)])
 
     # ------------------------------------------------------------------ one definition
-    def _terms(self, r, q, currents, be: Backend):
-        """Force (N), torque about the CoM (N·m), both inertial, and energy (J).
+    def terms(self, r, q, u=None, backend: Backend = NUMPY):
+        """Image force, torque and interaction energy on component tuples (numpy or CasADi).
 
-        ``r``: 3 components, ``q``: 4 components, ``currents``: dict magnet -> current
-        component (A) or None. Written once for numpy and CasADi.
+        The one definition behind :meth:`wrench`, :meth:`potential_energy` and
+        :func:`fpcontrol.plant.symbolic.wrench_function`. No input checks: the array
+        methods make them.
+
+        Parameters
+        ----------
+        r : 3-tuple, m
+            Centre-of-mass position components (numpy arrays of one batch shape, or CasADi
+            expressions).
+        q : 4-tuple
+            Attitude components, scalar last; need not be normalized, must be non-zero.
+        u : tuple of ``n_inputs`` components, optional
+            Inputs in their units; only electromagnet current deviations (A) change the
+            wrench. ``None`` or ``()``: zero.
+        backend : Backend
+            :data:`~fpcontrol.plant.backends.NUMPY` or
+            :data:`~fpcontrol.plant.backends.CASADI`.
+
+        Returns
+        -------
+        force : 3-tuple, N
+            Net image force, inertial frame.
+        torque : 3-tuple, N·m
+            Net image torque about the centre of mass, inertial frame.
+        energy : component, J
+            Interaction energy ``−Σ m_i·(B_frozen + ½ B_mobile)``.
         """
+        return self._terms(r, q, self._currents(u) if u is not None and len(u) else None, backend)
+
+    def _terms(self, r, q, currents, be: Backend):
+        """:meth:`terms` with ``currents`` = ``[(magnet, current component (A), moment per
+        ampere (3,)), ...]`` or None."""
         M, S = self._M, self._M * self._K
-        R = _rotation(q, be)
+        R = rotation_matrix_components(q)
         C = be.const
         arm = _rotate(R, tuple(C(c) for c in self._b), be, lift=True)  # (..., M)
         mu = [C(c) for c in self._mu]
@@ -513,11 +547,35 @@ class Interface:
     def _currents(self, u):
         return [(j, u[ia], per_amp) for ia, j, per_amp in self._current_inputs]
 
-    def _rhs(self, x, u, be: Backend):
-        """Time derivative of the 13 states (component tuples). ``u``: tuple of inputs."""
+    def rhs(self, x, u=(), backend: Backend = NUMPY):
+        """Time derivative of the 13 states on component tuples (numpy or CasADi).
+
+        The one definition of the dynamics (Newton, Euler with the gyroscopic term,
+        quaternion kinematics) behind :meth:`dynamics`,
+        :func:`fpcontrol.plant.symbolic.dynamics_function`, the linearization and the
+        batched closed loop. No input checks and no renormalization of ``q``.
+
+        Parameters
+        ----------
+        x : 13-tuple
+            State components ``[r (m), v (m/s), q (scalar last), omega (rad/s, body)]``:
+            numpy arrays of one batch shape (``(n_runs,)`` for a model of
+            :func:`~fpcontrol.plant.batch.stack_interfaces`), or CasADi expressions.
+        u : tuple of ``n_inputs`` components
+            Inputs in their units (N, N·m, A); ``()`` only for a design without inputs.
+        backend : Backend
+            :data:`~fpcontrol.plant.backends.NUMPY` or
+            :data:`~fpcontrol.plant.backends.CASADI`.
+
+        Returns
+        -------
+        13-tuple
+            The state derivative's components.
+        """
+        be = backend
         r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
         F, tau, _ = self._terms(r, q, self._currents(u) if u else None, be)
-        R = _rotation(q, be)
+        R = rotation_matrix_components(q)
         mass = self.body.mass
         Fb = [0.0, 0.0, 0.0]
         Tb = [0.0, 0.0, 0.0]
@@ -553,7 +611,27 @@ class Interface:
                      for c in range(3))
         return tuple(v) + acc + qdot + wdot
 
-    def _energy(self, x, u, be: Backend):
+    def mechanical_energy(self, x, u=(), backend: Backend = NUMPY):
+        """Total mechanical energy on component tuples (numpy or CasADi), J.
+
+        Kinetic + magnetic interaction + gravity and constant-load potential: the one
+        definition behind :meth:`energy` and :func:`fpcontrol.plant.symbolic.energy_function`.
+
+        Parameters
+        ----------
+        x : 13-tuple
+            State components, as for :meth:`rhs`.
+        u : tuple of ``n_inputs`` components
+            Inputs; only electromagnet currents (A) change the energy.
+        backend : Backend
+            :data:`~fpcontrol.plant.backends.NUMPY` or
+            :data:`~fpcontrol.plant.backends.CASADI`.
+
+        Returns
+        -------
+        component, J
+        """
+        be = backend
         r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
         _, _, U = self._terms(r, q, self._currents(u) if u else None, be)
         mass = self.body.mass
@@ -611,7 +689,7 @@ class Interface:
         """
         x = _as_array(x, "x", 13)
         uc = self._input_components(u, x.shape[:-1])
-        return NUMPY.stack(self._rhs(tuple(x[..., i] for i in range(13)), uc, NUMPY))
+        return NUMPY.stack(self.rhs(tuple(x[..., i] for i in range(13)), uc, NUMPY))
 
     def energy(self, x, u=None) -> np.ndarray:
         """Total mechanical energy: kinetic + magnetic interaction + gravity/load potential, J.
@@ -620,7 +698,7 @@ class Interface:
         """
         x = _as_array(x, "x", 13)
         uc = self._input_components(u, x.shape[:-1])
-        return np.asarray(self._energy(tuple(x[..., i] for i in range(13)), uc, NUMPY))
+        return np.asarray(self.mechanical_energy(tuple(x[..., i] for i in range(13)), uc, NUMPY))
 
     def gaps(self, position, quaternion) -> np.ndarray:
         """Signed distance of every magnet to every superconductor plane, ``(..., M, K)``, m.
@@ -628,7 +706,7 @@ class Interface:
         Positive in front of the surface (the side the normal points to).
         """
         r, q = self._pose(position, quaternion)
-        R = _rotation(q, NUMPY)
+        R = rotation_matrix_components(q)
         arm = _rotate(R, tuple(NUMPY.const(c) for c in self._b), NUMPY, lift=True)
         p = np.stack([NUMPY.lift(r[c]) + arm[c] for c in range(3)], axis=-1)  # (..., M, 3)
         n = np.array([s.normal for s in self.superconductors])
@@ -638,7 +716,7 @@ class Interface:
     def magnet_states(self, position, quaternion):
         """Inertial positions (m) and moments (A·m²) of the magnets, ``(..., M, 3)`` each."""
         r, q = self._pose(position, quaternion)
-        R = _rotation(q, NUMPY)
+        R = rotation_matrix_components(q)
         arm = _rotate(R, tuple(NUMPY.const(c) for c in self._b), NUMPY, lift=True)
         m = _rotate(R, tuple(NUMPY.const(c) for c in self._mu), NUMPY, lift=True)
         p = np.stack([NUMPY.lift(r[c]) + arm[c] for c in range(3)], axis=-1)
@@ -696,78 +774,3 @@ def _as_array(a, what: str, n: int) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ModelError(f"{what} contains non-finite values")
     return arr
-
-
-def _rot_np(q) -> np.ndarray:
-    R = _rotation(tuple(float(v) for v in q), NUMPY)
-    return np.array(R, dtype=float)
-
-
-def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
-    """One model that evaluates run ``i`` of a batch with the parameters of ``interfaces[i]``.
-
-    For Monte Carlo: every run has its own perturbed interface (magnet moments, frozen
-    images, superconductor planes, mass, inertia), but the dynamics of all runs are
-    evaluated in one vectorized call of the same :meth:`Interface._rhs` / ``_terms``
-    definition, with the per-run tables stacked on a leading axis.
-
-    Parameters
-    ----------
-    interfaces : sequence of Interface
-        Same structure: number of magnets and superconductors, and the same actuators.
-
-    Returns
-    -------
-    Interface
-        A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis.
-        Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench` and
-        :meth:`~Interface.magnet_states` are meaningful, and only with a batch of exactly
-        ``len(interfaces)`` states (one per run, in order). Its ``superconductors`` and
-        :meth:`~Interface.gaps` are those of ``interfaces[0]``.
-
-    Raises
-    ------
-    ModelError
-        An empty sequence, or interfaces of different structure.
-    """
-    import copy
-
-    items = list(interfaces)
-    if not items:
-        raise ModelError("stack_interfaces needs at least one interface")
-    first = items[0]
-    sig = (first._M, first._K, [(a.name, a.kind, tuple(a.axis), a.magnet) for a in first.actuators])
-    for k, itf in enumerate(items):
-        if not isinstance(itf, Interface):
-            raise ModelError(f"stack_interfaces: item {k} is a {type(itf).__name__}, not an Interface")
-        if (itf._M, itf._K, [(a.name, a.kind, tuple(a.axis), a.magnet) for a in itf.actuators]) != sig:
-            raise ModelError(f"stack_interfaces: interface {k} differs in magnets, superconductors or "
-                             "actuators from interface 0")
-
-    def comps(attr):
-        return tuple(np.stack([getattr(i, attr)[c] for i in items]) for c in range(len(getattr(first, attr))))
-
-    def per_run(values):
-        return np.array([float(v) for v in values])
-
-    out = copy.copy(first)
-    for attr in ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"):
-        setattr(out, attr, comps(attr))
-    out.body = _StackedBody(per_run(i.body.mass for i in items),
-                            np.stack([i.body.inertia for i in items]))
-    out.translational_damping = per_run(i.translational_damping for i in items)
-    out.rotational_damping = per_run(i.rotational_damping for i in items)
-    for attr in ("_g", "_Fe", "_Te"):
-        setattr(out, attr, tuple(per_run(getattr(i, attr)[c] for i in items) for c in range(3)))
-    for attr in ("_I", "_Iinv"):
-        setattr(out, attr, tuple(tuple(per_run(getattr(i, attr)[r][c] for i in items) for c in range(3))
-                                 for r in range(3)))
-    return out
-
-
-@dataclass(frozen=True)
-class _StackedBody:
-    """Per-run mass (n,) kg and inertia (n, 3, 3) kg·m² of :func:`stack_interfaces`."""
-
-    mass: np.ndarray
-    inertia: np.ndarray

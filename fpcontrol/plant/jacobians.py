@@ -25,12 +25,14 @@ import numpy as np
 
 from .dipole import K_MU
 from .interface import Interface
+from .rotations import rotation_matrix
 
 __all__ = [
     "skew",
     "pair_force_jacobians",
     "pair_field_jacobians",
     "wrench_jacobian",
+    "magnet_geometry",
 ]
 
 
@@ -132,11 +134,34 @@ def _bmm(A, B):
     return np.einsum("pij,pjk->pik", A, B)
 
 
-def _geometry(interface: Interface, position, quaternion, u):
-    """Inertial magnet states and the moment perturbation per input (A·m²/A)."""
-    from .interface import _rot_np
+def magnet_geometry(interface: Interface, position, quaternion, u=None):
+    """Inertial magnet states at one pose and their moments' sensitivity to the inputs.
 
-    R = _rot_np(np.asarray(quaternion, dtype=float))
+    Parameters
+    ----------
+    interface : Interface
+        The image model.
+    position : (3,) array, m
+        Centre-of-mass position.
+    quaternion : (4,) array
+        Attitude, scalar last, body to inertial.
+    u : (n_inputs,) array, optional
+        Inputs; electromagnet current deviations (A) add to the moments. Zero when omitted.
+
+    Returns
+    -------
+    R : (3, 3) array
+        Rotation matrix, body to inertial.
+    arm : (M, 3) array, m
+        Lever arms ``R b_i`` of the magnets from the centre of mass, inertial.
+    position : (M, 3) array, m
+        Magnet positions, inertial.
+    moment : (M, 3) array, A·m²
+        Magnet moments, inertial.
+    dmoment_du : (M, 3, n_inputs) array, A·m²/A
+        Inertial moment change per unit input (non-zero for current inputs only).
+    """
+    R = rotation_matrix(quaternion)
     M = interface.n_magnets
     b_body = np.array([m.position for m in interface.magnets])
     mu_body = np.array([m.moment for m in interface.magnets])
@@ -190,7 +215,7 @@ def wrench_jacobian(interface: Interface, position, quaternion, u=None):
     M, K = interface.n_magnets, interface.n_superconductors
     nu = interface.n_inputs
     nc = 6 + nu
-    R, arm, pos, mom, dmom_du = _geometry(interface, position, quaternion, u)
+    R, arm, pos, mom, dmom_du = magnet_geometry(interface, position, quaternion, u)
     eye = np.eye(3)
     # generalized coordinates: [δr, φ (inertial), δu]
     Jp = np.zeros((M, 3, nc))

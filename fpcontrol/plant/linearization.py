@@ -6,7 +6,7 @@ Three ways to the same matrices, which the tests hold against each other:
   state-matrix blocks 37–40 in the M-magnet / N-superconductor form 47–49), in numpy,
   vectorized over magnets and superconductors (:mod:`fpcontrol.plant.jacobians`);
 * ``"casadi"`` — automatic differentiation of the one nonlinear image model
-  (:meth:`Interface._rhs` on the CasADi back end);
+  (:meth:`Interface.rhs` on the CasADi back end);
 * ``"finite_difference"`` — central differences of the same nonlinear model in numpy.
 
 Linear state and attitude convention
@@ -38,15 +38,27 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ModelError
-from ._backend import CASADI
+from .backends import CASADI, NUMPY
 from .equilibrium import (
     Equilibrium,
     find_equilibrium,
     interface_force_inputs,
     interface_torque_inputs,
 )
-from .interface import Interface, _rot_np
-from .jacobians import pair_field_jacobians, pair_force_jacobians, skew, wrench_jacobian
+from .interface import Interface
+from .jacobians import (
+    magnet_geometry,
+    pair_field_jacobians,
+    pair_force_jacobians,
+    skew,
+    wrench_jacobian,
+)
+from .rotations import (
+    quaternion_conjugate_components,
+    quaternion_multiply_components,
+    rotation_matrix,
+    small_rotation_quaternion_components,
+)
 from .states import LINEAR_STATE_NAMES, LINEAR_STATE_UNITS, ZHU2018_STATE_NAMES, ZHU2018_STATE_UNITS
 
 __all__ = [
@@ -72,7 +84,7 @@ def _closed_form(interface: Interface, eq: Equilibrium):
     u = eq.inputs
     nu = interface.n_inputs
     F, tau, J = wrench_jacobian(interface, eq.position, eq.quaternion, u)
-    R = _rot_np(eq.quaternion)
+    R = rotation_matrix(eq.quaternion)
     m = interface.body.mass
     Iinv = np.linalg.inv(interface.body.inertia)
     Fb = interface_force_inputs(interface)
@@ -97,43 +109,25 @@ def _closed_form(interface: Interface, eq: Equilibrium):
 
 
 # ---------------------------------------------------------------------------- nonlinear map
-def _compose_quaternion(qe, dtheta):
-    """``q_e ⊗ [δθ/2; 1]`` on components: a chart that is ``q_e ⊗ exp(δθ/2)`` to first order.
-
-    The model's rotation matrix normalizes ``q`` itself, so the chart needs no square root
-    (which would not be differentiable at ``δθ = 0``)."""
-    px, py, pz, pw = (float(c) for c in qe)
-    qx, qy, qz = (0.5 * d for d in dtheta)
-    qw = 1.0
-    return (
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-        pw * qw - px * qx - py * qy - pz * qz,
-    )
-
-
 def _deviation_rhs(interface: Interface, eq: Equilibrium, dx, du, be):
     """12-state deviation dynamics ``d(δx)/dt`` on component tuples (numpy or CasADi).
 
-    The nonlinear model :meth:`Interface._rhs` is evaluated at
+    The nonlinear model :meth:`Interface.rhs` is evaluated at
     ``x = [r_e + δr, δv, q_e ⊗ [δθ/2; 1], δω]`` and the quaternion rate is mapped back as
     ``δθ̇ = 2 vec(q_e* ⊗ q̇)`` — exact to first order about a state at rest.
     """
     r = tuple(float(eq.position[c]) + dx[c] for c in range(3))
     v = tuple(dx[3:6])
-    q = _compose_quaternion(eq.quaternion, dx[6:9])
+    # python floats: a numpy scalar on the left of a CasADi symbol would route through numpy
+    qe = tuple(float(c) for c in eq.quaternion)
+    # the chart q_e ⊗ [δθ/2; 1] is q_e ⊗ exp(δθ/2) to first order, smooth at δθ = 0; the
+    # model's rotation matrix normalizes q itself
+    q = quaternion_multiply_components(qe, small_rotation_quaternion_components(tuple(dx[6:9])))
     w = tuple(dx[9:12])
     u = tuple(float(eq.inputs[i]) + du[i] for i in range(interface.n_inputs))
-    xdot = interface._rhs(r + v + q + w, u, be)
-    qd = xdot[6:10]
-    cx, cy, cz, cw = (float(-eq.quaternion[0]), float(-eq.quaternion[1]),
-                      float(-eq.quaternion[2]), float(eq.quaternion[3]))
-    dth = (
-        2.0 * (cw * qd[0] + cx * qd[3] + cy * qd[2] - cz * qd[1]),
-        2.0 * (cw * qd[1] - cx * qd[2] + cy * qd[3] + cz * qd[0]),
-        2.0 * (cw * qd[2] + cx * qd[1] - cy * qd[0] + cz * qd[3]),
-    )
+    xdot = interface.rhs(r + v + q + w, u, be)
+    dq = quaternion_multiply_components(quaternion_conjugate_components(qe), tuple(xdot[6:10]))
+    dth = tuple(2.0 * dq[c] for c in range(3))
     return tuple(xdot[0:6]) + dth + tuple(xdot[10:13])
 
 
@@ -146,8 +140,6 @@ def deviation_dynamics(interface: Interface, equilibrium: Equilibrium):
         ``f(dx, du) -> d(δx)/dt`` with ``dx`` of shape ``(..., 12)`` (the linear states'
         units) and ``du`` of shape ``(..., n_inputs)``; ``f(0, 0) ≈ 0`` at an equilibrium.
     """
-    from ._backend import NUMPY
-
     nu = interface.n_inputs
 
     def f(dx, du=None):
@@ -166,7 +158,7 @@ def casadi_jacobian_function(interface: Interface, equilibrium: Equilibrium):
     """``casadi.Function('fpcontrol_linearization', [dx (12), du], [A, B])``.
 
     The Jacobians of the 12-state deviation dynamics about ``equilibrium`` by automatic
-    differentiation of the one nonlinear model (:meth:`Interface._rhs`, CasADi back end);
+    differentiation of the one nonlinear model (:meth:`Interface.rhs`, CasADi back end);
     evaluate at ``dx = 0, du = 0`` for the linear plant."""
     import casadi as ca
 
@@ -297,7 +289,8 @@ def zhu2018_matrices(
             f"is at {mag.position.tolist()} m: use convention 'physical'"
         )
     eq = find_equilibrium(interface) if equilibrium is None else equilibrium
-    _, arm, pos, mom, _ = _geometry_one(interface, eq)
+    _, arm, pos, mom, _ = magnet_geometry(interface, eq.position, eq.quaternion, eq.inputs)
+    arm, pos, mom = arm[0], pos[0], mom[0]
     K = interface.n_superconductors
     normals = np.array([s.normal for s in interface.superconductors])
     points = np.array([s.point for s in interface.superconductors])
@@ -334,19 +327,12 @@ def zhu2018_matrices(
     A[10:13, 0:3] = -Iinv @ dTdr
     A[10:13, 6:9] = -mabs * Iinv @ dTdm
     A[10:13, 10:13] = -interface.rotational_damping * Iinv
-    R = _rot_np(eq.quaternion)
+    R = rotation_matrix(eq.quaternion)
     nu = interface.n_inputs
     B = np.zeros((13, nu))
     B[3:6, :] = R @ interface_force_inputs(interface) / m
     B[10:13, :] = Iinv @ interface_torque_inputs(interface)
     return A, B
-
-
-def _geometry_one(interface: Interface, eq: Equilibrium):
-    from .jacobians import _geometry
-
-    R, arm, pos, mom, dmom = _geometry(interface, eq.position, eq.quaternion, eq.inputs)
-    return R, arm[0], pos[0], mom[0], dmom
 
 
 # ---------------------------------------------------------------------------- the plant

@@ -4,7 +4,9 @@ The model is integrated by :func:`scipy.integrate.solve_ivp` (DOP853 by default)
 tolerances stated on the result. Two terminal events stop a run and are reported as its
 status, never as NaNs: a magnet touching a superconductor surface (``"contact"``) and the
 body leaving the potential well (``"escaped"``: a magnet farther from its field-cooled
-position than ``escape_distance``).
+position than ``escape_distance``). :class:`EventIntegrator` is that integration, built once
+per model and used both here and by the closed loop's ``"dop853"`` integrator
+(:mod:`fpcontrol.verify.closedloop`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from ..errors import SimulationError
 from .interface import Interface
 from .states import STATE_NAMES, STATE_UNITS, column_name
 
-__all__ = ["Trajectory", "simulate", "write_csv", "csv_header"]
+__all__ = ["Trajectory", "simulate", "EventIntegrator", "Segment", "write_csv", "csv_header"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,163 @@ class Trajectory:
         return self.status == "completed"
 
 
+@dataclass(frozen=True)
+class Segment:
+    """One event-aware integration of the nonlinear model (:meth:`EventIntegrator.integrate`).
+
+    Attributes
+    ----------
+    t : (n,) array, s
+        Output times: ``t_eval`` up to the end or the event, else the integrator's steps.
+    x : (n, 13) array
+        States at ``t``.
+    status : str
+        ``"completed"`` (reached the end of the span), ``"contact"`` (a magnet came within
+        ``contact_gap`` of a superconductor surface), ``"escaped"`` (a magnet moved
+        ``escape_distance`` from its field-cooled position) or ``"failed"`` (the integrator
+        gave up; see ``message``).
+    t_event : float or None, s
+        When the contact or escape happened.
+    message : str
+        The integrator's own account.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    status: str
+    t_event: float | None
+    message: str
+
+    @property
+    def x_final(self) -> np.ndarray:
+        """State at the end of the segment (at the last output time), (13,)."""
+        return self.x[-1]
+
+
+class EventIntegrator:
+    """DOP853 (or another :func:`scipy.integrate.solve_ivp` method) on the image model, with
+    terminal contact and escape events: the one event-aware integrator of the package.
+
+    Built once per model; :meth:`integrate` then integrates one span with a constant input.
+    The right-hand side is the CasADi Function of the model
+    (:func:`fpcontrol.plant.symbolic.dynamics_function`); the events are the smallest
+    magnet-to-surface gap falling to ``contact_gap`` and the largest magnet excursion from
+    the field-cooled position rising to ``escape_distance``. The open-loop simulator
+    (:func:`simulate`) and the closed loop's ``"dop853"`` integrator use it.
+
+    Parameters
+    ----------
+    interface : Interface
+        The nonlinear model.
+    rtol, atol : float
+        Integrator tolerances (relative; absolute in SI units of each state).
+    method : str
+        A :func:`scipy.integrate.solve_ivp` method; ``"DOP853"`` by default.
+    contact_gap : float, m
+        Gap at which the contact event fires; 0: at the surface.
+    escape_distance : float, m, optional
+        Magnet excursion at which the escape event fires. Default: five times the
+        smallest field-cooling gap.
+    extra_rate : (13,) array, optional
+        Constant term added to the state derivative, e.g. a disturbance force over the
+        mass in entries 3:6 and ``I⁻¹`` times a body torque in entries 10:13.
+
+    Raises
+    ------
+    SimulationError
+        A negative ``contact_gap``, a non-positive ``escape_distance`` or a malformed
+        ``extra_rate``.
+    """
+
+    def __init__(
+        self,
+        interface: Interface,
+        *,
+        rtol: float = 1e-10,
+        atol: float = 1e-13,
+        method: str = "DOP853",
+        contact_gap: float = 0.0,
+        escape_distance: float | None = None,
+        extra_rate=None,
+    ):
+        from .symbolic import dynamics_function
+
+        self.interface = interface
+        self.rtol, self.atol, self.method = rtol, atol, method
+        if not (np.isfinite(contact_gap) and contact_gap >= 0.0):
+            raise SimulationError(f"contact_gap = {contact_gap!r} m must be finite and >= 0")
+        self.contact_gap = float(contact_gap)
+        if escape_distance is None:
+            gap_fc = interface.gaps(interface.fc_position, interface.fc_quaternion).min()
+            escape_distance = 5.0 * float(gap_fc)
+        if not (np.isfinite(escape_distance) and escape_distance > 0.0):
+            raise SimulationError(f"escape_distance = {escape_distance!r} m must be finite and > 0")
+        self.escape_distance = float(escape_distance)
+        if extra_rate is None:
+            self.extra_rate = None
+        else:
+            rate = np.asarray(extra_rate, dtype=float)
+            if rate.shape != (13,) or not np.all(np.isfinite(rate)):
+                raise SimulationError(f"extra_rate must be 13 finite numbers, got shape {rate.shape}")
+            self.extra_rate = rate if np.any(rate) else None
+        self._f = dynamics_function(interface)
+        self._fc_positions, _ = interface.magnet_states(interface.fc_position,
+                                                        interface.fc_quaternion)
+
+    def integrate(self, x0, t_span, u=None, *, t_eval=None) -> Segment:
+        """Integrate one span with a constant input; stop at contact or escape.
+
+        Parameters
+        ----------
+        x0 : (13,) array
+            Initial state.
+        t_span : (t0, t1), s
+            Start and end times.
+        u : (n_inputs,) array, optional
+            Constant input (N, N·m, A); zero by default.
+        t_eval : array, s, optional
+            Output times inside ``t_span``; by default the integrator's own steps.
+
+        Returns
+        -------
+        Segment
+        """
+        from scipy.integrate import solve_ivp
+
+        itf = self.interface
+        nu = itf.n_inputs
+        uu = np.zeros(nu) if u is None else np.asarray(u, dtype=float).reshape(nu)
+        f, extra = self._f, self.extra_rate
+        contact_gap, escape, fc_p = self.contact_gap, self.escape_distance, self._fc_positions
+
+        if extra is None:
+            def rhs(_t, x):
+                return f(x, uu).full().ravel()
+        else:
+            def rhs(_t, x):
+                return f(x, uu).full().ravel() + extra
+
+        def contact(_t, x):
+            return float(itf.gaps(x[:3], x[6:10]).min()) - contact_gap
+
+        def escaped(_t, x):
+            p, _ = itf.magnet_states(x[:3], x[6:10])
+            return escape - float(np.max(np.linalg.norm(p - fc_p, axis=-1)))
+
+        contact.terminal = escaped.terminal = True
+        contact.direction = escaped.direction = -1
+        sol = solve_ivp(rhs, tuple(t_span), np.asarray(x0, dtype=float), method=self.method,
+                        t_eval=t_eval, rtol=self.rtol, atol=self.atol, events=(contact, escaped))
+        status, t_event = "completed", None
+        if sol.status == -1:
+            status = "failed"
+        elif sol.status == 1:
+            which = 0 if sol.t_events[0].size else 1
+            status = ("contact", "escaped")[which]
+            t_event = float(sol.t_events[which][0])
+        return Segment(t=sol.t, x=sol.y.T, status=status, t_event=t_event, message=sol.message)
+
+
 def simulate(
     interface: Interface,
     x0,
@@ -69,15 +228,19 @@ def simulate(
     Parameters
     ----------
     interface : Interface
+        The nonlinear model.
     x0 : (13,) array
-        Initial state.
+        Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s, body)]``.
     duration : float, s
+        Simulated time.
     u : (n_inputs,) array, optional
         Constant input (N, N·m, A); zero by default.
     sample_time : float, s
         Output sample spacing (the integrator chooses its own steps).
     rtol, atol : float
         Integrator tolerances (relative, absolute in SI units of each state).
+    method : str
+        The :func:`scipy.integrate.solve_ivp` method; ``"DOP853"`` by default.
     escape_distance : float, m, optional
         A magnet farther than this from its field-cooled position counts as having left the
         well. Default: five times the smallest field-cooling gap.
@@ -85,6 +248,11 @@ def simulate(
     Returns
     -------
     Trajectory
+
+    Raises
+    ------
+    SimulationError
+        A malformed ``x0``, ``duration`` or ``sample_time``, or an integration failure.
     """
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (13,) or not np.all(np.isfinite(x0)):
@@ -95,52 +263,21 @@ def simulate(
         raise SimulationError(f"sample_time = {sample_time!r} s must be in (0, duration]")
     nu = interface.n_inputs
     uu = np.zeros(nu) if u is None else np.asarray(u, dtype=float).reshape(nu)
-    fc_p, _ = interface.magnet_states(interface.fc_position, interface.fc_quaternion)
-    if escape_distance is None:
-        gap_fc = interface.gaps(interface.fc_position, interface.fc_quaternion).min()
-        escape_distance = 5.0 * float(gap_fc)
-
-    from .symbolic import dynamics_function
-
-    f = dynamics_function(interface)
-
-    def rhs(_t, x):
-        return f(x, uu).full().ravel()
-
-    def contact(_t, x):
-        return float(interface.gaps(x[:3], x[6:10]).min())
-
-    contact.terminal = True
-    contact.direction = -1
-
-    def escaped(_t, x):
-        p, _ = interface.magnet_states(x[:3], x[6:10])
-        return escape_distance - float(np.max(np.linalg.norm(p - fc_p, axis=-1)))
-
-    escaped.terminal = True
-    escaped.direction = -1
-
-    from scipy.integrate import solve_ivp
-
+    integrator = EventIntegrator(interface, rtol=rtol, atol=atol, method=method,
+                                 escape_distance=escape_distance)
     n = int(np.floor(duration / sample_time + 1e-9)) + 1
     t_eval = np.arange(n) * sample_time
-    sol = solve_ivp(rhs, (0.0, t_eval[-1]), x0, method=method, t_eval=t_eval, rtol=rtol,
-                    atol=atol, events=(contact, escaped))
-    if sol.status == -1:
-        raise SimulationError(f"integration failed at t = {sol.t[-1] if sol.t.size else 0:.6g} s: "
-                              f"{sol.message}")
-    t, x = sol.t, sol.y.T
-    status, message = "completed", f"integrated {t_eval[-1]:.6g} s"
-    if sol.status == 1:
-        if sol.t_events[0].size:
-            te = sol.t_events[0][0]
-            status = "contact"
-            message = f"a magnet reached a superconductor surface at t = {te:.6g} s"
-        else:
-            te = sol.t_events[1][0]
-            status = "escaped"
-            message = (f"the body left the potential well at t = {te:.6g} s (a magnet moved "
-                       f"{escape_distance * 1e3:.3g} mm from its field-cooled position)")
+    seg = integrator.integrate(x0, (0.0, t_eval[-1]), uu, t_eval=t_eval)
+    if seg.status == "failed":
+        raise SimulationError(f"integration failed at t = {seg.t[-1] if seg.t.size else 0:.6g} s: "
+                              f"{seg.message}")
+    t, x = seg.t, seg.x
+    status, message = seg.status, f"integrated {t_eval[-1]:.6g} s"
+    if status == "contact":
+        message = f"a magnet reached a superconductor surface at t = {seg.t_event:.6g} s"
+    elif status == "escaped":
+        message = (f"the body left the potential well at t = {seg.t_event:.6g} s (a magnet moved "
+                   f"{integrator.escape_distance * 1e3:.3g} mm from its field-cooled position)")
     if not np.all(np.isfinite(x)):  # pragma: no cover - guarded by the events
         raise SimulationError("the simulation produced non-finite states")
     return Trajectory(t=t, x=x, status=status, message=message, rtol=rtol, atol=atol)

@@ -2,13 +2,13 @@
 
 These are named :class:`casadi.Function` objects on ``SX`` symbols: automatic
 differentiation (:mod:`fpcontrol.plant.linearization`) and nonlinear MPC use them. No physics is
-written here: it calls :meth:`Interface._rhs`, :meth:`Interface._terms` and
-:meth:`Interface._energy` with the CasADi back end.
+written here: it calls :meth:`Interface.rhs`, :meth:`Interface.terms` and
+:meth:`Interface.mechanical_energy` with the CasADi back end.
 """
 
 from __future__ import annotations
 
-from ._backend import CASADI
+from .backends import CASADI
 from .interface import Interface
 
 __all__ = ["dynamics_function", "wrench_function", "energy_function"]
@@ -19,12 +19,18 @@ def _split(sym, n):
 
 
 def dynamics_function(interface: Interface):
-    """``casadi.Function('fpcontrol_dynamics', [x (13), u (n_inputs)], [xdot (13)])``."""
+    """``casadi.Function('fpcontrol_dynamics', [x (13), u (n_inputs)], [xdot (13)])``.
+
+    Parameters
+    ----------
+    interface : Interface
+        The image model (:meth:`Interface.rhs` on ``SX`` symbols).
+    """
     import casadi as ca
 
     x = ca.SX.sym("x", 13)
     u = ca.SX.sym("u", interface.n_inputs)
-    rhs = interface._rhs(_split(x, 13), _split(u, interface.n_inputs), CASADI)
+    rhs = interface.rhs(_split(x, 13), _split(u, interface.n_inputs), CASADI)
     return ca.Function("fpcontrol_dynamics", [x, u], [ca.vertcat(*rhs)], ["x", "u"], ["xdot"])
 
 
@@ -32,16 +38,18 @@ def wrench_function(interface: Interface):
     """``casadi.Function('fpcontrol_wrench', [r (3), q (4), u], [force (3), torque (3)])``.
 
     Inertial force (N) and torque about the centre of mass (N·m).
+
+    Parameters
+    ----------
+    interface : Interface
+        The image model (:meth:`Interface.terms` on ``SX`` symbols).
     """
     import casadi as ca
 
     r = ca.SX.sym("r", 3)
     q = ca.SX.sym("q", 4)
     u = ca.SX.sym("u", interface.n_inputs)
-    uc = _split(u, interface.n_inputs)
-    F, tau, _ = interface._terms(
-        _split(r, 3), _split(q, 4), interface._currents(uc) if uc else None, CASADI
-    )
+    F, tau, _ = interface.terms(_split(r, 3), _split(q, 4), _split(u, interface.n_inputs), CASADI)
     return ca.Function(
         "fpcontrol_wrench", [r, q, u], [ca.vertcat(*F), ca.vertcat(*tau)],
         ["r", "q", "u"], ["force", "torque"],
@@ -49,11 +57,16 @@ def wrench_function(interface: Interface):
 
 
 def energy_function(interface: Interface):
-    """``casadi.Function('fpcontrol_energy', [x (13), u], [E])``: total mechanical energy, J."""
+    """``casadi.Function('fpcontrol_energy', [x (13), u], [E])``: total mechanical energy, J.
+
+    Parameters
+    ----------
+    interface : Interface
+        The image model (:meth:`Interface.mechanical_energy` on ``SX`` symbols).
+    """
     import casadi as ca
 
     x = ca.SX.sym("x", 13)
     u = ca.SX.sym("u", interface.n_inputs)
-    uc = _split(u, interface.n_inputs)
-    E = interface._energy(_split(x, 13), uc, CASADI)
+    E = interface.mechanical_energy(_split(x, 13), _split(u, interface.n_inputs), CASADI)
     return ca.Function("fpcontrol_energy", [x, u], [E], ["x", "u"], ["energy"])

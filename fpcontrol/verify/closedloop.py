@@ -18,11 +18,12 @@ The loop, per sample ``k`` (period ``T``, the controller's sample time):
 Integrators
 -----------
 ``"dop853"`` (single runs): :func:`scipy.integrate.solve_ivp` DOP853 per ZOH interval on the
-CasADi Function of the model (:func:`fpcontrol.plant.symbolic.dynamics_function`), ``rtol=1e-10``,
-``atol=1e-13`` by default, terminal events for contact and escape.
+CasADi Function of the model (:class:`fpcontrol.plant.simulation.EventIntegrator`, as the
+open-loop simulator), ``rtol=1e-10``, ``atol=1e-13`` by default, terminal events for contact
+and escape.
 
 ``"rk4"`` (batches, Monte Carlo): classical fixed-step RK4 with ``substeps`` steps per
-sample, vectorized over runs with per-run parameters (:func:`fpcontrol.plant.interface.stack_interfaces`).
+sample, vectorized over runs with per-run parameters (:func:`fpcontrol.plant.batch.stack_interfaces`).
 On the Table I design at T = 1 ms (fastest mode 146 rad/s, ``ωT = 0.15``) one substep
 agrees with DOP853 (rtol 1e-10) to 3e-6 of the largest position deviation over a 2 s LQR
 run (0.15 nm on a 0.05 mm step; 2e-9 rad in attitude); ``tests/test_closedloop.py`` bounds
@@ -41,9 +42,10 @@ from enum import Enum
 import numpy as np
 
 from ..errors import SimulationError
-from ..plant._backend import NUMPY
-from ..plant.equilibrium import quaternion_multiply, rotvec_quaternion
-from ..plant.interface import Interface, stack_interfaces
+from ..plant.batch import BatchGeometry, stack_interfaces
+from ..plant.interface import Interface
+from ..plant.rotations import compose_rotation_vector, small_rotation
+from ..plant.simulation import EventIntegrator
 from .metrics import MetricAccumulator, Metrics
 
 __all__ = [
@@ -135,17 +137,7 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
     :mod:`fpcontrol.plant.linearization`), taken on the short way round.
     """
     x = np.asarray(x, dtype=float)
-    qe = np.asarray(equilibrium.quaternion, dtype=float)
-    q = x[..., 6:10] / np.linalg.norm(x[..., 6:10], axis=-1, keepdims=True)
-    conj = np.array([-qe[0], -qe[1], -qe[2], qe[3]])
-    dq = _qmul(conj, q)
-    dq = np.where(dq[..., 3:4] < 0, -dq, dq)
-    vec = dq[..., 0:3]
-    s = np.linalg.norm(vec, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, dq[..., 3:4])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
-    dth = vec * scale
+    dth = small_rotation(x[..., 6:10], equilibrium.quaternion)
     return np.concatenate([x[..., 0:3] - equilibrium.position, x[..., 3:6], dth, x[..., 10:13]],
                           axis=-1)
 
@@ -153,20 +145,8 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
 def state_from_deviation(dx, equilibrium) -> np.ndarray:
     """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
     dx = np.asarray(dx, dtype=float).reshape(12)
-    q = quaternion_multiply(equilibrium.quaternion, rotvec_quaternion(dx[6:9]))
+    q = compose_rotation_vector(equilibrium.quaternion, dx[6:9])
     return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
-
-
-def _qmul(p, q):
-    """Hamilton product, ``p (4,)`` with ``q (..., 4)``."""
-    px, py, pz, pw = p
-    qx, qy, qz, qw = (q[..., i] for i in range(4))
-    return np.stack([
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-        pw * qw - px * qx - py * qy - pz * qz,
-    ], axis=-1)
 
 
 # ---------------------------------------------------------------------------- policies
@@ -314,35 +294,6 @@ def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=N
             5.0 * g0 if escape_distance is None else float(escape_distance))
 
 
-class _Geometry:
-    """Gaps and escape distances of a batch with per-run superconductor planes."""
-
-    def __init__(self, interfaces, stacked):
-        self.normals = np.array([[s.normal for s in i.superconductors] for i in interfaces])  # (n,K,3)
-        self.offsets = np.array([[s.point @ s.normal for s in i.superconductors] for i in interfaces])
-        self.b = np.stack(stacked._b, axis=-1)  # (n, M, 3) body-frame magnet positions
-        fc_r = np.array([i.fc_position for i in interfaces])
-        fc_q = np.array([i.fc_quaternion for i in interfaces])
-        self.fc = self._positions(fc_r, fc_q)
-
-    def _positions(self, r, q):
-        x, y, z, w = (q[:, i] for i in range(4))
-        s = 2.0 / (x * x + y * y + z * z + w * w)
-        R = np.stack([
-            np.stack([1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)], -1),
-            np.stack([s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)], -1),
-            np.stack([s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)], -1),
-        ], -2)
-        return r[:, None, :] + np.einsum("nij,nmj->nmi", R, self.b)
-
-    def measure(self, X):
-        """Smallest gap (m) and largest magnet excursion from field cooling (m) per run."""
-        p = self._positions(X[:, 0:3], X[:, 6:10])  # (n, M, 3)
-        gaps = np.einsum("nmc,nkc->nmk", p, self.normals) - self.offsets[:, None, :]
-        dist = np.linalg.norm(p - self.fc, axis=-1).max(axis=1)
-        return gaps.reshape(gaps.shape[0], -1).min(axis=1), dist
-
-
 # ---------------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class ClosedLoopResult:
@@ -441,7 +392,7 @@ class _RK4:
         self.any_dist = bool(np.any(self.acc))
 
     def f(self, X, Uc):
-        d = np.stack(self.itf._rhs(tuple(X.T), Uc, NUMPY), axis=1)
+        d = np.stack(self.itf.rhs(tuple(X.T), Uc), axis=1)
         return d + self.acc if self.any_dist else d
 
     def advance(self, X, U):
@@ -462,53 +413,30 @@ class _RK4:
 
 
 class _DOP853:
-    """solve_ivp DOP853 per ZOH interval (one run), terminal contact and escape events."""
+    """DOP853 per ZOH interval (one run), terminal contact and escape events."""
 
     def __init__(self, interface, dist_force, dist_torque, h, rtol, atol, contact_gap, escape):
-        from ..plant.symbolic import dynamics_function
-
-        self.itf = interface
-        self.f = dynamics_function(interface)
-        self.h, self.rtol, self.atol = h, rtol, atol
         acc = np.zeros(13)
         acc[3:6] = np.asarray(dist_force) / interface.body.mass
         acc[10:13] = np.linalg.solve(interface.body.inertia, np.asarray(dist_torque))
-        self.acc = acc
-        self.contact_gap, self.escape = contact_gap, escape
-        self.fc, _ = interface.magnet_states(interface.fc_position, interface.fc_quaternion)
+        self.integrator = EventIntegrator(interface, rtol=rtol, atol=atol, method="DOP853",
+                                          contact_gap=contact_gap, escape_distance=escape,
+                                          extra_rate=acc)
+        self.h = h
         self.event = ""
         self.t_event = None
 
     def advance(self, X, U, t0):
-        from scipy.integrate import solve_ivp
-
-        u = U[0]
-        f, acc = self.f, self.acc
-
-        def rhs(_t, x):
-            return f(x, u).full().ravel() + acc
-
-        def contact(_t, x):
-            return float(self.itf.gaps(x[:3], x[6:10]).min()) - self.contact_gap
-
-        def escaped(_t, x):
-            p, _ = self.itf.magnet_states(x[:3], x[6:10])
-            return self.escape - float(np.max(np.linalg.norm(p - self.fc, axis=-1)))
-
-        contact.terminal = escaped.terminal = True
-        contact.direction = escaped.direction = -1
-        sol = solve_ivp(rhs, (t0, t0 + self.h), X[0], method="DOP853", rtol=self.rtol,
-                        atol=self.atol, events=(contact, escaped))
-        if sol.status == 1:
-            which = 0 if sol.t_events[0].size else 1
-            self.event = ("contact", "escaped")[which]
-            self.t_event = float(sol.t_events[which][0])
+        seg = self.integrator.integrate(X[0], (t0, t0 + self.h), U[0])
+        if seg.status in ("contact", "escaped"):
+            self.event = seg.status
+            self.t_event = seg.t_event
             return X, np.array([True])
-        if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
+        if seg.status != "completed" or not np.all(np.isfinite(seg.x_final)):
             self.event = "non-finite"
             self.t_event = t0
             return X, np.array([True])
-        return sol.y[:, -1][None, :], np.array([False])
+        return seg.x_final[None, :], np.array([False])
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -607,7 +535,7 @@ def _limits_of(interface: Interface) -> np.ndarray:
 
 def _reference_pose(equilibrium, reference):
     r_ref = equilibrium.position + reference[0:3]
-    q_ref = quaternion_multiply(equilibrium.quaternion, rotvec_quaternion(reference[6:9]))
+    q_ref = compose_rotation_vector(equilibrium.quaternion, reference[6:9])
     return r_ref, q_ref
 
 
@@ -677,7 +605,7 @@ def simulate_closed_loop(
     cg, esc = loss_thresholds(interface, contact_gap=contact_gap, escape_distance=escape_distance)
     limits = _limits_of(interface)
     X0 = scenario.x0[None, :]
-    geometry = _Geometry([interface], stack_interfaces([interface]))
+    geometry = BatchGeometry([interface])
     if integrator == "rk4":
         rk = _RK4(stack_interfaces([interface]), np.array([interface.body.mass]),
                   interface.body.inertia[None], scenario.disturbance_force[None],
@@ -902,7 +830,7 @@ def _run_group(job, g, progress=None):
     stacked = stack_interfaces(sub)
     rk = _RK4(stacked, stacked.body.mass, stacked.body.inertia, job["Fd"][g], job["Td"][g], dt,
               job["substeps"])
-    geometry = _Geometry(sub, stacked)
+    geometry = BatchGeometry(sub)
     r_ref, q_ref = _reference_pose(eq, job["ref"])
     limits = _limits_of(sub[0])
     acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._json import json_number
+from ..plant.rotations import attitude_error
 
 __all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION"]
 
@@ -117,14 +118,6 @@ class Metrics:
         return out
 
 
-def attitude_error_angle(q, q_ref) -> np.ndarray:
-    """Rotation angle between attitudes ``q (..., 4)`` and ``q_ref (..., 4)``, rad."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    d = np.abs(np.sum(q * q_ref, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
-
-
 class MetricAccumulator:
     """Running metrics of ``n`` runs that share a sample time and a number of samples.
 
@@ -187,7 +180,7 @@ class MetricAccumulator:
             return
         e = X[:, 0:3] - self.r_ref
         en = np.linalg.norm(e, axis=1)
-        att = attitude_error_angle(X[:, 6:10], self.q_ref)
+        att = attitude_error(X[:, 6:10], self.q_ref)
         out = a & (en > self.band)
         self.last_outside[out] = k
         over = -np.sum(e * self.dir, axis=1)

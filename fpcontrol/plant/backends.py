@@ -1,11 +1,16 @@
 """Array back ends that let one definition of the image model run in numpy and CasADi.
 
-The physics in :mod:`fpcontrol.plant.dipole` and :mod:`fpcontrol.plant.interface` is written on
-*component tuples*: a 3-vector is ``(x, y, z)`` where each component is either a numpy
-array (any batch shape, broadcasting over pairs on the last axis) or a CasADi ``SX``/``MX``
-column (one entry per pair). Plain arithmetic (``+ - * /`` and powers) works on both; the
-few operations that differ (square root, gathering pairs, summing pairs per target,
-lifting a per-pose scalar against a per-pair axis) live here.
+The physics in :mod:`fpcontrol.plant.dipole`, :mod:`fpcontrol.plant.rotations` and
+:mod:`fpcontrol.plant.interface` is written on *component tuples*: a 3-vector is
+``(x, y, z)`` where each component is either a numpy array (any batch shape, broadcasting
+over pairs on the last axis) or a CasADi ``SX``/``MX`` column (one entry per pair). Plain
+arithmetic (``+ - * /`` and powers) works on both; the few operations that differ (square
+root, gathering pairs, summing pairs per target, lifting a per-pose scalar against a
+per-pair axis) are the methods of a :class:`Backend`.
+
+Two instances exist: :data:`NUMPY` and :data:`CASADI` (CasADi is imported on first use).
+Pass one to the component-tuple methods of :class:`~fpcontrol.plant.interface.Interface`
+(``rhs``, ``terms``, ``mechanical_energy``).
 """
 
 from __future__ import annotations
@@ -16,29 +21,77 @@ __all__ = ["NUMPY", "CASADI", "Backend"]
 
 
 class Backend:
-    """Operations that numpy and CasADi spell differently."""
+    """Operations that numpy and CasADi spell differently.
+
+    Subclasses implement every method; :data:`NUMPY` and :data:`CASADI` are the two
+    instances the package uses. ``name`` is ``"numpy"`` or ``"casadi"``.
+    """
 
     name = "abstract"
 
     def const(self, a):  # pragma: no cover - interface
+        """A constant array ``a`` (float, or one entry per pair) in this back end.
+
+        Parameters
+        ----------
+        a : float or (P,) array
+        """
         raise NotImplementedError
 
     def sqrt(self, a):  # pragma: no cover - interface
+        """Element-wise square root.
+
+        Parameters
+        ----------
+        a : component
+        """
         raise NotImplementedError
 
     def lift(self, a):  # pragma: no cover - interface
+        """A per-pose scalar ``a`` broadcast against a trailing per-pair axis.
+
+        Parameters
+        ----------
+        a : component
+        """
         raise NotImplementedError
 
     def gather(self, a, index):  # pragma: no cover - interface
+        """The entries ``index`` of the per-pair axis of ``a``.
+
+        Parameters
+        ----------
+        a : component
+        index : (P,) int array
+        """
         raise NotImplementedError
 
     def block_sum(self, a, n_targets: int, n_sources: int):  # pragma: no cover - interface
+        """Per-target sums of pairs ordered target-major (pair ``i * n_sources + s``).
+
+        Parameters
+        ----------
+        a : component with ``n_targets * n_sources`` pairs
+        n_targets, n_sources : int
+        """
         raise NotImplementedError
 
     def stack(self, comps):  # pragma: no cover - interface
+        """Components stacked on a last axis (numpy) or as columns (CasADi).
+
+        Parameters
+        ----------
+        comps : sequence of components
+        """
         raise NotImplementedError
 
     def total(self, a):  # pragma: no cover - interface
+        """Sum over the per-pair axis.
+
+        Parameters
+        ----------
+        a : component
+        """
         raise NotImplementedError
 
 
@@ -111,5 +164,7 @@ class _Casadi(Backend):
         return self.ca.sum1(a)
 
 
+#: The numpy back end: components are arrays of any batch shape.
 NUMPY = _Numpy()
+#: The CasADi back end: components are ``SX``/``MX`` columns (casadi imported on first use).
 CASADI = _Casadi()

@@ -1,0 +1,172 @@
+"""Batches of perturbed interfaces: one vectorized model, and the geometry of the batch.
+
+Monte Carlo runs each fly their own perturbed :class:`~fpcontrol.plant.interface.Interface`
+(magnet moments, frozen images, superconductor planes, mass, inertia, damping, loads).
+:func:`stack_interfaces` turns a sequence of them into one model whose component-tuple
+methods (:meth:`~fpcontrol.plant.interface.Interface.rhs`, ``terms``) evaluate run ``i``
+with the parameters of interface ``i``, in one vectorized call of the same definition;
+:class:`BatchGeometry` measures what ends a run (the smallest magnet-to-surface gap and the
+largest magnet excursion from the field-cooled position) with per-run planes.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ModelError
+from .interface import Interface
+from .rotations import rotation_matrix_components
+
+__all__ = ["stack_interfaces", "BatchGeometry"]
+
+
+def _signature(itf: Interface):
+    return (itf.n_magnets, itf.n_superconductors,
+            [(a.name, a.kind, tuple(a.axis), a.magnet) for a in itf.actuators])
+
+
+def _check_same_structure(interfaces, who: str) -> list:
+    items = list(interfaces)
+    if not items:
+        raise ModelError(f"{who} needs at least one interface")
+    for k, itf in enumerate(items):
+        if not isinstance(itf, Interface):
+            raise ModelError(f"{who}: item {k} is a {type(itf).__name__}, not an Interface")
+    sig = _signature(items[0])
+    for k, itf in enumerate(items):
+        if _signature(itf) != sig:
+            raise ModelError(f"{who}: interface {k} differs in magnets, superconductors or "
+                             "actuators from interface 0")
+    return items
+
+
+def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
+    """One model that evaluates run ``i`` of a batch with the parameters of ``interfaces[i]``.
+
+    For Monte Carlo: every run has its own perturbed interface (magnet moments, frozen
+    images, superconductor planes, mass, inertia), but the dynamics of all runs are
+    evaluated in one vectorized call of the same :meth:`Interface.rhs` / :meth:`Interface.terms`
+    definition, with the per-run tables stacked on a leading axis.
+
+    Parameters
+    ----------
+    interfaces : sequence of Interface
+        Same structure: number of magnets and superconductors, and the same actuators.
+
+    Returns
+    -------
+    Interface
+        A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis.
+        Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench`,
+        :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs` and
+        :meth:`~Interface.terms` are meaningful, and only with a batch of exactly
+        ``len(interfaces)`` states (one per run, in order; components of shape
+        ``(n_runs,)`` for the component-tuple methods). Its ``superconductors`` and
+        :meth:`~Interface.gaps` are those of ``interfaces[0]``: measure a batch's gaps with
+        :class:`BatchGeometry`.
+
+    Raises
+    ------
+    ModelError
+        An empty sequence, or interfaces of different structure.
+    """
+    items = _check_same_structure(interfaces, "stack_interfaces")
+    first = items[0]
+
+    def comps(attr):
+        return tuple(np.stack([getattr(i, attr)[c] for i in items])
+                     for c in range(len(getattr(first, attr))))
+
+    def per_run(values):
+        return np.array([float(v) for v in values])
+
+    out = copy.copy(first)
+    for attr in ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"):
+        setattr(out, attr, comps(attr))
+    out.body = _StackedBody(per_run(i.body.mass for i in items),
+                            np.stack([i.body.inertia for i in items]))
+    out.translational_damping = per_run(i.translational_damping for i in items)
+    out.rotational_damping = per_run(i.rotational_damping for i in items)
+    for attr in ("_g", "_Fe", "_Te"):
+        setattr(out, attr, tuple(per_run(getattr(i, attr)[c] for i in items) for c in range(3)))
+    for attr in ("_I", "_Iinv"):
+        setattr(out, attr, tuple(tuple(per_run(getattr(i, attr)[r][c] for i in items) for c in range(3))
+                                 for r in range(3)))
+    return out
+
+
+@dataclass(frozen=True)
+class _StackedBody:
+    """Per-run mass (n,) kg and inertia (n, 3, 3) kg·m² of :func:`stack_interfaces`."""
+
+    mass: np.ndarray
+    inertia: np.ndarray
+
+
+class BatchGeometry:
+    """Gaps and magnet excursions of a batch of runs, each with its own interface.
+
+    Parameters
+    ----------
+    interfaces : sequence of Interface
+        One per run, same structure (as for :func:`stack_interfaces`); their own
+        superconductor planes, magnet positions and field-cooling poses are used.
+
+    Raises
+    ------
+    ModelError
+        An empty sequence, or interfaces of different structure.
+    """
+
+    def __init__(self, interfaces: Sequence[Interface]):
+        items = _check_same_structure(interfaces, "BatchGeometry")
+        self.normals = np.array([[s.normal for s in i.superconductors] for i in items])  # (n, K, 3)
+        self.offsets = np.array([[s.point @ s.normal for s in i.superconductors] for i in items])
+        self.body_positions = np.array([[m.position for m in i.magnets] for i in items])  # (n, M, 3)
+        fc_r = np.array([i.fc_position for i in items])
+        fc_q = np.array([i.fc_quaternion for i in items])
+        self.field_cooled_positions = self.magnet_positions(fc_r, fc_q)
+
+    def magnet_positions(self, position, quaternion) -> np.ndarray:
+        """Inertial magnet positions of every run, m.
+
+        Parameters
+        ----------
+        position : (n, 3) array, m
+            Centre-of-mass position of each run.
+        quaternion : (n, 4) array
+            Attitude of each run, scalar last; non-zero, need not be unit.
+
+        Returns
+        -------
+        (n, M, 3) array, m
+        """
+        q = np.asarray(quaternion, dtype=float)
+        R = np.array(rotation_matrix_components(tuple(q[:, i] for i in range(4))))  # (3, 3, n)
+        return np.asarray(position, dtype=float)[:, None, :] + np.einsum(
+            "ijn,nmj->nmi", R, self.body_positions)
+
+    def measure(self, X):
+        """Smallest gap and largest magnet excursion from field cooling, per run.
+
+        Parameters
+        ----------
+        X : (n, 13) array
+            States of the runs (one per interface, in order).
+
+        Returns
+        -------
+        gap : (n,) array, m
+            Smallest signed distance of any magnet to any of that run's superconductor
+            planes (positive in front of the surface).
+        excursion : (n,) array, m
+            Largest distance of any magnet from its field-cooled position.
+        """
+        p = self.magnet_positions(X[:, 0:3], X[:, 6:10])  # (n, M, 3)
+        gaps = np.einsum("nmc,nkc->nmk", p, self.normals) - self.offsets[:, None, :]
+        dist = np.linalg.norm(p - self.field_cooled_positions, axis=-1).max(axis=1)
+        return gaps.reshape(gaps.shape[0], -1).min(axis=1), dist
