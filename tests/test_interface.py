@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
-from fpcontrol import Interface, Magnet, ModelError, RigidBody, Superconductor
+from fpcontrol import Actuator, Interface, Magnet, ModelError, RigidBody, Superconductor
 from fpcontrol.plant.symbolic import dynamics_function, energy_function, wrench_function
 
 seeds = st.integers(0, 2**32 - 1)
@@ -237,3 +237,36 @@ def test_mobile_images_mirror_the_magnets_and_cancel_frozen_at_field_cooling():
             s_ = k * it.n_magnets + j
             np.testing.assert_allclose(mpos[s_], sc.point + S @ (p[j] - sc.point), atol=1e-15)
             np.testing.assert_allclose(mmom[s_], S @ m[j], atol=1e-15)
+
+
+def test_component_tuple_api_is_the_array_api():
+    """``rhs``, ``terms`` and ``mechanical_energy`` (numpy and CasADi) behind the array methods."""
+    import casadi as ca
+
+    from fpcontrol.plant.backends import CASADI, NUMPY
+
+    rng = np.random.default_rng(21)
+    base = random_interface(rng, n_magnets=2, n_sc=2)
+    coil = Magnet.from_electromagnet([0.0, 0.01, 0.0], [0, 0, 1], 5.0, 1e-3, 200, 2.0, name="coil")
+    it = Interface(base.body, [*base.magnets, coil], base.superconductors,
+                   field_cooling_position=base.fc_position,
+                   actuators=[*six_inputs(), Actuator("i_coil", "current", 1.0, magnet=2)])
+    r, q = _random_pose(rng, it)
+    u = rng.normal(0, 0.3, it.n_inputs)
+    x = np.r_[r, rng.normal(0, 1e-2, 3), q, rng.normal(0, 0.1, 3)]
+    F, T = it.wrench(r, q, u)
+    Fc, Tc, Uc = it.terms(tuple(r), tuple(q), tuple(u), NUMPY)
+    # the array methods call these: identical numbers
+    np.testing.assert_array_equal(np.array(Fc), F)
+    np.testing.assert_array_equal(np.array(Tc), T)
+    np.testing.assert_array_equal(np.array(it.rhs(tuple(x), tuple(u), NUMPY)), it.dynamics(x, u))
+    assert float(it.mechanical_energy(tuple(x), tuple(u), NUMPY)) == float(it.energy(x, u))
+    # the coil current changes the wrench (the mapping of inputs to currents is inside terms)
+    assert not np.allclose(np.array(it.terms(tuple(r), tuple(q), None, NUMPY)[0]), F, rtol=1e-6)
+    # the same definition on CasADi symbols
+    xs, us = ca.SX.sym("x", 13), ca.SX.sym("u", it.n_inputs)
+    f = ca.Function("f", [xs, us], [ca.vertcat(*it.rhs(tuple(xs[i] for i in range(13)),
+                                                       tuple(us[i] for i in range(it.n_inputs)), CASADI))])
+    # CasADi reorders the arithmetic: round-off relative to the largest rate
+    xd = it.dynamics(x, u)
+    np.testing.assert_allclose(np.asarray(f(x, u)).ravel(), xd, rtol=0, atol=1e-12 * np.abs(xd).max())
