@@ -138,3 +138,33 @@ def test_missing_peer_is_reported_not_fatal(path, monkeypatch):
             assert "hidden by the test" in r["peer_unavailable_reason"]
     if path.stem == "bench_model":
         assert any("magpylib" in r["name"] and not r["peer_available"] for r in rows)
+
+
+def test_import_rows_cover_the_package_and_its_budget(quick_rows):
+    """bench_import: one row per measured import, the 0.15 s budget stated (never asserted)."""
+    rows = {r["module_imported"]: r for r in quick_rows["bench_import"]}
+    assert set(rows) == {"fpcontrol", "fpcontrol.plant", "fpcontrol.controllers"}
+    for r in rows.values():
+        assert r["unit"] == "s/import" and r["ours_repeats"] >= 3, r["name"]
+        assert _finite_positive(r["process_wall_median_s"]), r["name"]
+    top = rows["fpcontrol"]
+    assert top["budget_s"] == 0.15 and isinstance(top["within_budget"], bool)
+
+
+def test_importtime_report_is_read_per_package():
+    """Only the imported package's top-level entries count; nested ones are inside them."""
+    import bench_import
+
+    report = "\n".join([
+        "import time: self [us] | cumulative | imported package",
+        "import time:       500 |       2000 | site",
+        "import time:       100 |        100 |   numpy._core",
+        "import time:       300 |        900 |   numpy",
+        "import time:        40 |       1040 | fpcontrol",
+        "import time:        60 |        260 | fpcontrol.plant",
+        "import time:        10 |         10 | fpcontrolx",
+    ])
+    assert bench_import.import_seconds(report, "fpcontrol.plant") == pytest.approx(1300e-6, rel=1e-12)
+    assert bench_import.import_seconds(report, "fpcontrol") == pytest.approx(1300e-6, rel=1e-12)
+    with pytest.raises(RuntimeError, match="no entry for 'numpy'"):
+        bench_import.import_seconds(report, "numpy")  # numpy only nested here
