@@ -48,12 +48,22 @@ K_MU = 1.0e-7
 
 
 def dot3(a, b):
-    """Dot product of two component tuples."""
+    """Dot product of two component tuples.
+    Parameters
+    ----------
+    a, b : 3-tuples
+        Components: floats, numpy arrays (broadcasting) or CasADi expressions.
+    """
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def cross3(a, b):
-    """Cross product of two component tuples."""
+    """Cross product of two component tuples.
+    Parameters
+    ----------
+    a, b : 3-tuples
+        Components: floats, numpy arrays (broadcasting) or CasADi expressions.
+    """
     return (
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
@@ -75,6 +85,16 @@ def dipole_field(b, rho, be: Backend = NUMPY):
 
     ``B = μ0/(4π) (3 (b·ρ) ρ / |ρ|⁵ − b / |ρ|³)``. The paper prints the last term with the
     unit vector m̂; the physical field uses the full moment, as here.
+
+    Parameters
+    ----------
+    b : 3-tuple, A·m²
+        Source moment components.
+    rho : 3-tuple, m
+        Offset of the field point from the source.
+    be : Backend
+        :data:`~fpcontrol.plant.backends.NUMPY` (default) or
+        :data:`~fpcontrol.plant.backends.CASADI`.
     """
     _, inv_r3, inv_r5 = _inverse_powers(rho, be)
     s = 3.0 * dot3(b, rho) * inv_r5
@@ -86,6 +106,16 @@ def dipole_force(a, b, rho, be: Backend = NUMPY):
 
     ``F = 3μ0/(4π|ρ|⁵) [(a·ρ) b + (b·ρ) a + (a·b) ρ − 5 (a·ρ)(b·ρ) ρ / |ρ|²]``, which is
     eq. (10) with the cross products expanded. It equals ``∇_ρ (a · B_b(ρ))``.
+
+    Parameters
+    ----------
+    a, b : 3-tuples, A·m²
+        Moment components of the dipole acted on and of the source.
+    rho : 3-tuple, m
+        ``r_a − r_b``.
+    be : Backend
+        :data:`~fpcontrol.plant.backends.NUMPY` (default) or
+        :data:`~fpcontrol.plant.backends.CASADI`.
     """
     inv_r2, _, inv_r5 = _inverse_powers(rho, be)
     ar = dot3(a, rho)
@@ -101,12 +131,33 @@ def dipole_torque(a, b, rho, be: Backend = NUMPY):
 
     ``τ = a × B_b(ρ)``. Eq. (12) of the paper is this expression with the roles of the two
     dipoles as printed; see :mod:`fpcontrol.plant.linearization` for the authors' swapped variant.
+
+    Parameters
+    ----------
+    a, b : 3-tuples, A·m²
+        Moment components of the dipole acted on and of the source.
+    rho : 3-tuple, m
+        ``r_a − r_b``.
+    be : Backend
+        :data:`~fpcontrol.plant.backends.NUMPY` (default) or
+        :data:`~fpcontrol.plant.backends.CASADI`.
     """
     return cross3(a, dipole_field(b, rho, be))
 
 
 def dipole_energy(a, b, rho, be: Backend = NUMPY):
-    """Interaction energy of two dipoles, ``U = −a · B_b(ρ)``, J."""
+    """Interaction energy of two dipoles, ``U = −a · B_b(ρ)``, J.
+
+    Parameters
+    ----------
+    a, b : 3-tuples, A·m²
+        Moment components of the two dipoles.
+    rho : 3-tuple, m
+        ``r_a − r_b``.
+    be : Backend
+        :data:`~fpcontrol.plant.backends.NUMPY` (default) or
+        :data:`~fpcontrol.plant.backends.CASADI`.
+    """
     return -dot3(a, dipole_field(b, rho, be))
 
 
@@ -116,22 +167,46 @@ def _split(v):
 
 
 def field_vec(b, rho):
-    """numpy wrapper of :func:`dipole_field`; arrays with trailing axis 3."""
+    """numpy wrapper of :func:`dipole_field`.
+
+    Parameters
+    ----------
+    b : (..., 3) array, A·m²
+    rho : (..., 3) array, m
+    """
     return NUMPY.stack(dipole_field(_split(b), _split(rho)))
 
 
 def force_vec(a, b, rho):
-    """numpy wrapper of :func:`dipole_force`; arrays with trailing axis 3."""
+    """numpy wrapper of :func:`dipole_force`.
+
+    Parameters
+    ----------
+    a, b : (..., 3) arrays, A·m²
+    rho : (..., 3) array, m
+    """
     return NUMPY.stack(dipole_force(_split(a), _split(b), _split(rho)))
 
 
 def torque_vec(a, b, rho):
-    """numpy wrapper of :func:`dipole_torque`; arrays with trailing axis 3."""
+    """numpy wrapper of :func:`dipole_torque`.
+
+    Parameters
+    ----------
+    a, b : (..., 3) arrays, A·m²
+    rho : (..., 3) array, m
+    """
     return NUMPY.stack(dipole_torque(_split(a), _split(b), _split(rho)))
 
 
 def energy_vec(a, b, rho):
-    """numpy wrapper of :func:`dipole_energy`."""
+    """numpy wrapper of :func:`dipole_energy`.
+
+    Parameters
+    ----------
+    a, b : (..., 3) arrays, A·m²
+    rho : (..., 3) array, m
+    """
     return np.asarray(dipole_energy(_split(a), _split(b), _split(rho)))
 
 
@@ -159,5 +234,12 @@ def moment_from_electromagnet(
     """Dipole moment magnitude of an electromagnet (paper eq. 3), A·m².
 
     ``|m| = V A T / R``: the coil current ``V/R`` times turns times loop area.
+
+    Parameters
+    ----------
+    voltage_V : float, V
+    loop_area_m2 : float, m²
+    turns : float
+    resistance_ohm : float, Ω
     """
     return voltage_V * loop_area_m2 * turns / resistance_ohm

@@ -106,11 +106,24 @@ class Magnet:
 
     @property
     def is_electromagnet(self) -> bool:
+        """Whether a current deviation changes the moment (``moment_per_ampere ≠ 0``)."""
         return bool(np.any(self.moment_per_ampere != 0.0))
 
     @classmethod
     def from_moment(cls, position, direction, moment_Am2: float, *, name: str = "magnet"):
-        """A permanent magnet with moment magnitude ``moment_Am2`` (A·m²) along ``direction``."""
+        """A permanent magnet with moment magnitude ``moment_Am2`` along ``direction``.
+
+        Parameters
+        ----------
+        position : (3,) array, m
+            Body-frame position relative to the centre of mass.
+        direction : (3,) array
+            Body-frame direction of the moment; normalized.
+        moment_Am2 : float, A·m²
+            Moment magnitude, > 0.
+        name : str
+            Label used in messages, reports and input names.
+        """
         d = _checks.unit_vector(direction, f"Magnet {name!r} direction")
         mag = _checks.positive(moment_Am2, f"Magnet {name!r} moment_Am2")
         return cls(position=position, moment=mag * d, name=name)
@@ -120,8 +133,21 @@ class Magnet:
         cls, position, direction, surface_field_T: float, center_to_surface_m: float, *,
         name: str = "magnet",
     ):
-        """A permanent magnet from its surface field B0 (T) and centre-to-surface distance d
-        (m), paper eq. (2)."""
+        """A permanent magnet from its surface field and centre-to-surface distance (eq. 2).
+
+        Parameters
+        ----------
+        position : (3,) array, m
+            Body-frame position relative to the centre of mass.
+        direction : (3,) array
+            Body-frame direction of the moment; normalized.
+        surface_field_T : float, T
+            Field ``B0`` at the magnet surface, > 0.
+        center_to_surface_m : float, m
+            Distance ``d`` from the dipole centre to that surface, > 0.
+        name : str
+            Label used in messages, reports and input names.
+        """
         b0 = _checks.positive(surface_field_T, f"Magnet {name!r} surface_field_T")
         d = _checks.positive(center_to_surface_m, f"Magnet {name!r} center_to_surface_m")
         return cls.from_moment(position, direction, moment_from_surface_field(b0, d), name=name)
@@ -134,6 +160,23 @@ class Magnet:
         """An electromagnet driven at voltage V through resistance R (paper eq. 3).
 
         Its nominal moment is ``V A T / R``; a current deviation of one ampere adds ``A T``.
+
+        Parameters
+        ----------
+        position : (3,) array, m
+            Body-frame position relative to the centre of mass.
+        direction : (3,) array
+            Body-frame coil axis; normalized.
+        voltage_V : float, V
+            Drive voltage at field cooling (non-zero).
+        loop_area_m2 : float, m²
+            Area of one turn, > 0.
+        turns : float
+            Number of turns, > 0.
+        resistance_ohm : float, Ω
+            Coil resistance, > 0.
+        name : str
+            Label used in messages, reports and input names.
         """
         d = _checks.unit_vector(direction, f"Magnet {name!r} direction")
         v = _checks.finite_scalar(voltage_V, f"Magnet {name!r} voltage_V")
@@ -234,6 +277,7 @@ class Actuator:
 
     @property
     def unit(self) -> str:
+        """Unit of the input: ``"N"``, ``"N*m"`` or ``"A"``."""
         return {"force": "N", "torque": "N*m", "current": "A"}[self.kind]
 
 
@@ -669,7 +713,19 @@ class Interface:
         return NUMPY.stack(F), NUMPY.stack(tau)
 
     def potential_energy(self, position, quaternion) -> np.ndarray:
-        """Magnetic interaction energy ``−Σ m_i·(B_frozen + ½ B_mobile)``, J (no gravity)."""
+        """Magnetic interaction energy ``−Σ m_i·(B_frozen + ½ B_mobile)``, J (no gravity).
+
+        Parameters
+        ----------
+        position : (3,) or (n, 3) array, m
+            Centre-of-mass position.
+        quaternion : (4,) or (n, 4) array
+            Attitude, scalar last; need not be normalized.
+
+        Returns
+        -------
+        () or (n,) array, J
+        """
         r, q = self._pose(position, quaternion)
         return np.asarray(self._terms(r, q, None, NUMPY)[2])
 
@@ -695,6 +751,17 @@ class Interface:
         """Total mechanical energy: kinetic + magnetic interaction + gravity/load potential, J.
 
         Conserved by :meth:`dynamics` without damping, inputs and external torque.
+
+        Parameters
+        ----------
+        x : (13,) or (n, 13) array
+            States, as for :meth:`dynamics`.
+        u : (n_inputs,) or (n, n_inputs) array, optional
+            Inputs; only electromagnet currents (A) change the energy. Zero when omitted.
+
+        Returns
+        -------
+        () or (n,) array, J
         """
         x = _as_array(x, "x", 13)
         uc = self._input_components(u, x.shape[:-1])
@@ -704,6 +771,17 @@ class Interface:
         """Signed distance of every magnet to every superconductor plane, ``(..., M, K)``, m.
 
         Positive in front of the surface (the side the normal points to).
+
+        Parameters
+        ----------
+        position : (3,) or (n, 3) array, m
+            Centre-of-mass position.
+        quaternion : (4,) or (n, 4) array
+            Attitude, scalar last; need not be normalized.
+
+        Returns
+        -------
+        (M, K) or (n, M, K) array, m
         """
         r, q = self._pose(position, quaternion)
         R = rotation_matrix_components(q)
@@ -714,7 +792,20 @@ class Interface:
         return np.einsum("...mc,kc->...mk", p, n) - np.sum(O * n, axis=1)
 
     def magnet_states(self, position, quaternion):
-        """Inertial positions (m) and moments (A·m²) of the magnets, ``(..., M, 3)`` each."""
+        """Inertial positions (m) and moments (A·m²) of the magnets, ``(..., M, 3)`` each.
+
+        Parameters
+        ----------
+        position : (3,) or (n, 3) array, m
+            Centre-of-mass position.
+        quaternion : (4,) or (n, 4) array
+            Attitude, scalar last; need not be normalized.
+
+        Returns
+        -------
+        positions : (M, 3) or (n, M, 3) array, m
+        moments : (M, 3) or (n, M, 3) array, A·m²
+        """
         r, q = self._pose(position, quaternion)
         R = rotation_matrix_components(q)
         arm = _rotate(R, tuple(NUMPY.const(c) for c in self._b), NUMPY, lift=True)
@@ -728,6 +819,18 @@ class Interface:
         Order ``(k, j)`` as :attr:`frozen_images`: the mirror of magnet j in
         superconductor k. At the field-cooling pose they coincide with the frozen images,
         with opposite moments.
+
+        Parameters
+        ----------
+        position : (3,) or (n, 3) array, m
+            Centre-of-mass position.
+        quaternion : (4,) or (n, 4) array
+            Attitude, scalar last; need not be normalized.
+
+        Returns
+        -------
+        positions : (K*M, 3) or (n, K*M, 3) array, m
+        moments : (K*M, 3) or (n, K*M, 3) array, A·m²
         """
         p, m = self.magnet_states(position, quaternion)
         pc = tuple(p[..., c] for c in range(3))

@@ -37,7 +37,16 @@ __all__ = [
 
 
 def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrix ``[v]ₓ`` with ``[v]ₓ w = v × w``; ``v`` of shape ``(..., 3)``."""
+    """Cross-product matrix ``[v]ₓ`` with ``[v]ₓ w = v × w``.
+
+    Parameters
+    ----------
+    v : (..., 3) array
+
+    Returns
+    -------
+    (..., 3, 3) array
+    """
     v = np.asarray(v, dtype=float)
     z = np.zeros(v.shape[:-1])
     return np.stack(
@@ -103,6 +112,13 @@ def pair_force_jacobians(a, b, rho):
 
 def pair_field_jacobians(b, rho):
     """Field of dipole ``b`` at offset ``rho`` and its Jacobians (eq. 1; used in eq. 13).
+
+    Parameters
+    ----------
+    b : (P, 3) array, A·m²
+        Source moments.
+    rho : (P, 3) array, m
+        Offsets of the field points from the sources.
 
     Returns
     -------

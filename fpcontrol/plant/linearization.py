@@ -134,6 +134,13 @@ def _deviation_rhs(interface: Interface, eq: Equilibrium, dx, du, be):
 def deviation_dynamics(interface: Interface, equilibrium: Equilibrium):
     """The nonlinear model in deviation coordinates, as a numpy function.
 
+    Parameters
+    ----------
+    interface : Interface
+        The image model.
+    equilibrium : Equilibrium
+        The pose the deviations are taken about.
+
     Returns
     -------
     callable
@@ -159,7 +166,15 @@ def casadi_jacobian_function(interface: Interface, equilibrium: Equilibrium):
 
     The Jacobians of the 12-state deviation dynamics about ``equilibrium`` by automatic
     differentiation of the one nonlinear model (:meth:`Interface.rhs`, CasADi back end);
-    evaluate at ``dx = 0, du = 0`` for the linear plant."""
+    evaluate at ``dx = 0, du = 0`` for the linear plant.
+
+    Parameters
+    ----------
+    interface : Interface
+        The image model.
+    equilibrium : Equilibrium
+        The pose the deviations are taken about.
+    """
     import casadi as ca
 
     nu = interface.n_inputs

@@ -289,7 +289,19 @@ def csv_header() -> list[str]:
 
 
 def write_csv(traj: Trajectory, path) -> Path:
-    """Write one row per sample: time and the 13 states, units in the header."""
+    """Write one row per sample: time and the 13 states, units in the header.
+
+    Parameters
+    ----------
+    traj : Trajectory
+        What :func:`simulate` returned.
+    path : str or Path
+        CSV file to write (written to a ``.part`` file first, then renamed).
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
     with tmp.open("w", newline="") as fh:
