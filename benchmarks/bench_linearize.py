@@ -4,7 +4,7 @@ Ours
     ``fpcontrol.plant.linearization.state_matrices(..., method="closed_form")``: the paper's
     Jacobians (eqs. 11, 13-20, 37-40, 47-49) in numpy, vectorized over all magnet/image pairs.
 Peer (a), "CasADi AD"
-    Automatic differentiation of the one nonlinear image model (``Interface._rhs`` on the
+    Automatic differentiation of the one nonlinear image model (``Interface.rhs`` on the
     CasADi back end): build the SX graph of the 12-state deviation dynamics, take
     ``casadi.jacobian`` and evaluate at the equilibrium — what it costs to linearize a design.
     A second row times only the evaluation of a prebuilt Jacobian ``casadi.Function``.

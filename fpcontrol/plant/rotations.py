@@ -180,7 +180,7 @@ def _array(a, n: int, what: str) -> np.ndarray:
 def _unit(q, what: str) -> np.ndarray:
     q = _array(q, 4, what)
     norm = np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
-    good = np.isfinite(norm) & (norm > 0.0)
+    good = (norm > 0.0) & (norm < np.inf)  # NaN fails both
     if not np.all(good):
         bad = q.reshape(-1, 4)[~good.reshape(-1)][0]
         raise ModelError(f"{what} must be finite and non-zero, got {bad.tolist()}")
@@ -201,7 +201,27 @@ def quaternion_multiply(p, q) -> np.ndarray:
         With unit operands, the attitude of rotating by ``q`` in the body axes of ``p``
         (``Rotation.from_quat(p) * Rotation.from_quat(q)``).
     """
-    p, q = _array(p, 4, "quaternion p"), _array(q, 4, "quaternion q")
+    return _product(_array(p, 4, "quaternion p"), _array(q, 4, "quaternion q"))
+
+
+_BASIS = tuple(tuple(float(i == j) for i in range(4)) for j in range(4))
+
+
+def _product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``p ⊗ q`` of arrays, from :func:`quaternion_multiply_components`.
+
+    With one operand a single quaternion the product is linear in the other, so it is one
+    matrix product with the 4×4 matrix whose columns are the components-function products
+    with the basis quaternions (a few µs however large the batch).
+    """
+    if p.ndim == 1:
+        a = tuple(float(c) for c in p)
+        L = np.array([quaternion_multiply_components(a, e) for e in _BASIS])  # row j: p ⊗ e_j
+        return q @ L
+    if q.ndim == 1:
+        b = tuple(float(c) for c in q)
+        R = np.array([quaternion_multiply_components(e, b) for e in _BASIS])  # row j: e_j ⊗ q
+        return p @ R
     out = quaternion_multiply_components(tuple(p[..., i] for i in range(4)),
                                          tuple(q[..., i] for i in range(4)))
     return np.stack(np.broadcast_arrays(*out), axis=-1)
@@ -220,7 +240,10 @@ def quaternion_conjugate(q) -> np.ndarray:
     (..., 4) array
     """
     q = _array(q, 4, "quaternion")
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+    return q * _CONJ
+
+
+_CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
 
 
 def rotation_matrix(q) -> np.ndarray:
@@ -336,16 +359,18 @@ def small_rotation(q, q_ref) -> np.ndarray:
         Exact at every angle up to the round-off of the product (about 1e-16 rad
         absolute).
     """
-    return quaternion_to_rotvec(quaternion_multiply(quaternion_conjugate(_unit(q_ref, "q_ref")),
-                                                    _unit(q, "quaternion")))
+    conj = _unit(q_ref, "q_ref") * _CONJ
+    return quaternion_to_rotvec(_product(conj, _unit(q, "quaternion")))
 
 
 def attitude_error(q, q_ref) -> np.ndarray:
     """Rotation angle between attitudes, rad, in ``[0, π]``.
 
-    ``2·atan2(|v|, |w|)`` of ``q_ref* ⊗ q = [v, w]`` (both normalized): exact at every
-    angle, so an error of 1e-10 rad reads 1e-10 rad (to the round-off of the product,
-    about 1e-16 rad absolute) where ``2·arccos(|q · q_ref|)`` reads 0.
+    ``4·atan2(|q − q_ref|, |q + q_ref|)`` with both normalized and ``q`` taken in the
+    hemisphere of ``q_ref`` (the chord and the sum of two unit quaternions ``θ/2`` apart are
+    ``2 sin(θ/4)`` and ``2 cos(θ/4)``): exact at every angle, so an error of 1e-10 rad
+    reads 1e-10 rad (to the round-off of the inputs, about 1e-16 rad absolute) where
+    ``2·arccos(|q · q_ref|)`` reads 0. It equals the norm of :func:`small_rotation`.
 
     Parameters
     ----------
@@ -356,6 +381,9 @@ def attitude_error(q, q_ref) -> np.ndarray:
     -------
     (...) array, rad
     """
-    e = quaternion_multiply(quaternion_conjugate(_unit(q_ref, "q_ref")), _unit(q, "quaternion"))
-    s = np.sqrt(np.sum(e[..., 0:3] ** 2, axis=-1))
-    return 2.0 * np.arctan2(s, np.abs(e[..., 3]))
+    q, r = _unit(q, "quaternion"), _unit(q_ref, "q_ref")
+    sign = np.where(np.sum(q * r, axis=-1, keepdims=True) < 0.0, -1.0, 1.0)
+    d = sign * q - r
+    chord2 = np.sum(d * d, axis=-1)
+    # |q + r|² = 4 − |q − r|² for unit q and r: no second difference to round
+    return 4.0 * np.arctan2(np.sqrt(chord2), np.sqrt(np.maximum(4.0 - chord2, 0.0)))
