@@ -12,12 +12,14 @@ Two families live side by side:
 leading (batch) axes. Where :class:`scipy.spatial.transform.Rotation` is exact and cheap it
 does the work (:func:`rotation_matrix`, :func:`rotvec_to_quaternion`). The Hamilton product,
 the logarithm (:func:`quaternion_to_rotvec`, :func:`small_rotation`) and the attitude error
-are closed forms here, checked against scipy in the tests: they run every sample of every
-closed-loop run, and scipy 1.17's ``Rotation`` costs 45–650 µs per call there against
-15–170 µs for these (batches of 1 and 500, measured on this project's 2-core machine), and
-its product normalizes its operands, which is not the bare product. The logarithm and the
-error use ``2·atan2(|v|, |w|)``, exact at every angle; the textbook ``2·arccos(|w|)`` reads 0
-below about 1e-8 rad.
+are closed forms here, checked against scipy in the tests: they run at every sample of
+every closed-loop run, on batches of hundreds of runs, where scipy 1.17's ``Rotation``
+(compose, then ``as_rotvec`` or ``magnitude``) took 2.5–4 times as long as these in the same
+process (batch of 500, this project's 2-core machine; about the same for one quaternion),
+and its product normalizes its operands, which is not the bare product. The logarithm uses
+``2·atan2(|v|, w)`` and the error the half-angle chord ``4·atan2(|q − q_ref|, |q + q_ref|)``:
+both exact at every angle, where the textbook ``2·arccos(|q · q_ref|)`` reads 0 below about
+1e-8 rad.
 
 **Components** functions (``*_components``) take and return tuples of components — python
 floats, numpy arrays of any batch shape, or CasADi ``SX``/``MX`` expressions — built from
@@ -25,7 +27,8 @@ plain arithmetic only, so one definition serves the image model's numpy path, it
 functions (automatic differentiation, nonlinear MPC) and batches (see
 :mod:`fpcontrol.plant.backends`). Constants mixed with CasADi symbols must be python
 floats, not numpy scalars (a numpy scalar on the left would route the arithmetic through
-numpy). The numpy product is this same definition evaluated on arrays.
+numpy). The numpy product is this same definition evaluated on arrays (directly, or as the
+4×4 matrix it gives when one operand is a single quaternion).
 """
 
 from __future__ import annotations
