@@ -438,6 +438,12 @@ class Interface:
                 self._B_force[:, ia] = a.axis
             elif a.kind == "torque":
                 self._B_torque[:, ia] = a.axis
+        # the same allocation as (input, component, gain) terms for the component-tuple rhs
+        # (python floats; zero entries left out so CasADi expressions stay sparse)
+        self._force_terms = tuple((ia, c, float(self._B_force[c, ia]))
+                                  for ia in range(nu) for c in range(3) if self._B_force[c, ia] != 0.0)
+        self._torque_terms = tuple((ia, c, float(self._B_torque[c, ia]))
+                                   for ia in range(nu) for c in range(3) if self._B_torque[c, ia] != 0.0)
         I = self.body.inertia
         # python floats, not numpy scalars: numpy scalars on the left of a CasADi symbol
         # would route the arithmetic through numpy
@@ -487,6 +493,19 @@ class Interface:
     def input_limits(self) -> np.ndarray:
         """Saturation limit of each input in its own unit (``inf`` where none)."""
         return np.array([a.limit for a in self.actuators], dtype=float)
+
+    def input_allocation(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body-frame force and torque per unit of each input, the one input allocation.
+
+        Returns
+        -------
+        force : (3, n_inputs) array
+            N per input unit: the axis of each ``"force"`` actuator, zero columns otherwise.
+        torque : (3, n_inputs) array
+            N·m per input unit: the axis of each ``"torque"`` actuator, zero columns
+            otherwise (electromagnet inputs act through the image model instead).
+        """
+        return self._B_force.copy(), self._B_torque.copy()
 
     @property
     def frozen_images(self) -> tuple[np.ndarray, np.ndarray]:
@@ -623,15 +642,10 @@ class Interface:
         mass = self.body.mass
         Fb = [0.0, 0.0, 0.0]
         Tb = [0.0, 0.0, 0.0]
-        for ia, act in enumerate(self.actuators):
-            if act.kind == "force":
-                for c in range(3):
-                    if act.axis[c] != 0.0:
-                        Fb[c] = Fb[c] + float(act.axis[c]) * u[ia]
-            elif act.kind == "torque":
-                for c in range(3):
-                    if act.axis[c] != 0.0:
-                        Tb[c] = Tb[c] + float(act.axis[c]) * u[ia]
+        for ia, c, gain in self._force_terms:  # input_allocation(), entry by entry
+            Fb[c] = Fb[c] + gain * u[ia]
+        for ia, c, gain in self._torque_terms:
+            Tb[c] = Tb[c] + gain * u[ia]
         Fn = _rotate(R, tuple(Fb), be, lift=False)
         ct, cr = self.translational_damping, self.rotational_damping
         g, Fe, Te = self._g, self._Fe, self._Te
