@@ -41,6 +41,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``fpcontrol`` command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` when None.
+
+    Returns
+    -------
+    int
+        Exit code: 0 ok, 1 a check failed, 2 bad input.
+    """
     parser = build_parser()
     argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
     try:

@@ -81,8 +81,21 @@ _STATES = LINEAR_STATE_NAMES
 
 @dataclass(frozen=True)
 class WeightSettings:
-    """Quadratic weights. ``state``/``input``: explicit diagonal entries by name.
-    ``bryson_state_max`` / ``bryson_input_max``: allowed deviations by name, SI units."""
+    """Quadratic weights of ``[control.weights]``, shared by LQR, LQI and MPC.
+
+    Attributes
+    ----------
+    state : dict of str to float
+        Explicit diagonal Q entries by linear state name, 1/(state unit)².
+    input : dict of str to float
+        Explicit diagonal R entries by input name, 1/(input unit)².
+    bryson_state_max : dict of str to float
+        Bryson's rule: allowed deviation of each named state, SI units (Q = 1/x_max²).
+    bryson_input_max : dict of str to float
+        Bryson's rule: allowed input by name, input units (defaults: the actuator limits).
+    drop_states : tuple of str
+        States removed before synthesis (decoupled, uncontrolled).
+    """
 
     state: dict[str, float] = field(default_factory=dict)
     input: dict[str, float] = field(default_factory=dict)
@@ -93,7 +106,17 @@ class WeightSettings:
 
 @dataclass(frozen=True)
 class LQISettings:
-    """Integral action on ``outputs`` (linear state names)."""
+    """Integral action of ``[control.lqi]``.
+
+    Attributes
+    ----------
+    outputs : tuple of str
+        Linear states whose error is integrated.
+    integral : dict of str to float
+        Explicit integrator weights by state name, 1/(state unit·s)².
+    bryson_integral_max : dict of str to float
+        Allowed integral of the error by state name, (state unit)·s.
+    """
 
     outputs: tuple[str, ...] = ()
     integral: dict[str, float] = field(default_factory=dict)
@@ -102,7 +125,33 @@ class LQISettings:
 
 @dataclass(frozen=True)
 class MPCSettings:
-    """Linear MPC on the discrete plant (OSQP or DAQP)."""
+    """Linear MPC of ``[control.mpc]`` on the discrete plant (OSQP or DAQP).
+
+    Attributes
+    ----------
+    horizon : int
+        Prediction horizon, samples.
+    solver : {"osqp", "daqp"}
+        QP back end.
+    min_gap : float or None
+        Smallest magnet-to-surface gap kept by the gap rows, m.
+    hard_state_constraints : bool
+        State limits are hard instead of soft (exact penalty on slacks).
+    slack_weight : float
+        Exact-penalty weight on the normalized slacks.
+    envelope_bounds : bool
+        Bound the states by the linear model's 5 % validity envelope.
+    max_iterations : int
+        Solver iteration limit per step.
+    corridor_half_angle : float or None
+        Half angle of the approach cone, rad.
+    corridor_axis : (3,) array or None
+        Axis of the approach cone.
+    corridor_apex : (3,) array or None
+        Apex of the approach cone, m.
+    slack_quadratic_weight : float
+        Small quadratic slack weight that keeps the QP strictly convex.
+    """
 
     horizon: int = 20
     solver: str = "osqp"
@@ -119,7 +168,21 @@ class MPCSettings:
 
 @dataclass(frozen=True)
 class NMPCSettings:
-    """Nonlinear MPC on the image model (CasADi)."""
+    """Nonlinear MPC of ``[control.nmpc]`` on the image model (CasADi).
+
+    Attributes
+    ----------
+    horizon : int
+        Prediction horizon, samples.
+    solver : {"rti", "ipopt"}
+        Real-time-iteration SQP or a converged IPOPT solve per step.
+    integrator_steps : int
+        RK4 steps per sample in the prediction.
+    max_iterations : int
+        Iteration limit per step.
+    jit : bool
+        Compile the RTI stage function to C at the first step (needs a C compiler).
+    """
 
     horizon: int = 20
     solver: str = "rti"
@@ -130,7 +193,15 @@ class NMPCSettings:
 
 @dataclass(frozen=True)
 class ReferenceSettings:
-    """Commanded pose as an offset from the equilibrium: position (m), rotation vector (rad)."""
+    """Commanded pose of ``[control.reference]`` as an offset from the equilibrium.
+
+    Attributes
+    ----------
+    offset : (3,) array
+        Centre-of-mass offset, m.
+    rotation : (3,) array
+        Body-axis rotation vector, rad.
+    """
 
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     rotation: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -138,7 +209,19 @@ class ReferenceSettings:
 
 @dataclass(frozen=True)
 class ManeuverSettings:
-    """A manoeuvre flown in closed loop: start offset (m) and duration (s)."""
+    """A manoeuvre of ``[control.maneuver]`` flown in closed loop.
+
+    Attributes
+    ----------
+    controller : str
+        The controller that flies it (``"lqr"``, ``"lqi"``, ``"mpc"``, ``"nmpc"``).
+    initial_offset : (3,) array
+        Start offset of the centre of mass from the equilibrium, m.
+    initial_rotation : (3,) array
+        Start rotation vector from the equilibrium attitude, rad.
+    duration : float
+        Length of the run, s.
+    """
 
     controller: str = "lqr"
     initial_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -148,7 +231,19 @@ class ManeuverSettings:
 
 @dataclass(frozen=True)
 class ControlSettings:
-    """Everything in ``[control]``; sub-settings are None when their table is absent."""
+    """Everything in ``[control]``; sub-settings are None when their table is absent.
+
+    Attributes
+    ----------
+    sample_time : float or None
+        Controller sample time, s.
+    weights : WeightSettings
+    lqi : LQISettings or None
+    mpc : MPCSettings or None
+    nmpc : NMPCSettings or None
+    reference : ReferenceSettings
+    maneuver : ManeuverSettings or None
+    """
 
     sample_time: float | None = None
     weights: WeightSettings = field(default_factory=WeightSettings)
@@ -294,7 +389,21 @@ _CONTROL_KEYS = ("sample_time_s", "weights", "lqi", "mpc", "nmpc", "reference", 
 
 
 def read_control(t, input_names, input_units) -> ControlSettings:
-    """Read the ``[control]`` table (a key-tracking table from :mod:`fpcontrol.design`)."""
+    """Read the ``[control]`` table.
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking ``[control]`` table of the design loader.
+    input_names : sequence of str
+        The design's input names, in input order.
+    input_units : sequence of str
+        Their units (``N``, ``N*m``, ``A``), for the Bryson key suffixes.
+
+    Returns
+    -------
+    ControlSettings
+    """
     t.check_keys(_CONTROL_KEYS)
     sample_time = t.number("sample_time_s", None, positive=True)
 

@@ -335,7 +335,24 @@ def _read(data: dict, where: str) -> Design:
 
 
 def loads_design(text: str, *, where: str = "<string>") -> Design:
-    """Read a design from TOML text. ``where`` labels error messages."""
+    """Read a design from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    where : str
+        Label of the source in error messages (a file name).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        One line naming the source, the key, the value and what is allowed.
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

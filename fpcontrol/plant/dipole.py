@@ -49,6 +49,7 @@ K_MU = 1.0e-7
 
 def dot3(a, b):
     """Dot product of two component tuples.
+
     Parameters
     ----------
     a, b : 3-tuples
@@ -59,6 +60,7 @@ def dot3(a, b):
 
 def cross3(a, b):
     """Cross product of two component tuples.
+
     Parameters
     ----------
     a, b : 3-tuples

@@ -56,5 +56,13 @@ RATE_OF = {"x": "vx", "y": "vy", "z": "vz",
 
 
 def column_name(name: str, unit: str) -> str:
-    """A table or CSV column: the name with its unit (``x_m``, ``vx_m_s``; ``qx`` stays)."""
+    """A table or CSV column: the name with its unit (``x_m``, ``vx_m_s``; ``qx`` stays).
+
+    Parameters
+    ----------
+    name : str
+        Signal name.
+    unit : str
+        Its unit (``"1"`` for dimensionless: no suffix).
+    """
     return name if unit == "1" else f"{name}_{unit.replace('/', '_').replace('*', '_')}"
