@@ -30,9 +30,11 @@ __all__ = [
     "unobservable_modes",
     "check_stabilizable",
     "check_detectable",
+    "check_decoupled",
     "partner_state",
     "PBH_RTOL",
     "BOUNDARY_RTOL",
+    "COUPLING_RTOL",
 ]
 
 #: Relative smallest-singular-value threshold of the PBH matrix (scaled problem): below it
@@ -43,6 +45,14 @@ PBH_RTOL = 1.5e-8
 #: tested: the undamped plant's eigenvalues sit on the boundary up to round-off (~1e-14).
 BOUNDARY_RTOL = 1e-8
 
+#: Largest coupling ``|A[kept, dropped]|`` accepted when states are dropped, relative to the
+#: largest ``|A|`` entry. A decoupled mode (the free rotation about an axisymmetric magnet's
+#: axis) has exact zeros there up to round-off (1e-18 relative on the shipped designs); a mode
+#: decoupled only by symmetry inherits the equilibrium's own error, converged to 1e-10 of the
+#: force scale (``find_equilibrium(rtol=1e-10)``). 1e-9 accepts both and refuses any coupling
+#: a kept state could feel.
+COUPLING_RTOL = 1e-9
+
 _PARTNERS = dict(RATE_OF)
 _PARTNERS.update({v: k for k, v in list(_PARTNERS.items())})
 
@@ -51,7 +61,7 @@ _PARTNERS.update({v: k for k, v in list(_PARTNERS.items())})
 class Mode:
     """A mode that fails the PBH test.
 
-    Attributes
+    Parameters
     ----------
     eigenvalue : complex
         Eigenvalue of A, 1/s (continuous) or dimensionless (discrete).
@@ -66,6 +76,13 @@ class Mode:
     margin: float
 
     def describe(self, discrete: bool) -> str:
+        """One phrase naming the mode: ``the theta_z/omega_z mode (eigenvalue 0 1/s)``.
+
+        Parameters
+        ----------
+        discrete : bool
+            The eigenvalue is a z-plane one (no unit) instead of 1/s.
+        """
         z = self.eigenvalue
         unit = "" if discrete else " 1/s"
         if abs(z.imag) < 1e-9 * max(1.0, abs(z)):
@@ -88,7 +105,11 @@ def _split(name: str) -> tuple[str, str] | None:
 def partner_state(name: str) -> str | None:
     """The kinematic partner of a linear state name (``"theta_z"`` → ``"omega_z"``), or None.
 
-    Names may carry a prefix (``"chaser_x"`` → ``"chaser_vx"``)."""
+    Parameters
+    ----------
+    name : str
+        A linear state name, possibly prefixed (``"chaser_x"`` → ``"chaser_vx"``).
+    """
     split = _split(name)
     return None if split is None else split[0] + _PARTNERS[split[1]]
 
@@ -250,6 +271,21 @@ def check_stabilizable(
     ``... the theta_z/omega_z mode (eigenvalue 0 1/s) is not controllable with inputs fx,
     fy, fz, tx, ty: add a torque actuator about z ([actuators] torque_limit_N_m) or set
     [control.weights] drop_states = ["theta_z", "omega_z"]``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+    B : (n, m) array
+    state_names : sequence of str
+        Names of the n states.
+    input_names : sequence of str
+        Names of the m inputs, for the message.
+    discrete : bool
+        Test ``|λ| >= 1`` instead of ``Re λ >= 0``.
+    state_scale, input_scale : (n,), (m,) arrays, optional
+        Characteristic magnitudes used to scale the test.
+    where : str
+        Prefix of the message (the design file).
     """
     modes = uncontrollable_modes(A, B, state_names, discrete=discrete, state_scale=state_scale,
                                  input_scale=input_scale)
@@ -271,8 +307,23 @@ def check_detectable(
 ) -> None:
     """Raise :class:`SynthesisError` naming every boundary mode that ``C`` does not see.
 
-    ``seen_by`` names what C is (``"[sensors] outputs"``, ``"the state weights Q"``) and
-    ``fix`` says what to change."""
+    Parameters
+    ----------
+    A : (n, n) array
+    C : (p, n) array
+    state_names : sequence of str
+        Names of the n states.
+    discrete : bool
+        Test ``|λ| >= 1`` instead of ``Re λ >= 0``.
+    state_scale, output_scale : (n,), (p,) arrays, optional
+        Characteristic magnitudes used to scale the test.
+    where : str
+        Prefix of the message (the design file).
+    seen_by : str
+        What C is (``"[sensors] outputs"``, ``"the state weights Q"``).
+    fix : str
+        What to change, appended to the message.
+    """
     modes = unobservable_modes(A, C, state_names, discrete=discrete, state_scale=state_scale,
                                output_scale=output_scale)
     if not modes:
@@ -281,3 +332,42 @@ def check_detectable(
     raise SynthesisError(
         f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not detectable from {seen_by}: {fix}"
     )
+
+
+def check_decoupled(A, state_names, keep, *, where: str = "design") -> None:
+    """Raise :class:`SynthesisError` when the kept states depend on the dropped ones.
+
+    Dropping states (``[control.weights] drop_states``) is exact only when the kept rows of
+    ``A`` have no entry in the dropped columns: ``|A[kept, dropped]| <=``
+    :data:`COUPLING_RTOL` ``· max |A|``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+        State matrix (continuous or discrete) in the order of ``state_names``.
+    state_names : sequence of str
+        Names of the n states.
+    keep : (n,) bool array
+        True for the kept states.
+    where : str
+        Prefix of the error message (the design file).
+
+    Raises
+    ------
+    SynthesisError
+        Naming the dropped states, the coupling and the largest entry.
+    """
+    A = np.asarray(A, dtype=float)
+    keep = np.asarray(keep, dtype=bool)
+    drop = ~keep
+    if not drop.any() or not keep.any():
+        return
+    coupling = float(np.abs(A[np.ix_(keep, drop)]).max())
+    ref = max(float(np.abs(A).max()), 1e-300)
+    if coupling > COUPLING_RTOL * ref:
+        cols = [s for s, d in zip(state_names, drop, strict=True) if d]
+        raise SynthesisError(
+            f"{where}: [control.weights] drop_states = {cols} cannot be dropped: the kept states "
+            f"depend on them (|A| coupling {coupling:.3g} against {ref:.3g}); drop only decoupled "
+            "modes such as the free rotation about an axisymmetric magnet's axis"
+        )

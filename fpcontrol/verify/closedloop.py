@@ -18,11 +18,12 @@ The loop, per sample ``k`` (period ``T``, the controller's sample time):
 Integrators
 -----------
 ``"dop853"`` (single runs): :func:`scipy.integrate.solve_ivp` DOP853 per ZOH interval on the
-CasADi Function of the model (:func:`fpcontrol.plant.symbolic.dynamics_function`), ``rtol=1e-10``,
-``atol=1e-13`` by default, terminal events for contact and escape.
+CasADi Function of the model (:class:`fpcontrol.plant.simulation.EventIntegrator`, as the
+open-loop simulator), ``rtol=1e-10``, ``atol=1e-13`` by default, terminal events for contact
+and escape.
 
 ``"rk4"`` (batches, Monte Carlo): classical fixed-step RK4 with ``substeps`` steps per
-sample, vectorized over runs with per-run parameters (:func:`fpcontrol.plant.interface.stack_interfaces`).
+sample, vectorized over runs with per-run parameters (:func:`fpcontrol.plant.batch.stack_interfaces`).
 On the Table I design at T = 1 ms (fastest mode 146 rad/s, ``ωT = 0.15``) one substep
 agrees with DOP853 (rtol 1e-10) to 3e-6 of the largest position deviation over a 2 s LQR
 run (0.15 nm on a 0.05 mm step; 2e-9 rad in attitude); ``tests/test_closedloop.py`` bounds
@@ -35,15 +36,18 @@ plant, no noise) comes with every single run for comparison.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
 
-from ..errors import SimulationError
-from ..plant._backend import NUMPY
-from ..plant.equilibrium import quaternion_multiply, rotvec_quaternion
-from ..plant.interface import Interface, stack_interfaces
+from ..controllers.status import SolveStatus
+from ..errors import SimulationError, SolverStatusError
+from ..plant.batch import BatchGeometry, stack_interfaces
+from ..plant.interface import Interface
+from ..plant.rotations import compose_rotation_vector, small_rotation
+from ..plant.simulation import EventIntegrator
 from .metrics import MetricAccumulator, Metrics
 
 __all__ = [
@@ -63,10 +67,6 @@ __all__ = [
 
 #: Integrators of the nonlinear model.
 INTEGRATORS = ("dop853", "rk4")
-#: Words in a controller step's status that mark a failed solve (when the controller did
-#: not itself flag a fallback; a fallback always counts, under ``fallbacks``).
-FAILURE_WORDS = ("infeasible", "fail", "error", "max_iter", "maximum_iterations", "unknown", "nan",
-                 "diverg", "not_solved", "cycling", "restoration")
 
 
 class RunStatus(str, Enum):  # noqa: UP042 - str mixin: JSON-friendly values
@@ -135,17 +135,7 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
     :mod:`fpcontrol.plant.linearization`), taken on the short way round.
     """
     x = np.asarray(x, dtype=float)
-    qe = np.asarray(equilibrium.quaternion, dtype=float)
-    q = x[..., 6:10] / np.linalg.norm(x[..., 6:10], axis=-1, keepdims=True)
-    conj = np.array([-qe[0], -qe[1], -qe[2], qe[3]])
-    dq = _qmul(conj, q)
-    dq = np.where(dq[..., 3:4] < 0, -dq, dq)
-    vec = dq[..., 0:3]
-    s = np.linalg.norm(vec, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, dq[..., 3:4])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
-    dth = vec * scale
+    dth = small_rotation(x[..., 6:10], equilibrium.quaternion)
     return np.concatenate([x[..., 0:3] - equilibrium.position, x[..., 3:6], dth, x[..., 10:13]],
                           axis=-1)
 
@@ -153,20 +143,8 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
 def state_from_deviation(dx, equilibrium) -> np.ndarray:
     """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
     dx = np.asarray(dx, dtype=float).reshape(12)
-    q = quaternion_multiply(equilibrium.quaternion, rotvec_quaternion(dx[6:9]))
+    q = compose_rotation_vector(equilibrium.quaternion, dx[6:9])
     return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
-
-
-def _qmul(p, q):
-    """Hamilton product, ``p (4,)`` with ``q (..., 4)``."""
-    px, py, pz, pw = p
-    qx, qy, qz, qw = (q[..., i] for i in range(4))
-    return np.stack([
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-        pw * qw - px * qx - py * qy - pz * qz,
-    ], axis=-1)
 
 
 # ---------------------------------------------------------------------------- policies
@@ -227,14 +205,22 @@ class _GainPolicy(Policy):
 
 
 class _StepPolicy(Policy):
-    """Any object with ``reset()`` and ``step(x, reference) -> StepResult`` (one run)."""
+    """Any object with ``reset()`` and ``step(x, reference) -> StepResult`` (one run).
+
+    A step is a fallback when the result says so, and a solver failure when its status is
+    not ok without a fallback (the controller applied an input its solver did not
+    produce). A result whose ``status`` is not a
+    :class:`~fpcontrol.controllers.status.SolveStatus` stops the run with
+    :class:`~fpcontrol.errors.SolverStatusError`: an unmapped status is never counted as a
+    success or a failure by guesswork.
+    """
 
     def __init__(self, controller, *, full_state: bool):
         self.c = controller
         self.full_state = full_state
         self.name = getattr(controller, "name", type(controller).__name__)
         self.sample_time = getattr(controller, "sample_time", None)
-        self.statuses: list[str] = []
+        self.statuses: list[SolveStatus] = []
 
     def reset(self, n: int = 1) -> None:
         if n != 1:
@@ -245,15 +231,19 @@ class _StepPolicy(Policy):
 
     def step(self, dx, x, reference):
         res = self.c.step(x[0] if self.full_state else dx[0], reference)
-        u = np.asarray(getattr(res, "u", res), dtype=float).reshape(1, -1)
+        status = getattr(res, "status", None)
+        if not isinstance(status, SolveStatus):
+            raise SolverStatusError(
+                f"controller {self.name!r} returned step status {status!r}, not a SolveStatus: "
+                "its step must return a StepResult whose status went through the solver's table "
+                "in fpcontrol.controllers.status")
+        u = np.asarray(res.u, dtype=float).reshape(1, -1)
         if not np.all(np.isfinite(u)):
             raise SimulationError(
                 f"controller {self.name!r} returned a non-finite input {u.ravel().tolist()}")
-        status = str(getattr(res, "status", "ok"))
         self.statuses.append(status)
-        fb = bool(getattr(res, "fallback", False))
-        low = status.lower().replace(" ", "_")
-        failed = not fb and any(w in low for w in FAILURE_WORDS)
+        fb = bool(res.fallback)
+        failed = not fb and not status.ok
         return u, np.array([fb]), np.array([failed])
 
 
@@ -314,35 +304,6 @@ def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=N
             5.0 * g0 if escape_distance is None else float(escape_distance))
 
 
-class _Geometry:
-    """Gaps and escape distances of a batch with per-run superconductor planes."""
-
-    def __init__(self, interfaces, stacked):
-        self.normals = np.array([[s.normal for s in i.superconductors] for i in interfaces])  # (n,K,3)
-        self.offsets = np.array([[s.point @ s.normal for s in i.superconductors] for i in interfaces])
-        self.b = np.stack(stacked._b, axis=-1)  # (n, M, 3) body-frame magnet positions
-        fc_r = np.array([i.fc_position for i in interfaces])
-        fc_q = np.array([i.fc_quaternion for i in interfaces])
-        self.fc = self._positions(fc_r, fc_q)
-
-    def _positions(self, r, q):
-        x, y, z, w = (q[:, i] for i in range(4))
-        s = 2.0 / (x * x + y * y + z * z + w * w)
-        R = np.stack([
-            np.stack([1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)], -1),
-            np.stack([s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)], -1),
-            np.stack([s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)], -1),
-        ], -2)
-        return r[:, None, :] + np.einsum("nij,nmj->nmi", R, self.b)
-
-    def measure(self, X):
-        """Smallest gap (m) and largest magnet excursion from field cooling (m) per run."""
-        p = self._positions(X[:, 0:3], X[:, 6:10])  # (n, M, 3)
-        gaps = np.einsum("nmc,nkc->nmk", p, self.normals) - self.offsets[:, None, :]
-        dist = np.linalg.norm(p - self.fc, axis=-1).max(axis=1)
-        return gaps.reshape(gaps.shape[0], -1).min(axis=1), dist
-
-
 # ---------------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class ClosedLoopResult:
@@ -369,7 +330,9 @@ class ClosedLoopResult:
     metrics : Metrics
     linear_t, linear_dx, linear_u : arrays
         The linear model's prediction over the full duration (same controller and delay).
-    controller_statuses : list of str
+    controller_statuses : list of SolveStatus
+        Status of every controller step of a one-run-at-a-time controller (MPC, NMPC);
+        empty for a batched gain law.
     integrator : str
         What integrated the model and with which tolerance or step.
     """
@@ -441,7 +404,7 @@ class _RK4:
         self.any_dist = bool(np.any(self.acc))
 
     def f(self, X, Uc):
-        d = np.stack(self.itf._rhs(tuple(X.T), Uc, NUMPY), axis=1)
+        d = np.stack(self.itf.rhs(tuple(X.T), Uc), axis=1)
         return d + self.acc if self.any_dist else d
 
     def advance(self, X, U):
@@ -462,59 +425,68 @@ class _RK4:
 
 
 class _DOP853:
-    """solve_ivp DOP853 per ZOH interval (one run), terminal contact and escape events."""
+    """DOP853 per ZOH interval (one run), terminal contact and escape events."""
 
     def __init__(self, interface, dist_force, dist_torque, h, rtol, atol, contact_gap, escape):
-        from ..plant.symbolic import dynamics_function
-
-        self.itf = interface
-        self.f = dynamics_function(interface)
-        self.h, self.rtol, self.atol = h, rtol, atol
         acc = np.zeros(13)
         acc[3:6] = np.asarray(dist_force) / interface.body.mass
         acc[10:13] = np.linalg.solve(interface.body.inertia, np.asarray(dist_torque))
-        self.acc = acc
-        self.contact_gap, self.escape = contact_gap, escape
-        self.fc, _ = interface.magnet_states(interface.fc_position, interface.fc_quaternion)
+        self.integrator = EventIntegrator(interface, rtol=rtol, atol=atol, method="DOP853",
+                                          contact_gap=contact_gap, escape_distance=escape,
+                                          extra_rate=acc)
+        self.h = h
         self.event = ""
         self.t_event = None
 
     def advance(self, X, U, t0):
-        from scipy.integrate import solve_ivp
-
-        u = U[0]
-        f, acc = self.f, self.acc
-
-        def rhs(_t, x):
-            return f(x, u).full().ravel() + acc
-
-        def contact(_t, x):
-            return float(self.itf.gaps(x[:3], x[6:10]).min()) - self.contact_gap
-
-        def escaped(_t, x):
-            p, _ = self.itf.magnet_states(x[:3], x[6:10])
-            return self.escape - float(np.max(np.linalg.norm(p - self.fc, axis=-1)))
-
-        contact.terminal = escaped.terminal = True
-        contact.direction = escaped.direction = -1
-        sol = solve_ivp(rhs, (t0, t0 + self.h), X[0], method="DOP853", rtol=self.rtol,
-                        atol=self.atol, events=(contact, escaped))
-        if sol.status == 1:
-            which = 0 if sol.t_events[0].size else 1
-            self.event = ("contact", "escaped")[which]
-            self.t_event = float(sol.t_events[which][0])
+        seg = self.integrator.integrate(X[0], (t0, t0 + self.h), U[0])
+        if seg.status in ("contact", "escaped"):
+            self.event = seg.status
+            self.t_event = seg.t_event
             return X, np.array([True])
-        if sol.status != 0 or not np.all(np.isfinite(sol.y[:, -1])):
+        if seg.status != "completed" or not np.all(np.isfinite(seg.x_final)):
             self.event = "non-finite"
             self.t_event = t0
             return X, np.array([True])
-        return sol.y[:, -1][None, :], np.array([False])
+        return seg.x_final[None, :], np.array([False])
 
 
 # ---------------------------------------------------------------------------- the loop
-def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, delay, limits,
-          saturate, noise_std, noise_rngs, contact_gap, escape, acc: MetricAccumulator,
-          history: bool, progress=None, trace=None):
+@dataclass(frozen=True)
+class _Stepper:
+    """Advances the runs over one ZOH interval: ``advance(X, U, t0) -> (X_next, bad)``;
+    ``loss(i) -> (reason, t)`` says why and when the integrator lost run ``i`` (None: it
+    only detects non-finite states, at the end of the sample)."""
+
+    advance: Callable
+    loss: Callable | None = None
+
+
+@dataclass(frozen=True)
+class _LoopSetup:
+    """Everything a closed loop flies that does not change during it (one run or a group)."""
+
+    policy: Policy
+    stepper: _Stepper
+    geometry: BatchGeometry
+    equilibrium: object
+    reference: np.ndarray  # (12,) commanded deviation
+    n_steps: int
+    dt: float  # s
+    delay: int  # samples
+    limits: np.ndarray  # (m,) input limits, input units
+    saturate: bool
+    noise_std: np.ndarray  # (12,) SI
+    contact_gap: float  # m
+    escape: float  # m
+
+
+def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history: bool,
+          progress=None, trace=None):
+    policy, stepper, geometry, equilibrium = setup.policy, setup.stepper, setup.geometry, setup.equilibrium
+    reference, n_steps, dt, delay = setup.reference, setup.n_steps, setup.dt, setup.delay
+    limits, saturate, noise_std = setup.limits, setup.saturate, setup.noise_std
+    contact_gap, escape = setup.contact_gap, setup.escape
     n, m = X0.shape[0], limits.size
     X = X0.copy()
     lost = np.zeros(n, dtype=bool)
@@ -530,12 +502,12 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
     policy.reset(n)
     final = X.copy()
 
-    def check_state(k, Xk, active):
+    def check_state(Xk, active):
         gmin, dist = geometry.measure(Xk)
         bad = active & ((gmin <= contact_gap) | (dist >= escape))
         return gmin, dist, bad
 
-    gmin, _, _ = check_state(0, X, ~lost)
+    gmin, _, _ = check_state(X, ~lost)
     if history:
         hist["gap"].append(gmin.copy())
     acc.state(0, X, gmin, ~lost)
@@ -561,16 +533,15 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
         acc.inputs(u_cmd, u_app, active, fb, failed)
-        Xn, bad = stepper(X, u_app + equilibrium.inputs, k * dt)
+        Xn, bad = stepper.advance(X, u_app + equilibrium.inputs, k * dt)
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
         Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
-        gmin, dist, geo_bad = check_state(k + 1, Xn, active & ~bad)
+        gmin, dist, geo_bad = check_state(Xn, active & ~bad)
         newly = active & (bad | geo_bad)
         for i in np.flatnonzero(newly):
             if bad[i]:
-                r = stepper.reason(i) if hasattr(stepper, "reason") else "non-finite"
-                t_ev = stepper.time(i) if hasattr(stepper, "time") else (k + 1) * dt
+                r, t_ev = stepper.loss(i) if stepper.loss is not None else ("non-finite", (k + 1) * dt)
             else:
                 r = "contact" if gmin[i] <= contact_gap else "escaped"
                 t_ev = (k + 1) * dt
@@ -607,7 +578,7 @@ def _limits_of(interface: Interface) -> np.ndarray:
 
 def _reference_pose(equilibrium, reference):
     r_ref = equilibrium.position + reference[0:3]
-    q_ref = quaternion_multiply(equilibrium.quaternion, rotvec_quaternion(reference[6:9]))
+    q_ref = compose_rotation_vector(equilibrium.quaternion, reference[6:9])
     return r_ref, q_ref
 
 
@@ -677,36 +648,28 @@ def simulate_closed_loop(
     cg, esc = loss_thresholds(interface, contact_gap=contact_gap, escape_distance=escape_distance)
     limits = _limits_of(interface)
     X0 = scenario.x0[None, :]
-    geometry = _Geometry([interface], stack_interfaces([interface]))
+    geometry = BatchGeometry([interface])
     if integrator == "rk4":
         rk = _RK4(stack_interfaces([interface]), np.array([interface.body.mass]),
                   interface.body.inertia[None], scenario.disturbance_force[None],
                   scenario.disturbance_torque[None], dt, int(substeps))
 
-        def stepper(X, U, t0):
-            return rk.advance(X, U)
-
+        stepper = _Stepper(lambda X, U, _t0: rk.advance(X, U))
         how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample"
     else:
         dop = _DOP853(interface, scenario.disturbance_force, scenario.disturbance_torque, dt, rtol,
                       atol, cg, esc)
-
-        class stepper:  # noqa: N801 - a callable with event accessors
-            def __new__(cls, X, U, t0):
-                return dop.advance(X, U, t0)
-
-            reason = staticmethod(lambda i: dop.event)
-            time = staticmethod(lambda i: dop.t_event)
-
+        stepper = _Stepper(dop.advance, lambda _i: (dop.event, dop.t_event))
         how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
     r_ref, q_ref = _reference_pose(eq, scenario.reference)
     acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
                             limits, settling_band_pct, settling_band, min_gap_required)
     rng = [np.random.default_rng(scenario.seed)]
-    final, reason, messages, hist = _loop(
-        policy, stepper, geometry, eq, X0, scenario.reference, n_steps, dt,
-        int(scenario.delay_samples), limits, scenario.saturate, scenario.noise_std, rng, cg, esc, acc,
-        history=True)
+    setup = _LoopSetup(policy=policy, stepper=stepper, geometry=geometry, equilibrium=eq,
+                       reference=scenario.reference, n_steps=n_steps, dt=dt,
+                       delay=int(scenario.delay_samples), limits=limits, saturate=scenario.saturate,
+                       noise_std=scenario.noise_std, contact_gap=cg, escape=esc)
+    final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True)
     status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
     message = messages[0] or f"completed {n_steps * dt:.6g} s"
     metrics = acc.finish(reason, [message])[0]
@@ -885,7 +848,7 @@ def _run_group(job, g, progress=None):
     stacked = stack_interfaces(sub)
     rk = _RK4(stacked, stacked.body.mass, stacked.body.inertia, job["Fd"][g], job["Td"][g], dt,
               job["substeps"])
-    geometry = _Geometry(sub, stacked)
+    geometry = BatchGeometry(sub)
     r_ref, q_ref = _reference_pose(eq, job["ref"])
     limits = _limits_of(sub[0])
     acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
@@ -903,10 +866,12 @@ def _run_group(job, g, progress=None):
             if k % every == 0:
                 kept[0][alive, k // every] = deviation_from_state(X[alive], eq)
                 kept[1][alive, k // every] = gmin[alive]
-    fin, reason, messages, _ = _loop(
-        job["policy"], lambda X, U, t0: rk.advance(X, U), geometry, eq, job["X0"][g], job["ref"],
-        n_steps, dt, job["delay"], limits, job["saturate"], job["nstd"], rngs, job["cg"], job["esc"],
-        acc, history=False, progress=progress, trace=trace)
+    setup = _LoopSetup(policy=job["policy"], stepper=_Stepper(lambda X, U, _t0: rk.advance(X, U)),
+                       geometry=geometry, equilibrium=eq, reference=job["ref"], n_steps=n_steps, dt=dt,
+                       delay=job["delay"], limits=limits, saturate=job["saturate"],
+                       noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"])
+    fin, reason, messages, _ = _loop(setup, job["X0"][g], rngs, acc, history=False, progress=progress,
+                                     trace=trace)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
     return fin, acc.finish(reason, msgs), kept
 

@@ -17,7 +17,9 @@ Definitions (``e(t) = r(t) − r_ref``, the centre-of-mass position error, m):
   violation ``max(0, required − min gap)``;
 * **effort**: the peak controller output over its actuator limit (%), the share of samples
   with any input at its limit (%), and the impulse ``Σ |u| T`` per input (N·s, N·m·s);
-* **fallbacks** and **solver failures**: controller steps flagged as such;
+* **fallbacks** and **solver failures**: controller steps whose ``StepResult.fallback`` is
+  set, and steps whose :class:`~fpcontrol.controllers.status.SolveStatus` is not ``ok``
+  without a fallback (the closed loop decides both from the result, never from words);
 * **lost pinning**: the run left the potential well (or touched a surface); its metrics
   cover what came before.
 """
@@ -29,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._json import json_number
+from ..plant.rotations import attitude_error
 
 __all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION"]
 
@@ -117,14 +120,6 @@ class Metrics:
         return out
 
 
-def attitude_error_angle(q, q_ref) -> np.ndarray:
-    """Rotation angle between attitudes ``q (..., 4)`` and ``q_ref (..., 4)``, rad."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    d = np.abs(np.sum(q * q_ref, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
-
-
 class MetricAccumulator:
     """Running metrics of ``n`` runs that share a sample time and a number of samples.
 
@@ -187,7 +182,7 @@ class MetricAccumulator:
             return
         e = X[:, 0:3] - self.r_ref
         en = np.linalg.norm(e, axis=1)
-        att = attitude_error_angle(X[:, 6:10], self.q_ref)
+        att = attitude_error(X[:, 6:10], self.q_ref)
         out = a & (en > self.band)
         self.last_outside[out] = k
         over = -np.sum(e * self.dir, axis=1)
