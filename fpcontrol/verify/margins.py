@@ -14,16 +14,21 @@ Margins:
   the gain margin is the smallest gain change (up or down) of that channel that makes the
   closed loop unstable, found on the closed-loop eigenvalues (bisection), because the
   undamped pinning modes put open-loop poles on the stability boundary where crossover
-  formulas report spurious zero margins; the phase margin is python-control's
-  :func:`control.stability_margins` at every gain crossover (the smallest);
+  formulas report spurious zero margins; the phase margin is the smallest over the gain
+  crossovers ``|ℓ_j| = 1`` (bracketed on a dense grid, refined by Brent's method);
 * **MIMO disk margin** (balanced, skew 0): ``α = 1 / max_ω μ(S − I/2)`` with
   ``S = (I + L)⁻¹`` and ``μ`` the structured singular value over independent complex
-  scalar perturbations per channel, upper bound by slycot's ``ab13md`` — the quantity of
-  python-control's :func:`control.disk_margins` (which calls slycot's ``ab13md`` for
-  the μ upper bound). Here the same upper bound ``min_D σ̄(D M D⁻¹)`` is minimized
-  directly (:func:`_mu`) on the channel-scaled loop: on these stiff, badly scaled loops
-  ``ab13md`` takes seconds per frequency (a minute per design); the tests hold the two
-  against each other. Disk-based gain and phase margins follow from α.
+  scalar perturbations per channel, bounded from above by ``min_D σ̄(D M D⁻¹)`` — the
+  quantity of python-control's :func:`control.disk_margins` (which calls slycot's
+  ``ab13md`` for it). The bound is minimized here by :func:`mu_upper_bound`, every
+  frequency balanced first (:func:`balance`), so that ``α`` does not depend on the units
+  of the input channels; the worst frequency is checked by one ``ab13md`` call and both
+  numbers are reported. (On the unbalanced loops of these stiff plants python-control's
+  ``disk_margins`` takes 4 s per frequency on the Table I design in SI units, minutes with
+  inputs scaled by their limits; on the balanced matrix ``ab13md`` takes about a
+  millisecond.) Disk-based gain and phase margins follow from ``α``;
+* **closed-loop damping**: the smallest damping ratio of the closed-loop poles of each
+  form, with the delay (:func:`closed_loop_damping`).
 
 References
 ----------
@@ -38,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._format import fmt
 from .._json import jsonable
 from ..errors import SimulationError
 
@@ -48,6 +54,11 @@ __all__ = [
     "loop_margins",
     "controller_state_space",
     "disk_margin",
+    "DiskMargin",
+    "mu_upper_bound",
+    "MuBound",
+    "balance",
+    "closed_loop_damping",
     "gain_margin_by_eigenvalues",
     "GAIN_SEARCH_MAX",
 ]
@@ -106,6 +117,21 @@ class LoopMargins:
         Balanced MIMO disk margin α (dimensionless); 0 when unstable.
     disk_gain_margin_db, disk_phase_margin_deg : float
     disk_frequency_rad_s : float
+    disk_margin_ab13md : float
+        The disk margin at ``disk_frequency_rad_s`` by slycot's ``ab13md`` (the check of
+        the μ bound; NaN when not computed).
+    disk_bound_converged : bool
+        The D-scaling minimization met its tolerance at the worst frequency; when False
+        the disk margin is safe but possibly conservative (:class:`DiskMargin`).
+    disk_margin_unscaled : float
+        ``1/σ̄(S − I/2)`` at the worst frequency without D-scaling: depends on the input
+        units, shown only beside the real one.
+    damping_ratio : float
+        Smallest damping ratio ``ζ = −Re s / |s|`` of the closed-loop poles of this form
+        (discrete poles mapped by ``s = ln z / T``; the pure delay poles at ``z = 0`` count
+        as ``ζ = 1``); NaN when unstable.
+    damping_frequency_rad_s : float
+        Natural frequency ``|s|`` of that pole, rad/s.
     delay_samples : int
     loop : tuple of arrays or None
         ``(A_L, B_L, C_L, D_L)`` of the loop broken at the input (:func:`loop_at_input`),
@@ -122,6 +148,11 @@ class LoopMargins:
     disk_gain_margin_db: float = 0.0
     disk_phase_margin_deg: float = 0.0
     disk_frequency_rad_s: float = float("nan")
+    disk_margin_ab13md: float = float("nan")
+    disk_bound_converged: bool = True
+    disk_margin_unscaled: float = float("nan")
+    damping_ratio: float = float("nan")
+    damping_frequency_rad_s: float = float("nan")
     delay_samples: int = 0
     loop: tuple | None = field(default=None, repr=False, compare=False)
     sample_time: float | None = None
@@ -143,11 +174,17 @@ class LoopMargins:
             return c.gain_margin_db, f"channel {c.channel}"
         if key == "min_phase_margin_deg":
             c = min(self.channels, key=lambda c: c.phase_margin_deg)
-            return c.phase_margin_deg, f"channel {c.channel} at {c.crossover_rad_s:.4g} rad/s"
+            return c.phase_margin_deg, f"channel {c.channel} at {fmt(c.crossover_rad_s)} rad/s"
         if key == "min_disk_margin":
-            return self.disk_margin, (f"at {self.disk_frequency_rad_s:.4g} rad/s (disk gain "
-                                      f"{self.disk_gain_margin_db:.3g} dB, phase "
-                                      f"{self.disk_phase_margin_deg:.3g} deg)")
+            text = (f"at {fmt(self.disk_frequency_rad_s)} rad/s (disk gain "
+                    f"{fmt(self.disk_gain_margin_db, 3)} dB, phase {fmt(self.disk_phase_margin_deg, 3)} deg)"
+                    f"; slycot ab13md there: {fmt(self.disk_margin_ab13md)}")
+            if not self.disk_bound_converged:
+                text += "; the D-scaling stopped early: the margin is safe but may be conservative"
+            return self.disk_margin, text
+        if key == "min_damping_ratio":
+            return self.damping_ratio, (f"closed-loop pole at {fmt(self.damping_frequency_rad_s)} rad/s"
+                                        f" (with {self.delay_samples} sample(s) delay)")
         raise KeyError(key)
 
     def frequency_grid(self, points: int = 400) -> np.ndarray:
@@ -206,6 +243,11 @@ class LoopMargins:
             "disk_margin": self.disk_margin, "disk_gain_margin_db": self.disk_gain_margin_db,
             "disk_phase_margin_deg": self.disk_phase_margin_deg,
             "disk_frequency_rad_s": self.disk_frequency_rad_s,
+            "disk_margin_ab13md": self.disk_margin_ab13md,
+            "disk_bound_converged": self.disk_bound_converged,
+            "disk_margin_unscaled": self.disk_margin_unscaled,
+            "damping_ratio": self.damping_ratio,
+            "damping_frequency_rad_s": self.damping_frequency_rad_s,
             "channels": [dict(c.__dict__) for c in self.channels],
         })
 
@@ -238,7 +280,6 @@ def controller_state_space(controller, *, discrete: bool, sample_time: float | N
         raise SimulationError(f"{type(controller).__name__} has no linear form: give K or step()")
     s = np.ones(n_states) if scales is None else np.asarray(scales, dtype=float)
     h = 1e-3 * s
-    K = np.zeros((0, n_states))
     cols = []
     for i in range(n_states):
         e = np.zeros(n_states)
@@ -316,6 +357,42 @@ def _stability(Acl, discrete: bool) -> float:
     if discrete:
         return float(np.max(np.abs(ev))) if ev.size else 0.0
     return float(np.max(ev.real)) if ev.size else -np.inf
+
+
+def closed_loop_damping(Acl, *, discrete: bool, sample_time: float | None = None):
+    """Smallest damping ratio of the poles of ``Acl`` and that pole's natural frequency.
+
+    ``ζ = −Re s / |s|``; discrete poles are mapped to ``s = ln z / T`` first (a pole at
+    ``z = 0``, a pure delay, is infinitely fast: ``ζ = 1``). Real stable poles have
+    ``ζ = 1``, unstable ones ``ζ < 0``.
+
+    Parameters
+    ----------
+    Acl : (N, N) array
+        Closed-loop state matrix.
+    discrete : bool
+    sample_time : float, s, optional
+        Needed for ``discrete``.
+
+    Returns
+    -------
+    (float, float)
+        ``(ζ_min, ω_n)`` with ``ω_n`` in rad/s; ``(1.0, nan)`` without poles.
+    """
+    ev = np.linalg.eigvals(Acl) if Acl.size else np.zeros(0, dtype=complex)
+    if discrete:
+        if sample_time is None:
+            raise SimulationError("the damping of a discrete loop needs its sample time")
+        ev = ev[np.abs(ev) > 1e-12]
+        s = np.log(ev.astype(complex)) / float(sample_time)
+    else:
+        s = ev.astype(complex)
+    s = s[np.abs(s) > 0]
+    if s.size == 0:
+        return 1.0, math.nan
+    zeta = -s.real / np.abs(s)
+    i = int(np.argmin(zeta))
+    return float(zeta[i]), float(abs(s[i]))
 
 
 def _is_stable(Acl, discrete: bool) -> bool:
@@ -417,95 +494,319 @@ def _frequency_grid(AL, discrete: bool, dt, points: int = 500):
 
 
 def _freqresp(AL, BL, CL, DL, w, discrete, dt):
+    """``C (zI − A)⁻¹ B + D`` at every frequency of ``w`` (``z = e^{jωT}`` or ``jω``)."""
     N = AL.shape[0]
+    w = np.atleast_1d(np.asarray(w, dtype=float))
+    z = np.exp(1j * w * dt) if discrete else 1j * w
     out = np.empty((w.size, CL.shape[0], BL.shape[1]), dtype=complex)
-    for i, wi in enumerate(w):
-        z = np.exp(1j * wi * dt) if discrete else 1j * wi
+    eye = np.eye(N)
+    for k in range(0, w.size, 256):  # batched solves, in chunks
+        zk = z[k:k + 256]
         try:
-            out[i] = CL @ np.linalg.solve(z * np.eye(N) - AL, BL) + DL
-        except np.linalg.LinAlgError:  # a pole exactly on the grid: nudge
-            z *= 1.0 + 1e-9
-            out[i] = CL @ np.linalg.solve(z * np.eye(N) - AL, BL) + DL
+            X = np.linalg.solve(zk[:, None, None] * eye - AL, np.broadcast_to(BL, (zk.size, *BL.shape)))
+        except np.linalg.LinAlgError:  # a pole exactly on the grid: nudge, one at a time
+            X = np.empty((zk.size, N, BL.shape[1]), dtype=complex)
+            for i, zi in enumerate(zk):
+                try:
+                    X[i] = np.linalg.solve(zi * eye - AL, BL)
+                except np.linalg.LinAlgError:
+                    X[i] = np.linalg.solve(zi * (1.0 + 1e-9) * eye - AL, BL)
+        out[k:k + zk.size] = CL @ X + DL
     return out
 
 
-def _mu(M):
-    """Upper bound of the structured singular value of ``M`` over complex scalar blocks.
+@dataclass(frozen=True)
+class MuBound:
+    """Upper bound of the structured singular value over complex scalar blocks.
 
-    ``μ(M) ≤ min_D σ̄(D M D⁻¹)`` over positive diagonal ``D``: convex in ``log D``; minimized
-    by L-BFGS with the gradient ``∂σ̄/∂ log d_i = σ̄ (|u_i|² − |v_i|²)`` (``u``, ``v`` the top
-    singular vectors). Any ``D`` bounds μ from above, so a loose minimum errs on the safe
-    side (a smaller disk margin). This is the bound slycot's ``ab13md`` computes.
+    Attributes
+    ----------
+    value : float
+        ``σ̄(D M D⁻¹)`` at the scaling found: an upper bound of ``μ(M)`` whatever ``D``.
+    scaling : (m,) array
+        The positive diagonal ``D`` (first entry 1), relative to the matrix given.
+    converged : bool
+        The minimization over ``D`` met its tolerance. When False the value is still a
+        valid upper bound, but possibly a loose one.
+    unscaled : float
+        ``σ̄(M)`` (the bound with ``D = I``), for comparison only.
     """
-    m = M.shape[0]
-    if m == 1:
-        return float(abs(M[0, 0]))
+
+    value: float
+    scaling: np.ndarray
+    converged: bool
+    unscaled: float
+
+
+#: Exponents ``p`` of the Schatten-``2p`` norms minimized in turn (``p = 1`` is Frobenius,
+#: large ``p`` approaches ``σ̄``); each stage starts where the previous one stopped.
+_SCHATTEN_STAGES = (1, 4, 16, 64, 256, 1024, 4096)
+
+
+def _scaled(M, lam):
+    """``e^Λ M e^-Λ`` entry by entry (exact zeros stay zero, no 0·inf)."""
+    E = np.exp(np.clip(lam[:, None] - lam[None, :], -700.0, 700.0))
+    return np.where(M == 0, 0.0, M * E)
+
+
+def balance(M, *, tol: float = 1e-14, maxiter: int = 200) -> np.ndarray:
+    """Log of the diagonal scaling that balances ``M`` (Osborne's 1-norm balance).
+
+    Minimizes ``log Σ_{i≠j} |M_ij| e^{λ_i − λ_j}`` — convex and smooth in ``λ``, its minimum
+    equalizes the off-diagonal row and column sums of ``|D M D⁻¹|`` (Osborne 1960) — by
+    Newton's method in the log domain (no overflow, whatever the spread of the entries).
+    The result is the same for ``M`` and any ``D₀ M D₀⁻¹`` up to the shift ``log D₀`` and
+    round-off: a scaling-invariant start for :func:`mu_upper_bound`. Entries that take part
+    in no cycle of ``|M|`` (a reducible loop) are driven toward zero until they no longer
+    show in the sums (relative ``tol``).
+
+    Parameters
+    ----------
+    M : (m, m) array
+    tol : float
+        Stop when the largest gradient entry (a difference of relative row and column
+        weights) or the last decrease of the objective is below this: entries still
+        unbalanced then weigh less than ``tol`` of the sum.
+    maxiter : int
+        Newton iterations at most.
+
+    Returns
+    -------
+    (m,) array
+        ``λ`` with ``λ_0 = 0``; the balanced matrix is ``e^Λ M e^-Λ``.
+    """
+    A = np.abs(np.asarray(M))
+    m = A.shape[0]
+    lam = np.zeros(m)
+    off = ~np.eye(m, dtype=bool) & (A > 0)
+    if m == 1 or not off.any():
+        return lam
+    I, J = np.nonzero(off)
+    a = np.log(A[I, J])
+    E = np.zeros((I.size, m))  # ∂z/∂λ for z = a + λ_i − λ_j
+    E[np.arange(I.size), I] += 1.0
+    E[np.arange(I.size), J] -= 1.0
+
+    def value(lm):
+        z = a + E @ lm
+        zmax = z.max()
+        w = np.exp(z - zmax)
+        s = w.sum()
+        return zmax + math.log(s), w / s
+
+    f, w = value(lam)
+    for _ in range(maxiter):
+        g = E.T @ w
+        if np.max(np.abs(g)) < tol:
+            break
+        H = E.T @ (w[:, None] * E) - np.outer(g, g)
+        H += np.full((m, m), 1.0 / m)  # fixes the free common shift of λ
+        H += 1e-12 * np.trace(H) * np.eye(m)
+        step = -np.linalg.solve(H, g)
+        t = 1.0
+        while True:  # backtracking (Armijo)
+            f_new, w_new = value(lam + t * step)
+            if f_new <= f + 1e-4 * t * float(g @ step) or t < 1e-10:
+                break
+            t *= 0.5
+        if not f_new < f:
+            break
+        lam, decrease = lam + t * step, f - f_new
+        f, w = f_new, w_new
+        if decrease < tol:  # what is left to balance weighs below tol of the sum
+            break
+    return lam - lam[0]
+
+
+def _schatten(Mb, p: int):
+    """``log ‖e^Λ M e^-Λ‖_{S_2p}`` and its gradient in ``λ[1:]`` (``λ_0 = 0``)."""
+
+    def fun(x):
+        lam = np.r_[0.0, x]
+        U, s, Vh = np.linalg.svd(_scaled(Mb, lam))
+        if s[0] <= 0.0:
+            return -745.0, np.zeros_like(x)
+        r = (s / s[0]) ** (2 * p)
+        tot = r.sum()
+        val = math.log(s[0]) + math.log(tot) / (2 * p)
+        wk = r / tot
+        g = (np.abs(U) ** 2 - np.abs(Vh.conj().T) ** 2) @ wk
+        return val, g[1:]
+
+    return fun
+
+
+def mu_upper_bound(M) -> MuBound:
+    """``min_D σ̄(D M D⁻¹)`` over positive diagonal ``D``: the upper bound of ``μ(M)`` for
+    independent complex scalar perturbations per channel (slycot's ``ab13md`` computes it
+    too).
+
+    The minimum is taken in three steps, each scaling-invariant, so that the bound does
+    not depend on the units of ``M``'s channels: (1) the Osborne balance of ``|M|``
+    (:func:`balance`); (2) from there, the Schatten-``2p`` norms of ``D M D⁻¹`` for
+    ``p = 1, 4, …, 4096`` (:data:`_SCHATTEN_STAGES`), smooth and convex in ``log D``,
+    minimized in turn by BFGS, each approaching ``σ̄`` more closely
+    (``σ̄ ≤ ‖·‖_{S_2p} ≤ m^{1/2p} σ̄``); (3) ``σ̄`` at the last scaling, which bounds ``μ``
+    whatever the scaling (an early stop only loosens the bound, and says so).
+
+    Parameters
+    ----------
+    M : (m, m) complex array
+
+    Returns
+    -------
+    MuBound
+    """
     from scipy.optimize import minimize
 
-    absM = np.abs(M)
+    M = np.asarray(M, dtype=complex)
+    m = M.shape[0]
+    unscaled = float(np.linalg.norm(M, 2)) if m else 0.0
+    if m <= 1:
+        return MuBound(float(abs(M[0, 0])) if m else 0.0, np.ones(m), True, unscaled)
+    lam0 = balance(M)
+    Mb = _scaled(M, lam0)
+    x = np.zeros(m - 1)
+    best = float(np.linalg.norm(Mb, 2))
+    best_x = x
+    converged = True
+    for p in _SCHATTEN_STAGES:
+        res = minimize(_schatten(Mb, p), x, jac=True, method="BFGS",
+                       options={"gtol": 1e-9, "maxiter": 400})
+        x = res.x
+        sv = float(np.linalg.norm(_scaled(Mb, np.r_[0.0, x]), 2))
+        if sv < best:
+            best, best_x = sv, x
+        converged = bool(res.success) or res.status == 2  # 2: precision loss at the optimum
+    lam = lam0 + np.r_[0.0, best_x]
+    return MuBound(best, np.exp(lam - lam[0]), converged, unscaled)
 
-    def f(x):
-        lam = np.r_[0.0, x]
-        e = np.exp(lam)
-        Md = (e[:, None] * M) / e[None, :]
-        U, sv, Vh = np.linalg.svd(Md)
-        u, v = U[:, 0], Vh[0].conj()
-        g = sv[0] * (np.abs(u) ** 2 - np.abs(v) ** 2)
-        return sv[0], g[1:]
 
-    # Osborne-like start: balance row and column sums of |M|
-    lam = np.zeros(m)
-    for _ in range(20):
-        r = absM * np.exp(lam)[:, None] / np.exp(lam)[None, :]
-        rs, cs = r.sum(axis=1) - np.diag(r), r.sum(axis=0) - np.diag(r)
-        ok = (rs > 0) & (cs > 0)
-        lam = lam + np.where(ok, 0.5 * np.log(np.where(ok, cs, 1.0) / np.where(ok, rs, 1.0)), 0.0)
-    lam = np.clip(lam - lam[0], -30, 30)
-    res = minimize(f, lam[1:], jac=True, method="L-BFGS-B", bounds=[(-30, 30)] * (m - 1),
-                   options={"maxiter": 60, "gtol": 1e-10})
-    return float(min(res.fun, f(lam[1:])[0], np.linalg.norm(M, 2)))
+def _disk_from_alpha(alpha: float) -> tuple[float, float]:
+    """Disk-based gain (dB) and phase (deg) margins of a balanced disk of size ``alpha``."""
+    if alpha >= 2.0:
+        return math.inf, 90.0
+    gmin = (1.0 - alpha / 2.0) / (1.0 + alpha / 2.0)
+    gmax = 1.0 / gmin
+    c = (1.0 + gmin * gmax) / (gmin + gmax)
+    return 20.0 * math.log10(gmax), math.degrees(math.acos(min(1.0, c)))
 
 
-def disk_margin(AL, BL, CL, DL, *, discrete: bool, dt=None, scale=None, omega=None):
+def _balanced_sensitivity(F):
+    """``S − I/2`` with ``S = (I + L)⁻¹`` of one frequency response ``F = L(jω)``, formed on
+    the balanced loop ``D F D⁻¹`` (:func:`balance`): the inverse is then taken on a
+    well-scaled matrix whatever the units of the channels. ``μ`` is the same for both."""
+    m = F.shape[0]
+    Fb = _scaled(F, balance(F))
+    return np.linalg.inv(np.eye(m) + Fb) - 0.5 * np.eye(m)
+
+
+@dataclass(frozen=True)
+class DiskMargin:
+    """Balanced (skew 0) MIMO disk margin of a loop (:func:`disk_margin`).
+
+    Attributes
+    ----------
+    alpha : float
+        ``1 / max_ω μ̄(S − I/2)``, dimensionless; ``μ̄`` the D-scaled upper bound
+        (:func:`mu_upper_bound`).
+    gain_margin_db, phase_margin_deg : float
+        Disk-based margins that follow from ``alpha``.
+    frequency_rad_s : float
+        Where the smallest disk margin occurs.
+    alpha_ab13md : float
+        The same quantity at that frequency by slycot's ``ab13md`` (one call; NaN when
+        slycot is missing): the independent check.
+    converged : bool
+        The D-scaling minimization met its tolerance at the worst frequency (else the
+        margin is still safe, but possibly conservative).
+    alpha_unscaled : float
+        ``1 / σ̄(S − I/2)`` at the worst frequency (``D = I``): a lower bound of the disk
+        margin that depends on the channel units, shown only for comparison.
+    """
+
+    alpha: float
+    gain_margin_db: float
+    phase_margin_deg: float
+    frequency_rad_s: float
+    alpha_ab13md: float
+    converged: bool
+    alpha_unscaled: float
+
+    def __iter__(self):  # (alpha, gain dB, phase deg, frequency): the former tuple
+        return iter((self.alpha, self.gain_margin_db, self.phase_margin_deg, self.frequency_rad_s))
+
+
+def _ab13md_alpha(Mb) -> float:
+    try:
+        from slycot import ab13md
+    except ImportError:  # pragma: no cover - slycot is a runtime dependency
+        return math.nan
+    m = Mb.shape[0]
+    bound = float(ab13md(np.asarray(Mb, dtype=complex), np.ones(m, dtype=int),
+                         2 * np.ones(m, dtype=int))[0])
+    return 1.0 / bound if bound > 0 else math.inf
+
+
+def disk_margin(AL, BL, CL, DL, *, discrete: bool, dt=None, scale=None, omega=None) -> DiskMargin:
     """Balanced (skew 0) MIMO disk margin of ``L`` at the input.
 
-    Returns ``(alpha, gain_margin_db, phase_margin_deg, frequency_rad_s)``.
+    ``α = 1 / max_ω μ̄(S(jω) − I/2)`` over the frequency grid (:func:`_frequency_grid`,
+    refined around its worst point unless ``omega`` is given). Each frequency is balanced
+    before ``S`` is formed (:func:`_balanced_sensitivity`), and ``μ̄`` is the
+    scaling-invariant bound of :func:`mu_upper_bound`, so ``α`` does not depend on the
+    units of the input channels (nor on ``scale``). To spare work, a frequency gets the
+    full minimization only when its balanced ``σ̄`` — already an upper bound of ``μ̄`` —
+    exceeds the largest ``μ̄`` found so far; the result is the same as evaluating every
+    point. The worst frequency is checked by slycot's ``ab13md``.
+
+    Parameters
+    ----------
+    AL, BL, CL, DL : arrays
+        The loop (:func:`loop_at_input`).
+    discrete : bool
+        ``z = e^{jωT}`` (True) or ``s = jω``.
+    dt : float, s, optional
+        Sample time (discrete form, and the grid's Nyquist limit).
+    scale : (m,) array, optional
+        Diagonal scaling of the loop's channels before the computation (``B/scale``,
+        ``C·scale``); it changes round-off only.
+    omega : array, rad/s, optional
+        Frequencies to use instead of the default grid (no refinement then).
+
+    Returns
+    -------
+    DiskMargin
     """
     m = BL.shape[1]
     D = np.ones(m) if scale is None else np.asarray(scale, dtype=float)
-    Bs, Cs, Ds = BL / D[None, :] * 1.0, CL * D[:, None], DL * D[:, None] / D[None, :]
+    Bs, Cs, Ds = BL / D[None, :], CL * D[:, None], DL * D[:, None] / D[None, :]
     w = _frequency_grid(AL, discrete, dt) if omega is None else np.asarray(omega, dtype=float)
+    best = {"mu": -1.0, "w": math.nan, "bound": None, "M": None}
 
-    def alpha_at(ws):
+    def sweep(ws):
         F = _freqresp(AL, Bs, Cs, Ds, ws, discrete, dt)
-        out = np.empty(ws.size)
-        for i in range(ws.size):
-            S = np.linalg.inv(np.eye(m) + F[i])
-            out[i] = 1.0 / max(_mu(S - 0.5 * np.eye(m)), 1e-300)
-        return out
+        Ms = [_balanced_sensitivity(F[i]) for i in range(ws.size)]
+        cheap = np.array([np.linalg.norm(_scaled(Mi, balance(Mi)), 2) for Mi in Ms])
+        for i in np.argsort(-cheap, kind="stable"):
+            if cheap[i] <= best["mu"]:
+                break  # no later point can exceed the best: its upper bound is lower
+            b = mu_upper_bound(Ms[i])
+            if b.value > best["mu"]:
+                best.update(mu=b.value, w=float(ws[i]), bound=b, M=Ms[i])
 
-    a = alpha_at(w)
-    i = int(np.argmin(a))
-    if omega is None:  # refine around the worst grid point
-        lo = w[max(i - 1, 0)]
-        hi = w[min(i + 1, w.size - 1)]
-        wf = np.linspace(lo, hi, 41)
-        af = alpha_at(wf)
-        if af.min() < a[i]:
-            j = int(np.argmin(af))
-            a_min, w_min = float(af[j]), float(wf[j])
-        else:
-            a_min, w_min = float(a[i]), float(w[i])
-    else:
-        a_min, w_min = float(a[i]), float(w[i])
-    if a_min >= 2.0:
-        return a_min, math.inf, 90.0, w_min
-    gmin = (1.0 - a_min / 2.0) / (1.0 + a_min / 2.0)
-    gmax = 1.0 / gmin
-    dgm = 20.0 * math.log10(gmax)
-    c = (1.0 + gmin * gmax) / (gmin + gmax)
-    dpm = math.degrees(math.acos(min(1.0, c)))
-    return a_min, dgm, dpm, w_min
+    sweep(w)
+    if omega is None and w.size > 1:  # refine between the neighbours of the worst point
+        i = int(np.searchsorted(w, best["w"]))
+        lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
+        sweep(np.linspace(lo, hi, 41))
+    mu = best["mu"]
+    alpha = 1.0 / mu if mu > 0 else math.inf
+    dgm, dpm = _disk_from_alpha(alpha)
+    b = best["bound"]
+    return DiskMargin(alpha=alpha, gain_margin_db=dgm, phase_margin_deg=dpm, frequency_rad_s=best["w"],
+                      alpha_ab13md=_ab13md_alpha(best["M"]), converged=b.converged,
+                      alpha_unscaled=1.0 / b.unscaled if b.unscaled > 0 else math.inf)
 
 
 def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int = 0,
@@ -526,8 +827,9 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
     sample_time : float, s, optional
         Defaults to the controller's, then the plant's discrete model's.
     input_scale : (m,) array, optional
-        Channel scaling for the μ computation (the actuator limits by default is a good
-        choice; μ does not depend on it).
+        Units of the input channels for the computation (e.g. the actuator limits: unit
+        range inputs). The margins do not depend on it — every frequency is balanced
+        before the μ bound is minimized (:func:`disk_margin`) — it changes round-off only.
     state_scale : (12,) array, optional
         Perturbation scale when a controller must be linearized by differences.
 
@@ -574,9 +876,13 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
     scale = None if input_scale is None else np.asarray(input_scale, dtype=float)
     if scale is not None:
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
-    alpha, dgm, dpm, wd = disk_margin(AL, BL, CL, DL, discrete=discrete, dt=dt,
-                                      scale=None if scale is None else 1.0 / scale)
+    dm = disk_margin(AL, BL, CL, DL, discrete=discrete, dt=dt,
+                     scale=None if scale is None else 1.0 / scale)
+    zeta, wz = closed_loop_damping(Acl, discrete=discrete, sample_time=dt)
     return LoopMargins(form=form, stable=True, spectral_abscissa=abscissa, channels=channels,
-                       disk_margin=alpha, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm,
-                       disk_frequency_rad_s=wd, delay_samples=int(delay_samples),
+                       disk_margin=dm.alpha, disk_gain_margin_db=dm.gain_margin_db,
+                       disk_phase_margin_deg=dm.phase_margin_deg, disk_frequency_rad_s=dm.frequency_rad_s,
+                       disk_margin_ab13md=dm.alpha_ab13md, disk_bound_converged=dm.converged,
+                       disk_margin_unscaled=dm.alpha_unscaled, damping_ratio=zeta,
+                       damping_frequency_rad_s=wz, delay_samples=int(delay_samples),
                        loop=(AL, BL, CL, DL), sample_time=dt)
