@@ -26,8 +26,15 @@ def test_every_design_passes_check(tmp_path):
         names = [c.get("name") for c in s.findall("testcase")]
         assert "pinning" in names and "closed_loop_stable[discrete]" in names
         assert "min_disk_margin[discrete]" in names and "min_pass_rate_pct" in names
+        assert "min_damping_ratio[discrete]" in names and "max_saturation_pct" in names
         assert not s.findall("testcase/failure")
+        if s.get("name") == "cubesat_docking":  # the manoeuvre is judged, in its own testcases
+            for want in ("maneuver.pinning", "maneuver.max_overshoot_pct", "maneuver.min_gap_mm",
+                         "maneuver.settling_time_s", "maneuver.max_saturation_pct",
+                         "maneuver.max_steady_state_error_mm"):
+                assert want in names, want
     assert "min_gain_margin_db[discrete]" in r.stdout and "PASS" in r.stdout
+    assert "maneuver.max_overshoot_pct" in r.stdout
 
 
 def test_impossible_requirement_exits_1_and_junit_names_it(tmp_path):
@@ -84,15 +91,20 @@ def test_destabilizing_gains_fail_the_gate_on_the_nonlinear_model():
         assert nonlinear, failed
 
 
-def test_verify_flies_the_maneuver_on_request(tmp_path, capsys):
+def test_verify_flies_the_maneuver(tmp_path, capsys):
+    """A declared [control.maneuver] is flown by verify (unless --no-maneuver); without
+    [requirements.maneuver] it is shown but not judged, which is not a pass."""
     from fpcontrol.cli import main
 
     text = TABLE1.read_text()
-    assert main(["verify", str(TABLE1), "--runs", "0", "--maneuver"]) == 2
-    assert "--maneuver needs a [control.maneuver] table" in capsys.readouterr().err
     path = tmp_path / "man.toml"
     path.write_text(text + '\n[control.maneuver]\ncontroller = "lqr"\ninitial_offset_mm = [0.05, 0.0, 0.02]\n'
                     'duration_s = 0.2\n')
-    assert main(["verify", str(path), "--runs", "0", "--maneuver"]) == 0
+    assert main(["verify", str(path), "--runs", "0"]) == 1
     out = capsys.readouterr().out
     assert "manoeuvre (lqr): completed" in out and "min gap" in out
+    assert "NOT JUDGED: [control.maneuver] is flown but no [requirements.maneuver]" in out
+    assert main(["verify", str(path), "--runs", "0", "--allow-empty"]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(path), "--runs", "0", "--no-maneuver", "--allow-empty"]) == 0
+    assert "manoeuvre (lqr)" not in capsys.readouterr().out

@@ -189,7 +189,9 @@ def test_margins_section_tables_and_loops_agree_with_the_margins(zhu_data, drawn
     assert "Not available" not in section
     assert 'id="fig-loops"' in section and "rad/s" in section and "(dB)" in section
     for m in mg.forms.values():
-        assert render_mod._num(m.disk_margin, 3) in section
+        assert render_mod._num(m.disk_margin, 4) in section
+        assert render_mod._num(m.disk_margin_ab13md, 4) in section  # the check beside it
+        assert render_mod._num(m.damping_ratio, 3) in section
         for ch in m.channels:
             assert render_mod._num(ch.phase_margin_deg, 3) in section
 
@@ -330,3 +332,62 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, monkeypatch, capsys):
     (tmp_path / "afile").write_text("x")
     assert main(["report", str(ZHU), "--out", "afile", "--runs", str(RUNS)]) == 2
     assert "not a directory" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- environment (issue 11)
+class _NoPango:
+    """An import hook that makes ``import weasyprint`` fail the way a machine without Pango
+    does (cffi's dlopen raising OSError), without uninstalling anything."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "weasyprint" or name.startswith("weasyprint."):
+            raise OSError("cannot load library 'libpango-1.0-0': libpango-1.0-0: cannot open shared "
+                          "object file: No such file or directory")
+        return None
+
+
+@pytest.fixture
+def no_pango(monkeypatch):
+    import sys
+
+    for mod in [m for m in sys.modules if m == "weasyprint" or m.startswith("weasyprint.")]:
+        monkeypatch.delitem(sys.modules, mod)
+    monkeypatch.setattr(sys, "meta_path", [_NoPango(), *sys.meta_path])
+
+
+def test_missing_pango_is_an_environment_error_before_any_computation(tmp_path, monkeypatch, capsys,
+                                                                     no_pango):
+    """Issue 11 defect 5: without Pango, report computed for 25 s, then exited 2 ("bad
+    input") and wrote nothing. Now: exit 3 at once, one line naming the library and the
+    Debian package."""
+    import fpcontrol.report as report_pkg
+    from fpcontrol.cli import main
+    from fpcontrol.errors import SystemDependencyError
+
+    def must_not_run(*a, **k):
+        raise AssertionError("the computation started before the PDF renderer was probed")
+
+    monkeypatch.setattr(report_pkg, "collect_report", must_not_run)
+    monkeypatch.chdir(tmp_path)
+    assert main(["report", str(ZHU), "--runs", str(RUNS)]) == 3
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "'libpango-1.0-0'" in err[0] and "apt-get install libpango-1.0-0" in err[0]
+    assert "--html-only" in err[0] and list(tmp_path.iterdir()) == []
+    with pytest.raises(SystemDependencyError):
+        render_mod.probe_pdf_renderer()
+    with pytest.raises(SystemDependencyError, match="libpango-1.0-0"):  # the API probes first too
+        write_report(loads_design(ZHU.read_text(encoding="utf-8"), where=str(ZHU)), tmp_path / "r")
+
+
+def test_html_only_writes_the_report_without_weasyprint(tmp_path, monkeypatch, capsys, no_pango,
+                                                        zhu_data, zhu_figures):
+    import fpcontrol.report as report_pkg
+    from fpcontrol.cli import main
+
+    monkeypatch.setattr(report_pkg, "collect_report", lambda design, *, runs, seed: zhu_data)
+    monkeypatch.setattr(render_mod, "build_figures", lambda data: zhu_figures)
+    out = tmp_path / "rep"
+    assert main(["report", str(ZHU), "--out", str(out), "--html-only"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["report.html"]
+    assert "fpcontrol design report" in (out / "report.html").read_text(encoding="utf-8")
+    assert "report.pdf" not in capsys.readouterr().out

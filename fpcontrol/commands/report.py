@@ -8,8 +8,10 @@ from ._common import add_design_argument, design_from_args
 
 NAME = "report"
 HELP = ("Design report for a review: configuration, equilibrium, modes, validity envelope, "
-        "controllers, margins, closed-loop runs, Monte Carlo, requirements and provenance, "
-        "as a self-contained HTML file and a PDF (default directory reports/<design name>/).")
+        "controllers, margins, closed-loop runs, the manoeuvre, Monte Carlo, requirements and "
+        "provenance, as a self-contained HTML file and a PDF (default directory "
+        "reports/<design name>/). The PDF needs WeasyPrint's system libraries (Pango); "
+        "--html-only writes the HTML alone.")
 
 
 def add_arguments(p):
@@ -22,21 +24,27 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="Monte Carlo seed (default: the design's [uncertainty] seed, as for "
                         "fpcontrol verify)")
+    p.add_argument("--html-only", action="store_true",
+                   help="write report.html only (no PDF, no WeasyPrint or Pango needed)")
 
 
 def run(args) -> int:
     from ..report import collect_report, write_report
     from ..report.collect import available
-    from ..report.render import check_target
+    from ..report.render import check_target, probe_pdf_renderer
 
+    if not args.html_only:
+        probe_pdf_renderer()  # a missing system library is said now, not after the computation
     design = design_from_args(args)
     if args.out is not None:
         check_target(args.out)
     t0 = time.perf_counter()
     data = collect_report(design, runs=args.runs, seed=args.seed)
-    out = write_report(design, args.out, data=data)
+    out = write_report(design, args.out, data=data, pdf=not args.html_only)
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""
-    print(f"{design.name}: wrote {out / 'report.html'} and {out / 'report.pdf'} in "
-          f"{time.perf_counter() - t0:.1f} s{note}")
+    files = f"{out / 'report.html'}" + ("" if args.html_only else f" and {out / 'report.pdf'}")
+    verdict = data.verification.status_text if available(data.verification) else "not verified"
+    print(f"{design.name}: wrote {files} in {time.perf_counter() - t0:.1f} s; verification "
+          f"{verdict}{note}")
     return 0

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 
+from .._format import fmt, unit_text
 from ..errors import DesignError
 from ._common import add_design_argument, design_from_args
 
 NAME = "verify"
 HELP = ("Closed-loop verification of one design on the nonlinear image model: margins, the "
-        "nominal run, Monte Carlo ([uncertainty]) and the [requirements]; exit 1 on a failure.")
+        "nominal run, Monte Carlo ([uncertainty]), the [control.maneuver] and the [requirements]; "
+        "exit 1 on a failure or when nothing is judged (unless --allow-empty).")
 
 
 def add_arguments(p):
@@ -20,8 +22,10 @@ def add_arguments(p):
                    help="Monte Carlo seed (default: [uncertainty] seed); same seed, same runs")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
-    p.add_argument("--maneuver", action="store_true",
-                   help="also fly the design's [control.maneuver] on the nonlinear model and report it")
+    p.add_argument("--no-maneuver", action="store_true",
+                   help="do not fly the design's [control.maneuver] (it is then not judged)")
+    p.add_argument("--allow-empty", action="store_true",
+                   help="exit 0 when the design declares no requirements (not judged)")
 
 
 def check_counts(args) -> None:
@@ -32,49 +36,78 @@ def check_counts(args) -> None:
 
 
 def monte_carlo_text(mc) -> str:
-    lines = [f"Monte Carlo: {mc.runs} runs, seed {mc.seed}, {mc.integrator}, {mc.wall_time_s:.2f} s: "
-             f"pass rate {mc.pass_rate_pct:.4g} %, {mc.lost_pinning} run(s) lost pinning"]
+    lines = [f"Monte Carlo: {mc.runs} runs, seed {mc.seed}, {mc.integrator}, {fmt(mc.wall_time_s, 3)} s: "
+             f"pass rate {fmt(mc.pass_rate_pct)} %, {mc.lost_pinning} run(s) lost pinning"]
     head = ("requirement", "pass %", "worst", "p5", "p50", "p95", "threshold", "unit", "worst run")
     rows = [head]
     for k, v in mc.per_requirement.items():
         if k == "pinning":
-            rows.append((k, f"{v['pass_rate_pct']:.4g}", "", "", "", "", "", "", str(v["worst_run"])))
+            rows.append((k, fmt(v["pass_rate_pct"]), "", "", "", "", "", "", str(v["worst_run"])))
             continue
-        rows.append((k, f"{v['pass_rate_pct']:.4g}", f"{v['worst']:.4g}", f"{v['p5']:.4g}",
-                     f"{v['p50']:.4g}", f"{v['p95']:.4g}", f"{v['threshold']:.4g}", v["unit"],
-                     str(v["worst_run"])))
+        rows.append((k, fmt(v["pass_rate_pct"]), fmt(v["worst"]), fmt(v["p5"]), fmt(v["p50"]),
+                     fmt(v["p95"]), fmt(v["threshold"]), unit_text(v["unit"]), str(v["worst_run"])))
     w = [max(len(r[i]) for r in rows) for i in range(len(head))]
     for r in rows:
-        lines.append("  " + "  ".join(c.ljust(x) for c, x in zip(r, w, strict=True)))
+        lines.append(("  " + "  ".join(c.ljust(x) for c, x in zip(r, w, strict=True))).rstrip())
+    return "\n".join(lines)
+
+
+def envelope_text(verdict) -> str:
+    """Largest excursions as fractions of the linear model's 5 % validity bound, per axis."""
+    from ..verify.metrics import EXCURSION_AXES
+
+    def axes(f):
+        return ", ".join(f"{a} {fmt(x, 3)}" for a, x in zip(EXCURSION_AXES, f, strict=True))
+
+    lines = []
+    f = verdict.envelope_fractions()
+    if f is not None and verdict.linear_controller():
+        flag = "  OUTSIDE the linear model's validity" if f.max() > 1.0 else ""
+        lines.append(f"envelope (excursion / 5 % bound), nominal run: {axes(f)}{flag}")
+    mc = verdict.monte_carlo_envelope()
+    if mc is not None and verdict.linear_controller():
+        worst, outside = mc
+        lines.append(f"envelope, Monte Carlo worst: {axes(worst)}; {outside} of {verdict.monte_carlo.runs} "
+                     "run(s) outside it")
+    if verdict.maneuver is not None and verdict.linear_controller(maneuver=True):
+        fm = verdict.envelope_fractions(verdict.maneuver)
+        flag = "  OUTSIDE the linear model's validity" if fm.max() > 1.0 else ""
+        lines.append(f"envelope, manoeuvre: {axes(fm)}{flag}")
     return "\n".join(lines)
 
 
 def run(args) -> int:
-    from ..verify.gate import format_table, verify_design, write_junit
+    from ..verify.gate import NOT_JUDGED, format_table, verify_design, write_junit
 
     check_counts(args)
     design = design_from_args(args)
     runs = args.runs
-    if args.maneuver and design.control.maneuver is None:
-        raise DesignError(f"{design.source or design.name}: --maneuver needs a [control.maneuver] table")
     verdict = verify_design(design, runs=runs, seed=args.seed, monte_carlo=runs != 0,
-                            maneuver=args.maneuver)
+                            maneuver=not args.no_maneuver)
     if args.junit:
-        write_junit([verdict], args.junit)
+        write_junit([verdict], args.junit, allow_empty=args.allow_empty)
     if args.json:
         print(json.dumps(verdict.to_dict(), indent=1))
     else:
         print(format_table(verdict))
         nom = verdict.nominal
         print(f"nominal run: {nom.message}; {nom.integrator}; linear prediction within "
-              f"{nom.linear_error() * 1e3:.3g} mm of the nonlinear run")
+              f"{fmt(nom.linear_error() * 1e3, 3)} mm of the nonlinear run")
+        env = envelope_text(verdict)
+        if env:
+            print(env)
         if verdict.monte_carlo is not None:
             print(monte_carlo_text(verdict.monte_carlo))
         if verdict.maneuver is not None:
             man, m = verdict.maneuver, verdict.maneuver.metrics
             print(f"manoeuvre ({verdict.maneuver_controller}): {man.message}; min gap "
-                  f"{m.min_gap_mm:.4g} mm, final position error {m.steady_state_error_mm:.3g} mm, "
-                  f"overshoot {m.overshoot_pct:.3g} %, peak effort {m.max_effort_pct:.3g} % of the limits")
+                  f"{fmt(m.min_gap_mm)} mm, overshoot {fmt(m.overshoot_pct, 3)} %, time to the band "
+                  f"{fmt(m.settling_time_s, 3)} s, final position error "
+                  f"{fmt(m.steady_state_error_mm, 3)} mm, "
+                  f"saturated {fmt(m.saturated_pct, 3)} % of samples, peak command "
+                  f"{fmt(m.max_effort_pct, 3)} % of the limits")
         if args.junit:
             print(f"wrote {args.junit}")
+    if verdict.status == NOT_JUDGED and args.allow_empty:
+        return 0
     return 0 if verdict.passed else 1

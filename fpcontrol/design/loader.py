@@ -298,6 +298,14 @@ def _read(data: dict, where: str) -> Design:
 
     req_t = top.table("requirements")
     requirements = None if req_t is None else read_requirements(req_t)
+    if requirements is not None and requirements.maneuver is not None:
+        if control.maneuver is None:
+            raise DesignError(f"{where}: [requirements.maneuver] judges the [control.maneuver] run, "
+                              "but the design declares no [control.maneuver] table")
+        settle = requirements.maneuver.thresholds.get("settling_time_s")
+        if settle is not None and settle > control.maneuver.duration:
+            raise DesignError(f"{where}: [requirements.maneuver] settling_time_s = {settle:g} must be <= "
+                              f"[control.maneuver] duration_s = {control.maneuver.duration:g}")
     unc_t = top.table("uncertainty")
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
     top.finish(_TOP_KEYS)

@@ -18,13 +18,25 @@ SI inside)::
     max_steady_state_error_mm = 0.005
     max_steady_state_attitude_error_deg = 0.5
     min_gap_mm = 9.5
-    max_effort_pct = 100.0
-    max_saturated_pct = 50.0
+    max_effort_pct = 100.0           # peak command before clipping, % of the actuator limit
+    max_saturation_pct = 50.0        # share of samples with an applied input at its limit
     max_fallbacks = 0
+    max_envelope_fraction = 1.0      # off unless given: excursion / 5 % validity bound, worst axis
     min_gain_margin_db = 6.0
     min_phase_margin_deg = 30.0
     min_disk_margin = 0.3
+    min_damping_ratio = 0.3          # closed-loop poles of the linear loop with the delay
     min_pass_rate_pct = 95.0         # Monte Carlo: runs that meet every time-domain requirement
+
+    [requirements.maneuver]          # judged on the [control.maneuver] run (nonlinear model)
+    settling_band_pct = 5.0          # the reference band: % of the initial error ...
+    settling_band_mm = 0.5           # ... but never tighter than this
+    settling_time_s = 6.0            # time to reach the band and stay in it
+    max_overshoot_pct = 25.0
+    min_gap_mm = 25.0
+    max_saturation_pct = 50.0
+    max_steady_state_error_mm = 0.01 # the final error: mean over the last 10 % of the run
+    # ... and any other time-domain key above
 
     [uncertainty]                    # Monte Carlo; numbers are half-widths (uniform) or 1-sigma
     distribution = "uniform"         # or "normal"
@@ -57,7 +69,11 @@ import numpy as np
 
 __all__ = [
     "Requirements",
+    "ManeuverRequirements",
     "Uncertainty",
+    "MANEUVER_KEYS",
+    "RENAMED_KEYS",
+    "read_maneuver_requirements",
     "REQUIREMENT_KEYS",
     "TIME_DOMAIN_KEYS",
     "MARGIN_KEYS",
@@ -77,24 +93,60 @@ REQUIREMENT_KEYS = {
     "max_steady_state_error_mm": ("max", "mm", "mean position error over the last 10 % of the run"),
     "max_steady_state_attitude_error_deg": ("max", "deg", "mean attitude error over the last 10 %"),
     "min_gap_mm": ("min", "mm", "smallest magnet-to-superconductor gap over the run"),
-    "max_effort_pct": ("max", "%", "peak controller input over its actuator limit"),
-    "max_saturated_pct": ("max", "%", "share of samples with an input at its limit"),
+    "max_effort_pct": ("max", "%", "peak controller command before clipping over its actuator limit"),
+    "max_saturation_pct": ("max", "%", "share of samples with an applied input at its limit"),
     "max_fallbacks": ("max", "steps", "controller steps that fell back or failed"),
+    "max_envelope_fraction": ("max", "1", "largest excursion from the equilibrium over the linear "
+                                          "model's 5 % validity bound, worst axis"),
     "min_gain_margin_db": ("min", "dB", "loop-at-a-time gain margin at the plant input"),
     "min_phase_margin_deg": ("min", "deg", "loop-at-a-time phase margin at the plant input"),
     "min_disk_margin": ("min", "1", "MIMO disk margin alpha (skew 0) at the plant input"),
+    "min_damping_ratio": ("min", "1", "smallest damping ratio of the closed-loop poles (linear loop "
+                                      "with the delay)"),
     "min_pass_rate_pct": ("min", "%", "Monte Carlo runs meeting every time-domain requirement"),
 }
-#: Requirements checked on closed-loop runs (nominal and each Monte Carlo run).
+#: Requirements checked on closed-loop runs (nominal, each Monte Carlo run, the manoeuvre).
 TIME_DOMAIN_KEYS = ("settling_time_s", "max_overshoot_pct", "max_steady_state_error_mm",
                     "max_steady_state_attitude_error_deg", "min_gap_mm", "max_effort_pct",
-                    "max_saturated_pct", "max_fallbacks")
-#: Requirements checked on the stability margins.
-MARGIN_KEYS = ("min_gain_margin_db", "min_phase_margin_deg", "min_disk_margin")
+                    "max_saturation_pct", "max_fallbacks", "max_envelope_fraction")
+#: Requirements checked on the linear loop (both forms).
+MARGIN_KEYS = ("min_gain_margin_db", "min_phase_margin_deg", "min_disk_margin", "min_damping_ratio")
+#: Keys of ``[requirements.maneuver]``: the band of the manoeuvre and its time-domain thresholds.
+MANEUVER_KEYS = ("settling_band_pct", "settling_band_mm") + TIME_DOMAIN_KEYS
+#: Keys renamed since an earlier version: old -> new.
+RENAMED_KEYS = {"max_saturated_pct": "max_saturation_pct"}
 
 _SCENARIO_KEYS = ("controller", "duration_s", "initial_offset_mm", "initial_rotation_deg",
                   "delay_samples", "settling_band_pct", "settling_band_mm", "reference_offset_mm",
-                  "reference_rotation_deg")
+                  "reference_rotation_deg", "maneuver")
+
+
+@dataclass(frozen=True)
+class ManeuverRequirements:
+    """``[requirements.maneuver]``: thresholds judged on the ``[control.maneuver]`` run.
+
+    Attributes
+    ----------
+    settling_band_pct : float, %
+    settling_band : float, m
+        The reference band ``max(settling_band_pct/100 · |e(0)|, settling_band)``.
+    thresholds : dict of str to float
+        Time-domain thresholds by key (:data:`TIME_DOMAIN_KEYS`, file units).
+    """
+
+    settling_band_pct: float = 5.0
+    settling_band: float = 2e-6
+    thresholds: dict = field(default_factory=dict)
+
+    @property
+    def time_domain(self) -> dict:
+        return dict(self.thresholds)
+
+    @property
+    def min_gap(self) -> float | None:
+        """Required smallest gap, m (None when not declared)."""
+        v = self.thresholds.get("min_gap_mm")
+        return None if v is None else v * 1e-3
 
 
 @dataclass(frozen=True)
@@ -120,6 +172,12 @@ class Requirements:
     reference : (12,) array or None
         Commanded deviation of the verification runs (``reference_offset_mm``,
         ``reference_rotation_deg``); None: the design's ``[control.reference]``.
+    maneuver : ManeuverRequirements or None
+        ``[requirements.maneuver]``; None when absent.
+    envelope_bound : (6,) array or None
+        The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad) that
+        ``max_envelope_fraction`` is judged against. Not read from the file: the
+        verification stage sets it from the plant (:func:`dataclasses.replace`).
     """
 
     controller: str = "dlqr"
@@ -131,6 +189,13 @@ class Requirements:
     settling_band: float = 2e-6
     thresholds: dict = field(default_factory=dict)
     reference: np.ndarray | None = None
+    maneuver: ManeuverRequirements | None = None
+    envelope_bound: np.ndarray | None = None
+
+    @property
+    def declared(self) -> bool:
+        """Whether any threshold is declared (here or in ``[requirements.maneuver]``)."""
+        return bool(self.thresholds) or (self.maneuver is not None and bool(self.maneuver.thresholds))
 
     @property
     def time_domain(self) -> dict:
@@ -187,9 +252,57 @@ def _vec3(t, key, default):
     return np.asarray(default, dtype=float) if v is None else v
 
 
+def _check_renamed(t) -> None:
+    for old, new in RENAMED_KEYS.items():
+        if t.has(old):
+            raise t.error(old, t.raw(old), f"is no longer a key: it was renamed to {new!r}")
+
+
+def _threshold(t, key: str, duration: float | None):
+    """One threshold of ``key`` in file units, checked against its range."""
+    unit = REQUIREMENT_KEYS[key][1]
+    if key == "max_fallbacks":
+        v = float(t.integer(key, minimum=0))
+    elif key in ("min_gain_margin_db", "min_phase_margin_deg"):
+        v = t.number(key)
+    elif key == "max_envelope_fraction":
+        v = t.number(key, positive=True)
+    else:
+        v = t.number(key, nonneg=True)
+    if unit == "%" and v > 100.0 and (key.startswith("min_") or key == "max_saturation_pct"):
+        raise t.error(key, v, "must be <= 100")
+    if key == "min_phase_margin_deg" and not (0.0 <= v < 180.0):
+        raise t.error(key, v, "must be in [0, 180)")
+    if key == "min_disk_margin" and v >= 2.0:
+        raise t.error(key, v, "must be < 2 (alpha of a balanced disk margin)")
+    if key == "min_damping_ratio" and v > 1.0:
+        raise t.error(key, v, "must be <= 1 (a damping ratio)")
+    if key == "settling_time_s" and duration is not None and v > duration:
+        raise t.error(key, v, f"must be <= duration_s = {duration:g}")
+    return v
+
+
+def _band(t, default_mm: float) -> tuple[float, float]:
+    band_pct = t.number("settling_band_pct", 5.0, positive=True)
+    if band_pct >= 100.0:
+        raise t.error("settling_band_pct", band_pct, "must be < 100")
+    return band_pct, t.number("settling_band_mm", default_mm, positive=True) * 1e-3
+
+
+def read_maneuver_requirements(t) -> ManeuverRequirements:
+    """Read ``[requirements.maneuver]`` (a key-tracking table of the design loader)."""
+    _check_renamed(t)
+    t.check_keys(MANEUVER_KEYS)
+    band_pct, band = _band(t, 0.002)
+    thresholds = {key: _threshold(t, key, None) for key in TIME_DOMAIN_KEYS if t.has(key)}
+    t.finish(MANEUVER_KEYS)
+    return ManeuverRequirements(settling_band_pct=band_pct, settling_band=band, thresholds=thresholds)
+
+
 def read_requirements(t) -> Requirements:
     """Read ``[requirements]`` (a key-tracking table of the design loader)."""
     allowed = _SCENARIO_KEYS + tuple(REQUIREMENT_KEYS)
+    _check_renamed(t)
     t.check_keys(allowed)
     controller = t.string("controller", "dlqr")
     if controller not in CONTROLLER_NAMES:
@@ -201,37 +314,22 @@ def read_requirements(t) -> Requirements:
     delay = t.integer("delay_samples", 1, minimum=0)
     if delay > 100:
         raise t.error("delay_samples", delay, "must be <= 100")
-    band_pct = t.number("settling_band_pct", 5.0, positive=True)
-    if band_pct >= 100.0:
-        raise t.error("settling_band_pct", band_pct, "must be < 100")
-    band = t.number("settling_band_mm", 0.002, positive=True) * 1e-3
+    band_pct, band = _band(t, 0.002)
     reference = None
     if t.has("reference_offset_mm") or t.has("reference_rotation_deg"):
         reference = np.r_[_vec3(t, "reference_offset_mm", np.zeros(3)) * 1e-3, np.zeros(3),
                           np.deg2rad(_vec3(t, "reference_rotation_deg", np.zeros(3))), np.zeros(3)]
-    thresholds = {}
-    for key, (_, unit, _) in REQUIREMENT_KEYS.items():
-        if not t.has(key):
-            continue
-        if key == "max_fallbacks":
-            v = float(t.integer(key, minimum=0))
-        elif key in ("min_gain_margin_db", "min_phase_margin_deg"):
-            v = t.number(key)
-        else:
-            v = t.number(key, nonneg=True)
-        if unit == "%" and v > 100.0 and key.startswith("min_"):
-            raise t.error(key, v, "must be <= 100")
-        if key == "min_phase_margin_deg" and not (0.0 <= v < 180.0):
-            raise t.error(key, v, "must be in [0, 180)")
-        if key == "min_disk_margin" and v >= 2.0:
-            raise t.error(key, v, "must be < 2 (alpha of a balanced disk margin)")
-        if key == "settling_time_s" and v > duration:
-            raise t.error(key, v, f"must be <= duration_s = {duration:g}")
-        thresholds[key] = v
+    thresholds = {key: _threshold(t, key, duration) for key in REQUIREMENT_KEYS if t.has(key)}
+    if "max_envelope_fraction" in thresholds and controller == "nmpc":
+        raise t.error("max_envelope_fraction", thresholds["max_envelope_fraction"],
+                      "applies to controllers designed on the linear model, not controller = 'nmpc'")
+    mt = t.table("maneuver")
+    maneuver = None if mt is None else read_maneuver_requirements(mt)
     t.finish(allowed)
     return Requirements(controller=controller, duration=duration, initial_offset=offset,
                         initial_rotation=rotation, delay_samples=delay, settling_band_pct=band_pct,
-                        settling_band=band, thresholds=thresholds, reference=reference)
+                        settling_band=band, thresholds=thresholds, reference=reference,
+                        maneuver=maneuver)
 
 
 _UNCERTAINTY_KEYS = (

@@ -524,23 +524,42 @@ class MonteCarloData:
 
 @dataclass(frozen=True)
 class ManeuverRun:
-    """The ``[control.maneuver]`` flown by the verification stage.
+    """The ``[control.maneuver]`` flown and judged by the verification stage.
 
     Attributes
     ----------
     controller : str
     settings : ManeuverSettings
     result : ClosedLoopResult
+    requirements : ManeuverRequirements or None
+        ``[requirements.maneuver]`` (None: the run is flown but not judged).
+    results : list of RequirementResult
+        The ``maneuver.*`` results of the verdict.
+    envelope_fraction : (6,) array or None
+        Largest excursion per axis over the 5 % validity bound, for a controller designed
+        on the linear model (None for the nonlinear MPC, where the bound does not apply).
     """
 
     controller: str
     settings: Any
     result: Any
+    requirements: Any = None
+    results: list = field(default_factory=list)
+    envelope_fraction: Any = None
+
+    @property
+    def status(self) -> str:
+        """``"PASS"``, ``"FAIL"`` or ``"NOT JUDGED"`` (no ``[requirements.maneuver]``)."""
+        if any(not r.passed for r in self.results):
+            return "FAIL"
+        if self.requirements is None or not self.requirements.thresholds:
+            return "NOT JUDGED"
+        return "PASS"
 
 
 def _verify(design: Design, cset, *, runs: int, seed: int | None):
     return verify_design(design, runs=runs, seed=seed, controllers=cset, maneuver=True,
-                              bands=MC_BAND_POINTS)
+                         bands=MC_BAND_POINTS)
 
 
 def _margins(design: Design, verdict) -> MarginsData:
@@ -567,7 +586,7 @@ def _downstream_of(verdict, design: Design) -> dict:
         "margins": _stage("stability margins", _margins, design, verdict),
         "closed_loop": NominalRun(controller=verdict.controller, requirements=req,
                                   result=verdict.nominal,
-                                  declared=design.requirements is not None),
+                                  declared=design.requirements is not None and req.declared),
         "requirements": list(verdict.results),
     }
     if verdict.monte_carlo is not None:
@@ -584,8 +603,12 @@ def _downstream_of(verdict, design: Design) -> dict:
     elif verdict.maneuver is None:
         out["maneuver"] = Unavailable("the verification stage did not fly [control.maneuver]")
     else:
-        out["maneuver"] = ManeuverRun(controller=verdict.maneuver_controller, settings=man,
-                                      result=verdict.maneuver)
+        out["maneuver"] = ManeuverRun(
+            controller=verdict.maneuver_controller, settings=man, result=verdict.maneuver,
+            requirements=req.maneuver,
+            results=[r for r in verdict.results if r.name.startswith("maneuver.")],
+            envelope_fraction=(verdict.envelope_fractions(verdict.maneuver)
+                               if verdict.linear_controller(maneuver=True) else None))
     return out
 
 

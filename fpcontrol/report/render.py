@@ -8,54 +8,80 @@ URL, so building a report never touches the network or the file system beyond it
 Writes are atomic: both files are built in a temporary directory next to the target and
 moved into place only when everything succeeded. A failed run leaves the previous report
 untouched and no partial files behind.
+
+The PDF needs WeasyPrint and the system libraries it loads (Pango, HarfBuzz, fontconfig,
+GObject). :func:`probe_pdf_renderer` loads them up front, so that a machine without them
+hears so — one line naming the library and its Debian package — before any computation;
+``write_report(..., pdf=False)`` (``fpcontrol report --html-only``) writes the HTML alone.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
 
 from .._files import staged_directory
-from ..errors import ReportError
+from .._format import fmt
+from ..errors import ReportError, SystemDependencyError
 from ..plant.states import LINEAR_STATE_UNIT
 from . import figures as _fig
 from .collect import ReportData, Unavailable, available, collect_report
 
 __all__ = ["ReportError", "build_figures", "check_target", "render_html", "render_pdf", "write_report",
-           "REPORT_FILES", "default_report_dir"]
+           "REPORT_FILES", "default_report_dir", "probe_pdf_renderer", "SYSTEM_LIBRARIES"]
 
 #: The files a report consists of.
 REPORT_FILES = ("report.html", "report.pdf")
 
+#: Shared libraries WeasyPrint loads (by the first name it tries) and the Debian/Ubuntu
+#: package that provides each.
+SYSTEM_LIBRARIES = {
+    "libgobject-2.0-0": "libglib2.0-0",
+    "libpango-1.0-0": "libpango-1.0-0",
+    "libharfbuzz-0": "libharfbuzz0b",
+    "libharfbuzz-subset-0": "libharfbuzz-subset0",
+    "libfontconfig-1": "libfontconfig1",
+    "libpangoft2-1.0-0": "libpangoft2-1.0-0",
+}
+
+
+def probe_pdf_renderer() -> None:
+    """Load WeasyPrint and its system libraries now, before any long computation.
+
+    Raises
+    ------
+    SystemDependencyError
+        A shared library cannot be loaded (the message names it and its Debian package)
+        or WeasyPrint is not installed; either way ``--html-only`` still works.
+    """
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # WeasyPrint prints a banner on failure
+            import weasyprint  # noqa: F401
+    except ImportError:
+        raise SystemDependencyError(
+            "the PDF renderer WeasyPrint is not installed: pip install 'weasyprint>=68' "
+            "(or --html-only writes the HTML report without it)") from None
+    except OSError as e:
+        found = re.search(r"cannot load library '([^']+)'", str(e))
+        lib = found.group(1) if found else str(e).split(":")[0].strip() or "unknown"
+        pkg = SYSTEM_LIBRARIES.get(lib)
+        where = (f"install the Debian/Ubuntu package {pkg} (apt-get install {pkg})" if pkg else
+                 "install the Pango, HarfBuzz and fontconfig libraries of your system")
+        raise SystemDependencyError(
+            f"the PDF renderer WeasyPrint cannot load the system library {lib!r}: {where}, "
+            "or use --html-only to write the HTML report without it") from None
+
 
 # ---------------------------------------------------------------------------- formatting
 def _num(value, digits: int = 4) -> str:
-    """A number with ``digits`` significant digits; ``—`` for None, text for inf/NaN."""
-    if value is None:
-        return "—"
-    if isinstance(value, str):
-        return value
-    if isinstance(value, bool | np.bool_):
-        return "yes" if value else "no"
-    if isinstance(value, complex | np.complexfloating):
-        z = complex(value)
-        return f"{_num(z.real, digits)} {'+' if z.imag >= 0 else '−'} {_num(abs(z.imag), digits)}j"
-    v = float(value)
-    if math.isnan(v):
-        return "—"
-    if math.isinf(v):
-        return "∞" if v > 0 else "−∞"
-    if v == 0.0:
-        return "0"
-    if 1e-3 <= abs(v) < 1e5:
-        text = f"{v:.{digits}g}"
-    else:
-        mant, exp = f"{v:.{digits - 1}e}".split("e")
-        text = f"{mant}e{int(exp)}"
-    return text.replace("-", "−")
+    """A number for the report: the shared formatter, typographic (``−``, ``∞``, ``—``)."""
+    return fmt(value, digits, typographic=True)
 
 
 def _vec(values, digits: int = 4, scale: float = 1.0) -> str:
@@ -82,6 +108,44 @@ def _absmax(values) -> float:
     return float(np.max(np.abs(a))) if a.size else 0.0
 
 
+def _status_class(status: str) -> str:
+    """CSS class of a verdict status: green PASS, red FAIL, neutral NOT JUDGED."""
+    return {"PASS": "pass", "FAIL": "fail"}.get(status, "neutral")
+
+
+def _failing_in(verdict, group: str) -> list[str]:
+    """Names of the failing requirements of one summary group."""
+    from ..verify.gate import requirement_group
+
+    return [r.name for r in verdict.failures if requirement_group(r.name) == group]
+
+
+def _axes_over(fractions) -> str:
+    from ..verify.metrics import EXCURSION_AXES
+
+    return ", ".join(f"{a} {_num(f, 3)}×" for a, f in zip(EXCURSION_AXES, fractions, strict=True) if f > 1.0)
+
+
+def _envelope_flags(data: ReportData) -> list[str]:
+    """One phrase per run of a linear-model controller that left the 5 % validity envelope."""
+    v = data.verification
+    if not available(v) or v.envelope_bound is None:
+        return []
+    out = []
+    if v.linear_controller():
+        f = v.envelope_fractions()
+        if f is not None and f.max() > 1.0:
+            out.append(f"the nominal run ({_axes_over(f)} the 5 % bound)")
+        mc = v.monte_carlo_envelope()
+        if mc is not None and mc[1]:
+            out.append(f"{mc[1]} of {v.monte_carlo.runs} Monte Carlo runs (worst {_axes_over(mc[0])})")
+    if v.maneuver is not None and v.linear_controller(maneuver=True):
+        f = v.envelope_fractions(v.maneuver)
+        if f.max() > 1.0:
+            out.append(f"the manoeuvre ({_axes_over(f)})")
+    return out
+
+
 def _environment() -> Environment:
     env = Environment(
         loader=PackageLoader("fpcontrol.report", "templates"),
@@ -100,6 +164,9 @@ def _environment() -> Environment:
     env.globals["Unavailable"] = Unavailable
     env.globals["inf"] = math.inf
     env.globals["state_units"] = LINEAR_STATE_UNIT
+    env.globals["status_class"] = _status_class
+    env.globals["failing_in"] = _failing_in
+    env.globals["envelope_flags"] = _envelope_flags
     return env
 
 
@@ -129,6 +196,7 @@ def build_figures(data: ReportData) -> dict:
         man = data.maneuver
         out["maneuver"] = _fig.time_history_figure(
             man.result, names, units, controller=man.controller, key="maneuver",
+            min_gap_m=None if man.requirements is None else man.requirements.min_gap,
             title="Docking manoeuvre ([control.maneuver])",
             what=(f"The design's manoeuvre, released {_vec(man.settings.initial_offset, 3, 1e3)} mm "
                   "from the equilibrium and commanded to [control.reference],"))
@@ -180,10 +248,8 @@ def render_pdf(html: str, target) -> None:
     ReportError
         When the HTML refers to anything other than a ``data:`` URI, or WeasyPrint fails.
     """
-    try:
-        import weasyprint
-    except ImportError as e:  # pragma: no cover - a runtime dependency
-        raise ReportError("weasyprint is not installed: pip install 'weasyprint>=68'") from e
+    probe_pdf_renderer()
+    import weasyprint
     from weasyprint.urls import FatalURLFetchingError
 
     try:
@@ -215,7 +281,7 @@ def check_target(out_dir) -> Path:
 
 
 def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
-                 data: ReportData | None = None) -> Path:
+                 data: ReportData | None = None, pdf: bool = True) -> Path:
     """Collect, draw, render and write ``report.html`` and ``report.pdf``.
 
     Parameters
@@ -229,6 +295,9 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
         Monte Carlo seed.
     data : ReportData, optional
         Already collected results (``collect`` is skipped).
+    pdf : bool
+        Also write ``report.pdf`` (WeasyPrint, probed before anything is computed); False
+        writes ``report.html`` alone.
 
     Returns
     -------
@@ -237,15 +306,21 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
 
     Raises
     ------
+    SystemDependencyError
+        ``pdf`` and WeasyPrint or one of its system libraries is missing (raised first).
     ReportError
         The report could not be rendered or the target cannot be written; the previous
         report in ``out_dir``, if any, is unchanged.
     """
+    if pdf:
+        probe_pdf_renderer()
     target = check_target(default_report_dir(design) if out_dir is None else out_dir)
-    with staged_directory(target, REPORT_FILES, ReportError) as tmp:
+    files = REPORT_FILES if pdf else REPORT_FILES[:1]
+    with staged_directory(target, files, ReportError) as tmp:
         if data is None:
             data = collect_report(design, runs=runs, seed=seed)
         html = render_html(data)
         (tmp / "report.html").write_text(html, encoding="utf-8")
-        render_pdf(html, tmp / "report.pdf")
+        if pdf:
+            render_pdf(html, tmp / "report.pdf")
     return target

@@ -207,13 +207,16 @@ class _GainPolicy(Policy):
         self.sample_time = sample_time
         self.name = name
         self.z = np.zeros((1, self.idx.size))
+        self.unclipped = None  # the last step's law before clipping (effort is judged on it)
 
     def reset(self, n: int = 1) -> None:
         self.z = np.zeros((n, self.idx.size))
+        self.unclipped = None
 
     def step(self, dx, x, reference):
         r = np.broadcast_to(reference, dx.shape)
         u = r @ self.Nu.T - (dx - r) @ self.K.T - self.z @ self.K_i.T
+        self.unclipped = u
         sat = np.zeros(dx.shape[0], dtype=bool)
         if self.saturate:
             uc = np.clip(u, -self.limits, self.limits)
@@ -560,7 +563,7 @@ def _loop(policy, stepper, geometry, equilibrium, X0, reference, n_steps, dt, de
         u_app = buf[delay]
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
-        acc.inputs(u_cmd, u_app, active, fb, failed)
+        acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=getattr(policy, "unclipped", None))
         Xn, bad = stepper(X, u_app + equilibrium.inputs, k * dt)
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
@@ -701,7 +704,8 @@ def simulate_closed_loop(
         how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
     r_ref, q_ref = _reference_pose(eq, scenario.reference)
     acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
-                            limits, settling_band_pct, settling_band, min_gap_required)
+                            limits, settling_band_pct, settling_band, min_gap_required,
+                            equilibrium=(eq.position, eq.quaternion))
     rng = [np.random.default_rng(scenario.seed)]
     final, reason, messages, hist = _loop(
         policy, stepper, geometry, eq, X0, scenario.reference, n_steps, dt,
@@ -907,7 +911,7 @@ def _run_group(job, g, progress=None):
     limits = _limits_of(sub[0])
     acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
                             job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
-                            job["band"], job["min_gap"])
+                            job["band"], job["min_gap"], equilibrium=(eq.position, eq.quaternion))
     rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
     every = job.get("trace_every", 0)
     kept = None

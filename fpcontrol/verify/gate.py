@@ -1,4 +1,4 @@
-"""The verdict on one design: margins, nominal nonlinear run, Monte Carlo, requirements.
+"""The verdict on one design: margins, nominal nonlinear run, Monte Carlo, manoeuvre.
 
 :func:`verify_design` synthesizes the controllers (:func:`fpcontrol.controllers.synthesis.synthesize`),
 picks the one named by ``[requirements] controller`` and checks, each as a
@@ -6,35 +6,52 @@ picks the one named by ``[requirements] controller`` and checks, each as a
 
 * ``closed_loop_stable[discrete]`` and ``[continuous]`` — the linear loop with the delay
   (always);
-* the declared margin requirements on both loop forms (``min_gain_margin_db[discrete]``...);
+* the declared margin requirements on both loop forms (``min_gain_margin_db[discrete]``...,
+  ``min_damping_ratio[...]``);
 * ``pinning`` (always) and the declared time-domain requirements on the **nominal
   nonlinear** run (DOP853, tight tolerance);
-* ``min_pass_rate_pct`` on the Monte Carlo runs when declared (and ``[uncertainty]``).
+* ``min_pass_rate_pct`` on the Monte Carlo runs when declared (and ``[uncertainty]``);
+* the design's ``[control.maneuver]``, flown on the nonlinear model (:func:`fly_maneuver`)
+  and judged by ``[requirements.maneuver]`` (``maneuver.pinning``, ``maneuver.max_overshoot_pct``...).
 
-On request it also flies the design's ``[control.maneuver]`` (:func:`fly_maneuver`), which
-carries no requirement of its own, and keeps the Monte Carlo envelopes over time.
+Every run that is flown is judged: a design that declares no thresholds, or flies a
+manoeuvre without ``[requirements.maneuver]``, is *not judged* (neither pass nor fail;
+:attr:`Verdict.status`), and the CI gate treats that as a failure unless told to allow it.
+
+Runs of controllers designed on the linear model (LQR, LQI, linear MPC) carry their largest
+excursion per axis as a fraction of the linear model's 5 % validity bound
+(:meth:`Verdict.envelope_fractions`); ``max_envelope_fraction`` can gate it.
 
 :func:`write_junit` writes one JUnit testcase per design × requirement.
 """
 
 from __future__ import annotations
 
-import math
+import dataclasses
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .._format import fmt, unit_text
 from ..design.requirements import Requirements, Uncertainty
 from ..errors import DesignError
 from .closedloop import ClosedLoopResult, Scenario, simulate_closed_loop, state_from_deviation
 from .margins import loop_margins
 from .montecarlo import MonteCarloResult, run_monte_carlo
-from .requirements import RequirementResult, check_margins, check_metrics, judge
+from .requirements import RequirementResult, check_margins, check_metrics, envelope_fractions, judge
 
 __all__ = ["Verdict", "GateResult", "verify_design", "check_designs", "fly_maneuver", "write_junit",
-           "format_table", "requirements_of", "uncertainty_of"]
+           "format_table", "requirements_of", "uncertainty_of", "requirement_group", "PASS", "FAIL",
+           "NOT_JUDGED", "LINEAR_CONTROLLERS", "envelope_bound"]
+
+#: Verdict statuses.
+PASS, FAIL, NOT_JUDGED = "PASS", "FAIL", "NOT JUDGED"
+#: Controllers designed on the linear model: their runs are held against its envelope.
+LINEAR_CONTROLLERS = ("dlqr", "lqr", "dlqi", "lqi", "mpc")
+#: Error level of the validity envelope the excursions are held against (5 %).
+ENVELOPE_LEVEL = 0.05
 
 
 def requirements_of(design) -> Requirements:
@@ -45,6 +62,28 @@ def requirements_of(design) -> Requirements:
 def uncertainty_of(design) -> Uncertainty | None:
     """The design's ``[uncertainty]``, or None."""
     return design.uncertainty
+
+
+def requirement_group(name: str) -> str:
+    """The group a requirement result belongs to (the report's summary rows).
+
+    ``"stability"``, ``"margins"``, ``"nominal run"``, ``"Monte Carlo"`` or ``"manoeuvre"``.
+    """
+    if name.startswith("maneuver."):
+        return "manoeuvre"
+    if name.startswith("closed_loop_stable"):
+        return "stability"
+    if "[" in name:
+        return "margins"
+    if name == "min_pass_rate_pct":
+        return "Monte Carlo"
+    return "nominal run"
+
+
+def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
+    """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
+    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached)."""
+    return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
 @dataclass
@@ -59,13 +98,20 @@ class Verdict:
         The file (or ``<code>``).
     controller : str
     results : list of RequirementResult
+        In order: stability, margins, nominal run, Monte Carlo, manoeuvre (``maneuver.*``).
     margins : dict of str to LoopMargins
     nominal : ClosedLoopResult
     monte_carlo : MonteCarloResult or None
     maneuver : ClosedLoopResult or None
-        The ``[control.maneuver]`` run, when flown (``verify_design(..., maneuver=True)``).
+        The ``[control.maneuver]`` run (flown whenever the design declares one, unless
+        ``verify_design(..., maneuver=False)``).
     maneuver_controller : str
         The controller that flew it.
+    unjudged : list of str
+        Runs flown without requirements to judge them (one sentence each); a verdict with
+        any is :data:`NOT_JUDGED` unless something failed.
+    envelope_bound : (6,) array or None
+        The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad).
     """
 
     design: str
@@ -77,38 +123,92 @@ class Verdict:
     monte_carlo: MonteCarloResult | None = None
     maneuver: ClosedLoopResult | None = None
     maneuver_controller: str = ""
-
-    @property
-    def passed(self) -> bool:
-        return all(r.passed for r in self.results)
+    unjudged: list = field(default_factory=list)
+    envelope_bound: np.ndarray | None = None
 
     @property
     def failures(self) -> list[RequirementResult]:
         return [r for r in self.results if not r.passed]
 
+    @property
+    def status(self) -> str:
+        """:data:`FAIL` when a requirement failed, else :data:`NOT_JUDGED` when a flown run
+        has no requirements, else :data:`PASS`."""
+        if self.failures:
+            return FAIL
+        return NOT_JUDGED if self.unjudged else PASS
+
+    @property
+    def passed(self) -> bool:
+        """Every run judged and every requirement met."""
+        return self.status == PASS
+
+    @property
+    def status_text(self) -> str:
+        """The status with its reason: ``"NOT JUDGED: no requirements declared"``."""
+        if self.status == NOT_JUDGED:
+            return f"{NOT_JUDGED}: " + "; ".join(self.unjudged)
+        n = len(self.results)
+        return f"{self.status}: {n - len(self.failures)} of {n} requirement(s) met"
+
+    def groups(self) -> dict:
+        """Requirement group -> ``(met, checked)`` in report order (:func:`requirement_group`)."""
+        out: dict = {}
+        for r in self.results:
+            met, n = out.get(requirement_group(r.name), (0, 0))
+            out[requirement_group(r.name)] = (met + int(r.passed), n + 1)
+        return out
+
+    def envelope_fractions(self, run: ClosedLoopResult | None = None) -> np.ndarray | None:
+        """Largest excursion per axis over the 5 % validity bound of a run (the nominal run
+        by default), or None without an envelope."""
+        run = self.nominal if run is None else run
+        if self.envelope_bound is None or run is None:
+            return None
+        return envelope_fractions(run.metrics, self.envelope_bound)
+
+    def monte_carlo_envelope(self) -> tuple[np.ndarray, int] | None:
+        """Worst Monte Carlo excursion per axis over the 5 % bound and the number of runs
+        outside it on some axis (None without Monte Carlo or envelope)."""
+        if self.monte_carlo is None or self.envelope_bound is None:
+            return None
+        f = np.array([envelope_fractions(m, self.envelope_bound) for m in self.monte_carlo.metrics])
+        return np.nanmax(f, axis=0), int(np.sum(np.nanmax(f, axis=1) > 1.0))
+
     def to_dict(self) -> dict:
-        nom = None
-        if self.nominal is not None:
-            nom = {"status": self.nominal.status.value, "message": self.nominal.message,
-                   "integrator": self.nominal.integrator, "metrics": self.nominal.metrics.to_dict(),
-                   "linear_prediction_max_position_difference_m": self.nominal.linear_error()}
+        from .._json import jsonable
+
+        def run(r):
+            if r is None:
+                return None
+            f = self.envelope_fractions(r) if self.linear_controller(r is self.maneuver) else None
+            return {"status": r.status.value, "message": r.message, "integrator": r.integrator,
+                    "metrics": r.metrics.to_dict(),
+                    "linear_prediction_max_position_difference_m": r.linear_error(),
+                    "envelope_fraction": None if f is None else jsonable(f)}
+
         out = {
             "design": self.design, "source": self.source, "controller": self.controller,
-            "passed": self.passed, "requirements": [r.to_dict() for r in self.results],
-            "margins": {k: v.to_dict() for k, v in self.margins.items()}, "nominal_run": nom,
+            "status": self.status, "passed": self.passed, "unjudged": list(self.unjudged),
+            "requirements": [r.to_dict() for r in self.results],
+            "margins": {k: v.to_dict() for k, v in self.margins.items()}, "nominal_run": run(self.nominal),
             "monte_carlo": None if self.monte_carlo is None else self.monte_carlo.to_dict(),
+            "envelope_bound": None if self.envelope_bound is None else jsonable(self.envelope_bound),
         }
         if self.maneuver is not None:
-            out["maneuver"] = {"controller": self.maneuver_controller,
-                               "status": self.maneuver.status.value, "message": self.maneuver.message,
-                               "metrics": self.maneuver.metrics.to_dict()}
+            out["maneuver"] = {"controller": self.maneuver_controller, **run(self.maneuver)}
         return out
+
+    def linear_controller(self, maneuver: bool = False) -> bool:
+        """Whether the verified (or the manoeuvre's) controller is designed on the linear
+        model: anything but the nonlinear MPC (a custom gain is linear)."""
+        return (self.maneuver_controller if maneuver else self.controller) != "nmpc"
 
 
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, controller=None, controllers=None,
                   progress: bool | None = None, workers: int | None = None,
-                  maneuver: bool = False, bands: int = 0) -> Verdict:
+                  maneuver: bool = True, bands: int = 0) -> Verdict:
     """Verify one design against its requirements.
 
     Parameters
@@ -127,8 +227,9 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     workers : int, optional
         Monte Carlo processes.
     maneuver : bool
-        Also fly the design's ``[control.maneuver]`` when it declares one
-        (:func:`fly_maneuver`); no requirement is checked on it.
+        Fly and judge the design's ``[control.maneuver]`` when it declares one
+        (:func:`fly_maneuver`, ``[requirements.maneuver]``); False skips it (and says so
+        in :attr:`Verdict.unjudged`).
     bands : int
         Keep the Monte Carlo envelopes over time on about this many samples
         (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
@@ -143,12 +244,14 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         The requirements name a controller the design does not declare; synthesis errors.
     """
     from ..controllers.synthesis import synthesize
+    from ..plant.envelope import validity_envelope
 
     req = requirements_of(design)
     unc = uncertainty_of(design)
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
-    man = design.control.maneuver if maneuver else None
-    wanted = {req.controller} | ({man.controller} if man is not None else set())
+    man = design.control.maneuver
+    fly = man is not None and maneuver
+    wanted = {req.controller} | ({man.controller} if fly else set())
     cs = controllers if controllers is not None else synthesize(
         design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
     plant = cs.plant
@@ -164,7 +267,12 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     else:
         ctrl = controller
         name = getattr(controller, "name", "custom")
-    verdict = Verdict(design=design.name, source=where, controller=name)
+    bound = envelope_bound(validity_envelope(design.interface, plant.equilibrium))
+    req = dataclasses.replace(req, envelope_bound=bound)
+    verdict = Verdict(design=design.name, source=where, controller=name, envelope_bound=bound)
+    if not req.thresholds:
+        verdict.unjudged.append("no requirements declared" if design.requirements is None else
+                                "no requirements declared ([requirements] sets no threshold)")
     limits = design.interface.input_limits
     scales = getattr(cs.weights, "state_scale", None)
     if scales is not None and len(scales) != 12:
@@ -201,7 +309,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
             if worst:
-                detail += "; failing: " + ", ".join(f"{k} {mc.per_requirement[k]['pass_rate_pct']:.3g} %"
+                detail += "; failing: " + ", ".join(f"{k} {fmt(mc.per_requirement[k]['pass_rate_pct'])} %"
                                                     for k in worst)
             verdict.results.append(judge("min_pass_rate_pct", "min_pass_rate_pct", mc.pass_rate_pct,
                                          req.thresholds["min_pass_rate_pct"], detail))
@@ -209,13 +317,29 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                               reference=reference, progress=progress, workers=workers,
                                               bands=bands)
-    if man is not None:
+    # the manoeuvre
+    if man is not None and not maneuver:
+        verdict.unjudged.append("[control.maneuver] was not flown (maneuver=False)")
+    elif man is not None:
+        mreq = req.maneuver
         verdict.maneuver_controller = man.controller
-        verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples)
+        verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples, requirements=mreq)
+        if mreq is None or not mreq.thresholds:
+            verdict.unjudged.append("[control.maneuver] is flown but no [requirements.maneuver] "
+                                    "thresholds judge it")
+        bound_m = bound if man.controller in LINEAR_CONTROLLERS else None
+        if mreq is not None:
+            if "max_envelope_fraction" in mreq.thresholds and bound_m is None:
+                raise DesignError(f"{where}: [requirements.maneuver] max_envelope_fraction applies to "
+                                  f"controllers designed on the linear model, not [control.maneuver] "
+                                  f"controller = {man.controller!r}")
+            verdict.results += check_metrics(verdict.maneuver.metrics, mreq, prefix="maneuver.",
+                                             envelope_bound=bound_m)
     return verdict
 
 
-def fly_maneuver(design, controllers, *, delay_samples: int = 0) -> ClosedLoopResult | None:
+def fly_maneuver(design, controllers, *, delay_samples: int = 0,
+                 requirements=None) -> ClosedLoopResult | None:
     """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
 
     The named controller starts at the manoeuvre's offset and rotation from the equilibrium
@@ -229,6 +353,9 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0) -> ClosedLoopRe
         Synthesized controllers of the design (with the manoeuvre's controller).
     delay_samples : int
         Computation delay, samples (``verify_design`` passes ``[requirements] delay_samples``).
+    requirements : ManeuverRequirements, optional
+        ``[requirements.maneuver]``: its reference band and required gap set the run's
+        metrics (settling into the band, the gap violation); the defaults otherwise.
 
     Returns
     -------
@@ -251,32 +378,37 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0) -> ClosedLoopRe
     dx0 = np.r_[man.initial_offset, np.zeros(3), man.initial_rotation, np.zeros(3)]
     scen = Scenario(duration=man.duration, x0=state_from_deviation(dx0, plant.equilibrium),
                     reference=controllers.reference, delay_samples=int(delay_samples))
+    band = {} if requirements is None else {
+        "settling_band_pct": requirements.settling_band_pct, "settling_band": requirements.settling_band,
+        "min_gap_required": requirements.min_gap}
     return simulate_closed_loop(design.interface, plant, controllers[man.controller], scen,
-                                integrator="dop853")
+                                integrator="dop853", **band)
 
 
 def format_table(verdict: Verdict) -> str:
-    """A plain-text table: requirement, measured, threshold, unit, verdict, detail."""
+    """A plain-text table: requirement, measured, threshold, unit, verdict, detail.
+
+    The first line is the design's status (:attr:`Verdict.status_text`); numbers come from
+    the one formatter of CLI, JUnit and report (:func:`fpcontrol._format.fmt`), and a
+    dimensionless value shows no unit.
+    """
     rows = [("requirement", "measured", "threshold", "unit", "result", "detail")]
     for r in verdict.results:
         op = "<=" if r.comparison == "max" else ">="
-        rows.append((r.name, _num(r.measured), f"{op} {_num(r.threshold)}", r.unit,
-                     "PASS" if r.passed else "FAIL", r.detail))
+        if r.name.endswith("pinning"):
+            measured, threshold = ("held" if r.passed else "lost"), "held"
+        else:
+            measured, threshold = fmt(r.measured), f"{op} {fmt(r.threshold)}"
+        rows.append((r.name, measured, threshold, unit_text(r.unit), "PASS" if r.passed else "FAIL",
+                     r.detail))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
-    lines = [f"{verdict.design} ({verdict.source}), controller {verdict.controller}: "
-             f"{'PASS' if verdict.passed else 'FAIL'}"]
+    lines = [f"{verdict.design} ({verdict.source}), controller {verdict.controller}: {verdict.status_text}"]
     for k, row in enumerate(rows):
-        lines.append("  " + "  ".join(c.ljust(w) for c, w in zip(row[:5], widths, strict=True))
-                     + "  " + row[5])
+        lines.append(("  " + "  ".join(c.ljust(w) for c, w in zip(row[:5], widths, strict=True))
+                      + "  " + row[5]).rstrip())
         if k == 0:
             lines.append("  " + "  ".join("-" * w for w in widths))
     return "\n".join(lines)
-
-
-def _num(v: float) -> str:
-    if math.isinf(v):
-        return "inf" if v > 0 else "-inf"
-    return f"{v:.4g}"
 
 
 @dataclass
@@ -290,25 +422,35 @@ class GateResult:
     errors : list of (str, str)
         ``(design file, one-line message)`` for each design that could not be read or
         verified (bad input).
+    allow_empty : bool
+        A design that is :data:`NOT_JUDGED` (no requirements, or a flown run without
+        them) does not fail the gate.
     """
 
     verdicts: list = field(default_factory=list)
     errors: list = field(default_factory=list)
+    allow_empty: bool = False
 
     @property
     def passed(self) -> bool:
-        return not self.errors and all(v.passed for v in self.verdicts)
+        return self.exit_code == 0
 
     @property
     def exit_code(self) -> int:
-        """0 all pass, 1 a requirement failed, 2 a design was bad input."""
+        """0 all pass, 1 a requirement failed (or a design is not judged, unless allowed),
+        2 a design was bad input."""
         if self.errors:
             return 2
-        return 0 if self.passed else 1
+        if any(v.status == FAIL for v in self.verdicts):
+            return 1
+        if not self.allow_empty and any(v.status == NOT_JUDGED for v in self.verdicts):
+            return 1
+        return 0
 
 
 def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
-                  monte_carlo: bool = True, on_verdict=None, on_error=None) -> GateResult:
+                  monte_carlo: bool = True, on_verdict=None, on_error=None,
+                  allow_empty: bool = False) -> GateResult:
     """The CI gate: verify every design; a bad design is recorded and the others go on.
 
     Parameters
@@ -323,6 +465,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         Called with each :class:`Verdict` as soon as it is known (the CLI prints it).
     on_error : callable, optional
         Called with ``(design file, message)`` for each design that is bad input.
+    allow_empty : bool
+        Let designs that are not judged (no requirements declared) pass the gate.
 
     Returns
     -------
@@ -331,7 +475,7 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
     from ..design import Design, load_design
     from ..errors import FPControlError
 
-    out = GateResult()
+    out = GateResult(allow_empty=allow_empty)
     for item in designs:
         where = str(getattr(item, "source", None) or getattr(item, "name", item))
         try:
@@ -348,8 +492,12 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
     return out
 
 
-def write_junit(verdicts, path, errors=()) -> Path:
+def write_junit(verdicts, path, errors=(), *, allow_empty: bool = False) -> Path:
     """JUnit XML: a testsuite per design, a testcase per requirement (failures named).
+
+    A design that is not judged gets a ``requirements_declared`` testcase: a failure
+    naming what is missing, or skipped with ``allow_empty``. The texts are sentences
+    (:attr:`RequirementResult.sentence`).
 
     Parameters
     ----------
@@ -358,24 +506,40 @@ def write_junit(verdicts, path, errors=()) -> Path:
         The file to write (atomically; its directory is created).
     errors : sequence of (str, str), optional
         Designs that could not be verified: an errored ``load`` testcase each.
+    allow_empty : bool
+        Designs without requirements are skipped rather than failed (``check --allow-empty``).
     """
     path = Path(path)
     root = ET.Element("testsuites", name="fpcontrol check")
-    total = fails = 0
+    total = fails = skipped = 0
     for v in verdicts:
-        suite = ET.SubElement(root, "testsuite", name=v.design, tests=str(len(v.results)),
-                              failures=str(len(v.failures)), errors="0")
+        n_fail = len(v.failures)
+        extra = 1 if v.unjudged else 0
+        unjudged_fails = extra if (extra and not allow_empty) else 0
+        suite = ET.SubElement(root, "testsuite", name=v.design, tests=str(len(v.results) + extra),
+                              failures=str(n_fail + unjudged_fails), errors="0",
+                              skipped=str(extra - unjudged_fails))
         ET.SubElement(ET.SubElement(suite, "properties"), "property", name="source", value=v.source)
         for r in v.results:
             case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{v.design}", name=r.name)
             if not r.passed:
-                f = ET.SubElement(case, "failure", message=f"{r.name}: {r.text} failed", type="requirement")
-                f.text = f"{r.name}: measured {_num(r.measured)} {r.unit}, required " \
-                         f"{'<=' if r.comparison == 'max' else '>='} {_num(r.threshold)} {r.unit}. {r.detail}"
+                f = ET.SubElement(case, "failure", message=r.sentence, type="requirement")
+                f.text = r.sentence
             else:
-                ET.SubElement(case, "system-out").text = f"{r.text}. {r.detail}"
-        total += len(v.results)
-        fails += len(v.failures)
+                ET.SubElement(case, "system-out").text = r.sentence
+        if extra:
+            case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{v.design}",
+                                 name="requirements_declared")
+            text = "Not judged: " + "; ".join(v.unjudged) + "."
+            if allow_empty:
+                ET.SubElement(case, "skipped", message=text)
+            else:
+                f = ET.SubElement(case, "failure", message=text, type="not_judged")
+                f.text = text + " Declare thresholds in [requirements] (and [requirements.maneuver]) " \
+                                "or run fpcontrol check --allow-empty."
+        total += len(v.results) + extra
+        fails += n_fail + unjudged_fails
+        skipped += extra - unjudged_fails
     for design, message in errors:
         suite = ET.SubElement(root, "testsuite", name=str(design), tests="1", failures="0", errors="1")
         case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{design}", name="load")
@@ -384,6 +548,7 @@ def write_junit(verdicts, path, errors=()) -> Path:
     root.set("tests", str(total))
     root.set("failures", str(fails))
     root.set("errors", str(len(errors)))
+    root.set("skipped", str(skipped))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)

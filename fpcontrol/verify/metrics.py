@@ -15,8 +15,13 @@ Definitions (``e(t) = r(t) − r_ref``, the centre-of-mass position error, m):
   mean attitude error angle over the same window (deg);
 * **min gap**: the smallest magnet-to-superconductor gap over the run (mm) and the gap
   violation ``max(0, required − min gap)``;
-* **effort**: the peak controller output over its actuator limit (%), the share of samples
-  with any input at its limit (%), and the impulse ``Σ |u| T`` per input (N·s, N·m·s);
+* **effort**: the peak controller command *before* any clipping over its actuator limit
+  (%; above 100 when the law asks for more than the actuator gives), the share of samples
+  with any applied input at its limit (within :data:`SATURATION_TOLERANCE`, %), and the
+  impulse ``Σ |u| T`` per input (N·s, N·m·s);
+* **excursion**: the largest deviation from the equilibrium (the linearization point) per
+  axis, ``|δr_x|, |δr_y|, |δr_z|`` (m) and the body-axis rotation ``|δθ_x|, |δθ_y|, |δθ_z|``
+  (rad): what the linear model's validity envelope is held against;
 * **fallbacks** and **solver failures**: controller steps flagged as such;
 * **lost pinning**: the run left the potential well (or touched a surface); its metrics
   cover what came before.
@@ -30,10 +35,16 @@ import numpy as np
 
 from .._json import json_number
 
-__all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION"]
+__all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION", "SATURATION_TOLERANCE",
+           "EXCURSION_AXES"]
 
 #: Share of the run at its end over which steady-state errors are averaged.
 STEADY_WINDOW_FRACTION = 0.1
+#: An applied input counts as saturated within this fraction of its limit (a QP solution at
+#: an active bound lands within the solver's tolerance of it, not exactly on it).
+SATURATION_TOLERANCE = 1e-3
+#: Axes of :attr:`Metrics.peak_excursion` (those of the validity envelope).
+EXCURSION_AXES = ("x", "y", "z", "theta_x", "theta_y", "theta_z")
 
 
 @dataclass(frozen=True)
@@ -50,7 +61,10 @@ class Metrics:
         The band used.
     min_gap_mm, gap_violation_mm : float
         Smallest gap over the run and how far it fell below the required gap (0 if not).
-    max_effort_pct, saturated_pct : float
+    max_effort_pct : float
+        Peak controller command before clipping over its limit, %.
+    saturated_pct : float
+        Share of samples with an applied input at its limit, %.
     impulse : (m,) array
         ``Σ |u_applied| T`` per input, input unit·s.
     fallbacks, solver_failures : int
@@ -60,6 +74,9 @@ class Metrics:
     t_end_s : float
         Time reached (the loss time when pinning was lost).
     message : str
+    peak_excursion : (6,) array
+        Largest deviation from the equilibrium per axis of :data:`EXCURSION_AXES`
+        (m, m, m, rad, rad, rad).
     """
 
     settling_time_s: float
@@ -81,6 +98,7 @@ class Metrics:
     t_end_s: float
     message: str = ""
     worst_gap_detail: str = field(default="", compare=False)
+    peak_excursion: np.ndarray = field(default_factory=lambda: np.full(6, np.nan), compare=False)
 
     def requirement_values(self) -> dict[str, float]:
         """Measured value for each time-domain requirement key (file units)."""
@@ -91,7 +109,7 @@ class Metrics:
             "max_steady_state_attitude_error_deg": self.steady_state_attitude_error_deg,
             "min_gap_mm": self.min_gap_mm,
             "max_effort_pct": self.max_effort_pct,
-            "max_saturated_pct": self.saturated_pct,
+            "max_saturation_pct": self.saturated_pct,
             "max_fallbacks": float(self.fallbacks + self.solver_failures),
         }
 
@@ -115,6 +133,13 @@ class Metrics:
             else:
                 out[k] = v
         return out
+
+
+def _body_rotation(q_eq, q) -> np.ndarray:
+    """Body-axis rotation vectors ``δθ (n, 3)`` with ``q = q_eq ⊗ exp(δθ/2)``, rad."""
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_quat(q_eq).inv() * Rotation.from_quat(q)).as_rotvec()
 
 
 def attitude_error_angle(q, q_ref) -> np.ndarray:
@@ -144,13 +169,23 @@ class MetricAccumulator:
     band_pct, band_floor : float
         Settling band, % of ``|e(0)|`` and its floor (m).
     min_gap_required : float or None, m
+    equilibrium : ((3,), (4,)) arrays, optional
+        Position (m) and attitude of the equilibrium the excursions are measured from;
+        the reference pose of each run by default.
     """
 
     def __init__(self, r_ref, q_ref, e0, n_samples: int, sample_time: float, input_limits,
-                 band_pct: float, band_floor: float, min_gap_required: float | None):
+                 band_pct: float, band_floor: float, min_gap_required: float | None,
+                 equilibrium=None):
         self.r_ref = np.asarray(r_ref, dtype=float)
         self.q_ref = np.asarray(q_ref, dtype=float)
         n = self.r_ref.shape[0]
+        if equilibrium is None:
+            self.r_eq, self.q_eq = self.r_ref, self.q_ref
+        else:
+            self.r_eq = np.broadcast_to(np.asarray(equilibrium[0], dtype=float), (n, 3))
+            self.q_eq = np.broadcast_to(np.asarray(equilibrium[1], dtype=float), (n, 4))
+        self.excursion = np.zeros((n, 6))
         e0 = np.asarray(e0, dtype=float)
         self.e0n = np.linalg.norm(e0, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -194,6 +229,8 @@ class MetricAccumulator:
         self.overshoot = np.where(a, np.maximum(self.overshoot, over), self.overshoot)
         self.peak_err = np.where(a, np.maximum(self.peak_err, en), self.peak_err)
         self.peak_att = np.where(a, np.maximum(self.peak_att, att), self.peak_att)
+        exc = np.abs(np.concatenate([X[:, 0:3] - self.r_eq, _body_rotation(self.q_eq, X[:, 6:10])], axis=1))
+        self.excursion = np.where(a[:, None], np.maximum(self.excursion, exc), self.excursion)
         self.min_gap = np.where(a, np.minimum(self.min_gap, gaps_min), self.min_gap)
         if k >= self.steady_start:
             self.ss_err += np.where(a, en, 0.0)
@@ -201,15 +238,17 @@ class MetricAccumulator:
             self.ss_count += a
         self.last_sample[a] = k
 
-    def inputs(self, u_cmd, u_applied, active, fallback=None, failed=None) -> None:
-        """Feed the controller outputs and applied inputs ``(n, m)`` of one sample."""
+    def inputs(self, u_cmd, u_applied, active, fallback=None, failed=None, u_unclipped=None) -> None:
+        """Feed the controller outputs, applied inputs and (when the controller clipped its
+        own law) the unclipped commands ``(n, m)`` of one sample."""
         a = np.asarray(active, dtype=bool)
         if not np.any(a) or self.lim.size == 0:
             return
-        ratio = np.abs(u_cmd) * self.inv_lim
+        raw = u_cmd if u_unclipped is None else u_unclipped
+        ratio = np.abs(raw) * self.inv_lim
         peak = ratio.max(axis=1)
         self.effort = np.where(a, np.maximum(self.effort, peak), self.effort)
-        sat = np.any(np.abs(u_cmd) >= self.lim * (1.0 - 1e-9), axis=1)
+        sat = np.any(np.abs(u_applied) >= self.lim * (1.0 - SATURATION_TOLERANCE), axis=1)
         self.saturated += a & sat
         self.n_inputs_seen += a
         self.impulse += np.where(a[:, None], np.abs(u_applied) * self.dt, 0.0)
@@ -251,6 +290,6 @@ class MetricAccumulator:
                 impulse=self.impulse[i].copy(), fallbacks=int(self.fallbacks[i]),
                 solver_failures=int(self.failures[i]), lost_pinning=lost,
                 lost_reason=str(lost_reason[i]), t_end_s=float(max(k_end, 0) * self.dt),
-                message=str(messages[i]),
+                message=str(messages[i]), peak_excursion=self.excursion[i].copy(),
             ))
         return out

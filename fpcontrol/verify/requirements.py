@@ -10,14 +10,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from .._format import fmt, quantity
 from .._json import json_number
 from ..design.requirements import REQUIREMENT_KEYS, Requirements
+from .metrics import EXCURSION_AXES
 
 __all__ = [
     "RequirementResult",
     "judge",
     "check_metrics",
     "check_margins",
+    "envelope_fractions",
 ]
 
 
@@ -55,16 +60,20 @@ class RequirementResult:
 
     @property
     def text(self) -> str:
+        """``measured op threshold`` with units (none for a dimensionless value)."""
         op = "<=" if self.comparison == "max" else ">="
-        return f"{_fmt(self.measured)} {self.unit} {op} {_fmt(self.threshold)} {self.unit}"
+        return f"{quantity(self.measured, self.unit)} {op} {quantity(self.threshold, self.unit)}"
 
-
-def _fmt(v: float) -> str:
-    if math.isinf(v):
-        return "inf" if v > 0 else "-inf"
-    if math.isnan(v):
-        return "nan"
-    return f"{v:.4g}"
+    @property
+    def sentence(self) -> str:
+        """The verdict as a sentence (the JUnit text): what, measured, required, where."""
+        if self.name.endswith("pinning"):
+            head = f"{self.name} {'passed' if self.passed else 'failed'}: "
+            return head + (self.detail or ("held" if self.passed else "lost")) + "."
+        need = "at most" if self.comparison == "max" else "at least"
+        out = (f"{self.name} {'passed' if self.passed else 'failed'}: measured "
+               f"{quantity(self.measured, self.unit)}, required {need} {quantity(self.threshold, self.unit)}")
+        return out + (f" ({self.detail})." if self.detail else ".")
 
 
 def judge(name: str, key: str, measured: float, threshold: float, detail: str = "") -> RequirementResult:
@@ -82,20 +91,67 @@ def judge(name: str, key: str, measured: float, threshold: float, detail: str = 
 
 
 # ---------------------------------------------------------------------------- checks
-def check_metrics(metrics, requirements: Requirements, *, prefix: str = "") -> list[RequirementResult]:
+def envelope_fractions(metrics, bound) -> np.ndarray:
+    """Largest excursion of a run per axis over the 5 % validity bound (dimensionless).
+
+    Parameters
+    ----------
+    metrics : Metrics
+        With :attr:`~fpcontrol.verify.metrics.Metrics.peak_excursion`.
+    bound : (6,) array
+        The bound per axis of :data:`~fpcontrol.verify.metrics.EXCURSION_AXES`
+        (m, m, m, rad, rad, rad); ``inf`` where the envelope has none.
+
+    Returns
+    -------
+    (6,) array
+        1 means the run reached the bound on that axis.
+    """
+    b = np.asarray(bound, dtype=float)
+    exc = np.asarray(metrics.peak_excursion, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.isinf(b), 0.0, exc / b)
+
+
+def _envelope_value(metrics, bound) -> tuple[float, str]:
+    if bound is None:
+        return math.nan, "no validity envelope was given to judge against"
+    f = envelope_fractions(metrics, bound)
+    i = int(np.nanargmax(f)) if np.any(np.isfinite(f)) else 0
+    scale, unit = (1e3, "mm") if i < 3 else (1e3, "mrad")
+    return float(f[i]), (f"axis {EXCURSION_AXES[i]}: {fmt(metrics.peak_excursion[i] * scale, 3)} {unit} "
+                         f"from the equilibrium, 5 % bound {fmt(float(bound[i]) * scale, 3)} {unit}")
+
+
+def check_metrics(metrics, requirements, *, prefix: str = "", envelope_bound=None) -> list[RequirementResult]:
     """Time-domain requirements against one run's :class:`~fpcontrol.verify.metrics.Metrics`.
 
     A run that lost pinning fails every time-domain requirement it declares plus an
     implicit ``pinning`` requirement (always checked).
+
+    Parameters
+    ----------
+    metrics : Metrics
+    requirements : Requirements or ManeuverRequirements
+        Their ``time_domain`` thresholds are checked.
+    prefix : str
+        Put before every result's name (``"maneuver."``).
+    envelope_bound : (6,) array, optional
+        The 5 % validity bound for ``max_envelope_fraction``; by default
+        ``requirements.envelope_bound``.
     """
     values = metrics.requirement_values()
+    bound = envelope_bound if envelope_bound is not None else getattr(requirements, "envelope_bound", None)
     out = [RequirementResult(
         name=f"{prefix}pinning", measured=0.0 if metrics.lost_pinning else 1.0, threshold=1.0,
         unit="1", comparison="min", passed=not metrics.lost_pinning,
         detail=metrics.message if metrics.lost_pinning else "held in the potential well")]
     for key, threshold in requirements.time_domain.items():
-        measured = values[key]
-        r = judge(prefix + key, key, measured, threshold, metrics.detail_for(key))
+        if key == "max_envelope_fraction":
+            measured, detail = _envelope_value(metrics, bound)
+        else:
+            measured, detail = values[key], metrics.detail_for(key)
+        r = judge(prefix + key, key, measured, threshold, detail)
         if metrics.lost_pinning and r.passed:
             r = RequirementResult(r.name, r.measured, r.threshold, r.unit, r.comparison, False,
                                   f"run lost pinning ({metrics.message})")
