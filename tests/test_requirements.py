@@ -44,6 +44,13 @@ def test_units_converted_to_si():
     ("[requirements]\nmin_pass_rate_pct = 120.0\n", "min_pass_rate_pct = 120.0 must be <= 100"),
     ("[requirements]\ndelay_samples = 1.5\n", "delay_samples = 1.5 must be an integer"),
     ("[requirements]\nsettling_time_s = 5.0\nduration_s = 2.0\n", "must be <= duration_s"),
+    ("[requirements]\nmax_saturated_pct = 5.0\n", "max_saturated_pct = 5.0 is no longer a key: it was renamed to "
+                                                   "'max_saturation_pct'"),
+    ("[requirements]\nmin_damping_ratio = 1.5\n", "min_damping_ratio = 1.5 must be <= 1"),
+    ("[requirements]\nmax_saturation_pct = 150.0\n", "max_saturation_pct = 150.0 must be <= 100"),
+    ("[requirements]\nmax_envelope_fraction = 0.0\n", "max_envelope_fraction = 0.0 must be > 0"),
+    ("[requirements.maneuver]\nmax_overshoot_pct = -1.0\n", "[requirements.maneuver] max_overshoot_pct = -1.0 "
+                                                           "must be >= 0"),
     ("[uncertainty]\nmass_pct = -1.0\n", "mass_pct = -1.0 must be >= 0"),
     ("[uncertainty]\ndistribution = \"cauchy\"\n", "distribution = 'cauchy' must be 'uniform' or 'normal'"),
     ("[uncertainty]\ninitial_offset_mm = [0.1, -0.1, 0.0]\n", "entries must be >= 0"),

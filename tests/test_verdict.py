@@ -248,3 +248,23 @@ def test_cli_table_shows_no_unit_for_dimensionless_values(tmp_path, capsys):
     row = next(line for line in table.splitlines() if line.strip().startswith("min_disk_margin[discrete]"))
     assert re.match(r"\s+min_disk_margin\[discrete\]\s+\S+\s+>= 0\.5\s+PASS", row)
     assert " 1 " not in row.split("PASS")[0]
+
+
+def test_lab_gravity_monte_carlo_effort_is_not_clipped_at_100():
+    """The issue's reproducer: lab_gravity's Monte Carlo reported a worst max_effort_pct of
+    exactly 100 (the clipped input) and passed. Run 50 of seed 1 commands 100.8 % of a limit:
+    it now fails max_effort_pct (run i is the same whatever the number of runs)."""
+    from fpcontrol.controllers.synthesis import synthesize
+    from fpcontrol.design import load_design
+    from fpcontrol.verify.montecarlo import run_monte_carlo
+    from fpcontrol.verify.requirements import check_metrics
+
+    d = load_design(ROOT / "designs" / "lab_gravity.toml")
+    cs = synthesize(d, mpc=False, nmpc=False)
+    mc = run_monte_carlo(d, cs.plant, cs["dlqi"], d.requirements, d.uncertainty, runs=51, seed=1,
+                         reference=cs.reference, progress=False)
+    m = mc.metrics[50]
+    assert m.max_effort_pct > 100.5  # measured 100.81 %: the law asks for more than the limit
+    res = {r.name: r for r in check_metrics(m, d.requirements)}
+    assert not res["max_effort_pct"].passed
+    assert mc.per_requirement["max_effort_pct"]["worst"] == pytest.approx(m.max_effort_pct)

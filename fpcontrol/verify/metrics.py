@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._format import fmt
 from .._json import json_number
 
 __all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION", "SATURATION_TOLERANCE",
@@ -115,9 +116,9 @@ class Metrics:
 
     def detail_for(self, key: str) -> str:
         if key == "settling_time_s":
-            return f"band {self.settling_band_mm:.3g} mm"
+            return f"band {fmt(self.settling_band_mm, 3)} mm"
         if key == "min_gap_mm":
-            return f"violation {self.gap_violation_mm:.3g} mm"
+            return f"violation {fmt(self.gap_violation_mm, 3)} mm"
         if key == "max_fallbacks":
             return f"{self.fallbacks} fallback(s), {self.solver_failures} solver failure(s)"
         return ""
