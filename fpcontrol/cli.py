@@ -1,3 +1,4 @@
+# PYTHON_ARGCOMPLETE_OK  (lets argcomplete's global completion find this entry point)
 """The ``fpcontrol`` command line.
 
 Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 the environment lacks a system library
@@ -10,6 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+import argcomplete
 
 from . import __version__
 from .commands import COMMANDS
@@ -39,7 +42,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``fpcontrol`` command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` when None.
+
+    Returns
+    -------
+    int
+        Exit code: 0 ok, 1 a check failed, 2 bad input.
+    """
     parser = build_parser()
+    argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2

@@ -22,7 +22,9 @@ Definitions (``e(t) = r(t) − r_ref``, the centre-of-mass position error, m):
 * **excursion**: the largest deviation from the equilibrium (the linearization point) per
   axis, ``|δr_x|, |δr_y|, |δr_z|`` (m) and the body-axis rotation ``|δθ_x|, |δθ_y|, |δθ_z|``
   (rad): what the linear model's validity envelope is held against;
-* **fallbacks** and **solver failures**: controller steps flagged as such;
+* **fallbacks** and **solver failures**: controller steps whose ``StepResult.fallback`` is
+  set, and steps whose :class:`~fpcontrol.controllers.status.SolveStatus` is not ``ok``
+  without a fallback (the closed loop decides both from the result, never from words);
 * **lost pinning**: the run left the potential well (or touched a surface); its metrics
   cover what came before.
 """
@@ -35,6 +37,7 @@ import numpy as np
 
 from .._format import fmt
 from .._json import json_number
+from ..plant.rotations import attitude_error, small_rotation
 
 __all__ = ["Metrics", "MetricAccumulator", "STEADY_WINDOW_FRACTION", "SATURATION_TOLERANCE",
            "EXCURSION_AXES"]
@@ -136,21 +139,6 @@ class Metrics:
         return out
 
 
-def _body_rotation(q_eq, q) -> np.ndarray:
-    """Body-axis rotation vectors ``δθ (n, 3)`` with ``q = q_eq ⊗ exp(δθ/2)``, rad."""
-    from scipy.spatial.transform import Rotation
-
-    return (Rotation.from_quat(q_eq).inv() * Rotation.from_quat(q)).as_rotvec()
-
-
-def attitude_error_angle(q, q_ref) -> np.ndarray:
-    """Rotation angle between attitudes ``q (..., 4)`` and ``q_ref (..., 4)``, rad."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    d = np.abs(np.sum(q * q_ref, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
-
-
 class MetricAccumulator:
     """Running metrics of ``n`` runs that share a sample time and a number of samples.
 
@@ -223,14 +211,14 @@ class MetricAccumulator:
             return
         e = X[:, 0:3] - self.r_ref
         en = np.linalg.norm(e, axis=1)
-        att = attitude_error_angle(X[:, 6:10], self.q_ref)
+        att = attitude_error(X[:, 6:10], self.q_ref)
         out = a & (en > self.band)
         self.last_outside[out] = k
         over = -np.sum(e * self.dir, axis=1)
         self.overshoot = np.where(a, np.maximum(self.overshoot, over), self.overshoot)
         self.peak_err = np.where(a, np.maximum(self.peak_err, en), self.peak_err)
         self.peak_att = np.where(a, np.maximum(self.peak_att, att), self.peak_att)
-        exc = np.abs(np.concatenate([X[:, 0:3] - self.r_eq, _body_rotation(self.q_eq, X[:, 6:10])], axis=1))
+        exc = np.abs(np.concatenate([X[:, 0:3] - self.r_eq, small_rotation(X[:, 6:10], self.q_eq)], axis=1))
         self.excursion = np.where(a[:, None], np.maximum(self.excursion, exc), self.excursion)
         self.min_gap = np.where(a, np.minimum(self.min_gap, gaps_min), self.min_gap)
         if k >= self.steady_start:
