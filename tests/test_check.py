@@ -17,7 +17,9 @@ def _run(*args):
 
 def test_every_design_passes_check(tmp_path):
     junit = tmp_path / "check.xml"
-    r = _run("check", *map(str, DESIGNS), "--runs", "12", "--junit", str(junit))
+    # the declared Monte Carlo (100 runs each, a few seconds batched): the shipped gate itself;
+    # fewer runs would judge a different pass rate (cubesat run 1 of seed 1 fails max_effort_pct)
+    r = _run("check", *map(str, DESIGNS), "--junit", str(junit))
     assert r.returncode == 0, r.stdout + r.stderr
     root = ET.parse(junit).getroot()
     suites = root.findall("testsuite")
