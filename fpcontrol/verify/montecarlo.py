@@ -183,10 +183,15 @@ def bands_of(trace: dict) -> MonteCarloBands:
 
 
 # ---------------------------------------------------------------------------- per-run columns
-def _array_columns(name: str, inputs) -> list[str]:
+def _array_columns(name: str, inputs, size: int | None = None) -> list[str]:
+    """Column names of an array field of Metrics, each with its unit."""
     if name == "impulse":
         return [f"impulse[{n}]_{u.replace('*', '_')}_s" for n, u in inputs]
-    return [f"{name}[{n}]" for n, _ in inputs]
+    if name == "peak_excursion":
+        from .metrics import EXCURSION_AXES
+
+        return [f"peak_excursion[{a}]_{'rad' if a.startswith('theta') else 'm'}" for a in EXCURSION_AXES]
+    return [f"{name}[{j}]" for j in range(int(size or 0))]
 
 
 def metrics_columns(metrics, inputs) -> dict:
@@ -209,7 +214,7 @@ def metrics_columns(metrics, inputs) -> dict:
         first = vals[0] if vals else None
         if isinstance(first, np.ndarray):
             arr = np.array(vals, dtype=float).reshape(len(vals), -1)
-            for j, col in enumerate(_array_columns(f.name, inputs)):
+            for j, col in enumerate(_array_columns(f.name, inputs, arr.shape[1])):
                 out[col] = arr[:, j]
         elif isinstance(first, bool | np.bool_):
             out[f.name] = np.array(vals, dtype=bool)
@@ -227,7 +232,9 @@ def metrics_from_table(table, inputs) -> list:
     cols = {}
     for f in dataclasses.fields(Metrics):
         names = _array_columns(f.name, inputs)
-        if names[0] in table.column_names:
+        if not names:  # an array field of unknown length: its columns by their prefix
+            names = [c for c in table.column_names if c.startswith(f"{f.name}[")]
+        if names and names[0] in table.column_names:
             cols[f.name] = np.column_stack([table.column(n).to_numpy() for n in names])
         elif f.name in table.column_names:
             cols[f.name] = table.column(f.name).to_pylist()
@@ -398,6 +405,8 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
     identity = {
         "design_sha256": design_hash(design), "controller": str(name),
         "controller_sha256": content_hash(controller), "seed": int(seed),
+        "requirements_sha256": content_hash(requirements),
+        "uncertainty_sha256": content_hash(dataclasses.replace(uncertainty, runs=0, seed=0)),
         "reference": None if ref is None else [float(x).hex() for x in ref],
         "substeps": int(substeps), "trace_every_samples": int(every),
     }
