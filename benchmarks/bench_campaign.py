@@ -35,7 +35,7 @@ from _harness import row
 
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
-from fpcontrol.verify.campaign import Campaign, CampaignOptions, run_campaign
+from fpcontrol.verify.campaign import Campaign, CampaignOptions, run_campaign, tables_identical
 from fpcontrol.verify.montecarlo import run_monte_carlo
 
 DESIGN = Path(__file__).resolve().parents[1] / "designs" / "zhu2018_table1.toml"
@@ -65,7 +65,8 @@ def run(quick: bool) -> list[dict]:
     one = _mc(design, cs, req, runs, chunk, "local", 1)
     two = _mc(design, cs, req, runs, chunk, "local", 2)
     b, c1, c2 = base.campaign, one.campaign, two.campaign
-    assert base.table.equals(one.table) and base.table.equals(two.table), "campaign results differ"
+    assert tables_identical(base.table, one.table) and tables_identical(base.table, two.table), \
+        "campaign results differ"
     s_base = b.run_s / runs
     rows = []
     for stats, w in ((c1, 1), (c2, 2)):

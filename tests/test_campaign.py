@@ -23,7 +23,7 @@ from fpcontrol.cli import main
 from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
 from fpcontrol.errors import CampaignError
-from fpcontrol.verify.campaign import Campaign, CampaignOptions, design_hash, run_campaign
+from fpcontrol.verify.campaign import Campaign, CampaignOptions, design_hash, run_campaign, tables_identical
 from fpcontrol.verify.montecarlo import monte_carlo_campaign, run_monte_carlo
 
 TABLE1 = ROOT / "designs" / "zhu2018_table1.toml"
@@ -62,7 +62,7 @@ def test_bit_identical_in_process_one_two_workers_and_after_resume(table1, tmp_p
     two = _mc(d, cs, CampaignOptions(scheduler="local", workers=2, store=tmp_path / "s", **base))
     assert (one.campaign.mode, one.campaign.workers) == ("LocalCluster", 1)
     assert (two.campaign.mode, two.campaign.workers) == ("LocalCluster", 2)
-    assert one.table.equals(ref.table) and two.table.equals(ref.table)  # every column, every bit
+    assert tables_identical(one.table, ref.table) and tables_identical(two.table, ref.table)  # every bit
     # resume: three chunk files lost, the rest read back, the same rows
     files = sorted((tmp_path / "s" / "chunks").glob("chunk-*.parquet"))
     assert len(files) == 8
@@ -70,14 +70,14 @@ def test_bit_identical_in_process_one_two_workers_and_after_resume(table1, tmp_p
         f.unlink()
     again = _mc(d, cs, CampaignOptions(scheduler="in-process", store=tmp_path / "s", **base))
     assert again.campaign.chunks_from_store == 5 and again.campaign.items_from_store == 125
-    assert again.table.equals(ref.table)
-    assert again.per_requirement == ref.per_requirement
+    assert tables_identical(again.table, ref.table)
+    assert json.dumps(again.per_requirement) == json.dumps(ref.per_requirement)  # NaN-safe
     # a resume computes nothing when everything is there
     done = _mc(d, cs, CampaignOptions(store=tmp_path / "s", **base))
     assert done.campaign.chunks_from_store == 8 and done.campaign.compute_s == 0.0
     # run i does not depend on the campaign's size: the first 100 runs of 200 are the 100 runs
     first = _mc(d, cs, CampaignOptions(scheduler="in-process", **base), runs=100)
-    assert first.table.equals(ref.table.slice(0, 100))
+    assert tables_identical(first.table, ref.table.slice(0, 100))
 
 
 def test_metrics_round_trip_and_statistics(table1):
@@ -272,4 +272,4 @@ def test_unpicklable_mpc_is_rebuilt_on_the_worker_with_the_same_rows(tmp_path):
                               campaign=CampaignOptions(scheduler=s, workers=1, chunk_size=2,
                                                        progress=False)).table
               for s in ("in-process", "local")]
-    assert tables[0].equals(tables[1])
+    assert tables_identical(tables[0], tables[1])

@@ -69,7 +69,8 @@ from ..errors import CampaignError
 
 __all__ = ["Campaign", "CampaignOptions", "CampaignResult", "CampaignStats", "CampaignStore",
            "Progress", "run_campaign", "content_hash", "design_hash", "IN_PROCESS_BELOW_S",
-           "SCHEDULER_ENV", "CONNECT_TIMEOUT_S", "STORE_FORMAT", "check_scheduler"]
+           "SCHEDULER_ENV", "CONNECT_TIMEOUT_S", "STORE_FORMAT", "check_scheduler",
+           "tables_identical"]
 
 #: Environment variable naming the default scheduler (an address, ``local`` or ``in-process``).
 SCHEDULER_ENV = "FPCONTROL_SCHEDULER"
@@ -170,6 +171,36 @@ def design_hash(design) -> str:
             v = dataclasses.replace(v, runs=0, seed=0)
         parts[f.name] = v
     return content_hash(parts)
+
+
+def tables_identical(a, b) -> bool:
+    """Two result tables hold the same columns with bit-identical values (NaN included).
+
+    Parameters
+    ----------
+    a, b : pyarrow.Table
+
+    Returns
+    -------
+    bool
+        ``pyarrow.Table.equals`` calls NaN unequal to itself; here a float column is
+        compared by its bits.
+    """
+    import pyarrow as pa
+
+    if a.schema != b.schema or a.num_rows != b.num_rows:
+        return False
+    for name in a.column_names:
+        x, y = a.column(name).combine_chunks(), b.column(name).combine_chunks()
+        while pa.types.is_fixed_size_list(x.type) or pa.types.is_list(x.type):
+            x, y = x.flatten(), y.flatten()
+        if pa.types.is_floating(x.type):
+            xa, ya = x.to_numpy(zero_copy_only=False), y.to_numpy(zero_copy_only=False)
+            if xa.shape != ya.shape or xa.tobytes() != ya.tobytes():
+                return False
+        elif not x.equals(y):
+            return False
+    return True
 
 
 # ---------------------------------------------------------------------------- the campaign
