@@ -219,6 +219,27 @@ class Uncertainty:
     Scalars are half-widths of a uniform distribution or standard deviations of a normal
     one (``distribution``); per-axis vectors likewise per component. Sensor noise is always
     white Gaussian with the given standard deviation, drawn every sample.
+
+    Attributes
+    ----------
+    distribution : {"uniform", "normal"}
+    runs : int
+        Monte Carlo runs.
+    seed : int
+        Base seed; run i draws from a seed derived from it and i.
+    magnet_moment, mass, inertia : float
+        Relative spreads (0.02 = 2 %) of every magnet's moment, the mass and each principal
+        inertia.
+    field_cooling_height : float
+        Spread of the field-cooling height, m.
+    superconductor_tilt : float
+        Spread of each superconductor's tilt, rad.
+    initial_offset, initial_rotation, initial_velocity : (3,) arrays
+        Spreads of the start offset (m), rotation (rad) and velocity (m/s) per axis.
+    position_noise, velocity_noise, attitude_noise, rate_noise : float
+        Sensor-noise standard deviations, m, m/s, rad, rad/s.
+    disturbance_force, disturbance_torque : (3,) arrays
+        Spreads of a constant disturbance force (N, inertial) and torque (N·m, body).
     """
 
     distribution: str = "uniform"
@@ -290,7 +311,17 @@ def _band(t, default_mm: float) -> tuple[float, float]:
 
 
 def read_maneuver_requirements(t) -> ManeuverRequirements:
-    """Read ``[requirements.maneuver]`` (a key-tracking table of the design loader)."""
+    """Read ``[requirements.maneuver]`` (a key-tracking table of the design loader).
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking ``[requirements.maneuver]`` table.
+
+    Returns
+    -------
+    ManeuverRequirements
+    """
     _check_renamed(t)
     t.check_keys(MANEUVER_KEYS)
     band_pct, band = _band(t, 0.002)
@@ -300,7 +331,17 @@ def read_maneuver_requirements(t) -> ManeuverRequirements:
 
 
 def read_requirements(t) -> Requirements:
-    """Read ``[requirements]`` (a key-tracking table of the design loader)."""
+    """Read ``[requirements]`` (a key-tracking table of the design loader).
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking ``[requirements]`` table.
+
+    Returns
+    -------
+    Requirements
+    """
     allowed = _SCENARIO_KEYS + tuple(REQUIREMENT_KEYS)
     _check_renamed(t)
     t.check_keys(allowed)
@@ -341,7 +382,17 @@ _UNCERTAINTY_KEYS = (
 
 
 def read_uncertainty(t) -> Uncertainty:
-    """Read ``[uncertainty]`` (a key-tracking table of the design loader)."""
+    """Read ``[uncertainty]`` (a key-tracking table of the design loader).
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking ``[uncertainty]`` table.
+
+    Returns
+    -------
+    Uncertainty
+    """
     t.check_keys(_UNCERTAINTY_KEYS)
     dist = t.string("distribution", "uniform")
     if dist not in ("uniform", "normal"):

@@ -89,7 +89,13 @@ class Unavailable:
 
 
 def available(value) -> bool:
-    """True unless ``value`` is :class:`Unavailable` or None."""
+    """True unless ``value`` is :class:`Unavailable` or None.
+
+    Parameters
+    ----------
+    value : object
+        A report section's data.
+    """
     return value is not None and not isinstance(value, Unavailable)
 
 
@@ -239,6 +245,8 @@ class ReportData:
     maneuver : ManeuverRun, Unavailable or None
         None when the design declares no ``[control.maneuver]``.
     provenance : Provenance
+    extra : dict
+        Sections added by later stages (free-form, shown where a template reads them).
     """
 
     design: Design

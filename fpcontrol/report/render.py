@@ -172,7 +172,13 @@ def _environment() -> Environment:
 
 # ---------------------------------------------------------------------------- figures
 def build_figures(data: ReportData) -> dict:
-    """Draw every figure whose data is available: key -> :class:`~.figures.Figure`."""
+    """Draw every figure whose data is available: key -> :class:`~.figures.Figure`.
+
+    Parameters
+    ----------
+    data : ReportData
+        What :func:`~fpcontrol.report.collect.collect_report` gathered.
+    """
     out = {}
     if available(data.geometry):
         out["configuration"] = _fig.configuration_figure(data.geometry)
@@ -243,6 +249,13 @@ def _fetcher():
 def render_pdf(html: str, target) -> None:
     """Render ``html`` to a PDF file with WeasyPrint, without any network or file access.
 
+    Parameters
+    ----------
+    html : str
+        A self-contained report page (:func:`render_html`).
+    target : str or Path
+        The PDF file to write.
+
     Raises
     ------
     ReportError
@@ -262,12 +275,23 @@ def render_pdf(html: str, target) -> None:
 
 # ---------------------------------------------------------------------------- writing
 def default_report_dir(design) -> Path:
-    """``reports/<design name>/`` relative to the working directory."""
+    """``reports/<design name>/`` relative to the working directory.
+
+    Parameters
+    ----------
+    design : Design
+        The design reported on (its name names the folder).
+    """
     return Path("reports") / design.name
 
 
 def check_target(out_dir) -> Path:
     """The report directory, refused early when it cannot be one.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The directory the report goes to.
 
     Raises
     ------

@@ -131,6 +131,13 @@ class Scenario:
 def deviation_from_state(x, equilibrium) -> np.ndarray:
     """12-state deviation ``[δr, δv, δθ, δω]`` of nonlinear states ``x (..., 13)``.
 
+    Parameters
+    ----------
+    x : (..., 13) array
+        Nonlinear states ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
+    equilibrium : Equilibrium
+        The pose the deviation is taken from.
+
     ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
     :mod:`fpcontrol.plant.linearization`), taken on the short way round.
     """
@@ -141,7 +148,15 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
 
 
 def state_from_deviation(dx, equilibrium) -> np.ndarray:
-    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
+    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`).
+
+    Parameters
+    ----------
+    dx : (12,) array
+        Deviation ``[δr (m), δv (m/s), δθ (rad), δω (rad/s)]``.
+    equilibrium : Equilibrium
+        The pose the deviation is taken from.
+    """
     dx = np.asarray(dx, dtype=float).reshape(12)
     q = compose_rotation_vector(equilibrium.quaternion, dx[6:9])
     return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
@@ -300,6 +315,15 @@ def as_policy(controller, *, full_state: bool | None = None, batched: bool | Non
 def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=None):
     """Default ``(contact_gap, escape_distance)``, m: 5 % and 5× the smallest field-cooling gap.
 
+    Parameters
+    ----------
+    interface : Interface
+        The image model (its field-cooling gaps set the defaults).
+    contact_gap : float, m, optional
+        Override of the gap below which the run counts as contact.
+    escape_distance : float, m, optional
+        Override of the excursion beyond which the run counts as escaped.
+
     The escape distance is that of :func:`fpcontrol.plant.simulation.simulate`.
     """
     g0 = float(interface.gaps(interface.fc_position, interface.fc_quaternion).min())
@@ -338,6 +362,10 @@ class ClosedLoopResult:
         empty for a batched gain law.
     integrator : str
         What integrated the model and with which tolerance or step.
+    reference : (12,) array
+        The commanded deviation of the run.
+    wall_time_s : float
+        Wall time of the run, s.
     """
 
     t: np.ndarray

@@ -55,17 +55,32 @@ ENVELOPE_LEVEL = 0.05
 
 
 def requirements_of(design) -> Requirements:
-    """The design's ``[requirements]`` (defaults when the table is absent)."""
+    """The design's ``[requirements]`` (defaults when the table is absent).
+
+    Parameters
+    ----------
+    design : Design
+    """
     return design.requirements or Requirements()
 
 
 def uncertainty_of(design) -> Uncertainty | None:
-    """The design's ``[uncertainty]``, or None."""
+    """The design's ``[uncertainty]``, or None.
+
+    Parameters
+    ----------
+    design : Design
+    """
     return design.uncertainty
 
 
 def requirement_group(name: str) -> str:
     """The group a requirement result belongs to (the report's summary rows).
+
+    Parameters
+    ----------
+    name : str
+        A requirement result's name (``min_gain_margin_db[discrete]``, ``maneuver.min_gap_mm``).
 
     ``"stability"``, ``"margins"``, ``"nominal run"``, ``"Monte Carlo"`` or ``"manoeuvre"``.
     """
@@ -82,7 +97,15 @@ def requirement_group(name: str) -> str:
 
 def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
     """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
-    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached)."""
+    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached).
+
+    Parameters
+    ----------
+    envelope : Envelope
+        The validity envelope of the linear plant.
+    level : float
+        Relative error level of the crossing (0.05 = 5 %).
+    """
     return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
@@ -387,6 +410,11 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
 
 def format_table(verdict: Verdict) -> str:
     """A plain-text table: requirement, measured, threshold, unit, verdict, detail.
+
+    Parameters
+    ----------
+    verdict : Verdict
+        One design's verdict.
 
     The first line is the design's status (:attr:`Verdict.status_text`); numbers come from
     the one formatter of CLI, JUnit and report (:func:`fpcontrol._format.fmt`), and a

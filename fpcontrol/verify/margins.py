@@ -257,6 +257,19 @@ def controller_state_space(controller, *, discrete: bool, sample_time: float | N
                            n_states: int = 12, scales=None) -> ControllerSS:
     """Linear state-space of a controller acting on the plant state.
 
+    Parameters
+    ----------
+    controller : LQRController, (m, n) array or controller with ``step``
+        The controller acting on the plant state deviation.
+    discrete : bool
+        Discrete form (the controller's sample time) or continuous form.
+    sample_time : float, s, optional
+        Sample time of the discrete form; the controller's own by default.
+    n_states : int
+        Plant states the controller reads.
+    scales : (n_states,) array, optional
+        Characteristic state magnitudes for the finite-difference linearization.
+
     LQR/LQI controllers (``K``, ``K_i``, ``integrated``) give their gains and integrators;
     a gain matrix ``K`` means ``u = −K x``; any other controller with ``step`` is
     linearized by central differences of its first step from rest (its unconstrained local
@@ -297,6 +310,19 @@ def controller_state_space(controller, *, discrete: bool, sample_time: float | N
 def loop_at_input(A, B, ctrl: ControllerSS, *, discrete: bool, delay_samples: int = 0,
                   sample_time: float | None = None):
     """State-space ``(A_L, B_L, C_L, D_L)`` of ``L`` (input → −controller output).
+
+    Parameters
+    ----------
+    A, B : arrays
+        Plant state and input matrices (the form given by ``discrete``).
+    ctrl : ControllerSS
+        The controller's state-space (:func:`controller_state_space`).
+    discrete : bool
+        Discrete or continuous form.
+    delay_samples : int
+        Computation delay in samples.
+    sample_time : float, s, optional
+        Sample time (needed for the continuous Padé delay).
 
     States: plant, controller, then the delay (``d`` samples per input in discrete form,
     a third-order Padé approximant of ``d·T`` per input in continuous form).
@@ -417,6 +443,15 @@ def _close_others(AL, BL, CL, DL, j):
 
 def gain_margin_by_eigenvalues(A, B, C, D, *, discrete: bool, kmax: float = GAIN_SEARCH_MAX):
     """Upward and downward gain margins (ratios ≥ 1) of a SISO loop from closed-loop eigenvalues.
+
+    Parameters
+    ----------
+    A, B, C, D : arrays
+        State-space of the SISO loop transfer (input → loop output).
+    discrete : bool
+        Stability in the unit disc (discrete) or the left half-plane (continuous).
+    kmax : float
+        Largest gain ratio searched, both ways.
 
     The loop gain ``k`` multiplies the channel: ``A_cl(k) = A − k B (1 + k D)⁻¹ C``. Returns
     ``(k_up, 1/k_down)``: the smallest ``k > 1`` and the largest ``k < 1`` at which the closed

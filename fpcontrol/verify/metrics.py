@@ -78,6 +78,8 @@ class Metrics:
     t_end_s : float
         Time reached (the loss time when pinning was lost).
     message : str
+    worst_gap_detail : str
+        Which magnet and superconductor gave the smallest gap, and when.
     peak_excursion : (6,) array
         Largest deviation from the equilibrium per axis of :data:`EXCURSION_AXES`
         (m, m, m, rad, rad, rad).

@@ -77,7 +77,21 @@ class RequirementResult:
 
 
 def judge(name: str, key: str, measured: float, threshold: float, detail: str = "") -> RequirementResult:
-    """Pass/fail of one measured value against the threshold of ``key``."""
+    """Pass/fail of one measured value against the threshold of ``key``.
+
+    Parameters
+    ----------
+    name : str
+        Name of the result (the key plus a qualifier).
+    key : str
+        The requirement key whose comparison and unit apply.
+    measured : float
+        The measured value, in the key's unit.
+    threshold : float
+        The declared threshold.
+    detail : str
+        Where the value came from.
+    """
     comparison, unit, _ = REQUIREMENT_KEYS[key]
     m = float(measured)
     if math.isnan(m):
@@ -161,6 +175,13 @@ def check_metrics(metrics, requirements, *, prefix: str = "", envelope_bound=Non
 
 def check_margins(margins, requirements: Requirements) -> list[RequirementResult]:
     """Margin requirements against :class:`~fpcontrol.verify.margins.LoopMargins` results.
+
+    Parameters
+    ----------
+    margins : dict of str to LoopMargins
+        Margins by loop form.
+    requirements : Requirements
+        The declared thresholds.
 
     ``margins`` maps the form (``"discrete"``, ``"continuous"``) to its margins; each
     declared margin requirement is checked on each form (one result per form).
