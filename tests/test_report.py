@@ -385,7 +385,7 @@ def test_html_only_writes_the_report_without_weasyprint(tmp_path, monkeypatch, c
     import fpcontrol.report as report_pkg
     from fpcontrol.cli import main
 
-    monkeypatch.setattr(report_pkg, "collect_report", lambda design, *, runs, seed: zhu_data)
+    monkeypatch.setattr(report_pkg, "collect_report", lambda design, *, runs, seed, campaign=None: zhu_data)
     monkeypatch.setattr(render_mod, "build_figures", lambda data: zhu_figures)
     out = tmp_path / "rep"
     assert main(["report", str(ZHU), "--out", str(out), "--html-only"]) == 0
