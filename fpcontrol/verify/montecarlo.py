@@ -76,7 +76,19 @@ def _tilted(normal, angle, rng):
 
 
 def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
-    """One draw of the model (steps 1–4 of the module notes)."""
+    """One draw of the model (steps 1–4 of the module notes).
+
+    Parameters
+    ----------
+    nominal : Interface
+    unc : Uncertainty
+    rng : numpy.random.Generator
+        The run's generator (drawn from in the order of the module notes).
+
+    Returns
+    -------
+    Interface
+    """
     d = unc.distribution
     mags = []
     eps_m = _draw(rng, d, np.full(nominal.n_magnets, unc.magnet_moment))
@@ -107,7 +119,25 @@ def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
 def sample_runs(nominal: Interface, equilibrium, unc: Uncertainty, requirements: Requirements,
                 runs: int, seed: int, *, start: int = 0):
     """Draw perturbed models, initial states, disturbances and noise seeds of runs
-    ``start .. start + runs - 1`` (run ``i`` from ``SeedSequence([seed, i, ·])`` only)."""
+    ``start .. start + runs - 1`` (run ``i`` from ``SeedSequence([seed, i, ·])`` only).
+
+    Parameters
+    ----------
+    nominal : Interface
+    equilibrium : Equilibrium
+        The nominal plant's; the initial states are offsets from it.
+    unc : Uncertainty
+    requirements : Requirements
+        Their initial offset and rotation are the nominal start.
+    runs, seed : int
+    start : int
+        Index of the first run.
+
+    Returns
+    -------
+    (list of Interface, (runs, 13) array, (runs, 3) array, (runs, 3) array, list of SeedSequence)
+        Models, initial states, disturbance forces (N), torques (N·m), noise seeds.
+    """
     items, x0, fd, td, noise = [], [], [], [], []
     d = unc.distribution
     for i in range(int(start), int(start) + int(runs)):
@@ -163,7 +193,17 @@ class MonteCarloBands:
 
 
 def bands_of(trace: dict) -> MonteCarloBands:
-    """:class:`MonteCarloBands` of a :attr:`~fpcontrol.verify.closedloop.BatchResult.trace`."""
+    """:class:`MonteCarloBands` of a :attr:`~fpcontrol.verify.closedloop.BatchResult.trace`.
+
+    Parameters
+    ----------
+    trace : dict
+        ``"t"`` (K,) s, ``"dx"`` (n, K, 12) SI, ``"gap"`` (n, K) m.
+
+    Returns
+    -------
+    MonteCarloBands
+    """
     import warnings
 
     dx, gap = trace["dx"], trace["gap"]
@@ -228,7 +268,18 @@ def metrics_columns(metrics, inputs) -> dict:
 
 
 def metrics_from_table(table, inputs) -> list:
-    """:class:`~fpcontrol.verify.metrics.Metrics` of each row (inverse of :func:`metrics_columns`)."""
+    """:class:`~fpcontrol.verify.metrics.Metrics` of each row (inverse of :func:`metrics_columns`).
+
+    Parameters
+    ----------
+    table : pyarrow.Table
+    inputs : sequence of (str, str)
+        ``(name, unit)`` of each input, as given to :func:`metrics_columns`.
+
+    Returns
+    -------
+    list of Metrics
+    """
     cols = {}
     for f in dataclasses.fields(Metrics):
         names = _array_columns(f.name, inputs)
@@ -267,6 +318,8 @@ class MonteCarloTask:
     substeps : int
     trace_every : int
         Keep deviations and gaps every ``trace_every`` samples (0: none).
+    rebuild : bool
+        ``controller`` cannot be pickled: it is left out of the pickle and rebuilt there.
     """
 
     design: object
