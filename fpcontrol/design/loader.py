@@ -21,6 +21,7 @@ from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
 from ..plant.states import LINEAR_STATE_NAMES
 from ._toml import Table
+from .basin import BasinSettings, read_basin
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 
@@ -54,6 +55,8 @@ class Design:
         the design declares none.
     uncertainty : Uncertainty or None
         Validated ``[uncertainty]`` (Monte Carlo); None when absent.
+    basin : BasinSettings or None
+        Validated ``[basin]``: the capture-basin atlas; None when absent.
     source : Path or None
         The file the design was read from.
     """
@@ -68,6 +71,7 @@ class Design:
     requirements: Requirements | None = None
     uncertainty: Uncertainty | None = None
     source: Path | None = None
+    basin: BasinSettings | None = None
 
     @classmethod
     def from_interface(
@@ -110,7 +114,7 @@ _ENV_KEYS = (
 _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
-    "environment", "actuators", "sensors", "control", "requirements", "uncertainty",
+    "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "basin",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -308,6 +312,8 @@ def _read(data: dict, where: str) -> Design:
                               f"[control.maneuver] duration_s = {control.maneuver.duration:g}")
     unc_t = top.table("uncertainty")
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
+    basin_t = top.table("basin")
+    basin = None if basin_t is None else read_basin(basin_t)
     top.finish(_TOP_KEYS)
 
     try:
@@ -338,7 +344,7 @@ def _read(data: dict, where: str) -> Design:
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
-        source=None if where == "<string>" else Path(where),
+        source=None if where == "<string>" else Path(where), basin=basin,
     )
 
 

@@ -27,6 +27,11 @@ SI inside)::
     min_disk_margin = 0.3
     min_damping_ratio = 0.3          # closed-loop poles of the linear loop with the delay
     min_pass_rate_pct = 95.0         # Monte Carlo: runs that meet every time-domain requirement
+    min_worst_case_disk_margin = 0.3 # over the [uncertainty] box (fpcontrol robust)
+    min_worst_case_gain_margin_db = 6.0
+    min_worst_case_phase_margin_deg = 30.0
+    min_basin_box_mm = 0.5           # [basin] atlas of the controller: largest held box, offset axes
+    min_certified_offset_mm = 1.0    # passive energy certificate: offset at rest along +-x, y, z
 
     [requirements.maneuver]          # judged on the [control.maneuver] run (nonlinear model)
     settling_band_pct = 5.0          # the reference band: % of the initial error ...
@@ -77,6 +82,8 @@ __all__ = [
     "REQUIREMENT_KEYS",
     "TIME_DOMAIN_KEYS",
     "MARGIN_KEYS",
+    "ROBUST_KEYS",
+    "BASIN_KEYS",
     "CONTROLLER_NAMES",
     "read_requirements",
     "read_uncertainty",
@@ -104,6 +111,18 @@ REQUIREMENT_KEYS = {
     "min_damping_ratio": ("min", "1", "smallest damping ratio of the closed-loop poles (linear loop "
                                       "with the delay)"),
     "min_pass_rate_pct": ("min", "%", "Monte Carlo runs meeting every time-domain requirement"),
+    "min_worst_case_disk_margin": ("min", "1", "smallest MIMO disk margin alpha of the fixed nominal "
+                                               "controller over the [uncertainty] box (discrete loop "
+                                               "with the delay)"),
+    "min_worst_case_gain_margin_db": ("min", "dB", "smallest loop-at-a-time gain margin of the fixed "
+                                                   "nominal controller over the [uncertainty] box"),
+    "min_worst_case_phase_margin_deg": ("min", "deg", "smallest loop-at-a-time phase margin of the "
+                                                      "fixed nominal controller over the [uncertainty] box"),
+    "min_basin_box_mm": ("min", "mm", "smallest half-width over the offset axes of the largest box of "
+                                      "held initial states around the equilibrium ([basin] atlas, the "
+                                      "[requirements] controller)"),
+    "min_certified_offset_mm": ("min", "mm", "smallest offset at rest along +-x, +-y, +-z inside the "
+                                             "passive energy certificate"),
 }
 #: Requirements checked on closed-loop runs (nominal, each Monte Carlo run, the manoeuvre).
 TIME_DOMAIN_KEYS = ("settling_time_s", "max_overshoot_pct", "max_steady_state_error_mm",
@@ -111,6 +130,11 @@ TIME_DOMAIN_KEYS = ("settling_time_s", "max_overshoot_pct", "max_steady_state_er
                     "max_saturation_pct", "max_fallbacks", "max_envelope_fraction")
 #: Requirements checked on the linear loop (both forms).
 MARGIN_KEYS = ("min_gain_margin_db", "min_phase_margin_deg", "min_disk_margin", "min_damping_ratio")
+#: Requirements on the worst case over the ``[uncertainty]`` box (:mod:`fpcontrol.verify.robust`).
+ROBUST_KEYS = ("min_worst_case_disk_margin", "min_worst_case_gain_margin_db",
+               "min_worst_case_phase_margin_deg")
+#: Requirements on the capture basin and the energy certificate (:mod:`fpcontrol.verify.basin`).
+BASIN_KEYS = ("min_basin_box_mm", "min_certified_offset_mm")
 #: Keys of ``[requirements.maneuver]``: the band of the manoeuvre and its time-domain thresholds.
 MANEUVER_KEYS = ("settling_band_pct", "settling_band_mm") + TIME_DOMAIN_KEYS
 #: Keys renamed since an earlier version: old -> new.
@@ -206,6 +230,16 @@ class Requirements:
         return {k: v for k, v in self.thresholds.items() if k in MARGIN_KEYS}
 
     @property
+    def robust(self) -> dict:
+        """Declared worst-case margin thresholds (:data:`ROBUST_KEYS`)."""
+        return {k: v for k, v in self.thresholds.items() if k in ROBUST_KEYS}
+
+    @property
+    def basin(self) -> dict:
+        """Declared capture-basin and certificate thresholds (:data:`BASIN_KEYS`)."""
+        return {k: v for k, v in self.thresholds.items() if k in BASIN_KEYS}
+
+    @property
     def min_gap(self) -> float | None:
         """Required smallest gap, m (None when not declared)."""
         v = self.thresholds.get("min_gap_mm")
@@ -284,7 +318,8 @@ def _threshold(t, key: str, duration: float | None):
     unit = REQUIREMENT_KEYS[key][1]
     if key == "max_fallbacks":
         v = float(t.integer(key, minimum=0))
-    elif key in ("min_gain_margin_db", "min_phase_margin_deg"):
+    elif key in ("min_gain_margin_db", "min_phase_margin_deg", "min_worst_case_gain_margin_db",
+                 "min_worst_case_phase_margin_deg"):
         v = t.number(key)
     elif key == "max_envelope_fraction":
         v = t.number(key, positive=True)
@@ -292,9 +327,9 @@ def _threshold(t, key: str, duration: float | None):
         v = t.number(key, nonneg=True)
     if unit == "%" and v > 100.0 and (key.startswith("min_") or key == "max_saturation_pct"):
         raise t.error(key, v, "must be <= 100")
-    if key == "min_phase_margin_deg" and not (0.0 <= v < 180.0):
+    if key in ("min_phase_margin_deg", "min_worst_case_phase_margin_deg") and not (0.0 <= v < 180.0):
         raise t.error(key, v, "must be in [0, 180)")
-    if key == "min_disk_margin" and v >= 2.0:
+    if key in ("min_disk_margin", "min_worst_case_disk_margin") and v >= 2.0:
         raise t.error(key, v, "must be < 2 (alpha of a balanced disk margin)")
     if key == "min_damping_ratio" and v > 1.0:
         raise t.error(key, v, "must be <= 1 (a damping ratio)")

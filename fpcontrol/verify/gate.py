@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .._format import fmt, unit_text
-from ..design.requirements import Requirements, Uncertainty
+from ..design.requirements import BASIN_KEYS, ROBUST_KEYS, Requirements, Uncertainty
 from ..errors import DesignError
 from .closedloop import ClosedLoopResult, Scenario, simulate_closed_loop, state_from_deviation
 from .margins import loop_margins
@@ -82,12 +82,17 @@ def requirement_group(name: str) -> str:
     name : str
         A requirement result's name (``min_gain_margin_db[discrete]``, ``maneuver.min_gap_mm``).
 
-    ``"stability"``, ``"margins"``, ``"nominal run"``, ``"Monte Carlo"`` or ``"manoeuvre"``.
+    ``"stability"``, ``"margins"``, ``"robustness"``, ``"capture basin"``, ``"nominal run"``,
+    ``"Monte Carlo"`` or ``"manoeuvre"``.
     """
     if name.startswith("maneuver."):
         return "manoeuvre"
     if name.startswith("closed_loop_stable"):
         return "stability"
+    if name in ROBUST_KEYS:
+        return "robustness"
+    if name in BASIN_KEYS:
+        return "capture basin"
     if "[" in name:
         return "margins"
     if name == "min_pass_rate_pct":
@@ -135,6 +140,12 @@ class Verdict:
         any is :data:`NOT_JUDGED` unless something failed.
     envelope_bound : (6,) array or None
         The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad).
+    robustness : WorstCaseMargins or None
+        The worst-case search, when a worst-case margin requirement is declared.
+    certificate : EnergyCertificate or None
+        The passive energy certificate, when a basin requirement is declared.
+    basin : BasinAtlas or None
+        The ``[basin]`` atlas of the verified controller, when ``min_basin_box_mm`` is declared.
     """
 
     design: str
@@ -148,6 +159,9 @@ class Verdict:
     maneuver_controller: str = ""
     unjudged: list = field(default_factory=list)
     envelope_bound: np.ndarray | None = None
+    robustness: object = None
+    certificate: object = None
+    basin: object = None
 
     @property
     def failures(self) -> list[RequirementResult]:
@@ -220,6 +234,12 @@ class Verdict:
         }
         if self.maneuver is not None:
             out["maneuver"] = {"controller": self.maneuver_controller, **run(self.maneuver)}
+        if self.robustness is not None:
+            out["worst_case_margins"] = self.robustness.to_dict()
+        if self.certificate is not None:
+            out["energy_certificate"] = self.certificate.to_dict()
+        if self.basin is not None:
+            out["basin"] = self.basin.summary()
         return out
 
     def linear_controller(self, maneuver: bool = False) -> bool:
@@ -313,6 +333,20 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             passed=m.stable, detail=("spectral radius" if disc else "largest real part")
             + f" of the linear loop with {req.delay_samples} sample(s) delay"))
     verdict.results += check_margins(verdict.margins, req)
+    # worst case over the [uncertainty] box, the energy certificate and the capture basin
+    # (their campaigns keep no store: the Monte Carlo's --store is its own)
+    side = None if campaign is None else dataclasses.replace(campaign, store=None, fresh=False)
+    if req.robust:
+        from .robust import judge_worst_case
+
+        verdict.robustness, found = judge_worst_case(design, ctrl, plant, req, controller_name=name,
+                                                     campaign=side, state_scale=scales)
+        verdict.results += found
+    if req.basin:
+        from .basin import judge_basin
+
+        verdict.certificate, verdict.basin, found = judge_basin(design, cs, req, campaign=side)
+        verdict.results += found
     # nominal nonlinear run
     eq = plant.equilibrium
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)

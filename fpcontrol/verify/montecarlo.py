@@ -42,7 +42,8 @@ from .requirements import check_metrics
 
 __all__ = ["MonteCarloResult", "MonteCarloBands", "MonteCarloTask", "run_monte_carlo",
            "monte_carlo_campaign", "monte_carlo_chunk", "metrics_columns", "metrics_from_table",
-           "perturbed_interface", "sample_runs", "summarize", "PERCENTILES", "bands_of", "CHUNK_RUNS"]
+           "perturbed_interface", "apply_perturbation", "sample_runs", "summarize", "PERCENTILES",
+           "bands_of", "CHUNK_RUNS"]
 
 #: Runs per chunk: a batched controller (LQR/LQI) amortizes the per-sample Python overhead
 #: over the batch (Table I, 2 s: 31 ms/run at 100 runs, 11 ms/run at 1000); a controller
@@ -90,25 +91,54 @@ def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
     Interface
     """
     d = unc.distribution
-    mags = []
     eps_m = _draw(rng, d, np.full(nominal.n_magnets, unc.magnet_moment))
-    for m, e in zip(nominal.magnets, eps_m, strict=True):
-        mags.append(Magnet(m.position, m.moment * (1.0 + e), name=m.name,
-                           moment_per_ampere=m.moment_per_ampere))
-    normals = np.array([s.normal for s in nominal.superconductors])
-    nbar = normals.mean(axis=0)
-    nbar = nbar / np.linalg.norm(nbar) if np.linalg.norm(nbar) > 1e-12 else np.array([0.0, 0.0, 1.0])
     dh = float(_draw(rng, d, unc.field_cooling_height))
     e_mass = float(_draw(rng, d, unc.mass))
     e_inertia = _draw(rng, d, np.full(3, unc.inertia))
-    S = np.diag(np.sqrt(1.0 + e_inertia))
-    body = RigidBody(nominal.body.mass * (1.0 + e_mass), S @ nominal.body.inertia @ S)
-    scs = []
+    normals = []
     for s in nominal.superconductors:
         ang = float(abs(_draw(rng, d, unc.superconductor_tilt)))
-        scs.append(Superconductor(s.point, _tilted(s.normal, ang, rng), name=s.name))
+        normals.append(_tilted(s.normal, ang, rng))
+    return apply_perturbation(nominal, moment=eps_m, height=dh, mass=e_mass, inertia=e_inertia,
+                              normals=normals)
+
+
+def apply_perturbation(nominal: Interface, *, moment, height: float, mass: float, inertia,
+                       normals) -> Interface:
+    """The nominal model with given parameter errors: the one perturbation model of the
+    Monte Carlo (:func:`perturbed_interface`) and the worst-case search
+    (:mod:`fpcontrol.verify.robust`).
+
+    Parameters
+    ----------
+    nominal : Interface
+    moment : (M,) array
+        Relative error of each magnet's moment (0.02 = +2 %).
+    height : float, m
+        Field-cooling height error along the mean superconductor normal.
+    mass : float
+        Relative mass error.
+    inertia : (3,) array
+        Relative errors of the principal inertias (``I → S I S``, ``S = diag(√(1 + e))``).
+    normals : sequence of (3,) arrays
+        The superconductors' (tilted) unit normals, in order; the surface points stay.
+
+    Returns
+    -------
+    Interface
+    """
+    mags = [Magnet(m.position, m.moment * (1.0 + float(e)), name=m.name,
+                   moment_per_ampere=m.moment_per_ampere)
+            for m, e in zip(nominal.magnets, np.asarray(moment, dtype=float).reshape(-1), strict=True)]
+    nrm = np.array([s.normal for s in nominal.superconductors])
+    nbar = nrm.mean(axis=0)
+    nbar = nbar / np.linalg.norm(nbar) if np.linalg.norm(nbar) > 1e-12 else np.array([0.0, 0.0, 1.0])
+    S = np.diag(np.sqrt(1.0 + np.asarray(inertia, dtype=float).reshape(3)))
+    body = RigidBody(nominal.body.mass * (1.0 + float(mass)), S @ nominal.body.inertia @ S)
+    scs = [Superconductor(s.point, n, name=s.name)
+           for s, n in zip(nominal.superconductors, normals, strict=True)]
     return Interface(
-        body, mags, scs, field_cooling_position=nominal.fc_position + dh * nbar,
+        body, mags, scs, field_cooling_position=nominal.fc_position + float(height) * nbar,
         field_cooling_quaternion=nominal.fc_quaternion, gravity=nominal.gravity,
         translational_damping=nominal.translational_damping,
         rotational_damping=nominal.rotational_damping, actuators=nominal.actuators,

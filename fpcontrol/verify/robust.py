@@ -1,0 +1,1041 @@
+"""Worst-case stability margins over the ``[uncertainty]`` box, re-derived from the physics at every sample.
+
+The physics-derived counterpart of MATLAB's ``wcdiskmargin``, without a hand-built uncertain
+model: every sample of the uncertainty box is a perturbed image model
+(:func:`~fpcontrol.verify.montecarlo.apply_perturbation`, the Monte Carlo's own
+perturbation), whose equilibrium is found again and linearized again (closed-form
+Jacobians, ZOH at the controller's sample time); the **fixed nominal controller** is closed
+around it with the computation delay, and its margins at the plant input are taken: the
+loop-at-a-time gain and phase margins and the balanced MIMO disk margin α, as in
+:func:`~fpcontrol.verify.margins.loop_margins` (discrete form, what flies).
+
+The box
+-------
+One coordinate ``u ∈ [−1, 1]`` per uncertain parameter (:func:`uncertainty_box`): the moment
+of each magnet, the field-cooling height, the mass, each principal inertia, and the tilt of
+each superconductor (two coordinates, mapped onto the disk of tilts ``|tilt| ≤ t`` by the
+square-to-disk map ``(a√(1 − b²/2), b√(1 − a²/2))``, so the box is exactly the Monte Carlo's
+set, corners included). Half-widths are the ``[uncertainty]`` values for a uniform
+distribution and :data:`BOX_SIGMAS` standard deviations for a normal one. Parameters with
+zero spread are not part of the box. (A free target adds its own parameters here.)
+
+The search
+----------
+1. **Samples**: every vertex of the box when it has at most :data:`MAX_VERTEX_PARAMETERS`
+   parameters (``2^n`` plants), else a Latin hypercube of ``samples`` points (seeded); the
+   nominal plant (the centre) always comes first. They run as a campaign
+   (:mod:`fpcontrol.verify.campaign`): chunks of samples, in-process or on Dask.
+2. **Local refinement**: from the worst samples of each margin (disk, gain, phase), a bounded
+   Powell search over the box coordinates, a few dozen plants each (a second campaign, one
+   item per start).
+3. **Final evaluation**: at the worst point of each margin, the full
+   :func:`~fpcontrol.verify.margins.loop_margins` (the function ``fpcontrol verify`` uses) on
+   the re-derived plant: those are the reported worst margins, with the parameters.
+
+Steps 1 and 2 rank the plants with :class:`MarginScreen`, which computes the same margins
+vectorized over frequency: the disk margin from the same frequency grid and the same
+D-scaled bound (:func:`~fpcontrol.verify.margins.mu_upper_bound`), evaluated only at the
+frequencies whose cheap Osborne-balanced bound can exceed the best found (with the 1-norm
+balance that starts the D-scaling there: a bound of ``μ`` from above, so the screen's α is
+never larger than the true one); the gain margins
+from the closed-loop eigenvalues at the candidate gains of the phase crossovers (stability
+can only change there); the phase margins at the gain crossovers of a grid that holds
+every pole frequency. ``tests/test_robust.py`` holds it to ``loop_margins`` on perturbed
+plants.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._json import jsonable
+from ..errors import DesignError, EquilibriumError, ModelError
+from .campaign import Campaign, CampaignOptions, content_hash, design_hash, run_campaign
+from .margins import (
+    _close_others,
+    _freqresp,
+    _frequency_grid,
+    _scaled,
+    closed_loop_damping,
+    controller_state_space,
+    loop_at_input,
+    loop_margins,
+)
+from .montecarlo import apply_perturbation
+from .requirements import judge
+
+__all__ = ["UncertainParameter", "uncertainty_box", "interface_at", "parameter_values", "MarginScreen",
+           "ScreenMargins", "WorstPoint", "WorstCaseMargins", "worst_case_margins", "robust_chunk",
+           "refine_chunk", "RobustTask", "BOX_SIGMAS", "MAX_VERTEX_PARAMETERS", "DEFAULT_SAMPLES",
+           "DEFAULT_REFINE_STARTS", "DEFAULT_REFINE_EVALUATIONS", "METRICS"]
+
+#: Half-width of a normal distribution's box, in standard deviations.
+BOX_SIGMAS = 3.0
+#: Boxes of at most this many parameters are searched at every vertex (2^10 = 1024 plants).
+MAX_VERTEX_PARAMETERS = 10
+#: Latin-hypercube samples of a bigger box.
+DEFAULT_SAMPLES = 256
+#: Local refinements per margin, from its worst samples.
+DEFAULT_REFINE_STARTS = 2
+#: Plants per local refinement (Powell, bounded).
+DEFAULT_REFINE_EVALUATIONS = 60
+#: Samples per campaign chunk.
+CHUNK_SAMPLES = 50
+#: Estimated compute per plant (s): equilibrium, Jacobians, ZOH and the margin screen.
+COST_PER_PLANT_S = 0.05
+#: The margins searched: ScreenMargins field, LoopMargins requirement key, requirement key.
+METRICS = {
+    "disk_margin": ("min_disk_margin", "min_worst_case_disk_margin"),
+    "gain_margin_db": ("min_gain_margin_db", "min_worst_case_gain_margin_db"),
+    "phase_margin_deg": ("min_phase_margin_deg", "min_worst_case_phase_margin_deg"),
+}
+
+
+# ---------------------------------------------------------------------------- the box
+@dataclass(frozen=True)
+class UncertainParameter:
+    """One coordinate of the uncertainty box.
+
+    Attributes
+    ----------
+    name : str
+        Column-friendly id (``moment[m1]``, ``field_cooling_height``, ``mass``,
+        ``inertia[x]``, ``tilt[sc1].a``).
+    label : str
+        For tables (``moment of m1``).
+    unit : str
+        Unit of :attr:`half_width` and of the values shown (``%``, ``mm``, ``deg``).
+    half_width : float
+        The box is ``±half_width`` in ``unit`` (for a tilt: the radius of the disk).
+    kind : str
+        ``moment``, ``height``, ``mass``, ``inertia``, ``tilt_a`` or ``tilt_b``.
+    index : int
+        Magnet, principal axis or superconductor it applies to (-1: none).
+    """
+
+    name: str
+    label: str
+    unit: str
+    half_width: float
+    kind: str
+    index: int = -1
+
+
+def uncertainty_box(interface, uncertainty) -> tuple:
+    """The coordinates of the box of an ``[uncertainty]`` table (zero spreads left out).
+
+    Parameters
+    ----------
+    interface : Interface
+        The nominal model (names its magnets and superconductors).
+    uncertainty : Uncertainty
+
+    Returns
+    -------
+    tuple of UncertainParameter
+    """
+    f = BOX_SIGMAS if uncertainty.distribution == "normal" else 1.0
+    out = []
+    if uncertainty.magnet_moment > 0:
+        out += [UncertainParameter(f"moment[{m.name}]", f"moment of {m.name}", "%",
+                                   100.0 * f * uncertainty.magnet_moment, "moment", i)
+                for i, m in enumerate(interface.magnets)]
+    if uncertainty.field_cooling_height > 0:
+        out.append(UncertainParameter("field_cooling_height", "field-cooling height", "mm",
+                                      1e3 * f * uncertainty.field_cooling_height, "height"))
+    if uncertainty.mass > 0:
+        out.append(UncertainParameter("mass", "mass", "%", 100.0 * f * uncertainty.mass, "mass"))
+    if uncertainty.inertia > 0:
+        out += [UncertainParameter(f"inertia[{a}]", f"inertia I{a}{a}", "%", 100.0 * f * uncertainty.inertia,
+                                   "inertia", c) for c, a in enumerate("xyz")]
+    if uncertainty.superconductor_tilt > 0:
+        t = math.degrees(f * uncertainty.superconductor_tilt)
+        for k, s in enumerate(interface.superconductors):
+            out.append(UncertainParameter(f"tilt[{s.name}].a", f"tilt of {s.name} (first in-plane axis)",
+                                          "deg", t, "tilt_a", k))
+            out.append(UncertainParameter(f"tilt[{s.name}].b", f"tilt of {s.name} (second in-plane axis)",
+                                          "deg", t, "tilt_b", k))
+    return tuple(out)
+
+
+def _in_plane_axes(normal):
+    n = np.asarray(normal, dtype=float)
+    e1 = np.cross(n, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(n, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def _tilts(params, u) -> dict:
+    """Superconductor index -> in-plane tilt vector (rad) of box coordinates (disk map)."""
+    a, b = {}, {}
+    for p, x in zip(params, u, strict=True):
+        if p.kind == "tilt_a":
+            a[p.index] = (float(x), math.radians(p.half_width))
+        elif p.kind == "tilt_b":
+            b[p.index] = float(x)
+    out = {}
+    for k, (xa, t) in a.items():
+        xb = b.get(k, 0.0)
+        out[k] = t * np.array([xa * math.sqrt(max(0.0, 1.0 - xb * xb / 2.0)),
+                               xb * math.sqrt(max(0.0, 1.0 - xa * xa / 2.0))])
+    return out
+
+
+def interface_at(nominal, params, u):
+    """The perturbed model at box coordinates ``u``.
+
+    Parameters
+    ----------
+    nominal : Interface
+    params : sequence of UncertainParameter
+    u : (n,) array
+        Box coordinates in ``[−1, 1]``.
+
+    Returns
+    -------
+    Interface
+    """
+    u = np.clip(np.asarray(u, dtype=float).reshape(len(params)), -1.0, 1.0)
+    moment = np.zeros(nominal.n_magnets)
+    inertia = np.zeros(3)
+    height = mass = 0.0
+    for p, x in zip(params, u, strict=True):
+        v = p.half_width * x
+        if p.kind == "moment":
+            moment[p.index] = v / 100.0
+        elif p.kind == "height":
+            height = v * 1e-3
+        elif p.kind == "mass":
+            mass = v / 100.0
+        elif p.kind == "inertia":
+            inertia[p.index] = v / 100.0
+    tilts = _tilts(params, u)
+    normals = []
+    for k, s in enumerate(nominal.superconductors):
+        tv = tilts.get(k)
+        if tv is None or not np.any(tv):
+            normals.append(s.normal)
+            continue
+        e1, e2 = _in_plane_axes(s.normal)
+        ang = float(np.hypot(*tv))
+        d = (tv[0] * e1 + tv[1] * e2) / ang
+        normals.append(s.normal * math.cos(ang) + d * math.sin(ang))
+    return apply_perturbation(nominal, moment=moment, height=height, mass=mass, inertia=inertia,
+                              normals=normals)
+
+
+def parameter_values(params, u) -> dict:
+    """Physical values of box coordinates: name -> value in the parameter's unit.
+
+    Tilts are reported as the in-plane tilt components after the disk map (deg).
+
+    Parameters
+    ----------
+    params : sequence of UncertainParameter
+    u : (n,) array
+    """
+    u = np.asarray(u, dtype=float).reshape(len(params))
+    tilts = _tilts(params, u)
+    out = {}
+    for p, x in zip(params, u, strict=True):
+        if p.kind in ("tilt_a", "tilt_b"):
+            out[p.name] = math.degrees(float(tilts[p.index][0 if p.kind == "tilt_a" else 1]))
+        else:
+            out[p.name] = p.half_width * float(x)
+    return out
+
+
+# ---------------------------------------------------------------------------- the screen
+@dataclass(frozen=True)
+class ScreenMargins:
+    """Margins of one perturbed loop (discrete form, with the delay).
+
+    Attributes
+    ----------
+    valid : bool
+        The perturbed model has an equilibrium (else every margin is 0).
+    reason : str
+        Why not, when not.
+    stable : bool
+    spectral_radius : float
+    disk_margin : float
+    disk_frequency_rad_s : float
+    gain_margin_db : float
+        Smallest over channels and directions.
+    gain_margin_channel : str
+    phase_margin_deg : float
+        Smallest over channels and gain crossovers.
+    phase_margin_channel : str
+    damping_ratio : float
+    """
+
+    valid: bool
+    reason: str
+    stable: bool
+    spectral_radius: float
+    disk_margin: float
+    disk_frequency_rad_s: float
+    gain_margin_db: float
+    gain_margin_channel: str
+    phase_margin_deg: float
+    phase_margin_channel: str
+    damping_ratio: float
+
+    @classmethod
+    def lost(cls, reason: str, *, valid: bool = False, radius: float = math.nan) -> ScreenMargins:
+        return cls(valid=valid, reason=reason, stable=False, spectral_radius=radius, disk_margin=0.0,
+                   disk_frequency_rad_s=math.nan, gain_margin_db=0.0, gain_margin_channel="",
+                   phase_margin_deg=0.0, phase_margin_channel="", damping_ratio=math.nan)
+
+
+def _osborne_sigma(M, iterations: int = 12) -> np.ndarray:
+    """``σ̄(D M D⁻¹)`` with ``D`` from Osborne's balance of ``|M|``, for a stack ``(W, m, m)``:
+    an upper bound of ``μ`` (any positive diagonal ``D`` gives one), cheap and vectorized."""
+    A = np.abs(M)
+    W, m, _ = A.shape
+    off = ~np.eye(m, dtype=bool)
+    d = np.ones((W, m))
+    for _ in range(iterations):
+        B = A * (d[:, :, None] / d[:, None, :])
+        r = np.where(off, B, 0.0).sum(axis=2)
+        c = np.where(off, B, 0.0).sum(axis=1)
+        ok = (r > 0) & (c > 0)
+        d = d * np.where(ok, np.sqrt(np.where(ok, c, 1.0) / np.where(ok, r, 1.0)), 1.0)
+        d /= d[:, :1]
+    Mb = M * (d[:, :, None] / d[:, None, :])
+    return np.linalg.svd(Mb, compute_uv=False)[:, 0]
+
+
+class MarginScreen:
+    """The margins of :func:`~fpcontrol.verify.margins.loop_margins` (discrete form), fast.
+
+    Built once for the fixed controller; :meth:`evaluate` takes each perturbed ZOH plant.
+
+    Parameters
+    ----------
+    controller_ss : ControllerSS
+        The controller (:func:`~fpcontrol.verify.margins.controller_state_space`).
+    sample_time : float, s
+    delay_samples : int
+    inputs : sequence of str
+        Channel names.
+    input_scale : (m,) array, optional
+        Input units for the computation (the actuator limits); the margins do not depend on
+        it, the round-off does.
+    """
+
+    def __init__(self, controller_ss, *, sample_time: float, delay_samples: int, inputs, input_scale=None):
+        self.ctrl = controller_ss
+        self.dt = float(sample_time)
+        self.delay = int(delay_samples)
+        self.inputs = tuple(inputs)
+        m = len(self.inputs)
+        s = np.ones(m) if input_scale is None else np.asarray(input_scale, dtype=float)
+        self.scale = np.where(np.isfinite(s) & (s > 0), s, 1.0)
+
+    # -- the loop
+    def loop(self, Ad, Bd):
+        """``(A_L, B_L, C_L, D_L)`` of the loop broken at the input, inputs in unit ranges."""
+        AL, BL, CL, DL = loop_at_input(Ad, Bd, self.ctrl, discrete=True, delay_samples=self.delay,
+                                       sample_time=self.dt)
+        s = self.scale
+        return AL, BL * s[None, :], CL / s[:, None], DL * s[None, :] / s[:, None]
+
+    def evaluate(self, Ad, Bd) -> ScreenMargins:
+        """Margins of the loop with the perturbed ZOH plant ``(A_d, B_d)``.
+
+        Parameters
+        ----------
+        Ad : (n, n) array
+        Bd : (n, m) array
+
+        Returns
+        -------
+        ScreenMargins
+        """
+        AL, BL, CL, DL = self.loop(Ad, Bd)
+        m = BL.shape[1]
+        Acl = AL - BL @ np.linalg.solve(np.eye(m) + DL, CL)
+        rho = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+        if not rho < 1.0:
+            return ScreenMargins.lost(f"closed loop unstable (spectral radius {rho:.6g})", valid=True,
+                                      radius=rho)
+        dt = self.dt
+        # every channel's own loop poles on the grid (its resonances are where the
+        # crossovers crowd)
+        closed = [_close_others(AL, BL, CL, DL, j) for j in range(m)]
+        extra = []
+        for a, *_ in closed:
+            ev = np.linalg.eigvals(a)
+            ev = ev[np.abs(ev) > 1e-12]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                wp = np.abs(np.log(ev.astype(complex)) / dt)
+            wp = wp[np.isfinite(wp) & (wp > 1e-9) & (wp < math.pi / dt)]
+            extra.append(np.concatenate([wp * f for f in (1 - 1e-3, 1 - 1e-6, 1 + 1e-6, 1 + 1e-3)]))
+        w0 = _frequency_grid(AL, True, dt)
+        w = np.unique(np.r_[w0, *extra])  # (poles shared by channels once)
+        w = w[(w > 0) & (w < math.pi / dt)]
+        F = _freqresp(AL, BL, CL, DL, w, True, dt)
+        base = np.isin(w, w0)
+        alpha, w_disk = self._disk(AL, BL, CL, DL, w[base], F[base])
+        gm, gm_ch, pm, pm_ch = math.inf, "", math.inf, ""
+        for j in range(m):
+            ell = self._channel(F, j)
+            g = self._gain_margin(closed[j], ell, w, j, AL, BL, CL, DL)
+            p = self._phase_margin(ell, w, j, AL, BL, CL, DL)
+            if g < gm:
+                gm, gm_ch = g, self.inputs[j]
+            if p < pm:
+                pm, pm_ch = p, self.inputs[j]
+        zeta, _ = closed_loop_damping(Acl, discrete=True, sample_time=dt)
+        return ScreenMargins(valid=True, reason="", stable=True, spectral_radius=rho, disk_margin=alpha,
+                             disk_frequency_rad_s=w_disk, gain_margin_db=gm, gain_margin_channel=gm_ch,
+                             phase_margin_deg=pm, phase_margin_channel=pm_ch, damping_ratio=zeta)
+
+    # -- disk margin
+    def _disk(self, AL, BL, CL, DL, w, F):
+        """α on the grid of :func:`~fpcontrol.verify.margins.disk_margin` (``w``, ``F`` at it),
+        refined between the neighbours of the worst point, as there.
+
+        The bound of ``μ`` at each frequency is ``σ̄`` of the balanced matrix: the 1-norm
+        balance (:func:`~fpcontrol.verify.margins.balance`) that starts
+        :func:`~fpcontrol.verify.margins.mu_upper_bound`, without its further D-scaling
+        descent, taken only where a 12-step Osborne balance (vectorized over the grid) leaves
+        a bound above the best so far (any positive diagonal scaling bounds ``μ`` from above,
+        so no frequency that could exceed the best is skipped). Every value is an upper bound
+        of ``μ`` at its frequency; the grid is refined by two nested 9-point sub-grids where
+        ``disk_margin`` uses one of 41, so the two α agree to about 1e-7 relative on the
+        shipped designs (``tests/test_robust.py``); the reported worst case is
+        ``loop_margins``' own.
+        """
+        from .margins import balance
+
+        m = F.shape[1]
+        eye = np.eye(m)
+        best = {"mu": -1.0, "w": math.nan}
+
+        def sweep(ws, Fs):
+            Ms = np.linalg.inv(eye + Fs) - 0.5 * eye
+            ub = _osborne_sigma(Ms, 12)
+            for i in np.argsort(-ub, kind="stable"):
+                if ub[i] <= best["mu"]:
+                    break  # μ there is below its bound, below the best: no later one can win
+                v = min(float(ub[i]), float(np.linalg.norm(_scaled(Ms[i], balance(Ms[i])), 2)))
+                if v > best["mu"]:
+                    best.update(mu=v, w=float(ws[i]))
+
+        sweep(w, F)
+        i = int(np.searchsorted(w, best["w"]))
+        lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
+        for _ in range(2):  # two nested sub-grids between the neighbours of the worst point
+            wl = np.linspace(lo, hi, 9)
+            sweep(wl, _freqresp(AL, BL, CL, DL, wl, True, self.dt))
+            step = (hi - lo) / 8.0
+            lo, hi = max(lo, best["w"] - step), min(hi, best["w"] + step)
+        mu = best["mu"]
+        return (1.0 / mu if mu > 0 else math.inf), best["w"]
+
+    # -- loop-at-a-time
+    @staticmethod
+    def _channel(F, j):
+        m = F.shape[1]
+        r = [i for i in range(m) if i != j]
+        if not r:
+            return F[:, j, j]
+        Frr = F[:, r][:, :, r]
+        X = np.linalg.solve(np.eye(len(r)) + Frr, F[:, r, j][:, :, None])[:, :, 0]
+        return F[:, j, j] - np.einsum("wi,wi->w", F[:, j, r], X)
+
+    def _ell_at(self, j, AL, BL, CL, DL, x):
+        F = _freqresp(AL, BL, CL, DL, np.atleast_1d(x), True, self.dt)
+        return self._channel(F, j)
+
+    def _root(self, j, loop, lo, hi, part, rounds: int = 2, points: int = 17):
+        """A sign change of ``part(ℓ_j)`` in ``[lo, hi]``: ``rounds`` vectorized sub-grids of
+        ``points`` frequencies, then linear interpolation; ``(ω, ℓ_j(ω))`` or None."""
+        for _ in range(rounds):
+            x = np.linspace(lo, hi, points)
+            ell = self._ell_at(j, *loop, x)
+            v = part(ell)
+            idx = np.flatnonzero(np.sign(v[:-1]) * np.sign(v[1:]) <= 0)
+            if idx.size == 0:
+                return None
+            i = int(idx[0])
+            lo, hi = x[i], x[i + 1]
+            a, b, la, lb = v[i], v[i + 1], ell[i], ell[i + 1]
+        t = a / (a - b) if a != b else 0.5
+        return lo + t * (hi - lo), la + t * (lb - la)
+
+    def _phase_margin(self, ell, w, j, AL, BL, CL, DL) -> float:
+        mag = np.log(np.abs(ell))
+        idx = np.flatnonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)
+        best, where = math.inf, None
+        approx = []
+        for i in idx:  # interpolate each crossover in log-frequency, take the phase there
+            t = mag[i] / (mag[i] - mag[i + 1])
+            ph0, ph1 = np.angle(ell[i]), np.angle(ell[i + 1])
+            dph = (ph1 - ph0 + math.pi) % (2 * math.pi) - math.pi
+            ph = ph0 + t * dph
+            approx.append((180.0 - abs(math.degrees((ph + math.pi) % (2 * math.pi) - math.pi)), i))
+        if not approx:
+            return math.inf
+        approx.sort()
+        for _, i in approx[:2]:  # refine the two smallest
+            r = self._root(j, (AL, BL, CL, DL), w[i], w[i + 1], lambda e: np.log(np.abs(e)))
+            if r is None:
+                continue
+            pm = 180.0 - abs(math.degrees(float(np.angle(r[1]))))
+            if pm < best:
+                best, where = pm, r[0]
+        return best if where is not None else approx[0][0]
+
+    def _gain_margin(self, closed, ell, w, j, AL, BL, CL, DL) -> float:
+        from .margins import GAIN_SEARCH_MAX, gain_margin_by_eigenvalues
+
+        a, b, c, d = closed
+        dd = float(np.asarray(d).reshape(-1)[0]) if np.size(d) else 0.0
+        bc = b @ c
+
+        def stable(k):
+            den = 1.0 + k * dd
+            if abs(den) < 1e-14:
+                return False
+            return float(np.max(np.abs(np.linalg.eigvals(a - (k / den) * bc)))) < 1.0
+
+        cands = []
+        im = ell.imag
+        idx = np.flatnonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)
+        for i in idx:
+            r = self._root(j, (AL, BL, CL, DL), w[i], w[i + 1], lambda e: e.imag)
+            if r is None:
+                continue
+            lv = r[1]
+            if abs(lv.imag) > 1e-3 * abs(lv) or not lv.real < 0:
+                continue  # a jump across a pole, or a crossing of the positive real axis
+            cands.append(-1.0 / lv.real)
+        for z in (1.0, -1.0):  # ω = 0 and Nyquist: ℓ is real there
+            x = 0.0 if z > 0 else math.pi / self.dt
+            with np.errstate(all="ignore"):
+                try:
+                    lv = self._ell_at(j, AL, BL, CL, DL, x)[0]
+                except np.linalg.LinAlgError:
+                    continue
+            if np.isfinite(lv) and lv.real < 0:
+                cands.append(-1.0 / lv.real)
+        kmax = GAIN_SEARCH_MAX
+        up = sorted(k for k in cands if 1.0 < k <= kmax)
+        down = sorted((k for k in cands if 1.0 / kmax <= k < 1.0), reverse=True)
+        k_up = next((k for k in up if not stable(k * (1 + 1e-7))), math.inf)
+        k_dn = next((k for k in down if not stable(k * (1 - 1e-7))), 0.0)
+        probes = [x for x in np.geomspace(1.0, min(k_up, kmax), 5)[1:-1]] + \
+                 [x for x in np.geomspace(max(k_dn, 1.0 / kmax), 1.0, 5)[1:-1]]
+        if not all(stable(x) for x in probes):  # a crossing the grid missed: the safe way
+            kup, kdn_inv = gain_margin_by_eigenvalues(a, b, c, d, discrete=True)
+            k_up, k_dn = kup, (1.0 / kdn_inv if math.isfinite(kdn_inv) else 0.0)
+        up_db = 20.0 * math.log10(k_up) if math.isfinite(k_up) else math.inf
+        dn_db = -20.0 * math.log10(k_dn) if k_dn > 0 else math.inf
+        return min(up_db, dn_db)
+
+
+# ---------------------------------------------------------------------------- one plant
+def _zoh(A, B, dt):
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * dt, B * dt
+    E = expm(M)
+    return E[:n, :n], E[:n, n:]
+
+
+@dataclass(frozen=True)
+class RobustTask:
+    """Everything a worst-case chunk needs (the campaign payload).
+
+    Attributes
+    ----------
+    nominal : Interface
+    params : tuple of UncertainParameter
+    screen : MarginScreen
+    eq_position, eq_quaternion : arrays
+        The nominal equilibrium (each perturbed search starts there).
+    points : (N, n) array
+        Box coordinates of the samples (step 1).
+    starts : (S, n) array
+        Box coordinates of the refinement starts (step 2).
+    start_metrics : tuple of str
+        The margin each start refines (:data:`METRICS` keys).
+    evaluations : int
+        Plants per refinement.
+    """
+
+    nominal: object
+    params: tuple
+    screen: MarginScreen
+    eq_position: np.ndarray
+    eq_quaternion: np.ndarray
+    points: np.ndarray
+    starts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    start_metrics: tuple = ()
+    evaluations: int = DEFAULT_REFINE_EVALUATIONS
+
+
+def _plant_at(task: RobustTask, u):
+    """The perturbed model, its equilibrium and its ZOH matrices, or the reason there are none."""
+    from ..plant.equilibrium import find_equilibrium
+    from ..plant.linearization import state_matrices
+
+    try:
+        itf = interface_at(task.nominal, task.params, u)
+        eq = find_equilibrium(itf, start=(task.eq_position, task.eq_quaternion))
+    except (EquilibriumError, DesignError, ModelError) as e:
+        return None, None, None, str(e)
+    A, B = state_matrices(itf, eq)
+    Ad, Bd = _zoh(A, B, task.screen.dt)
+    return itf, eq, (A, B, Ad, Bd), ""
+
+
+def _evaluate(task: RobustTask, u) -> ScreenMargins:
+    _, _, mats, why = _plant_at(task, u)
+    if mats is None:
+        return ScreenMargins.lost(f"no equilibrium: {why}")
+    return task.screen.evaluate(mats[2], mats[3])
+
+
+def _columns(rows) -> dict:
+    out = {}
+    for f in dataclasses.fields(ScreenMargins):
+        vals = [getattr(r, f.name) for r in rows]
+        if f.type in ("bool",):
+            out[f.name] = np.array(vals, dtype=bool)
+        elif f.type in ("float",):
+            out[f.name] = np.array(vals, dtype=float)
+        else:
+            out[f.name] = np.array([str(v) for v in vals], dtype=object)
+    return out
+
+
+def robust_chunk(task: RobustTask, start: int, stop: int, progress=None) -> dict:
+    """Samples ``start .. stop-1`` of step 1: one row of margins per perturbed plant.
+
+    Parameters
+    ----------
+    task : RobustTask
+    start, stop : int
+    progress : callable, optional
+        ``progress(fraction)`` (in-process only).
+
+    Returns
+    -------
+    dict of columns
+        ``sample``, ``u`` (box coordinates, a fixed-size list) and the
+        :class:`ScreenMargins` fields.
+    """
+    import pyarrow as pa
+
+    rows = []
+    for k, i in enumerate(range(start, stop)):
+        rows.append(_evaluate(task, task.points[i]))
+        if progress is not None:
+            progress((k + 1) / (stop - start))
+    cols = {"sample": np.arange(start, stop, dtype=np.int64)}
+    n = task.points.shape[1]
+    cols["u"] = pa.FixedSizeListArray.from_arrays(pa.array(task.points[start:stop].reshape(-1)), max(n, 1)) \
+        if n else pa.array([[]] * (stop - start))
+    cols.update(_columns(rows))
+    return cols
+
+
+def _objective(metric: str, s: ScreenMargins) -> float:
+    v = getattr(s, metric)
+    return float(v) if math.isfinite(v) else 1e6
+
+
+def refine_chunk(task: RobustTask, start: int, stop: int, progress=None) -> dict:
+    """Refinements ``start .. stop-1`` of step 2: a bounded Powell search from each start.
+
+    Parameters
+    ----------
+    task : RobustTask
+    start, stop : int
+    progress : callable, optional
+
+    Returns
+    -------
+    dict of columns
+        ``start``, ``metric``, ``u`` (the best point found), ``value`` (its margin),
+        ``evaluations``.
+    """
+    import pyarrow as pa
+    from scipy.optimize import minimize
+
+    n = task.starts.shape[1]
+    best_u, best_v, evals = [], [], []
+    for k, i in enumerate(range(start, stop)):
+        metric = task.start_metrics[i]
+        seen = {"n": 0, "best": math.inf, "u": task.starts[i].copy()}
+
+        def f(x, metric=metric, seen=seen):
+            seen["n"] += 1
+            v = _objective(metric, _evaluate(task, np.clip(x, -1.0, 1.0)))
+            if v < seen["best"]:
+                seen["best"], seen["u"] = v, np.clip(x, -1.0, 1.0).copy()
+            return v
+
+        f(task.starts[i])
+        minimize(f, task.starts[i], method="Powell", bounds=[(-1.0, 1.0)] * n,
+                 options={"maxfev": int(task.evaluations), "xtol": 1e-3, "ftol": 1e-6})
+        best_u.append(seen["u"])
+        best_v.append(seen["best"])
+        evals.append(seen["n"])
+        if progress is not None:
+            progress((k + 1) / (stop - start))
+    flat = np.array(best_u).reshape(-1)
+    return {"start": np.arange(start, stop, dtype=np.int64),
+            "metric": np.array([task.start_metrics[i] for i in range(start, stop)], dtype=object),
+            "u": pa.FixedSizeListArray.from_arrays(pa.array(flat), max(n, 1)),
+            "value": np.array(best_v, dtype=float), "evaluations": np.array(evals, dtype=np.int64)}
+
+
+# ---------------------------------------------------------------------------- the result
+@dataclass(frozen=True)
+class WorstPoint:
+    """The worst plant found for one margin.
+
+    Attributes
+    ----------
+    metric : str
+        ``disk_margin``, ``gain_margin_db`` or ``phase_margin_deg``.
+    u : (n,) array
+        Box coordinates.
+    values : dict of str to float
+        Parameter values there (units of :class:`UncertainParameter`).
+    screen : ScreenMargins
+        The screen's margins there.
+    margins : LoopMargins or None
+        :func:`~fpcontrol.verify.margins.loop_margins` of the re-derived plant there (None
+        when it has no equilibrium).
+    found_by : str
+        ``"sample N"`` or ``"refinement from sample N"``.
+    """
+
+    metric: str
+    u: np.ndarray
+    values: dict
+    screen: ScreenMargins
+    margins: object
+    found_by: str
+
+    @property
+    def value(self) -> float:
+        """The margin at this point by ``loop_margins`` (the screen's when there is no plant)."""
+        if self.margins is None:
+            return float(getattr(self.screen, self.metric))
+        key = METRICS[self.metric][0]
+        return float(self.margins.requirement_value(key)[0])
+
+    @property
+    def detail(self) -> str:
+        if self.margins is None:
+            return self.screen.reason
+        return self.margins.requirement_value(METRICS[self.metric][0])[1]
+
+
+@dataclass(frozen=True)
+class WorstCaseMargins:
+    """The worst margins of a fixed controller over the uncertainty box.
+
+    Attributes
+    ----------
+    design, controller : str
+    parameters : tuple of UncertainParameter
+    method : str
+        What was searched (``"256 vertices of an 8-parameter box, ..."``).
+    delay_samples : int
+    sample_time : float, s
+    table : pyarrow.Table
+        One row per sample of step 1 (:func:`robust_chunk` columns), sample 0 the nominal.
+    refinements : pyarrow.Table or None
+        One row per refinement start (:func:`refine_chunk` columns).
+    worst : dict of str to WorstPoint
+        Per margin (:data:`METRICS`).
+    nominal : ScreenMargins
+        The nominal plant (sample 0).
+    plants : int
+        Perturbed plants evaluated (samples and refinements).
+    invalid : int
+        Samples without an equilibrium.
+    campaign : list of CampaignStats
+    """
+
+    design: str
+    controller: str
+    parameters: tuple
+    method: str
+    delay_samples: int
+    sample_time: float
+    table: object = field(repr=False)
+    refinements: object = field(repr=False)
+    worst: dict = field(default_factory=dict)
+    nominal: ScreenMargins | None = None
+    plants: int = 0
+    invalid: int = 0
+    campaign: list = field(default_factory=list, repr=False)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.table.column(name).to_numpy(zero_copy_only=False)
+
+    @property
+    def points(self) -> np.ndarray:
+        """Box coordinates of the samples, (N, n)."""
+        n = len(self.parameters)
+        flat = np.asarray(self.table.column("u").combine_chunks().flatten())
+        return flat.reshape(self.table.num_rows, max(n, 1))[:, :n]
+
+    def requirement_results(self, requirements) -> list:
+        """The declared worst-case requirements judged on :attr:`worst`.
+
+        Parameters
+        ----------
+        requirements : Requirements
+        """
+        out = []
+        for metric, (_, key) in METRICS.items():
+            if key not in requirements.thresholds:
+                continue
+            wp = self.worst[metric]
+            vals = ", ".join(f"{p.name} {v:+.4g} {p.unit}" for p, v in
+                             zip(self.parameters, wp.values.values(), strict=True))
+            detail = (f"worst of {self.plants} perturbed plants ({self.method}) at {vals or 'the nominal'}; "
+                      f"{wp.detail}")
+            out.append(judge(key, key, wp.value, requirements.thresholds[key], detail))
+        return out
+
+    def to_dict(self) -> dict:
+        def point(wp):
+            return {"metric": wp.metric, "value": wp.value, "u": wp.u, "parameters": wp.values,
+                    "found_by": wp.found_by, "detail": wp.detail,
+                    "screen": dataclasses.asdict(wp.screen),
+                    "loop_margins": None if wp.margins is None else wp.margins.to_dict()}
+        return jsonable({
+            "design": self.design, "controller": self.controller, "method": self.method,
+            "delay_samples": self.delay_samples, "sample_time_s": self.sample_time,
+            "parameters": [dataclasses.asdict(p) for p in self.parameters],
+            "plants": self.plants, "invalid_samples": self.invalid,
+            "nominal": None if self.nominal is None else dataclasses.asdict(self.nominal),
+            "worst": {k: point(v) for k, v in self.worst.items()},
+            "campaign": [s.to_dict() for s in self.campaign],
+        })
+
+
+def _sample_points(params, samples: int | None, seed: int):
+    n = len(params)
+    if n == 0:
+        return np.zeros((1, 0)), "the nominal plant only (the [uncertainty] box has no plant parameter)"
+    if n <= MAX_VERTEX_PARAMETERS and samples is None:
+        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+        return np.vstack([np.zeros((1, n)), corners]), f"the {2 ** n} vertices of the {n}-parameter box"
+    from scipy.stats import qmc
+
+    N = int(samples or DEFAULT_SAMPLES)
+    lhs = qmc.LatinHypercube(d=n, seed=np.random.default_rng(np.random.SeedSequence([int(seed), 14, 3])))
+    pts = 2.0 * lhs.random(N) - 1.0
+    return np.vstack([np.zeros((1, n)), pts]), f"a Latin hypercube of {N} points in the {n}-parameter box"
+
+
+def _worst_point(task, controller, metric, u, found_by, dt, input_scale):
+    from ..plant.linearization import linearize
+
+    itf, eq, mats, why = _plant_at(task, u)
+    vals = parameter_values(task.params, u)
+    if mats is None:
+        return WorstPoint(metric, np.asarray(u), vals, ScreenMargins.lost(f"no equilibrium: {why}"), None,
+                          found_by)
+    screen = task.screen.evaluate(mats[2], mats[3])
+    plant = linearize(itf, equilibrium=eq, sample_time=dt)
+    lm = loop_margins(plant, controller, discrete=True, delay_samples=task.screen.delay,
+                      input_scale=input_scale)
+    return WorstPoint(metric, np.asarray(u, dtype=float), vals, screen, lm, found_by)
+
+
+def worst_case_margins(design, controller, *, controller_name: str | None = None, plant=None,
+                       delay_samples: int | None = None, samples: int | None = None,
+                       refine_starts: int = DEFAULT_REFINE_STARTS,
+                       refine_evaluations: int = DEFAULT_REFINE_EVALUATIONS, seed: int | None = None,
+                       campaign: CampaignOptions | None = None, state_scale=None) -> WorstCaseMargins:
+    """Worst-case margins of a fixed controller over the design's ``[uncertainty]`` box.
+
+    Parameters
+    ----------
+    design : Design
+        With an ``[uncertainty]`` table.
+    controller
+        The fixed nominal controller (LQR/LQI, a gain matrix, or one with ``step``).
+    controller_name : str, optional
+        For reports.
+    plant : LinearPlant, optional
+        The nominal plant (its sample time and equilibrium); derived when omitted.
+    delay_samples : int, optional
+        Computation delay; ``[requirements] delay_samples`` by default.
+    samples : int, optional
+        Latin-hypercube samples; given, they replace the vertices of a small box too.
+    refine_starts : int
+        Local refinements per margin (0: none).
+    refine_evaluations : int
+        Plants per refinement.
+    seed : int, optional
+        Seed of the Latin hypercube; ``[uncertainty] seed`` by default.
+    campaign : CampaignOptions, optional
+        Where the plants are evaluated (and their store).
+    state_scale : (12,) array, optional
+        Perturbation scale for linearizing a controller by differences.
+
+    Returns
+    -------
+    WorstCaseMargins
+
+    Raises
+    ------
+    DesignError
+        No ``[uncertainty]`` table, or bad counts.
+    """
+    from ..plant.linearization import linearize
+
+    where = str(design.source) if design.source is not None else f"design {design.name!r}"
+    unc = design.uncertainty
+    if unc is None:
+        raise DesignError(f"{where}: the worst-case margins need an [uncertainty] table (the box searched)")
+    for name, v, lo in (("samples", samples, 1), ("refine_starts", refine_starts, 0),
+                        ("refine_evaluations", refine_evaluations, 1)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo):
+            raise DesignError(f"worst-case search {name} = {v!r} must be an integer >= {lo}")
+    req = design.requirements
+    delay = int(req.delay_samples if (delay_samples is None and req is not None) else (delay_samples or 0))
+    plant = linearize(design) if plant is None else plant
+    dt = float(getattr(controller, "sample_time", None) or plant.sample_time or design.sample_time)
+    itf = design.interface
+    params = uncertainty_box(itf, unc)
+    s = int(unc.seed if seed is None else seed)
+    pts, how = _sample_points(params, samples, s)
+    ctrl = controller_state_space(controller, discrete=True, sample_time=dt, n_states=12, scales=state_scale)
+    screen = MarginScreen(ctrl, sample_time=dt, delay_samples=delay, inputs=itf.input_names,
+                          input_scale=itf.input_limits)
+    eq = plant.equilibrium
+    task = RobustTask(nominal=itf, params=params, screen=screen, eq_position=eq.position.copy(),
+                      eq_quaternion=eq.quaternion.copy(), points=pts, evaluations=int(refine_evaluations))
+    opts = campaign or CampaignOptions()
+    name = controller_name or getattr(controller, "name", type(controller).__name__)
+    ident = {"design_sha256": design_hash(design), "controller": str(name),
+             "controller_sha256": content_hash(ctrl), "delay_samples": delay, "sample_time_s": dt.hex(),
+             "points_sha256": content_hash(pts), "box": [dataclasses.asdict(p) for p in params]}
+    camp = Campaign(kind="worst_case_margins", label=f"{design.name} worst-case margins",
+                    chunk_fn=robust_chunk,
+                    payload=task, size=int(pts.shape[0]), chunk_size=int(opts.chunk_size or CHUNK_SAMPLES),
+                    identity=jsonable(ident), unit="plant", cost_s=pts.shape[0] * COST_PER_PLANT_S)
+    res = run_campaign(camp, dataclasses.replace(opts, store=None if opts.store is None else
+                                                 _sub(opts.store, "samples")))
+    table = res.table
+    stats = [res.stats]
+    cols = {k: table.column(k).to_numpy(zero_copy_only=False) for k in METRICS}
+    valid = table.column("valid").to_numpy(zero_copy_only=False).astype(bool)
+    # step 2: local refinement from the worst samples of each margin
+    starts, metrics, origin = [], [], []
+    n = len(params)
+    if refine_starts and n:
+        for metric in METRICS:
+            order = np.argsort(cols[metric], kind="stable")
+            picked = [int(i) for i in order if valid[i]][: int(refine_starts)]
+            for i in picked:
+                starts.append(pts[i])
+                metrics.append(metric)
+                origin.append(i)
+    refined = None
+    plants = int(pts.shape[0])
+    if starts:
+        rtask = dataclasses.replace(task, starts=np.array(starts), start_metrics=tuple(metrics))
+        rcamp = Campaign(kind="worst_case_refinement", label=f"{design.name} worst-case refinement",
+                         chunk_fn=refine_chunk, payload=rtask, size=len(starts), chunk_size=1,
+                         identity=jsonable({**ident, "starts_sha256": content_hash(np.array(starts)),
+                                            "metrics": list(metrics),
+                                            "evaluations": int(refine_evaluations)}),
+                         unit="refinement", cost_s=len(starts) * refine_evaluations * COST_PER_PLANT_S)
+        rres = run_campaign(rcamp, dataclasses.replace(opts, chunk_size=1, store=None if opts.store is None
+                                                       else _sub(opts.store, "refinement")))
+        refined = rres.table
+        stats.append(rres.stats)
+        plants += int(np.sum(refined.column("evaluations").to_numpy()))
+    # step 3: the worst point of each margin, by loop_margins
+    worst = {}
+    for metric in METRICS:
+        i = int(np.argmin(np.where(np.isfinite(cols[metric]), cols[metric], 1e6)))
+        best_u, best_v, found = pts[i], float(cols[metric][i]), f"sample {i}"
+        if refined is not None:
+            rm = refined.column("metric").to_pylist()
+            rv = refined.column("value").to_numpy()
+            ru = np.asarray(refined.column("u").combine_chunks().flatten()).reshape(len(rm), -1)
+            for k, (mm, v) in enumerate(zip(rm, rv, strict=True)):
+                if mm == metric and v < best_v:
+                    best_u, best_v, found = ru[k, :n], float(v), f"refinement from sample {origin[k]}"
+        worst[metric] = _worst_point(task, controller, metric, best_u, found, dt, itf.input_limits)
+    nominal = ScreenMargins(**{f.name: _cell(table, f.name, 0) for f in dataclasses.fields(ScreenMargins)})
+    refine_txt = (f", then {len(starts)} bounded Powell refinements of <= {refine_evaluations} plants from "
+                  f"the {refine_starts} worst samples of each margin") if starts else ""
+    return WorstCaseMargins(
+        design=design.name, controller=str(name), parameters=params, method=how + refine_txt,
+        delay_samples=delay, sample_time=dt, table=table, refinements=refined, worst=worst, nominal=nominal,
+        plants=plants, invalid=int((~valid).sum()), campaign=stats)
+
+
+def _cell(table, name, i):
+    v = table.column(name)[i].as_py()
+    return v
+
+
+def _sub(store, name):
+    from pathlib import Path
+
+    return Path(store) / name
+
+
+def judge_worst_case(design, controller, plant, requirements, *, controller_name: str | None = None,
+                     campaign: CampaignOptions | None = None, state_scale=None):
+    """The worst-case search of :func:`worst_case_margins` and its declared requirements.
+
+    Parameters
+    ----------
+    design : Design
+    controller
+        The verified controller.
+    plant : LinearPlant
+        Its nominal plant.
+    requirements : Requirements
+        With at least one of :data:`~fpcontrol.design.requirements.ROBUST_KEYS`.
+    controller_name : str, optional
+    campaign : CampaignOptions, optional
+        Where the plants are evaluated.
+    state_scale : (12,) array, optional
+
+    Returns
+    -------
+    (WorstCaseMargins, list of RequirementResult)
+
+    Raises
+    ------
+    DesignError
+        The design declares no ``[uncertainty]`` table (naming the requirement).
+    """
+    if design.uncertainty is None:
+        where = str(design.source) if design.source is not None else f"design {design.name!r}"
+        key = next(iter(requirements.robust))
+        raise DesignError(f"{where}: [requirements] {key} needs an [uncertainty] table (the box the worst "
+                          "case is searched over)")
+    wc = worst_case_margins(design, controller, controller_name=controller_name, plant=plant,
+                            delay_samples=requirements.delay_samples, campaign=campaign,
+                            state_scale=state_scale)
+    return wc, wc.requirement_results(requirements)
