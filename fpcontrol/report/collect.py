@@ -42,7 +42,11 @@ __all__ = [
     "MarginsData",
     "MonteCarloData",
     "ManeuverRun",
+    "BasinData",
+    "RobustnessData",
     "MC_BAND_POINTS",
+    "REPORT_BASIN_CELLS",
+    "REPORT_ROBUST_SAMPLES",
     "PAPER_TABLE_II",
     "collect_report",
     "available",
@@ -244,6 +248,10 @@ class ReportData:
     requirements : list of RequirementResult or Unavailable
     maneuver : ManeuverRun, Unavailable or None
         None when the design declares no ``[control.maneuver]``.
+    basin : BasinData or Unavailable
+        The capture-basin atlas and the energy certificate.
+    robustness : RobustnessData or Unavailable
+        The worst-case margins over the ``[uncertainty]`` box.
     provenance : Provenance
     extra : dict
         Sections added by later stages (free-form, shown where a template reads them).
@@ -265,6 +273,8 @@ class ReportData:
     monte_carlo: Any = None
     requirements: Any = None
     maneuver: Any = None
+    basin: Any = None
+    robustness: Any = None
     provenance: Provenance | None = None
     extra: dict = field(default_factory=dict)
 
@@ -281,6 +291,8 @@ class ReportData:
             "closed_loop": self.closed_loop,
             **({} if self.maneuver is None else {"maneuver": self.maneuver}),
             "monte_carlo": self.monte_carlo,
+            "basin": self.basin,
+            "robustness": self.robustness,
             "requirements": self.requirements,
         }
 
@@ -460,6 +472,7 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None,
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
     )
     _collect_downstream(data, runs=runs, seed=seed, campaign=campaign)
+    _collect_where_it_works(data, campaign=campaign)
     mc = data.monte_carlo
     data.provenance = _provenance(design, seed=mc.result.seed if available(mc) else seed, runs=runs)
     return data
@@ -644,3 +657,117 @@ def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campai
         return
     for key, value in _downstream_of(data.verification, design).items():
         setattr(data, key, value)
+
+
+# ---------------------------------------------------------------------------- where it works
+#: Largest atlas a report flies per controller: the ``[basin]`` grid is coarsened to at most
+#: this many states (a Sobol atlas to this many samples); ``fpcontrol basin`` flies it whole.
+REPORT_BASIN_CELLS = 400
+#: Latin-hypercube plants of the report's worst-case search when the verdict ran none (no
+#: ``min_worst_case_*`` requirement declared), without local refinement.
+REPORT_ROBUST_SAMPLES = 32
+
+
+@dataclass(frozen=True)
+class BasinData:
+    """The capture-basin atlas of the report and the energy certificate.
+
+    Attributes
+    ----------
+    atlas : BasinAtlas
+    declared_cells : int
+        States per controller of the design's ``[basin]`` table.
+    thresholds : dict
+        Declared ``min_basin_box_mm`` / ``min_certified_offset_mm``.
+    """
+
+    atlas: Any
+    declared_cells: int
+    thresholds: dict
+
+    @property
+    def certificate(self):
+        return self.atlas.certificate
+
+    @property
+    def reduced(self) -> bool:
+        """The report flies a coarser atlas than the ``[basin]`` table declares."""
+        return self.atlas.cells.size < self.declared_cells
+
+
+@dataclass(frozen=True)
+class RobustnessData:
+    """The worst-case margins over the uncertainty box.
+
+    Attributes
+    ----------
+    result : WorstCaseMargins
+    thresholds : dict
+        Declared ``min_worst_case_*`` requirements.
+    from_verdict : bool
+        The verification stage's search (judged); else the report's smaller one.
+    """
+
+    result: Any
+    thresholds: dict
+    from_verdict: bool
+
+
+def _report_basin_settings(settings):
+    """The ``[basin]`` table coarsened to :data:`REPORT_BASIN_CELLS` states."""
+    import dataclasses as _dc
+    import math as _math
+
+    if settings.cells <= REPORT_BASIN_CELLS:
+        return settings
+    if settings.sampling == "grid":
+        d = len(settings.axes)
+        p = max(3, int(_math.floor(REPORT_BASIN_CELLS ** (1.0 / d) + 1e-9)))
+        p -= (p + 1) % 2  # odd: the equilibrium stays a grid point of a symmetric range
+        return _dc.replace(settings, points=max(3, p))
+    return _dc.replace(settings, samples=REPORT_BASIN_CELLS)
+
+
+def _basin(design: Design, cset, verdict, campaign):
+    from ..verify.basin import run_basin_atlas
+
+    if design.basin is None:
+        raise _NotDeclared("the design declares no [basin] table (axes and ranges of the atlas)")
+    cert = getattr(verdict, "certificate", None) if available(verdict) else None
+    atlas = run_basin_atlas(design, controller_set=cset, settings=_report_basin_settings(design.basin),
+                            certificate=cert, campaign=campaign)
+    return BasinData(atlas=atlas, declared_cells=design.basin.cells,
+                     thresholds=dict(requirements_of(design).basin))
+
+
+def _robustness(design: Design, cset, verdict, campaign):
+    from ..verify.robust import worst_case_margins
+
+    req = requirements_of(design)
+    if available(verdict) and verdict.robustness is not None:
+        return RobustnessData(result=verdict.robustness, thresholds=dict(req.robust), from_verdict=True)
+    if design.uncertainty is None:
+        raise _NotDeclared("the design declares no [uncertainty] table, so there is no box to search")
+    name = req.controller
+    if name not in cset:
+        raise _NotDeclared(f"the [requirements] controller {name!r} is not synthesized")
+    wc = worst_case_margins(design, cset[name], controller_name=name, plant=cset.plant,
+                            delay_samples=req.delay_samples, samples=REPORT_ROBUST_SAMPLES, refine_starts=0,
+                            campaign=campaign)
+    return RobustnessData(result=wc, thresholds=dict(req.robust), from_verdict=False)
+
+
+class _NotDeclared(FPControlError):
+    """A section whose input the design does not declare (shown as not available)."""
+
+
+def _collect_where_it_works(data: ReportData, *, campaign=None) -> None:
+    """The capture basin and the worst-case margins (after the verification stage)."""
+    import dataclasses as _dc
+
+    design = data.design
+    side = None if campaign is None else _dc.replace(campaign, store=None, fresh=False)
+    data.basin = _after((data.controllers,), "capture basin", _basin, design, data.controllers,
+                        data.verification, side)
+    data.robustness = _after((data.controllers,), "worst-case margins", _robustness, design,
+                             data.controllers, data.verification, side)

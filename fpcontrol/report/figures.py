@@ -24,7 +24,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
-           "time_history_figure", "loop_figure", "monte_carlo_figure", "DPI", "WIDTH_IN"]
+           "time_history_figure", "loop_figure", "monte_carlo_figure", "basin_figure",
+           "margin_histogram_figure", "OUTCOME_COLORS", "DPI", "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -633,3 +634,161 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
         "of the uncertainty; the worst gap staying above the required minimum; no run lost."
     )
     return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
+
+
+# ---------------------------------------------------------------------------- capture basin
+#: Outcome colours of the atlas (held, contact, escaped, undecided, invalid start).
+OUTCOME_COLORS = ("#3c9d5d", "#c0392b", "#e08a1e", "#b8b8b8", "#222222")
+
+
+def _slice(atlas, i: int, j: int):
+    """Cells of the 2-D slice through the equilibrium of axes ``i, j`` of a grid atlas:
+    (index array (p, p) into the cells, x values, y values) in file units."""
+    cells = atlas.cells
+    p = int(cells.settings.points)
+    d = len(cells.axes)
+    vals = cells.grid_values()
+    at = [int(np.argmin(np.abs(v))) for v in vals]
+    idx = np.empty((p, p), dtype=np.int64)
+    for a in range(p):
+        for b in range(p):
+            sub = list(at)
+            sub[i], sub[j] = a, b
+            idx[a, b] = np.ravel_multi_index(tuple(sub), (p,) * d)
+    ax_i, ax_j = cells.axes[i], cells.axes[j]
+    return idx, vals[i] / ax_i.scale, vals[j] / ax_j.scale
+
+
+def basin_figure(atlas, pair=(0, 1)) -> Figure:
+    """Outcome regions of every controller of an atlas over two of its axes.
+
+    A grid atlas is cut through the equilibrium (the other axes at the grid point nearest
+    zero); a Sobol atlas is projected (every sample drawn). The energy certificate's set is
+    outlined in blue, the LQR's sampled Lyapunov level set dashed in purple on the panels of
+    the discrete LQR, and each controller's largest held box dotted.
+
+    Parameters
+    ----------
+    atlas : BasinAtlas
+    pair : (int, int)
+        The two axes (indices into ``atlas.cells.axes``); a one-axis atlas draws a strip.
+
+    Returns
+    -------
+    Figure
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    cells = atlas.cells
+    names = list(atlas.controllers)
+    d = len(cells.axes)
+    i, j = (pair[0], pair[1]) if d >= 2 else (0, 0)
+    ax_i, ax_j = cells.axes[i], cells.axes[j]
+    cmap = ListedColormap(OUTCOME_COLORS)
+    norm = BoundaryNorm(np.arange(-0.5, len(OUTCOME_COLORS) + 0.5), cmap.N)
+    n = len(names)
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(1, n, figsize=(WIDTH_IN, 3.0 if n > 1 else 3.6), layout="constrained",
+                                 squeeze=False)
+        for k, name in enumerate(names):
+            ax = axes[0, k]
+            ca = atlas.controllers[name]
+            if cells.is_grid and d >= 2:
+                idx, xv, yv = _slice(atlas, i, j)
+                ax.pcolormesh(xv, yv, ca.outcome[idx].T, cmap=cmap, norm=norm, shading="nearest")
+                if np.any(ca.certified[idx]) and not np.all(ca.certified[idx]):
+                    ax.contour(xv, yv, ca.certified[idx].T.astype(float), levels=[0.5], colors="#1f5fa8",
+                               linewidths=1.3)
+                if name == "dlqr" and np.any(ca.in_level_set[idx]):
+                    ax.contour(xv, yv, ca.in_level_set[idx].T.astype(float), levels=[0.5], colors="#7b2d8e",
+                               linewidths=1.1, linestyles="--")
+            elif cells.is_grid:
+                xv = cells.grid_values()[0] / ax_i.scale
+                ax.pcolormesh(xv, [0, 1], ca.outcome[None, :], cmap=cmap, norm=norm, shading="nearest")
+                ax.set_yticks([])
+            else:
+                X = cells.coordinates(0, cells.size)
+                xs, ys = X[:, i] / ax_i.scale, X[:, j] / ax_j.scale
+                ax.scatter(xs, ys, c=[OUTCOME_COLORS[c] for c in ca.outcome], s=4, lw=0)
+                cert = ca.certified
+                if np.any(cert):
+                    ax.scatter(xs[cert], ys[cert], s=8, facecolors="none", edgecolors="#1f5fa8", lw=0.5)
+            if ca.box.held and d >= 2:
+                lo, hi = ca.box.low, ca.box.high
+                ax.add_patch(matplotlib.patches.Rectangle(
+                    (lo[i] / ax_i.scale, lo[j] / ax_j.scale), (hi[i] - lo[i]) / ax_i.scale,
+                    (hi[j] - lo[j]) / ax_j.scale, fill=False, ls=":", lw=1.3, ec="k"))
+            ax.plot([0], [0] if d >= 2 else [0.5], marker="+", color="k", ms=8, mew=1.2)
+            ax.set_title(_plain(f"{name} ({ca.duration:g} s)"))
+            ax.set_xlabel(_plain(f"δ{ax_i.label}"))
+            if d >= 2:
+                ax.set_ylabel(_plain(f"δ{ax_j.label}"))
+        labels = ("held", "contact", "escaped", "undecided", "invalid start")
+        handles = [matplotlib.patches.Patch(color=c, label=o)
+                   for c, o in zip(OUTCOME_COLORS, labels, strict=True)]
+        handles += [Line2D([], [], color="#1f5fa8", lw=1.3, label="energy certificate (proved)"),
+                    Line2D([], [], color="#7b2d8e", lw=1.1, ls="--",
+                           label="dlqr level set (sampled, not proved)"),
+                    Line2D([], [], color="k", lw=1.3, ls=":", label="largest held box")]
+        fig.legend(handles=handles, loc="outside lower center", ncol=4, frameon=False)
+        uri = _encode(fig)
+    how = ("cut through the equilibrium (the other axes at their grid point nearest zero)"
+           if cells.is_grid else "projected (every sample drawn; hollow blue: inside the certificate)")
+    if d == 1:
+        how = "along its one axis"
+    caption = (f"Outcome of every initial state of the atlas, {how}, on the nonlinear model: without "
+               "control (passive) and with each controller, for the time limit in each title. The blue "
+               "outline is the energy certificate's set (states in it are proved to stay pinned); the "
+               "dashed purple outline the discrete LQR's Lyapunov level set where the decrease held on "
+               "every sample (sampled, not proved); the dotted rectangle the largest box of held states. "
+               "Look for: the held region (green) around the equilibrium (+) and how far it reaches "
+               "toward contact; held states outside the certificate are captured too, but without proof.")
+    key = f"basin_{ax_i.key}_{ax_j.key}" if d >= 2 else f"basin_{ax_i.key}"
+    return Figure(key, f"Capture basin over {ax_i.state} and {ax_j.state}" if d >= 2 else
+                  f"Capture basin along {ax_i.state}", caption, uri)
+
+
+def margin_histogram_figure(worst, thresholds=None) -> Figure:
+    """Histograms of the disk, gain and phase margins over the samples of a worst-case search.
+
+    Parameters
+    ----------
+    worst : WorstCaseMargins
+    thresholds : dict, optional
+        Declared ``min_worst_case_*`` requirements, drawn as lines.
+
+    Returns
+    -------
+    Figure
+    """
+    th = thresholds or {}
+    panels = (("disk_margin", "disk margin α", "min_worst_case_disk_margin", ""),
+              ("gain_margin_db", "gain margin (dB)", "min_worst_case_gain_margin_db", " dB"),
+              ("phase_margin_deg", "phase margin (deg)", "min_worst_case_phase_margin_deg", " deg"))
+    valid = worst.column("valid").astype(bool)
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.5), layout="constrained")
+        for ax, (col, label, key, _) in zip(axes, panels, strict=True):
+            v = worst.column(col).astype(float)[valid]
+            v = v[np.isfinite(v)]
+            if v.size:
+                ax.hist(v, bins=min(40, max(5, v.size // 6)), color="#7a8fa6", alpha=0.85)
+            if worst.nominal is not None and np.isfinite(getattr(worst.nominal, col)):
+                ax.axvline(getattr(worst.nominal, col), color="k", ls="--", lw=1.0)
+            wp = worst.worst.get(col)
+            if wp is not None and np.isfinite(wp.value):
+                ax.axvline(wp.value, color="#b3261e", lw=1.2)
+            if key in th:
+                ax.axvline(th[key], color="#b3261e", ls=":", lw=1.2)
+            ax.set_xlabel(label)
+            ax.set_ylabel("plants")
+        handles = [Line2D([], [], color="k", ls="--", label="nominal plant"),
+                   Line2D([], [], color="#b3261e", lw=1.2, label="worst case (loop_margins)"),
+                   Line2D([], [], color="#b3261e", ls=":", lw=1.2, label="requirement")]
+        fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
+        uri = _encode(fig)
+    caption = (f"Margins of the fixed nominal controller on each of the {int(valid.sum())} perturbed "
+               f"plants of the search ({worst.method}): discrete loop with {worst.delay_samples} sample(s) "
+               "of delay, each plant with its own equilibrium and linearization. Look for: the spread "
+               "against the nominal (dashed) and the worst case (red) against the requirement (dotted).")
+    return Figure("robustness", "Margins over the uncertainty box", caption, uri)

@@ -47,7 +47,8 @@ from ..plant.rotations import (
 )
 from .closedloop import loss_thresholds
 
-__all__ = ["BoundaryMinimum", "EnergyCertificate", "energy_certificate", "safe_set_measure",
+__all__ = ["BoundaryMinimum", "EnergyCertificate", "energy_certificate", "safe_set_measure", "sample_inside",
+           "CertificateTest", "certificate_test", "certificate_chunk",
            "CERTIFICATE_AXES", "DEFAULT_STARTS", "DEFAULT_SAMPLES"]
 
 #: Translation axes along which the certified offset at rest is stated.
@@ -645,3 +646,230 @@ def energy_certificate(interface: Interface, equilibrium=None, *, contact_gap: f
         max_speed_m_s=math.sqrt(2.0 * dE / interface.body.mass), max_rate_rad_s=rates,
         mass_kg=float(interface.body.mass), position_m=eq.position.copy(), quaternion=eq.quaternion.copy(),
         damping=damping, interface=interface)
+
+
+# ---------------------------------------------------------------------------- the test
+def sample_inside(cert: EnergyCertificate, n: int, rng, *, near_boundary: float = 0.5) -> np.ndarray:
+    """``n`` states of the certified set ``{x ∈ S : E(x) < E_c}``.
+
+    Poses by rejection (uniform offsets within the escape distance of the equilibrium plus
+    the largest magnet lever arm, rotation vectors uniform in the ball of the largest
+    certified rotation at rest, accepted where ``V < E_c`` inside ``S``); velocity and rate in
+    a uniformly random direction of the mass-weighted 6-D velocity space, with kinetic energy
+    ``f (E_c − V)``: ``f`` uniform in (0, 1) for a share ``1 − near_boundary`` of the states,
+    and within 1e-3 of 1 for the others (the states the certificate is tightest on).
+
+    Parameters
+    ----------
+    cert : EnergyCertificate
+    n : int
+    rng : numpy.random.Generator
+    near_boundary : float
+        Share of the states with ``E`` within 0.1 % of ``E_c − V`` below ``E_c``.
+
+    Returns
+    -------
+    (n, 13) array
+    """
+    from ..plant.rotations import rotvec_to_quaternion
+
+    itf = cert.interface
+    reach = cert.escape_distance_m + max(float(np.linalg.norm(m.position)) for m in itf.magnets)
+    rot = max(max(v) for v in cert.rotations_at_rest_rad.values())
+    rot = min(rot * 1.5, math.pi)
+    poses = []
+    need = int(n)
+    for _ in range(10000):
+        k = max(4 * need, 1000)
+        r = cert.position_m + rng.uniform(-reach, reach, (k, 3))
+        th = rng.standard_normal((k, 3))
+        th *= (rot * rng.uniform(size=(k, 1)) ** (1.0 / 3.0)) / np.linalg.norm(th, axis=1, keepdims=True)
+        q = quaternion_multiply(np.broadcast_to(cert.quaternion, (k, 4)), rotvec_to_quaternion(th))
+        X = _states(r, q)
+        ok = cert.contains(X)
+        poses.append(X[ok])
+        need -= int(ok.sum())
+        if need <= 0:
+            break
+    X = np.concatenate(poses)[: int(n)]
+    if X.shape[0] < n:
+        raise SimulationError(f"could draw only {X.shape[0]} of {n} states inside the certificate")
+    V = itf.energy(X)
+    budget = np.maximum(cert.critical_energy_J - V, 0.0)
+    f = rng.uniform(size=n)
+    m = int(round(near_boundary * n))
+    f[:m] = 1.0 - 1e-3 * rng.uniform(size=m)
+    f = np.minimum(f, 1.0 - 1e-9)
+    d = rng.standard_normal((n, 6))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    kin = f * budget  # kinetic energy: ½ m |v|² + ½ ωᵀ I ω = kin, split along d
+    mass = itf.body.mass
+    Lc = np.linalg.cholesky(itf.body.inertia)
+    s = np.sqrt(2.0 * kin)[:, None]
+    X[:, 3:6] = s * d[:, 0:3] / math.sqrt(mass)
+    X[:, 10:13] = np.linalg.solve(Lc.T, (s * d[:, 3:6]).T).T  # ωᵀ I ω = |Lᵀ ω|²
+    return X
+
+
+@dataclass(frozen=True)
+class CertificateTest:
+    """States drawn inside the certificate, flown without control.
+
+    Attributes
+    ----------
+    runs : int
+    duration_s : float
+    step_s : float
+        RK4 step.
+    lost : int
+        Runs that reached contact or escape (the certificate says none can).
+    non_finite : int
+        Runs whose integration failed.
+    max_energy_rise : float
+        Largest ``(E(t_end) − E(0)) / (E_c − E_eq)`` over the runs that kept pinning: the
+        integrator's energy error (the model's energy cannot rise).
+    min_gap_mm : float
+        Smallest gap any run reached.
+    critical_energy_J : float
+    seed : int
+    campaign : CampaignStats or None
+    """
+
+    runs: int
+    duration_s: float
+    step_s: float
+    lost: int
+    non_finite: int
+    max_energy_rise: float
+    min_gap_mm: float
+    critical_energy_J: float
+    seed: int
+    campaign: object = None
+
+    @property
+    def passed(self) -> bool:
+        return self.lost == 0 and self.non_finite == 0
+
+    def to_dict(self) -> dict:
+        return jsonable({k: getattr(self, k) for k in ("runs", "duration_s", "step_s", "lost", "non_finite",
+                                                      "max_energy_rise", "min_gap_mm", "critical_energy_J",
+                                                      "seed", "passed")})
+
+
+@dataclass(frozen=True)
+class _TestTask:
+    cert: EnergyCertificate
+    plant: object
+    duration: float
+    sample_time: float
+    substeps: int
+    seed: int
+
+
+def certificate_chunk(task: _TestTask, start: int, stop: int, progress=None) -> dict:
+    """Runs ``start .. stop-1`` of a certificate test (states drawn from ``(seed, start, stop)``).
+
+    Parameters
+    ----------
+    task : _TestTask
+    start, stop : int
+    progress : callable, optional
+
+    Returns
+    -------
+    dict of columns
+        ``run``, ``lost_reason``, ``energy_rise`` (relative), ``min_gap_mm``.
+    """
+    from .closedloop import simulate_batch
+
+    cert = task.cert
+    itf = cert.interface
+    rng = np.random.default_rng(np.random.SeedSequence([int(task.seed), 14, 4, int(start), int(stop)]))
+    X0 = sample_inside(cert, int(stop) - int(start), rng)
+    res = simulate_batch([itf] * X0.shape[0], task.plant, np.zeros((itf.n_inputs, 12)), X0,
+                         duration=task.duration, sample_time=task.sample_time, substeps=task.substeps,
+                         delay_samples=0, progress=progress)
+    E0 = itf.energy(X0)
+    fin = res.final_state
+    rise = np.full(X0.shape[0], np.nan)
+    ok = np.array([not m.lost_pinning for m in res.metrics])
+    if np.any(ok):
+        rise[ok] = (itf.energy(fin[ok]) - E0[ok]) / cert.margin_J
+    return {"run": np.arange(start, stop, dtype=np.int64),
+            "lost_reason": np.array([m.lost_reason for m in res.metrics], dtype=object),
+            "energy_rise": rise, "min_gap_mm": np.array([m.min_gap_mm for m in res.metrics])}
+
+
+def _test_step(cert: EnergyCertificate, plant, rng) -> float:
+    """An RK4 step that resolves the stiffest motion inside the certificate: ``0.2/ω`` with
+    ``ω²`` the largest stiffness eigenvalue over mass (or inertia) at the certified poses of
+    smallest gap."""
+    from ..plant.jacobians import wrench_jacobian
+
+    itf = cert.interface
+    X = sample_inside(cert, 2000, rng, near_boundary=0.0)
+    gap, _ = safe_set_measure(itf, X)
+    w2 = 0.0
+    I_min = float(np.min(np.linalg.eigvalsh(itf.body.inertia)))
+    for i in np.argsort(gap)[:40]:
+        K = -wrench_jacobian(itf, X[i, 0:3], X[i, 6:10])[2][:, :6]
+        Ks = 0.5 * (K + K.T)
+        w2 = max(w2, float(np.max(np.linalg.eigvalsh(Ks[0:3, 0:3]))) / itf.body.mass,
+                 float(np.max(np.linalg.eigvalsh(Ks[3:6, 3:6]))) / I_min)
+    w2 = max(w2, float(np.max(np.abs(np.linalg.eigvals(plant.A)))) ** 2)
+    return 0.2 / math.sqrt(w2)
+
+
+def certificate_test(design, cert: EnergyCertificate, *, runs: int, duration: float = 0.5, seed: int = 0,
+                     plant=None, campaign=None) -> CertificateTest:
+    """Fly ``runs`` states drawn inside the certificate without control: none may lose pinning.
+
+    Parameters
+    ----------
+    design : Design
+    cert : EnergyCertificate
+    runs : int
+        States (>= 1).
+    duration : float, s
+        Simulated time of each.
+    seed : int
+    plant : LinearPlant, optional
+        The nominal plant (its equilibrium); derived when omitted.
+    campaign : CampaignOptions, optional
+        Where the runs go (chunks of 1000).
+
+    Returns
+    -------
+    CertificateTest
+    """
+    from ..plant.linearization import linearize
+    from .campaign import Campaign, CampaignOptions, design_hash, run_campaign
+
+    if isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 1:
+        raise SimulationError(f"certificate test runs = {runs!r} must be an integer >= 1")
+    if not (math.isfinite(duration) and duration > 0):
+        raise SimulationError(f"certificate test duration = {duration!r} s must be > 0")
+    plant = linearize(design) if plant is None else plant
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 14, 5]))
+    h = _test_step(cert, plant, rng)
+    dt = float(design.sample_time or plant.sample_time or 1e-3)
+    sub = max(1, int(math.ceil(dt / h)))
+    task = _TestTask(cert=cert, plant=plant, duration=float(duration), sample_time=dt, substeps=sub,
+                     seed=int(seed))
+    ident = {"design_sha256": design_hash(design), "critical_energy_J": float(cert.critical_energy_J).hex(),
+             "duration_s": float(duration).hex(), "substeps": sub, "seed": int(seed)}
+    steps = int(round(duration / dt)) * sub
+    camp = Campaign(kind="certificate_test", label=f"{design.name} certificate test", chunk_fn=certificate_chunk,
+                    payload=task, size=int(runs), chunk_size=int((campaign.chunk_size if campaign else None)
+                                                                or 1000),
+                    identity=ident, unit="run", cost_s=runs * steps * 5e-6)
+    res = run_campaign(camp, campaign or CampaignOptions())
+    reason = res.column("lost_reason")
+    rise = res.column("energy_rise").astype(float)
+    return CertificateTest(
+        runs=int(runs), duration_s=float(duration), step_s=dt / sub,
+        lost=int(np.sum((reason == "contact") | (reason == "escaped"))),
+        non_finite=int(np.sum(reason == "non-finite")),
+        max_energy_rise=float(np.nanmax(rise)) if np.any(np.isfinite(rise)) else math.nan,
+        min_gap_mm=float(np.min(res.column("min_gap_mm"))), critical_energy_J=cert.critical_energy_J,
+        seed=int(seed), campaign=res.stats)
