@@ -13,6 +13,8 @@ COMMANDS = [
     "verify",
     "check",
     "sweep",
+    "basin",
+    "robust",
     "init",
     "completion",
 ]

@@ -212,6 +212,14 @@ def build_figures(data: ReportData) -> dict:
         out["monte_carlo"] = _fig.monte_carlo_figure(
             mc.result.bands, nominal=nominal, min_gap_m=mc.requirements.min_gap,
             runs=mc.result.runs)
+    if available(data.basin):
+        at = data.basin.atlas
+        d = len(at.cells.axes)
+        for pair in ([(i, j) for i in range(d) for j in range(i + 1, d)] or [(0, 0)])[:3]:
+            f = _fig.basin_figure(at, pair)
+            out[f.key] = f
+    if available(data.robustness):
+        out["robustness"] = _fig.margin_histogram_figure(data.robustness.result, data.robustness.thresholds)
     return out
 
 

@@ -716,8 +716,8 @@ def _check_ranges(design, settings: BasinSettings, eq) -> None:
                 raise DesignError(
                     f"{settings.where(a.key)} = [{a.low_file:g}, {a.high_file:g}]: the start {a.state} = "
                     f"{v / a.scale:g} {a.unit} (the other states at the equilibrium) puts magnet "
-                    f"{itf.magnets[i].name!r} {-gaps[i, k] * 1e3:.4g} mm behind superconductor "
-                    f"{itf.superconductors[k].name!r}; the range must keep every magnet in front of every "
+                    f"{itf.magnets[i].name!r} on or behind superconductor {itf.superconductors[k].name!r} "
+                    f"(gap {gaps[i, k] * 1e3:.4g} mm); the range must keep every magnet in front of every "
                     "surface")
 
 
