@@ -4,8 +4,6 @@ over the [uncertainty] box, their requirements in the gate, the CLI and bad inpu
 import json
 import math
 import re
-import subprocess
-import sys
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -286,9 +284,13 @@ NEW_KEYS = ("min_worst_case_disk_margin", "min_worst_case_gain_margin_db", "min_
             "min_certified_offset_mm", "min_basin_box_mm")
 
 
-def test_each_new_requirement_fails_check_when_the_design_misses_it(tmp_path):
+def test_each_new_requirement_fails_check_when_the_design_misses_it(tmp_path, monkeypatch, capsys):
     """Thresholds the design cannot meet, one per new key: check exits 1 and the JUnit file
-    names exactly these five failures (the other requirements still pass)."""
+    names exactly these five failures (the other requirements still pass). In-process with
+    the worst-case search cut to the box's vertices (no local refinement) to keep it short."""
+    from fpcontrol.verify import robust
+
+    monkeypatch.setattr(robust, "DEFAULT_REFINE_STARTS", 0)
     text = _text(SMALL_BASIN, **ROBUST_UNC,
                  **{"min_certified_offset_mm = 2.0": "min_certified_offset_mm = 50.0",
                     "min_basin_box_mm = 1.0": "min_basin_box_mm = 50.0",
@@ -298,14 +300,16 @@ def test_each_new_requirement_fails_check_when_the_design_misses_it(tmp_path):
     p = tmp_path / "impossible.toml"
     p.write_text(text.replace('name = "zhu2018_table1"', 'name = "impossible"'), encoding="utf-8")
     junit = tmp_path / "j.xml"
-    r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "check", str(p), "--no-monte-carlo",
-                        "--scheduler", "in-process", "--junit", str(junit)],
-                       capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r.returncode == 1, r.stdout + r.stderr
+    rc = main(["check", str(p), "--no-monte-carlo", "--scheduler", "in-process", "--junit", str(junit)])
+    out = capsys.readouterr().out
+    assert rc == 1, out
     failures = ET.parse(junit).getroot().findall(".//testcase[failure]")
     assert sorted(f.get("name") for f in failures) == sorted(NEW_KEYS)
     for f in failures:
         assert f.get("name") in f.find("failure").get("message")
+    passed = [c.get("name") for c in ET.parse(junit).getroot().findall(".//testcase")
+              if c.find("failure") is None]
+    assert "min_disk_margin[discrete]" in passed and "pinning" in passed
 
 
 def test_shipped_table1_passes_its_certificate_and_basin_requirements(table1):

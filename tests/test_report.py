@@ -102,7 +102,8 @@ def test_report_files_exist_and_pdf_has_text(zhu_report):
     assert n >= 8
     for needle in ("zhu2018_table1", "Equilibrium", "Validity envelope", "Table II",
                    "Stability margins", "Loop-at-a-time", "disk margin", "Monte Carlo envelopes",
-                   "Requirements", "min_pass_rate_pct", "Provenance"):
+                   "Requirements", "min_pass_rate_pct", "Provenance", "Capture basin",
+                   "Energy certificate", "Robustness over the uncertainty box"):
         assert needle in text, f"{needle!r} missing from the PDF text"
     assert "Not available" not in text
     assert sorted(p.name for p in zhu_report.iterdir()) == ["report.html", "report.pdf"]
@@ -112,7 +113,8 @@ def test_html_is_self_contained_with_embedded_figures(zhu_report):
     html = (zhu_report / "report.html").read_text(encoding="utf-8")
     imgs = re.findall(r'<img src="([^"]+)"', html)
     ids = re.findall(r'<figure id="fig-([a-z_]+)"', html)
-    assert ids == ["configuration", "envelope", "poles", "loops", "closed_loop", "monte_carlo"]
+    assert ids == ["configuration", "envelope", "poles", "loops", "closed_loop", "monte_carlo",
+                   "basin_z_mm_vz_mm_s", "robustness"]
     assert len(imgs) == len(ids)
     assert all(src.startswith("data:image/png;base64,") for src in imgs)
     # nothing to fetch: no external URLs, no linked stylesheets or scripts
@@ -217,6 +219,30 @@ def test_monte_carlo_bands_and_pass_rates(zhu_data, drawn):
     for key, v in mc.per_requirement.items():
         assert f"<td>{key}</td>" in section
         assert render_mod._num(v["pass_rate_pct"], 4) in section
+
+
+def test_capture_basin_and_robustness_sections(zhu_data, drawn):
+    """Section 8.2 shows the atlas counts and the certificate the verdict judged; 8.3 the
+    worst case of each margin with its parameters."""
+    html = render_html(zhu_data)
+    from fpcontrol.report.collect import available
+
+    b, r = zhu_data.basin, zhu_data.robustness
+    assert available(b) and available(r)
+    cert = zhu_data.verification.certificate  # judged: min_certified_offset_mm is declared
+    assert cert is not None and b.certificate.critical_energy_J == cert.critical_energy_J
+    sec = html[html.index('id="basin"'):html.index('id="robustness"')]
+    assert render_mod._num(cert.critical_energy_J, 6) in sec
+    for name, ca in b.atlas.controllers.items():
+        assert f"<td>{name}</td>" in sec and sum(ca.counts[o] for o in
+                                                  ("held", "contact", "escaped", "undecided", "invalid_start")) == 225
+    assert "sampled, not proved" in sec
+    rob = html[html.index('id="robustness"'):html.index('id="requirements"')]
+    import html as html_mod
+
+    for p in r.result.parameters:
+        assert html_mod.escape(p.label) in rob  # escaped: the magnet name is hostile
+    assert "the report's short search" in rob  # no min_worst_case_* declared for Table I
 
 
 def test_table_ii_beside_both_conventions(zhu_data):

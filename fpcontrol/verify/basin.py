@@ -753,7 +753,7 @@ def run_basin_atlas(design, *, controllers=None, controller_set=None, settings: 
     level_set : LevelSet, optional
         Already computed (else the discrete LQR's, when the design synthesizes one).
     level_set_samples : int
-        States per trial of :func:`lyapunov_level_set`.
+        States per trial of :func:`lyapunov_level_set` (0: no level set).
 
     Returns
     -------
@@ -811,7 +811,9 @@ def run_basin_atlas(design, *, controllers=None, controller_set=None, settings: 
             cert, cert_reason = None, str(e)
     ls, ls_reason = level_set, ""
     if ls is None:
-        if "dlqr" in cs:
+        if not level_set_samples:
+            ls_reason = "not computed (level_set_samples = 0)"
+        elif "dlqr" in cs:
             try:
                 ls = lyapunov_level_set(itf, plant, cs["dlqr"], samples=level_set_samples, seed=s.seed)
             except SimulationError as e:
@@ -958,7 +960,7 @@ def judge_basin(design, controller_set, requirements, *, campaign: CampaignOptio
                               "z_mm) in [basin.axes]")
         name = requirements.controller
         atlas = run_basin_atlas(design, controllers=[name], controller_set=controller_set, certificate=cert,
-                                campaign=campaign)
+                                campaign=campaign, level_set_samples=0)  # the level set only draws
         hw, axis = atlas.box_half_width_mm(name)
         ca = atlas.controllers[name]
         detail = (f"along {axis}; {ca.counts['held']} of {atlas.cells.size} states held ({ca.held_rule}, "

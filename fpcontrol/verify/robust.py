@@ -866,7 +866,7 @@ def _worst_point(task, controller, metric, u, found_by, dt, input_scale):
 
 def worst_case_margins(design, controller, *, controller_name: str | None = None, plant=None,
                        delay_samples: int | None = None, samples: int | None = None,
-                       refine_starts: int = DEFAULT_REFINE_STARTS,
+                       refine_starts: int | None = None,
                        refine_evaluations: int = DEFAULT_REFINE_EVALUATIONS, seed: int | None = None,
                        campaign: CampaignOptions | None = None, state_scale=None) -> WorstCaseMargins:
     """Worst-case margins of a fixed controller over the design's ``[uncertainty]`` box.
@@ -885,8 +885,8 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
         Computation delay; ``[requirements] delay_samples`` by default.
     samples : int, optional
         Latin-hypercube samples; given, they replace the vertices of a small box too.
-    refine_starts : int
-        Local refinements per margin (0: none).
+    refine_starts : int, optional
+        Local refinements per margin (0: none; default :data:`DEFAULT_REFINE_STARTS`).
     refine_evaluations : int
         Plants per refinement.
     seed : int, optional
@@ -915,6 +915,7 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
                         ("refine_evaluations", refine_evaluations, 1)):
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo):
             raise DesignError(f"worst-case search {name} = {v!r} must be an integer >= {lo}")
+    refine_starts = DEFAULT_REFINE_STARTS if refine_starts is None else refine_starts
     req = design.requirements
     delay = int(req.delay_samples if (delay_samples is None and req is not None) else (delay_samples or 0))
     plant = linearize(design) if plant is None else plant
