@@ -41,7 +41,8 @@ def test_shipped_designs_load(design_path):
     d = load_design(design_path)
     assert d.name == design_path.stem
     assert d.interface.n_magnets >= 1 and d.interface.n_superconductors >= 1
-    assert d.initial_state.shape == (13,)
+    # a free target adds its own 13 states (fpcontrol.plant.twobody)
+    assert d.initial_state.shape == ((26,) if d.free_target else (13,))
     assert d.sample_time is not None and d.sample_time > 0
 
 

@@ -20,9 +20,11 @@ from .. import _checks
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
 from ..plant.states import LINEAR_STATE_NAMES
+from ..plant.twobody import TwoBody
 from ._toml import Table
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
+from .target import TargetSettings, read_orbit, read_target
 
 __all__ = ["Design", "load_design", "loads_design"]
 
@@ -40,9 +42,11 @@ class Design:
     description : str
         Free text from the file, shown in reports (escaped there).
     interface : Interface
-        The nonlinear image model.
-    initial_state : (13,) array
-        Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
+        The nonlinear image model: the chaser over the superconductors (and coils), in the
+        inertial frame for a fixed target, in the target's body frame for a free one.
+    initial_state : (13,) or (26,) array
+        Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``; for a free target the
+        chaser's then the target's, inertial (:mod:`fpcontrol.plant.twobody`).
     sample_time : float or None
         Controller sample time, s (``[control] sample_time_s``).
     sensors : tuple of str or None
@@ -56,6 +60,11 @@ class Design:
         Validated ``[uncertainty]`` (Monte Carlo); None when absent.
     source : Path or None
         The file the design was read from.
+    target : TargetSettings or None
+        The validated ``[target]`` table; None without one (a fixed target).
+    model : Interface or TwoBody
+        What the nonlinear runs integrate: the interface for a fixed target, the
+        :class:`~fpcontrol.plant.twobody.TwoBody` (chaser, free target, orbit) otherwise.
     """
 
     name: str
@@ -68,6 +77,22 @@ class Design:
     requirements: Requirements | None = None
     uncertainty: Uncertainty | None = None
     source: Path | None = None
+    target: TargetSettings | None = None
+    model: Interface | TwoBody | None = None
+
+    def __post_init__(self):
+        if self.model is None:
+            object.__setattr__(self, "model", self.interface)
+
+    @property
+    def free_target(self) -> bool:
+        """Whether the target is a free body (the model is a :class:`TwoBody`)."""
+        return isinstance(self.model, TwoBody)
+
+    @property
+    def input_limits(self) -> np.ndarray:
+        """Saturation limit of every input of the model, in its unit."""
+        return self.model.input_limits
 
     @classmethod
     def from_interface(
@@ -76,9 +101,24 @@ class Design:
         sensors: tuple[str, ...] | None = None, control: ControlSettings | None = None,
         requirements: Requirements | None = None, uncertainty: Uncertainty | None = None,
     ) -> Design:
-        """A design built in code. ``initial_state`` defaults to rest at field cooling."""
-        x0 = interface.field_cooled_state() if initial_state is None else initial_state
-        x0 = _checks.vector(np.asarray(x0, dtype=float).tolist(), 13, "initial_state")
+        """A design built in code. ``initial_state`` defaults to rest at field cooling.
+
+        ``interface`` may be a :class:`~fpcontrol.plant.twobody.TwoBody`: the design then
+        has a free target (at rest at the origin by default, the chaser at rest at its
+        field-cooling pose relative to it).
+        """
+        model = interface
+        if isinstance(model, TwoBody):
+            interface = model.interface
+            n = 26
+            x0 = initial_state
+            if x0 is None:
+                x0 = model.absolute_states(interface.field_cooled_state(),
+                                           np.r_[np.zeros(6), 0.0, 0.0, 0.0, 1.0, np.zeros(3)])
+        else:
+            n = 13
+            x0 = interface.field_cooled_state() if initial_state is None else initial_state
+        x0 = _checks.vector(np.asarray(x0, dtype=float).tolist(), n, "initial_state")
         if sample_time is not None:
             sample_time = _checks.positive(sample_time, "sample_time")
         if sensors is not None:
@@ -89,9 +129,14 @@ class Design:
         control = ControlSettings(sample_time=sample_time) if control is None else control
         if sample_time is None:
             sample_time = control.sample_time
+        target = None
+        if isinstance(model, TwoBody):
+            target = TargetSettings(fixed=False, body=model.target, actuators=model.target_actuators,
+                                    superconductors=interface.superconductors, coils=interface.coils,
+                                    initial_state=np.asarray(x0[13:], dtype=float))
         return cls(name=name, interface=interface, initial_state=x0, description=description,
                    sample_time=sample_time, sensors=sensors, control=control,
-                   requirements=requirements, uncertainty=uncertainty)
+                   requirements=requirements, uncertainty=uncertainty, target=target, model=model)
 
 
 # ---------------------------------------------------------------------------- sections
@@ -110,7 +155,8 @@ _ENV_KEYS = (
 _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
-    "environment", "actuators", "sensors", "control", "requirements", "uncertainty",
+    "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "target",
+    "orbit",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -218,10 +264,29 @@ def _read(data: dict, where: str) -> Design:
         m, lim = _prefixed(t, _read_magnet, t, i)
         magnets.append(m)
         current_limits.append(lim)
+    tgt_t = top.table("target")
+    target = None if tgt_t is None else read_target(tgt_t)
+    free = target is not None and target.free
     sc_tables = top.array_of_tables("superconductors")
-    if not sc_tables:
-        raise DesignError(f"{where}: at least one [[superconductors]] table is required")
+    if free and sc_tables:
+        raise DesignError(
+            f"{where}: [[superconductors]] #1 point_m = {_show_vec(sc_tables[0].data.get('point_m'))} "
+            "is not on the target: with a free [target] every superconductor belongs to it; "
+            "declare them as [[target.superconductors]] (target body frame)"
+        )
     scs = [_prefixed(t, _read_superconductor, t, i) for i, t in enumerate(sc_tables)]
+    if target is not None:
+        scs += list(target.superconductors)
+    if not scs:
+        raise DesignError(f"{where}: at least one [[superconductors]] table is required"
+                          + (" ([[target.superconductors]] for a free target)" if free else ""))
+    orbit_t = top.table("orbit")
+    mean_motion = 0.0
+    if orbit_t is not None:
+        mean_motion = read_orbit(orbit_t)
+        if not free:
+            raise DesignError(f"{where}: [orbit] mean_motion_rad_s = {mean_motion:g} needs a free "
+                              "[target] (the Hill terms act on the relative motion of two free bodies)")
 
     init_t = top.table("initial")
     fc_t = top.table("field_cooling")
@@ -256,6 +321,15 @@ def _read(data: dict, where: str) -> Design:
     fext = text = np.zeros(3)
     if env is not None:
         env.check_keys(_ENV_KEYS)
+        if free:
+            for key in _ENV_KEYS:
+                if env.has(key):
+                    raise env.error(
+                        key, env.raw(key),
+                        "only makes sense for superconductors fixed in the lab: with a free [target] "
+                        "no uniform gravity, inertial damping or constant load applies (remove the "
+                        "key, or set [target] fixed = true)"
+                    )
         gravity = env.vector("gravity_m_s2", 3, default=np.zeros(3))
         ct = env.number("translational_damping_N_s_m", 0.0, nonneg=True)
         cr = env.number("rotational_damping_N_m_s_rad", 0.0, nonneg=True)
@@ -282,6 +356,12 @@ def _read(data: dict, where: str) -> Design:
     for j, (m, lim) in enumerate(zip(magnets, current_limits, strict=True)):
         if lim is not None:
             actuators.append(Actuator(f"i_{m.name}", "current", lim, magnet=j))
+    coils = () if target is None else target.coils
+    if target is not None:
+        _check_names(where, magnets, coils)
+        actuators += list(target.coil_actuators)
+    target_actuators = [] if not free else list(target.actuators)
+    all_inputs = actuators + target_actuators
 
     sensors = None
     sens = top.table("sensors")
@@ -293,7 +373,10 @@ def _read(data: dict, where: str) -> Design:
     ctrl = top.table("control")
     control = ControlSettings()
     if ctrl is not None:
-        control = read_control(ctrl, [a.name for a in actuators], [a.unit for a in actuators])
+        control = read_control(ctrl, [a.name for a in all_inputs], [a.unit for a in all_inputs])
+        if free and control.nmpc is not None:
+            raise DesignError(f"{where}: [control.nmpc] is not available with a free [target]: the NMPC "
+                              "predicts with the one-body model; use [control.mpc] on the relative plant")
     sample_time = control.sample_time
 
     req_t = top.table("requirements")
@@ -302,11 +385,13 @@ def _read(data: dict, where: str) -> Design:
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
     top.finish(_TOP_KEYS)
 
+    if target is not None:
+        _check_coils(where, target, magnets, scs, ((fpos, fq, "field-cooling"), (ipos, iq, "initial")))
     try:
         interface = Interface(
             body, magnets, scs, field_cooling_position=fpos, field_cooling_quaternion=fq,
             gravity=gravity, translational_damping=ct, rotational_damping=cr,
-            actuators=actuators, external_force=fext, external_torque=text,
+            actuators=actuators, external_force=fext, external_torque=text, coils=coils,
         )
     except DesignError as e:
         raise DesignError(f"{where}: {e}") from None
@@ -326,12 +411,61 @@ def _read(data: dict, where: str) -> Design:
             f"{where}: the image force at the initial pose is not finite: magnets, moments or gaps are "
             "out of the range of the dipole model"
         )
+    model = interface
+    if free:
+        try:
+            model = TwoBody(interface, target.body, target_actuators=target_actuators,
+                            mean_motion=mean_motion)
+        except DesignError as e:
+            raise DesignError(f"{where}: {e}") from None
+        # [initial] is the chaser relative to the target (target frame); [target] is inertial
+        x0 = model.absolute_states(x0, target.initial_state)
     return Design(
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
-        source=None if where == "<string>" else Path(where),
+        source=None if where == "<string>" else Path(where), target=target, model=model,
     )
+
+
+def _show_vec(v) -> str:
+    from ._toml import show
+
+    return show(v)
+
+
+def _check_names(where: str, magnets, coils) -> None:
+    mnames = {m.name for m in magnets}
+    for c in coils:
+        if c.name in mnames:
+            raise DesignError(f"{where}: [[target.coils]] name = {c.name!r} is also a magnet's name: coil "
+                              "and magnet names must differ (their inputs are i_<name>)")
+
+
+def _check_coils(where: str, target: TargetSettings, magnets, scs, poses) -> None:
+    """Coils in front of every superconductor and away from every magnet, with the key."""
+    from ..plant.rotations import rotation_matrix
+
+    for coil, t in zip(target.coils, target.coil_tables, strict=True):
+        key = f"{where}: {t.label} position_m = {_show_vec(coil.position)}"
+        for s in scs:
+            gap = float((coil.position - s.point) @ s.normal)
+            if gap <= MIN_GAP_M:
+                raise DesignError(
+                    f"{key} is {-gap * 1e3:.3g} mm behind the surface of superconductor {s.name!r} "
+                    f"(inside it): a coil must be in front of every superconductor surface (on the "
+                    f"side its normal points to, by more than {MIN_GAP_M * 1e3:g} mm)"
+                )
+        for pos, q, label in poses:
+            R = rotation_matrix(q)
+            for m in magnets:
+                p = pos + R @ m.position
+                dist = float(np.linalg.norm(p - coil.position))
+                if dist <= MIN_GAP_M:
+                    raise DesignError(
+                        f"{key} coincides with magnet {m.name!r} at the {label} pose ({dist * 1e3:.3g} "
+                        f"mm apart): a coil and a magnet must be more than {MIN_GAP_M * 1e3:g} mm apart"
+                    )
 
 
 def loads_design(text: str, *, where: str = "<string>") -> Design:

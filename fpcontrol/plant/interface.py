@@ -17,8 +17,9 @@ Frames and conventions
 * Attitude is a unit quaternion, scalar last ``[x, y, z, w]`` as in
   :class:`scipy.spatial.transform.Rotation`, mapping body vectors to inertial ones.
 * The 13-element state is ``[r (3, N, m), v (3, N, m/s), q (4), omega (3, B, rad/s)]``.
-* Inputs are the declared actuators: body-frame forces (N), body-frame torques (N·m) and
-  electromagnet current deviations (A).
+* Inputs are the declared actuators: body-frame forces (N), body-frame torques (N·m),
+  electromagnet current deviations (A) and the current (A) or voltage (V) deviations of
+  coils fixed in the superconductors' frame (:class:`Coil`, on the target).
 
 Physics (Zhu & Peck 2018, Kordyuk 1998)
 ---------------------------------------
@@ -32,6 +33,20 @@ The interaction energy is ``U = −Σ_i m_i · (B_frozen(r_i) + ½ B_mobile(r_i)
 mobile term is the energy of an induced (linear-response) field. Because the mirror kernel
 is reciprocal (``m_i · B_mob,j(r_i) = m_j · B_mob,i(r_j)``), the forces and torques obtained
 by holding the images fixed as sources are exactly ``−∇U``; the tests check this.
+
+Coils fixed in the superconductors' frame (:class:`Coil`) act on every magnet with their own
+field and with the superconductors' response to them. An ideal pinned superconductor
+screens every change of the applied field after cooling, so a coil at ``P`` whose moment
+was ``m(I_fc)`` at field cooling leaves a frozen image ``−S m(I_fc)`` and has a mobile image
+``S m(I)`` at the same mirror point ``P'`` (it does not move): the net image is
+``S (m(I) − m(I_fc))`` at ``P'``. Each magnet feels the coil and its net images with full
+weight in the energy (``U_coil = −Σ_i m_i · (B_coil + B_coil image)``; the coil's own ½
+mobile term and the magnets' ½ terms against the coil's mobile image add up by
+reciprocity). Forces between a coil, its own images and the superconductors are internal
+to the target. ``docs/free_target.md`` has the derivation and its checks.
+
+With no superconductor at all (an interface of "warm" superconductors, or a body in free
+flight) the image terms vanish; coils still act directly.
 """
 
 from __future__ import annotations
@@ -52,18 +67,21 @@ from .dipole import (
     moment_from_electromagnet,
     moment_from_surface_field,
 )
-from .rotations import rotation_matrix_components
+from .rotations import quaternion_rate_components, rotation_matrix_components
 
 __all__ = [
     "Magnet",
     "Superconductor",
     "RigidBody",
     "Actuator",
+    "Coil",
     "Interface",
     "MIN_GAP_M",
 ]
 
 _MIN_SEPARATION_M = 1e-9
+#: Kinds of :class:`Actuator`.
+ACTUATOR_KINDS = ("force", "torque", "current", "coil_current", "coil_voltage")
 #: Smallest magnet-to-surface gap accepted at field cooling and at the initial pose, m.
 #: A point dipole closer than a micrometre to the surface is outside the model.
 MIN_GAP_M = 1e-6
@@ -220,6 +238,61 @@ class Superconductor:
 
 
 @dataclass(frozen=True)
+class Coil:
+    """An electromagnet fixed in the superconductors' frame (on the target), paper eq. (3).
+
+    Its moment is ``I · turns · loop_area`` along ``axis``; its current (or voltage, through
+    ``I = V / R``) deviation from the field-cooling value is a control input.
+
+    Parameters
+    ----------
+    position : (3,) array, m
+        Centre of the coil in the superconductors' frame (the target's body frame).
+    axis : (3,) array
+        Direction of the coil's moment for a positive current; normalized.
+    turns : float
+        Number of turns, > 0.
+    loop_area : float, m²
+        Area of one turn, > 0.
+    resistance : float, Ω
+        Coil resistance, > 0 (turns a voltage input into a current, eq. 3).
+    field_cooling_current : float, A
+        Current while the superconductors were field-cooled (0: the coil was off).
+    name : str
+        Label used in messages, reports and input names.
+    """
+
+    position: np.ndarray
+    axis: np.ndarray
+    turns: float
+    loop_area: float
+    resistance: float
+    field_cooling_current: float = 0.0
+    name: str = "coil"
+
+    def __post_init__(self):
+        what = f"Coil {self.name!r}"
+        object.__setattr__(self, "position", _checks.vector(self.position, 3, f"{what} position"))
+        object.__setattr__(self, "axis", _checks.unit_vector(self.axis, f"{what} axis"))
+        object.__setattr__(self, "turns", _checks.positive(self.turns, f"{what} turns"))
+        object.__setattr__(self, "loop_area", _checks.positive(self.loop_area, f"{what} loop_area"))
+        object.__setattr__(self, "resistance",
+                           _checks.positive(self.resistance, f"{what} resistance"))
+        object.__setattr__(self, "field_cooling_current", _checks.finite_scalar(
+            self.field_cooling_current, f"{what} field_cooling_current"))
+
+    @property
+    def moment_per_ampere(self) -> np.ndarray:
+        """Moment per ampere of coil current, ``turns · loop_area · axis``, A·m²/A."""
+        return self.turns * self.loop_area * self.axis
+
+    @property
+    def field_cooling_moment(self) -> np.ndarray:
+        """Moment at field cooling, A·m² (paper eq. 3 with ``V/R = I_fc``)."""
+        return self.field_cooling_current * self.moment_per_ampere
+
+
+@dataclass(frozen=True)
 class RigidBody:
     """Mass and inertia of the flux-pinned body.
 
@@ -247,14 +320,18 @@ class Actuator:
     ----------
     name : str
         Input name (``fx``, ``tz``, ``i_coil``...).
-    kind : {"force", "torque", "current"}
-        Body-frame force (N), body-frame torque (N·m) or electromagnet current deviation (A).
+    kind : {"force", "torque", "current", "coil_current", "coil_voltage"}
+        Body-frame force (N), body-frame torque (N·m), electromagnet current deviation (A),
+        or the current (A) or voltage (V) deviation of a :class:`Coil` from its
+        field-cooling value.
     limit : float
         Symmetric saturation limit in the input's unit; ``inf`` for none.
     axis : (3,) array
         Body-frame direction for force and torque inputs.
     magnet : int
         Index of the driven electromagnet for current inputs.
+    coil : int
+        Index of the driven coil for coil inputs.
     """
 
     name: str
@@ -262,11 +339,13 @@ class Actuator:
     limit: float = np.inf
     axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
     magnet: int = -1
+    coil: int = -1
 
     def __post_init__(self):
-        if self.kind not in ("force", "torque", "current"):
+        if self.kind not in ACTUATOR_KINDS:
             raise DesignError(
-                f"Actuator {self.name!r} kind = {self.kind!r} must be 'force', 'torque' or 'current'"
+                f"Actuator {self.name!r} kind = {self.kind!r} must be one of "
+                + ", ".join(repr(k) for k in ACTUATOR_KINDS)
             )
         if not (self.limit > 0.0):
             raise DesignError(f"Actuator {self.name!r} limit = {self.limit!r} must be > 0")
@@ -277,8 +356,9 @@ class Actuator:
 
     @property
     def unit(self) -> str:
-        """Unit of the input: ``"N"``, ``"N*m"`` or ``"A"``."""
-        return {"force": "N", "torque": "N*m", "current": "A"}[self.kind]
+        """Unit of the input: ``"N"``, ``"N*m"``, ``"A"`` or ``"V"``."""
+        return {"force": "N", "torque": "N*m", "current": "A", "coil_current": "A",
+                "coil_voltage": "V"}[self.kind]
 
 
 def _rotate(R, v, be: Backend, *, lift: bool):
@@ -291,6 +371,34 @@ def _rotate_T(R, v):
     return tuple(R[0][c] * v[0] + R[1][c] * v[1] + R[2][c] * v[2] for c in range(3))
 
 
+def _body_inputs(actuators, u, offset: int):
+    """Body-frame force and torque components of the force and torque actuators; actuator
+    ``ia`` reads input ``u[offset + ia]``."""
+    Fb = [0.0, 0.0, 0.0]
+    Tb = [0.0, 0.0, 0.0]
+    for ia, act in enumerate(actuators):
+        if act.kind == "force":
+            for c in range(3):
+                if act.axis[c] != 0.0:
+                    Fb[c] = Fb[c] + float(act.axis[c]) * u[offset + ia]
+        elif act.kind == "torque":
+            for c in range(3):
+                if act.axis[c] != 0.0:
+                    Tb[c] = Tb[c] + float(act.axis[c]) * u[offset + ia]
+    return tuple(Fb), tuple(Tb)
+
+
+def _euler_rate(I, Iinv, w, torque):
+    """Euler's equations ``ω̇ = I⁻¹ (τ − ω × I ω)``, body axes, on components (``I`` and
+    ``I⁻¹`` nested 3-tuples of floats or per-run arrays)."""
+    wx, wy, wz = w
+    Iw = tuple(I[c][0] * wx + I[c][1] * wy + I[c][2] * wz for c in range(3))
+    gyro = cross3(w, Iw)
+    net = tuple(torque[c] - gyro[c] for c in range(3))
+    return tuple(Iinv[c][0] * net[0] + Iinv[c][1] * net[1] + Iinv[c][2] * net[2]
+                 for c in range(3))
+
+
 class Interface:
     """A rigid body carrying magnets, flux-pinned to superconducting planes.
 
@@ -301,7 +409,9 @@ class Interface:
     magnets : sequence of Magnet
         Magnets fixed on the body (body-frame positions relative to the centre of mass).
     superconductors : sequence of Superconductor
-        Superconducting planes fixed in the inertial frame.
+        Superconducting planes fixed in the inertial frame (the target's frame for a free
+        target). May be empty: then no image acts (a body in free flight, or every
+        superconductor warm).
     field_cooling_position : (3,) array, m
         Centre-of-mass position at field cooling.
     field_cooling_quaternion : (4,) array, optional
@@ -318,12 +428,16 @@ class Interface:
         Constant load on the centre of mass, inertial frame.
     external_torque : (3,) array, N·m, optional
         Constant torque about the centre of mass, inertial frame.
+    coils : sequence of Coil, optional
+        Electromagnets fixed in the superconductors' frame; their current or voltage
+        inputs are ``"coil_current"`` / ``"coil_voltage"`` actuators.
 
     Raises
     ------
     DesignError
         When a magnet is on or behind a superconductor surface at field cooling, when two
-        dipoles coincide, or when an argument is malformed.
+        dipoles coincide, when a coil is on or behind a superconductor surface or at a
+        magnet's field-cooled position, or when an argument is malformed.
     """
 
     def __init__(
@@ -340,16 +454,19 @@ class Interface:
         actuators: Sequence[Actuator] = (),
         external_force=(0.0, 0.0, 0.0),
         external_torque=(0.0, 0.0, 0.0),
+        coils: Sequence[Coil] = (),
     ):
         if not isinstance(body, RigidBody):
             raise DesignError(f"Interface body must be a RigidBody, not {type(body).__name__}")
         self.body = body
         self.magnets = tuple(magnets)
         self.superconductors = tuple(superconductors)
+        self.coils = tuple(coils)
         if not self.magnets:
             raise DesignError("Interface needs at least one magnet")
-        if not self.superconductors:
-            raise DesignError("Interface needs at least one superconductor")
+        for c in self.coils:
+            if not isinstance(c, Coil):
+                raise DesignError(f"Interface coils must be Coil objects, not {type(c).__name__}")
         for m in self.magnets:
             if not isinstance(m, Magnet):
                 raise DesignError(f"Interface magnets must be Magnet objects, not {type(m).__name__}")
@@ -381,9 +498,18 @@ class Interface:
                 raise DesignError(
                     f"Actuator {a.name!r} drives magnet index {a.magnet}, which is not an electromagnet"
                 )
+            if a.kind in ("coil_current", "coil_voltage") and not 0 <= a.coil < len(self.coils):
+                raise DesignError(
+                    f"Actuator {a.name!r} drives coil index {a.coil}; the interface has "
+                    f"{len(self.coils)} coil(s)"
+                )
         mnames = [m.name for m in self.magnets]
         if len(set(mnames)) != len(mnames):
             raise DesignError(f"magnet names {mnames} must be unique")
+        cnames = [c.name for c in self.coils]
+        if len(set(cnames)) != len(cnames) or set(cnames) & set(mnames):
+            raise DesignError(f"coil names {cnames} must be unique and differ from the magnet "
+                              f"names {mnames}")
         self._build_tables()
         self._check_geometry()
 
@@ -403,8 +529,8 @@ class Interface:
             for ia, a in enumerate(self.actuators)
             if a.kind == "current"
         ]
-        n = np.array([s.normal for s in self.superconductors])  # (K, 3)
-        O = np.array([s.point for s in self.superconductors])
+        n = np.array([s.normal for s in self.superconductors]).reshape(K, 3)
+        O = np.array([s.point for s in self.superconductors]).reshape(K, 3)
         # sources ordered (k, j): index k * M + j
         jj = np.tile(np.arange(M), K)
         kk = np.repeat(np.arange(K), M)
@@ -429,6 +555,7 @@ class Interface:
         g = self._pair_source
         self._frozen_pair_pos = tuple(fpos[g, c].copy() for c in range(3))
         self._frozen_pair_mom = tuple(fmom[g, c].copy() for c in range(3))
+        self._build_coil_tables(n, O)
         # actuator allocation (body frame)
         nu = len(self.actuators)
         self._B_force = np.zeros((3, nu))
@@ -447,6 +574,39 @@ class Interface:
         self._I = tuple(tuple(float(v) for v in row) for row in I)
         self._Iinv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(I))
 
+    def _build_coil_tables(self, n, O):
+        """Coil sources: each coil, then its net image in every superconductor (order
+        ``(c, [direct, k = 0..K-1])``), paired with every magnet target-major."""
+        M, K, C = self._M, self._K, len(self.coils)
+        self._n_coil_sources = Q = C * (1 + K)
+        # coil inputs: (actuator index, coil index, amperes per input unit)
+        self._coil_inputs = [
+            (ia, a.coil, 1.0 if a.kind == "coil_current" else 1.0 / self.coils[a.coil].resistance)
+            for ia, a in enumerate(self.actuators) if a.kind in ("coil_current", "coil_voltage")
+        ]
+        if not Q:
+            return
+        pos = np.zeros((Q, 3))
+        base = np.zeros((Q, 3))
+        per = np.zeros((C, Q, 3))  # moment per ampere of coil c's current, per source
+        for c, coil in enumerate(self.coils):
+            s0 = c * (1 + K)
+            a = coil.moment_per_ampere
+            pos[s0] = coil.position
+            base[s0] = coil.field_cooling_moment
+            per[c, s0] = a
+            for k in range(K):
+                nk = n[k]
+                S = np.eye(3) - 2.0 * np.outer(nk, nk)
+                pos[s0 + 1 + k] = coil.position - 2.0 * float((coil.position - O[k]) @ nk) * nk
+                per[c, s0 + 1 + k] = S @ a  # net image S (m(I) - m(I_fc)): zero at u = 0
+        self._coil_source_positions = pos
+        g = np.tile(np.arange(Q), M)  # pairs target-major: magnet i, source s -> i * Q + s
+        self._coil_pair_target = np.repeat(np.arange(M), Q)
+        self._coil_pair_pos = tuple(pos[g, c].copy() for c in range(3))
+        self._coil_pair_base = tuple(base[g, c].copy() for c in range(3))
+        self._coil_pair_per = tuple(per[cc][g, c].copy() for cc in range(C) for c in range(3))
+
     def _check_geometry(self):
         gaps = self.gaps(self.fc_position, self.fc_quaternion)  # (M, K)
         for i, m in enumerate(self.magnets):
@@ -457,6 +617,25 @@ class Interface:
                         f"{s.name!r} at the field-cooling pose: it must be in front of the surface "
                         f"(on the side the normal points to, by more than {MIN_GAP_M * 1e3:g} mm)"
                     )
+        if self.coils:
+            p_fc, _ = self.magnet_states(self.fc_position, self.fc_quaternion)
+            for coil in self.coils:
+                for k, s in enumerate(self.superconductors):
+                    gap = float((coil.position - s.point) @ s.normal)
+                    if gap <= MIN_GAP_M:
+                        raise DesignError(
+                            f"coil {coil.name!r} is {gap * 1e3:.3g} mm from superconductor "
+                            f"{s.name!r}: it must be in front of the surface (on the side the "
+                            f"normal points to, by more than {MIN_GAP_M * 1e3:g} mm), not inside it"
+                        )
+                for i, m in enumerate(self.magnets):
+                    dist = float(np.linalg.norm(p_fc[i] - coil.position))
+                    if dist <= MIN_GAP_M:
+                        raise DesignError(
+                            f"coil {coil.name!r} at {coil.position.tolist()} m coincides with "
+                            f"magnet {m.name!r} at the field-cooling pose ({dist * 1e3:.3g} mm "
+                            f"apart): two dipoles must be more than {MIN_GAP_M * 1e3:g} mm apart"
+                        )
         p = self._body_positions
         for i in range(self._M):
             for j in range(i + 1, self._M):
@@ -528,11 +707,13 @@ class Interface:
         energy : component, J
             Interaction energy ``−Σ m_i·(B_frozen + ½ B_mobile)``.
         """
-        return self._terms(r, q, self._currents(u) if u is not None and len(u) else None, backend)
+        return self._terms(r, q, self._currents(u) if u is not None and len(u) else None, backend,
+                           self._coil_currents(u) if u is not None and len(u) else None)
 
-    def _terms(self, r, q, currents, be: Backend):
+    def _terms(self, r, q, currents, be: Backend, coil_currents=None):
         """:meth:`terms` with ``currents`` = ``[(magnet, current component (A), moment per
-        ampere (3,)), ...]`` or None."""
+        ampere (3,)), ...]`` or None, and ``coil_currents`` = ``[(coil, current deviation
+        component (A)), ...]`` or None."""
         M, S = self._M, self._M * self._K
         R = rotation_matrix_components(q)
         C = be.const
@@ -546,6 +727,10 @@ class Interface:
                     mu[c] = mu[c] + be.lift(cur) * C(e * per_amp[c])
         m = _rotate(R, tuple(mu), be, lift=True)
         p = tuple(be.lift(r[c]) + arm[c] for c in range(3))
+        if not S:
+            # no superconductor: no image acts
+            zero = tuple(0.0 * arm[c] for c in range(3))
+            return self._with_coils(p, m, arm, zero, zero, zero, be, coil_currents)
         mob_pos, mob_mom = self._mobile(p, m, be)
         # pairs, target-major
         tgt, sel = self._pair_target, self._pair_source
@@ -564,6 +749,8 @@ class Interface:
         Fi = tuple(be.block_sum(F_f[c] + F_m[c], M, S) for c in range(3))
         Bf = tuple(be.block_sum(B_f[c], M, S) for c in range(3))
         Bm = tuple(be.block_sum(B_m[c], M, S) for c in range(3))
+        if self._n_coil_sources:
+            return self._with_coils(p, m, arm, Fi, Bf, Bm, be, coil_currents)
         Bi = tuple(Bf[c] + Bm[c] for c in range(3))
         tau_i = tuple(
             x + y for x, y in zip(cross3(arm, Fi), cross3(m, Bi), strict=True)
@@ -571,6 +758,34 @@ class Interface:
         F = tuple(be.total(Fi[c]) for c in range(3))
         tau = tuple(be.total(tau_i[c]) for c in range(3))
         U = -be.total(dot3(m, tuple(Bf[c] + 0.5 * Bm[c] for c in range(3))))
+        return F, tau, U
+
+    def _with_coils(self, p, m, arm, Fi, Bf, Bm, be: Backend, coil_currents):
+        """Add the coils and their net images (full weight) to the per-magnet image force
+        ``Fi`` and fields ``Bf`` (frozen) and ``Bm`` (mobile), then sum at the centre of
+        mass."""
+        M, Q = self._M, self._n_coil_sources
+        Bc = tuple(0.0 * Bf[c] for c in range(3))
+        if Q:
+            C = be.const
+            tgt = self._coil_pair_target
+            pa = tuple(be.gather(p[c], tgt) for c in range(3))
+            a = tuple(be.gather(m[c], tgt) for c in range(3))
+            rho = tuple(pa[c] - C(self._coil_pair_pos[c]) for c in range(3))
+            b = [C(self._coil_pair_base[c]) for c in range(3)]
+            for coil, cur in coil_currents or ():
+                per = self._coil_pair_per[3 * coil:3 * coil + 3]
+                for c in range(3):
+                    b[c] = b[c] + be.lift(cur) * C(per[c])
+            F_c = dipole_force(a, tuple(b), rho, be)
+            B_c = dipole_field(tuple(b), rho, be)
+            Fi = tuple(Fi[c] + be.block_sum(F_c[c], M, Q) for c in range(3))
+            Bc = tuple(be.block_sum(B_c[c], M, Q) for c in range(3))
+        Bi = tuple(Bf[c] + Bm[c] + Bc[c] for c in range(3))
+        tau_i = tuple(x + y for x, y in zip(cross3(arm, Fi), cross3(m, Bi), strict=True))
+        F = tuple(be.total(Fi[c]) for c in range(3))
+        tau = tuple(be.total(tau_i[c]) for c in range(3))
+        U = -be.total(dot3(m, tuple(Bf[c] + 0.5 * Bm[c] + Bc[c] for c in range(3))))
         return F, tau, U
 
     def _mobile(self, p, m, be: Backend):
@@ -590,6 +805,11 @@ class Interface:
 
     def _currents(self, u):
         return [(j, u[ia], per_amp) for ia, j, per_amp in self._current_inputs]
+
+    def _coil_currents(self, u):
+        if not self._coil_inputs:
+            return None
+        return [(c, u[ia] if scale == 1.0 else scale * u[ia]) for ia, c, scale in self._coil_inputs]
 
     def rhs(self, x, u=(), backend: Backend = NUMPY):
         """Time derivative of the 13 states on component tuples (numpy or CasADi).
@@ -618,41 +838,21 @@ class Interface:
         """
         be = backend
         r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
-        F, tau, _ = self._terms(r, q, self._currents(u) if u else None, be)
+        F, tau, _ = self._terms(r, q, self._currents(u) if u else None, be,
+                                self._coil_currents(u) if u else None)
         R = rotation_matrix_components(q)
         mass = self.body.mass
-        Fb = [0.0, 0.0, 0.0]
-        Tb = [0.0, 0.0, 0.0]
-        for ia, act in enumerate(self.actuators):
-            if act.kind == "force":
-                for c in range(3):
-                    if act.axis[c] != 0.0:
-                        Fb[c] = Fb[c] + float(act.axis[c]) * u[ia]
-            elif act.kind == "torque":
-                for c in range(3):
-                    if act.axis[c] != 0.0:
-                        Tb[c] = Tb[c] + float(act.axis[c]) * u[ia]
-        Fn = _rotate(R, tuple(Fb), be, lift=False)
+        Fb, Tb = _body_inputs(self.actuators, u, 0)
+        Fn = _rotate(R, Fb, be, lift=False)
         ct, cr = self.translational_damping, self.rotational_damping
         g, Fe, Te = self._g, self._Fe, self._Te
         acc = tuple(
             (F[c] + Fn[c] + Fe[c] - ct * v[c]) / mass + g[c] for c in range(3)
         )
-        qx, qy, qz, qw = q
-        wx, wy, wz = w
-        qdot = (
-            0.5 * (qw * wx + qy * wz - qz * wy),
-            0.5 * (qw * wy + qz * wx - qx * wz),
-            0.5 * (qw * wz + qx * wy - qy * wx),
-            -0.5 * (qx * wx + qy * wy + qz * wz),
-        )
+        qdot = quaternion_rate_components(q, w)
         tau_b = _rotate_T(R, tuple(tau[c] + Te[c] for c in range(3)))
-        I, Iinv = self._I, self._Iinv
-        Iw = tuple(I[c][0] * wx + I[c][1] * wy + I[c][2] * wz for c in range(3))
-        gyro = cross3(w, Iw)
-        net = tuple(tau_b[c] + Tb[c] - cr * w[c] - gyro[c] for c in range(3))
-        wdot = tuple(Iinv[c][0] * net[0] + Iinv[c][1] * net[1] + Iinv[c][2] * net[2]
-                     for c in range(3))
+        wdot = _euler_rate(self._I, self._Iinv, w,
+                           tuple(tau_b[c] + Tb[c] - cr * w[c] for c in range(3)))
         return tuple(v) + acc + qdot + wdot
 
     def mechanical_energy(self, x, u=(), backend: Backend = NUMPY):
@@ -677,7 +877,8 @@ class Interface:
         """
         be = backend
         r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
-        _, _, U = self._terms(r, q, self._currents(u) if u else None, be)
+        _, _, U = self._terms(r, q, self._currents(u) if u else None, be,
+                              self._coil_currents(u) if u else None)
         mass = self.body.mass
         I = self._I
         Iw = tuple(I[c][0] * w[0] + I[c][1] * w[1] + I[c][2] * w[2] for c in range(3))
@@ -705,11 +906,13 @@ class Interface:
         torque : (3,) or (n, 3) array, N·m
         """
         r, q = self._pose(position, quaternion)
-        cur = None
-        if currents is not None and self._current_inputs:
+        cur = coil = None
+        if currents is not None and (self._current_inputs or self._coil_inputs):
             u = _as_array(currents, "currents", self.n_inputs)
-            cur = self._currents(tuple(u[..., i] for i in range(self.n_inputs)))
-        F, tau, _ = self._terms(r, q, cur, NUMPY)
+            uc = tuple(u[..., i] for i in range(self.n_inputs))
+            cur = self._currents(uc) if self._current_inputs else None
+            coil = self._coil_currents(uc)
+        F, tau, _ = self._terms(r, q, cur, NUMPY, coil)
         return NUMPY.stack(F), NUMPY.stack(tau)
 
     def potential_energy(self, position, quaternion) -> np.ndarray:
@@ -787,8 +990,8 @@ class Interface:
         R = rotation_matrix_components(q)
         arm = _rotate(R, tuple(NUMPY.const(c) for c in self._b), NUMPY, lift=True)
         p = np.stack([NUMPY.lift(r[c]) + arm[c] for c in range(3)], axis=-1)  # (..., M, 3)
-        n = np.array([s.normal for s in self.superconductors])
-        O = np.array([s.point for s in self.superconductors])
+        n = np.array([s.normal for s in self.superconductors]).reshape(-1, 3)
+        O = np.array([s.point for s in self.superconductors]).reshape(-1, 3)
         return np.einsum("...mc,kc->...mk", p, n) - np.sum(O * n, axis=1)
 
     def magnet_states(self, position, quaternion):

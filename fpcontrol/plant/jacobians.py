@@ -194,6 +194,56 @@ def magnet_geometry(interface: Interface, position, quaternion, u=None):
     return R, arm, pos, mom, dmom_du
 
 
+def _coil_terms(interface: Interface, pos, mom, Jp, Ja, u):
+    """Per-magnet force and field of the coils and their net images, and their Jacobians.
+
+    A coil source (the coil, or its net image ``S_k (m(I) − m(I_fc))`` in superconductor
+    k) is fixed; its moment depends on the inputs only: ``∂b/∂u`` is the moment per
+    ampere (mirrored for an image) times the amperes per input unit.
+    """
+    M, nu = interface.n_magnets, interface.n_inputs
+    nc = 6 + nu
+    C, K = len(interface.coils), interface.n_superconductors
+    Q = C * (1 + K)
+    normals = np.array([s.normal for s in interface.superconductors]).reshape(K, 3)
+    points = np.array([s.point for s in interface.superconductors]).reshape(K, 3)
+    src_pos = np.zeros((Q, 3))
+    src_mom = np.zeros((Q, 3))
+    dsrc = np.zeros((Q, 3, nc))
+    amps = np.zeros((C, nu))  # coil current deviation (A) per input unit
+    for ia, act in enumerate(interface.actuators):
+        if act.kind == "coil_current":
+            amps[act.coil, ia] = 1.0
+        elif act.kind == "coil_voltage":
+            amps[act.coil, ia] = 1.0 / interface.coils[act.coil].resistance
+    du = np.zeros(nu) if u is None else np.asarray(u, dtype=float).reshape(nu)
+    for c, coil in enumerate(interface.coils):
+        a = coil.moment_per_ampere
+        current = float(amps[c] @ du)
+        s0 = c * (1 + K)
+        src_pos[s0] = coil.position
+        src_mom[s0] = coil.field_cooling_moment + current * a
+        dsrc[s0, :, 6:] = np.outer(a, amps[c])
+        for k in range(K):
+            nk = normals[k]
+            S = np.eye(3) - 2.0 * np.outer(nk, nk)
+            src_pos[s0 + 1 + k] = coil.position - 2.0 * float((coil.position - points[k]) @ nk) * nk
+            src_mom[s0 + 1 + k] = current * (S @ a)
+            dsrc[s0 + 1 + k, :, 6:] = np.outer(S @ a, amps[c])
+    ti = np.repeat(np.arange(M), Q)
+    si = np.tile(np.arange(Q), M)
+    rho = pos[ti] - src_pos[si]
+    F, dFa, dFb, dFr = pair_force_jacobians(mom[ti], src_mom[si], rho)
+    B, dBb, dBr = pair_field_jacobians(src_mom[si], rho)
+    dF = _bmm(dFa, Ja[ti]) + _bmm(dFb, dsrc[si]) + _bmm(dFr, Jp[ti])
+    dB = _bmm(dBb, dsrc[si]) + _bmm(dBr, Jp[ti])
+
+    def per_target(x):
+        return x.reshape((M, Q) + x.shape[1:]).sum(axis=1)
+
+    return per_target(F), per_target(B), per_target(dF), per_target(dB)
+
+
 def wrench_jacobian(interface: Interface, position, quaternion, u=None):
     """Net image force and torque at a pose, and their closed-form Jacobians.
 
@@ -218,7 +268,7 @@ def wrench_jacobian(interface: Interface, position, quaternion, u=None):
         Rows ``[force, torque]``; columns ``[δr (m), δθ (rad, body axes), δu]``, the
         derivative of the inertial force and torque (paper eqs. 47–49 summed over all
         magnets i, sources j and superconductors k; the ``δu`` columns are zero except for
-        electromagnet currents).
+        electromagnet currents and coil inputs).
 
     Notes
     -----
@@ -240,8 +290,8 @@ def wrench_jacobian(interface: Interface, position, quaternion, u=None):
     Ja = np.zeros((M, 3, nc))
     Ja[:, :, 3:6] = -skew(mom)
     Ja[:, :, 6:] = dmom_du
-    normals = np.array([s.normal for s in interface.superconductors])
-    points = np.array([s.point for s in interface.superconductors])
+    normals = np.array([s.normal for s in interface.superconductors]).reshape(K, 3)
+    points = np.array([s.point for s in interface.superconductors]).reshape(K, 3)
     S = np.eye(3) - 2.0 * normals[:, None, :] * normals[:, :, None]  # (K, 3, 3)
     # sources ordered (k, j): index k * M + j
     jj = np.tile(np.arange(M), K)
@@ -271,6 +321,9 @@ def wrench_jacobian(interface: Interface, position, quaternion, u=None):
         return x.sum(axis=(0, 2))
 
     Fi, Bi, dFi, dBi = per_target(F), per_target(B), per_target(dF), per_target(dB)
+    if interface.coils:
+        cF, cB, cdF, cdB = _coil_terms(interface, pos, mom, Jp, Ja, u)
+        Fi, Bi, dFi, dBi = Fi + cF, Bi + cB, dFi + cdF, dBi + cdB
     force = Fi.sum(axis=0)
     torque = (np.cross(arm, Fi) + np.cross(mom, Bi)).sum(axis=0)
     dforce = dFi.sum(axis=0)

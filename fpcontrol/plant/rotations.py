@@ -54,6 +54,7 @@ __all__ = [
     "rotation_matrix_components",
     "small_rotation_quaternion_components",
     "small_rotation_components",
+    "quaternion_rate_components",
 ]
 
 
@@ -120,6 +121,30 @@ def rotation_matrix_components(q):
         (1.0 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)),
         (s * (x * y + z * w), 1.0 - s * (x * x + z * z), s * (y * z - x * w)),
         (s * (x * z - y * w), s * (y * z + x * w), 1.0 - s * (x * x + y * y)),
+    )
+
+
+def quaternion_rate_components(q, w):
+    """Quaternion kinematics ``q̇ = ½ q ⊗ [ω, 0]`` with ``ω`` the body-axis rate (rad/s).
+
+    Parameters
+    ----------
+    q : 4-tuple
+        Attitude components ``(x, y, z, w)``, scalar last (need not be unit).
+    w : 3-tuple, rad/s
+        Body-axis angular rate components.
+
+    Returns
+    -------
+    4-tuple, 1/s
+    """
+    qx, qy, qz, qw = q
+    wx, wy, wz = w
+    return (
+        0.5 * (qw * wx + qy * wz - qz * wy),
+        0.5 * (qw * wy + qz * wx - qx * wz),
+        0.5 * (qw * wz + qx * wy - qy * wx),
+        -0.5 * (qx * wx + qy * wy + qz * wz),
     )
 
 
