@@ -112,12 +112,14 @@ class Table:
             return []
         v = self.raw(key)
         if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
-            raise DesignError(f"{self.where}: {key} must be an array of tables [[{key}]]")
+            path = key if self.label == "[top]" else f"{self.label.strip('[]')}.{key}"
+            raise DesignError(f"{self.where}: {path} must be an array of tables [[{path}]]")
+        path = key if self.label == "[top]" else f"{self.label.strip('[]')}.{key}"
         out = []
         for i, t in enumerate(v):
             nm = t.get("name")
             tag = f' "{nm}"' if isinstance(nm, str) else ""
-            out.append(Table(t, f"[[{key}]] #{i + 1}{tag}", self.where))
+            out.append(Table(t, f"[[{path}]] #{i + 1}{tag}", self.where))
         return out
 
     def check_keys(self, allowed: tuple[str, ...]) -> None:

@@ -150,6 +150,9 @@ class _Casadi(Backend):
         index = [int(i) for i in np.asarray(index).ravel()]
         if isinstance(a, float | int):
             return self.ca.DM([a] * len(index))
+        if a.shape == (1, 1):
+            # indexing a 1x1 with a list gives a row: repeat it as a column instead
+            return self.ca.repmat(a, len(index), 1)
         return a[index]
 
     def block_sum(self, a, n_targets, n_sources):

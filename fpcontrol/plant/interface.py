@@ -620,7 +620,7 @@ class Interface:
         if self.coils:
             p_fc, _ = self.magnet_states(self.fc_position, self.fc_quaternion)
             for coil in self.coils:
-                for k, s in enumerate(self.superconductors):
+                for s in self.superconductors:
                     gap = float((coil.position - s.point) @ s.normal)
                     if gap <= MIN_GAP_M:
                         raise DesignError(

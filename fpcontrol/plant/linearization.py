@@ -369,6 +369,14 @@ class LinearPlant:
         How the Jacobians were computed.
     state_units : tuple of str
         Unit of each state.
+    frame : str
+        ``"inertial"`` (one body over superconductors fixed in the inertial frame),
+        ``"relative"`` (two free bodies: the chaser relative to the target, target frame;
+        :mod:`fpcontrol.plant.relative_plant`) or ``"absolute"`` (both bodies' 24
+        deviations).
+    two_body_equilibrium : TwoBodyEquilibrium or None
+        For two bodies: where both bodies rest (``equilibrium`` is then the relative pose
+        of the chaser, target frame).
     """
 
     continuous: object
@@ -377,6 +385,8 @@ class LinearPlant:
     convention: str
     method: str
     state_units: tuple[str, ...] = field(default=())
+    frame: str = "inertial"
+    two_body_equilibrium: object | None = None
 
     @property
     def A(self) -> np.ndarray:
@@ -420,6 +430,7 @@ class LinearPlant:
         ev = self.eigenvalues
         ev = ev[np.lexsort((ev.real, -np.abs(ev.imag)))]
         out = {
+            "frame": self.frame,
             "convention": self.convention,
             "method": self.method,
             "states": list(self.states),
@@ -437,6 +448,8 @@ class LinearPlant:
         if self.discrete is not None:
             out["Ad"] = np.asarray(self.discrete.A).tolist()
             out["Bd"] = np.asarray(self.discrete.B).tolist()
+        if self.two_body_equilibrium is not None:
+            out["two_body_equilibrium"] = self.two_body_equilibrium.to_dict()
         return out
 
 
@@ -453,17 +466,19 @@ def linearize(
     sample_time=_UNSET,
     prefix: str = "",
     fd_step: float = 1e-5,
+    frame: str | None = None,
 ) -> LinearPlant:
     """Linearize a design or interface about its equilibrium.
 
     Parameters
     ----------
-    model : Design or Interface
-        A loaded design (its ``interface``, ``sample_time`` and ``sensors`` are used) or an
-        interface.
-    equilibrium : Equilibrium, optional
+    model : Design, Interface or TwoBody
+        A loaded design (its ``model``, ``sample_time`` and ``sensors`` are used), an
+        interface or a two-body model (:class:`~fpcontrol.plant.twobody.TwoBody`).
+    equilibrium : Equilibrium or TwoBodyEquilibrium, optional
         The pose; :func:`~fpcontrol.plant.equilibrium.find_equilibrium` (with gravity and loads)
-        by default.
+        by default, :func:`~fpcontrol.plant.twobody.find_two_body_equilibrium` (the target
+        at its initial pose) for two bodies.
     method : {"closed_form", "casadi", "finite_difference"}
         How to compute the Jacobians (they agree; see :func:`state_matrices`).
     convention : {"physical", "zhu2018"}
@@ -480,6 +495,9 @@ def linearize(
         Prepended to state and output names (``"chaser_"``) for multi-body assemblies.
     fd_step : float
         Relative finite-difference step.
+    frame : {None, "relative", "absolute"}
+        Two bodies only: the 12-state plant of the chaser relative to the target (default)
+        or the 24-state plant of both bodies. One body: None (``"inertial"``).
 
     Returns
     -------
@@ -488,15 +506,24 @@ def linearize(
     Raises
     ------
     ModelError
-        Unknown method, convention or sensor name; a bad sample time.
+        Unknown method, convention, frame or sensor name; a bad sample time.
     EquilibriumError
         When no equilibrium exists inside the pinning well.
     """
-    import control
+    from .twobody import TwoBody
 
+    base = getattr(model, "model", None) or model
+    if isinstance(base, TwoBody):
+        return _linearize_two_body(model, base, equilibrium=equilibrium, method=method,
+                                   convention=convention, sensors=sensors, sample_time=sample_time,
+                                   prefix=prefix, fd_step=fd_step, frame=frame or "relative")
     interface = getattr(model, "interface", model)
     if not isinstance(interface, Interface):
-        raise ModelError(f"linearize needs a Design or an Interface, not {type(model).__name__}")
+        raise ModelError(f"linearize needs a Design, an Interface or a TwoBody, not "
+                         f"{type(model).__name__}")
+    if frame not in (None, "inertial"):
+        raise ModelError(f"frame = {frame!r}: a fixed target has only the 'inertial' plant; "
+                         "'relative' and 'absolute' need a free target")
     if sensors is _UNSET:
         sensors = getattr(model, "sensors", None)
     if sample_time is _UNSET:
@@ -514,6 +541,14 @@ def linearize(
         names = ZHU2018_STATE_NAMES
         units = ZHU2018_STATE_UNITS
         sensors = None
+    return _assemble(A, B, names, units, sensors, interface.input_names, sample_time, prefix,
+                     equilibrium=eq, convention=convention, method=method)
+
+
+def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, **fields):
+    """The named StateSpace (and its ZOH twin) of A, B with outputs = the sensed states."""
+    import control
+
     n = len(names)
     if sensors is None:
         C = np.eye(n)
@@ -525,10 +560,10 @@ def linearize(
             raise ModelError(f"sensors {bad} are not linear state names; allowed: {list(names)}")
         C = np.eye(n)[[names.index(s) for s in sensors]]
         out_names = sensors
-    D = np.zeros((C.shape[0], interface.n_inputs))
+    D = np.zeros((C.shape[0], len(input_names)))
     states = [prefix + s for s in names]
     outputs = [prefix + s for s in out_names]
-    inputs = list(interface.input_names)
+    inputs = list(input_names)
     sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
                      name=f"{prefix}fpcontrol_plant")
     discrete = None
@@ -539,6 +574,42 @@ def linearize(
             raise ModelError(f"sample_time = {sample_time!r} must be a positive number of seconds")
         discrete = control.c2d(sys, float(sample_time), method="zoh",
                                name=f"{prefix}fpcontrol_plant_zoh")
-    return LinearPlant(continuous=sys, discrete=discrete, equilibrium=eq,
-                       convention=convention, method=method, state_units=units)
+    return LinearPlant(continuous=sys, discrete=discrete, state_units=tuple(units), **fields)
+
+
+def _linearize_two_body(source, model, *, equilibrium, method, convention, sensors, sample_time,
+                        prefix, fd_step, frame):
+    """:func:`linearize` of a chaser and a free target (:mod:`fpcontrol.plant.relative_plant`)."""
+    from .relative_plant import FRAMES, two_body_state_matrices
+    from .states import ABSOLUTE_LINEAR_STATE_NAMES, ABSOLUTE_LINEAR_STATE_UNITS
+    from .twobody import TwoBodyEquilibrium, find_two_body_equilibrium
+
+    if convention != "physical":
+        raise ModelError(f"convention = {convention!r} is defined for one magnet over a fixed plane; a "
+                         "free target has only the 'physical' convention")
+    if frame not in FRAMES:
+        raise ModelError(f"frame = {frame!r} must be one of {', '.join(FRAMES)} for a free target")
+    if method not in METHODS:
+        raise ModelError(f"method = {method!r} must be one of {', '.join(METHODS)}")
+    if sensors is _UNSET:
+        sensors = getattr(source, "sensors", None)
+    if sample_time is _UNSET:
+        sample_time = getattr(source, "sample_time", None)
+    if equilibrium is None:
+        # a design's target settings carry the target's initial pose (a TwoBody's .target is
+        # its rigid body)
+        target = getattr(source, "target", None) if source is not model else None
+        pose = None if target is None else (target.initial_state[0:3], target.initial_state[6:10])
+        equilibrium = find_two_body_equilibrium(model, target_pose=pose)
+    if not isinstance(equilibrium, TwoBodyEquilibrium):
+        raise ModelError("a free target is linearized about a TwoBodyEquilibrium "
+                         "(find_two_body_equilibrium), not a one-body Equilibrium")
+    A, B = two_body_state_matrices(model, equilibrium, frame=frame, method=method, fd_step=fd_step)
+    if frame == "relative":
+        names, units = LINEAR_STATE_NAMES, LINEAR_STATE_UNITS
+    else:
+        names, units, sensors = ABSOLUTE_LINEAR_STATE_NAMES, ABSOLUTE_LINEAR_STATE_UNITS, None
+    return _assemble(A, B, names, units, sensors, model.input_names, sample_time, prefix,
+                     equilibrium=equilibrium.relative, convention=convention, method=method,
+                     frame=frame, two_body_equilibrium=equilibrium)
 

@@ -109,8 +109,8 @@ def _closed_form_absolute(model: TwoBody, eq: TwoBodyEquilibrium):
     for o in (0, 12):
         A[o:o + 3, o + 3:o + 6] = eye
         A[o + 6:o + 9, o + 9:o + 12] = eye
-    # chaser: v̇ = (F + R_c f)/m_c ; ω̇ = I_c⁻¹ (R_cᵀ τ + t), body inputs turn with the body
-    fc, tc = Fbc @ u, Tbc @ u
+    # chaser: v̇ = (F + R_c f)/m_c ; ω̇ = I_c⁻¹ (R_cᵀ τ + t); body forces turn with the body
+    fc = Fbc @ u
     A[3:6, zc] = dF / mc
     A[3:6, 6:9] -= Rc @ skew(fc) / mc
     B[3:6] = (Rc @ Fbc + dF_u) / mc
@@ -119,7 +119,7 @@ def _closed_form_absolute(model: TwoBody, eq: TwoBodyEquilibrium):
     A[9:12, zc] = Icinv @ tb
     B[9:12] = Icinv @ (Tbc + Rc.T @ dtau_u)
     # target: v̇ = (R_t f − F)/m_t ; τ_t = −τ − d × F, d = r_c − r_t
-    ft, tt_in = Fbt @ u, Tbt @ u
+    ft = Fbt @ u
     A[15:18, zc] = -dF / mt
     A[15:18, 18:21] -= Rt @ skew(ft) / mt
     B[15:18] = (Rt @ Fbt - dF_u) / mt
@@ -131,7 +131,7 @@ def _closed_form_absolute(model: TwoBody, eq: TwoBodyEquilibrium):
     tbt[:, 9:12] += skew(Rt.T @ tt)
     A[21:24, zc] = Itinv @ tbt
     B[21:24] = Itinv @ (Tbt + Rt.T @ (-dtau_u - skew(d) @ dF_u))
-    del tt_in  # torque inputs enter through B only (no attitude dependence in body axes)
+    # body torque inputs enter through B only: in body axes they do not turn with the body
     if model.mean_motion != 0.0:
         C_r, C_v = hill_matrices(model.mean_motion)
         for o in (0, 12):

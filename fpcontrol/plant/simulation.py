@@ -7,6 +7,10 @@ body leaving the potential well (``"escaped"``: a magnet farther from its field-
 position than ``escape_distance``). :class:`EventIntegrator` is that integration, built once
 per model and used both here and by the closed loop's ``"dop853"`` integrator
 (:mod:`fpcontrol.verify.closedloop`).
+
+A model is an :class:`~fpcontrol.plant.interface.Interface` (13 states) or a
+:class:`~fpcontrol.plant.twobody.TwoBody` (26 states, chaser and free target); for two
+bodies the gaps and the excursions are measured relative to the target, in its frame.
 """
 
 from __future__ import annotations
@@ -19,9 +23,11 @@ import numpy as np
 
 from ..errors import SimulationError
 from .interface import Interface
-from .states import STATE_NAMES, STATE_UNITS, column_name
+from .states import STATE_NAMES, STATE_UNITS, TWO_BODY_STATE_NAMES, TWO_BODY_STATE_UNITS, column_name
+from .twobody import TwoBody
 
-__all__ = ["Trajectory", "simulate", "EventIntegrator", "Segment", "write_csv", "csv_header"]
+__all__ = ["Trajectory", "simulate", "EventIntegrator", "Segment", "write_csv", "csv_header",
+           "n_states", "image_interface", "pose_in_superconductor_frame"]
 
 
 @dataclass(frozen=True)
@@ -31,8 +37,9 @@ class Trajectory:
     Attributes
     ----------
     t : (n,) array, s
-    x : (n, 13) array
-        States ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
+    x : (n, 13) or (n, 26) array
+        States ``[r (m), v (m/s), q (xyzw), omega (rad/s)]`` (the chaser's then the
+        target's for two bodies).
     status : str
         ``"completed"``, ``"contact"`` (a magnet reached a superconductor surface) or
         ``"escaped"`` (the body left the potential well).
@@ -62,7 +69,7 @@ class Segment:
     ----------
     t : (n,) array, s
         Output times: ``t_eval`` up to the end or the event, else the integrator's steps.
-    x : (n, 13) array
+    x : (n, 13) or (n, 26) array
         States at ``t``.
     status : str
         ``"completed"`` (reached the end of the span), ``"contact"`` (a magnet came within
@@ -83,7 +90,7 @@ class Segment:
 
     @property
     def x_final(self) -> np.ndarray:
-        """State at the end of the segment (at the last output time), (13,)."""
+        """State at the end of the segment (at the last output time), (13,) or (26,)."""
         return self.x[-1]
 
 
@@ -100,7 +107,7 @@ class EventIntegrator:
 
     Parameters
     ----------
-    interface : Interface
+    interface : Interface or TwoBody
         The nonlinear model.
     rtol, atol : float
         Integrator tolerances (relative; absolute in SI units of each state).
@@ -110,8 +117,8 @@ class EventIntegrator:
         Gap at which the contact event fires; 0: at the surface.
     escape_distance : float, m, optional
         Magnet excursion at which the escape event fires. Default: five times the
-        smallest field-cooling gap.
-    extra_rate : (13,) array, optional
+        smallest field-cooling gap (no escape without a superconductor).
+    extra_rate : (13,) or (26,) array, optional
         Constant term added to the state derivative, e.g. a disturbance force over the
         mass in entries 3:6 and ``I⁻¹`` times a body torque in entries 10:13.
 
@@ -136,33 +143,39 @@ class EventIntegrator:
         from .symbolic import dynamics_function
 
         self.interface = interface
+        self.n_states = n_states(interface)
+        itf = image_interface(interface)
         self.rtol, self.atol, self.method = rtol, atol, method
         if not (np.isfinite(contact_gap) and contact_gap >= 0.0):
             raise SimulationError(f"contact_gap = {contact_gap!r} m must be finite and >= 0")
         self.contact_gap = float(contact_gap)
         if escape_distance is None:
-            gap_fc = interface.gaps(interface.fc_position, interface.fc_quaternion).min()
-            escape_distance = 5.0 * float(gap_fc)
-        if not (np.isfinite(escape_distance) and escape_distance > 0.0):
+            if itf.n_superconductors:
+                gap_fc = itf.gaps(itf.fc_position, itf.fc_quaternion).min()
+                escape_distance = 5.0 * float(gap_fc)
+            else:
+                escape_distance = np.inf  # no superconductor: no well to leave
+        if not (escape_distance > 0.0
+                and (np.isfinite(escape_distance) or not itf.n_superconductors)):
             raise SimulationError(f"escape_distance = {escape_distance!r} m must be finite and > 0")
         self.escape_distance = float(escape_distance)
         if extra_rate is None:
             self.extra_rate = None
         else:
             rate = np.asarray(extra_rate, dtype=float)
-            if rate.shape != (13,) or not np.all(np.isfinite(rate)):
-                raise SimulationError(f"extra_rate must be 13 finite numbers, got shape {rate.shape}")
+            if rate.shape != (self.n_states,) or not np.all(np.isfinite(rate)):
+                raise SimulationError(f"extra_rate must be {self.n_states} finite numbers, got shape "
+                                      f"{rate.shape}")
             self.extra_rate = rate if np.any(rate) else None
         self._f = dynamics_function(interface)
-        self._fc_positions, _ = interface.magnet_states(interface.fc_position,
-                                                        interface.fc_quaternion)
+        self._fc_positions, _ = itf.magnet_states(itf.fc_position, itf.fc_quaternion)
 
     def integrate(self, x0, t_span, u=None, *, t_eval=None) -> Segment:
         """Integrate one span with a constant input; stop at contact or escape.
 
         Parameters
         ----------
-        x0 : (13,) array
+        x0 : (13,) or (26,) array
             Initial state.
         t_span : (t0, t1), s
             Start and end times.
@@ -177,11 +190,13 @@ class EventIntegrator:
         """
         from scipy.integrate import solve_ivp
 
-        itf = self.interface
-        nu = itf.n_inputs
+        model = self.interface
+        itf = image_interface(model)
+        nu = model.n_inputs
         uu = np.zeros(nu) if u is None else np.asarray(u, dtype=float).reshape(nu)
         f, extra = self._f, self.extra_rate
         contact_gap, escape, fc_p = self.contact_gap, self.escape_distance, self._fc_positions
+        pose = pose_in_superconductor_frame
 
         if extra is None:
             def rhs(_t, x):
@@ -191,16 +206,18 @@ class EventIntegrator:
                 return f(x, uu).full().ravel() + extra
 
         def contact(_t, x):
-            return float(itf.gaps(x[:3], x[6:10]).min()) - contact_gap
+            r, q = pose(model, x)
+            return float(itf.gaps(r, q).min()) - contact_gap
 
         def escaped(_t, x):
-            p, _ = itf.magnet_states(x[:3], x[6:10])
+            p, _ = itf.magnet_states(*pose(model, x))
             return escape - float(np.max(np.linalg.norm(p - fc_p, axis=-1)))
 
         contact.terminal = escaped.terminal = True
         contact.direction = escaped.direction = -1
+        events = (contact, escaped) if itf.n_superconductors else ()
         sol = solve_ivp(rhs, tuple(t_span), np.asarray(x0, dtype=float), method=self.method,
-                        t_eval=t_eval, rtol=self.rtol, atol=self.atol, events=(contact, escaped))
+                        t_eval=t_eval, rtol=self.rtol, atol=self.atol, events=events)
         status, t_event = "completed", None
         if sol.status == -1:
             status = "failed"
@@ -227,10 +244,11 @@ def simulate(
 
     Parameters
     ----------
-    interface : Interface
+    interface : Interface or TwoBody
         The nonlinear model.
-    x0 : (13,) array
-        Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s, body)]``.
+    x0 : (13,) or (26,) array
+        Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s, body)]``; for two bodies
+        the chaser's then the target's (inertial).
     duration : float, s
         Simulated time.
     u : (n_inputs,) array, optional
@@ -255,8 +273,9 @@ def simulate(
         A malformed ``x0``, ``duration`` or ``sample_time``, or an integration failure.
     """
     x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (13,) or not np.all(np.isfinite(x0)):
-        raise SimulationError(f"x0 must be 13 finite numbers, got shape {x0.shape}")
+    n = n_states(interface)
+    if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+        raise SimulationError(f"x0 must be {n} finite numbers, got shape {x0.shape}")
     if not (np.isfinite(duration) and duration > 0):
         raise SimulationError(f"duration = {duration!r} s must be finite and > 0")
     if not (np.isfinite(sample_time) and 0 < sample_time <= duration):
@@ -283,18 +302,66 @@ def simulate(
     return Trajectory(t=t, x=x, status=status, message=message, rtol=rtol, atol=atol)
 
 
-def csv_header() -> list[str]:
-    """Column names with units: ``time_s, x_m, ..., qw, omega_z_rad_s``."""
-    return ["time_s"] + [column_name(n, u) for n, u in zip(STATE_NAMES, STATE_UNITS, strict=True)]
+def n_states(model) -> int:
+    """Number of nonlinear states of a model: 13 (one body) or 26 (two bodies).
+
+    Parameters
+    ----------
+    model : Interface or TwoBody
+    """
+    return 26 if isinstance(model, TwoBody) else 13
+
+
+def image_interface(model) -> Interface:
+    """The image model of a model: the interface itself, or a two-body model's.
+
+    Parameters
+    ----------
+    model : Interface or TwoBody
+    """
+    return model.interface if isinstance(model, TwoBody) else model
+
+
+def pose_in_superconductor_frame(model, x):
+    """The chaser's position (m) and attitude in the superconductors' frame, numpy.
+
+    Parameters
+    ----------
+    model : Interface or TwoBody
+    x : (..., 13) or (..., 26) array
+        States; for two bodies the pose is the one relative to the target.
+
+    Returns
+    -------
+    position : (..., 3) array, m
+    quaternion : (..., 4) array
+    """
+    if isinstance(model, TwoBody):
+        rel = model.relative_states(x)
+        return rel[..., 0:3], rel[..., 6:10]
+    return x[..., :3], x[..., 6:10]
+
+
+def csv_header(n_states: int = 13) -> list[str]:
+    """Column names with units: ``time_s, x_m, ..., qw, omega_z_rad_s``.
+
+    Parameters
+    ----------
+    n_states : int
+        13 (one body) or 26 (``chaser_x_m ... target_omega_z_rad_s``).
+    """
+    names, units = ((TWO_BODY_STATE_NAMES, TWO_BODY_STATE_UNITS) if n_states == 26
+                    else (STATE_NAMES, STATE_UNITS))
+    return ["time_s"] + [column_name(n, u) for n, u in zip(names, units, strict=True)]
 
 
 def write_csv(traj: Trajectory, path) -> Path:
-    """Write one row per sample: time and the 13 states, units in the header.
+    """Write one row per sample: time and the states, units in the header.
 
     Parameters
     ----------
     traj : Trajectory
-        What :func:`simulate` returned.
+        What :func:`simulate` returned (13 or 26 states).
     path : str or Path
         CSV file to write (written to a ``.part`` file first, then renamed).
 
@@ -306,7 +373,7 @@ def write_csv(traj: Trajectory, path) -> Path:
     tmp = path.with_name(path.name + ".part")
     with tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(csv_header())
+        w.writerow(csv_header(traj.x.shape[1]))
         for ti, xi in zip(traj.t, traj.x, strict=True):
             w.writerow([f"{ti:.9g}"] + [f"{v:.17g}" for v in xi])
     tmp.replace(path)

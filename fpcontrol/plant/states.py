@@ -4,6 +4,11 @@ The nonlinear state of one body has 13 entries ``[r (m), v (m/s), q (xyzw), omeg
 the linear deviation state has 12 ``[δr, δv, δθ, δω]`` (``δθ`` a small body-axis rotation
 vector). Weights, sensors, Bryson keys, CSV headers and report tables all use these names;
 nothing else in the package spells them out.
+
+Two free bodies (:mod:`fpcontrol.plant.twobody`) have 26 nonlinear states, the chaser's then
+the target's, prefixed ``chaser_`` and ``target_``; their absolute linear plant has the 24
+prefixed deviation states, and the relative plant the 12 one-body names (the chaser
+relative to the target).
 """
 
 from __future__ import annotations
@@ -19,6 +24,11 @@ __all__ = [
     "STATE_UNIT_SUFFIX",
     "LINEAR_STATE_UNIT",
     "RATE_OF",
+    "BODIES",
+    "TWO_BODY_STATE_NAMES",
+    "TWO_BODY_STATE_UNITS",
+    "ABSOLUTE_LINEAR_STATE_NAMES",
+    "ABSOLUTE_LINEAR_STATE_UNITS",
     "column_name",
 ]
 
@@ -53,6 +63,18 @@ STATE_UNIT_SUFFIX = {n: u.replace("/", "_") for n, u in LINEAR_STATE_UNIT.items(
 #: The rate state of each rotation state (a rotation and its rate decouple together).
 RATE_OF = {"x": "vx", "y": "vy", "z": "vz",
            "theta_x": "omega_x", "theta_y": "omega_y", "theta_z": "omega_z"}
+
+
+#: Prefixes of the two bodies' states, in state order.
+BODIES = ("chaser_", "target_")
+#: Names of the 26 nonlinear states of two free bodies.
+TWO_BODY_STATE_NAMES = tuple(b + n for b in BODIES for n in STATE_NAMES)
+#: Units of the 26 nonlinear states.
+TWO_BODY_STATE_UNITS = STATE_UNITS * 2
+#: Names of the 24 deviation states of the absolute two-body plant.
+ABSOLUTE_LINEAR_STATE_NAMES = tuple(b + n for b in BODIES for n in LINEAR_STATE_NAMES)
+#: Units of the 24 absolute deviation states.
+ABSOLUTE_LINEAR_STATE_UNITS = LINEAR_STATE_UNITS * 2
 
 
 def column_name(name: str, unit: str) -> str:

@@ -18,19 +18,25 @@ def _split(sym, n):
     return tuple(sym[i] for i in range(n))
 
 
+def _n_states(model) -> int:
+    return int(getattr(model, "n_states", 13))
+
+
 def dynamics_function(interface: Interface):
-    """``casadi.Function('fpcontrol_dynamics', [x (13), u (n_inputs)], [xdot (13)])``.
+    """``casadi.Function('fpcontrol_dynamics', [x (n), u (n_inputs)], [xdot (n)])``.
 
     Parameters
     ----------
-    interface : Interface
-        The image model (:meth:`Interface.rhs` on ``SX`` symbols).
+    interface : Interface or TwoBody
+        The image model (``rhs`` on ``SX`` symbols): 13 states for one body, 26 for a
+        chaser and a free target (:class:`~fpcontrol.plant.twobody.TwoBody`).
     """
     import casadi as ca
 
-    x = ca.SX.sym("x", 13)
+    n = _n_states(interface)
+    x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", interface.n_inputs)
-    rhs = interface.rhs(_split(x, 13), _split(u, interface.n_inputs), CASADI)
+    rhs = interface.rhs(_split(x, n), _split(u, interface.n_inputs), CASADI)
     return ca.Function("fpcontrol_dynamics", [x, u], [ca.vertcat(*rhs)], ["x", "u"], ["xdot"])
 
 
@@ -57,16 +63,17 @@ def wrench_function(interface: Interface):
 
 
 def energy_function(interface: Interface):
-    """``casadi.Function('fpcontrol_energy', [x (13), u], [E])``: total mechanical energy, J.
+    """``casadi.Function('fpcontrol_energy', [x (n), u], [E])``: total mechanical energy, J.
 
     Parameters
     ----------
-    interface : Interface
-        The image model (:meth:`Interface.mechanical_energy` on ``SX`` symbols).
+    interface : Interface or TwoBody
+        The image model (``mechanical_energy`` on ``SX`` symbols).
     """
     import casadi as ca
 
-    x = ca.SX.sym("x", 13)
+    n = _n_states(interface)
+    x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", interface.n_inputs)
-    E = interface.mechanical_energy(_split(x, 13), _split(u, interface.n_inputs), CASADI)
+    E = interface.mechanical_energy(_split(x, n), _split(u, interface.n_inputs), CASADI)
     return ca.Function("fpcontrol_energy", [x, u], [E], ["x", "u"], ["energy"])
