@@ -219,8 +219,8 @@ def test_cli_simulate_writes_both_bodies_with_units(tmp_path, capsys):
     assert X.shape == (21, 27)
     # the 1 mm relative offset is along the target's docking axis, inertial +y (V-bar)
     np.testing.assert_allclose(X[0, 2] - X[0, 15], 0.331, atol=1e-15)
-    # the target recoils along -y as the pin pushes the chaser back out
-    assert X[-1, 15] < -1e-5
+    # the chaser starts 1 mm farther out: the pin pulls the two together, the target along +y
+    assert X[-1, 15] > 1e-5
 
 
 def test_cli_linearize_json_says_the_frame(capsys):
