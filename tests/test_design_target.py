@@ -92,7 +92,8 @@ def test_the_chaser_initial_pose_is_composed_with_the_targets():
 
 
 def test_fixed_true_is_todays_fixed_plane_bit_for_bit():
-    fixed_plane = CHASER + "[[superconductors]]\nname = \"puck\"\npoint_m = [0.0, 0.0, 0.0]\nnormal = [0.0, 0.0, 1.0]\n"
+    fixed_plane = (CHASER + "[[superconductors]]\nname = \"puck\"\npoint_m = [0.0, 0.0, 0.0]\n"
+                   "normal = [0.0, 0.0, 1.0]\n")
     a = _load(fixed_plane)
     b = _load(CHASER + "[target]\nfixed = true\n[[target.superconductors]]\nname = \"puck\"\n"
               "point_m = [0.0, 0.0, 0.0]\nnormal = [0.0, 0.0, 1.0]\n")

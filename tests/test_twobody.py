@@ -36,10 +36,12 @@ def _target_actuators():
 
 
 def _with_coil(base: Interface, **kw) -> Interface:
-    """The random interface with one coil 2 cm in front of the first plane, as an input."""
-    s = base.superconductors[0]
-    coil = Coil(s.point + 0.02 * s.normal + [0.01, 0.0, 0.0], [0.2, 0.1, 1.0], 100, 1e-3, 2.0,
-                name="c1", **kw)
+    """The random interface with one coil beside the magnets, 1 to 2 cm in front of every
+    plane, as an input."""
+    xy = np.array([0.02, -0.01])
+    height = max(s.point[2] - ((xy - s.point[:2]) @ s.normal[:2]) / s.normal[2]
+                 for s in base.superconductors)
+    coil = Coil(np.r_[xy, height + 0.015], [0.2, 0.1, 1.0], 100, 1e-3, 2.0, name="c1", **kw)
     return Interface(base.body, base.magnets, base.superconductors,
                      field_cooling_position=base.fc_position, coils=[coil],
                      actuators=[*base.actuators, Actuator("i_c1", "coil_current", 1.0, coil=0)])
@@ -57,7 +59,8 @@ def _random_model(rng, *, coil=False, target_mass=None, **kw) -> TwoBody:
 def _random_state(rng, model: TwoBody, *, offset=1e-3, rate=0.3, speed=1e-2) -> np.ndarray:
     itf = model.interface
     rel = np.r_[itf.fc_position + rng.normal(0, offset, 3), rng.normal(0, speed, 3),
-                (Rotation.from_rotvec(rng.normal(0, 0.05, 3)) * Rotation.from_quat(itf.fc_quaternion)).as_quat(),
+                (Rotation.from_rotvec(rng.normal(0, 0.05, 3))
+                 * Rotation.from_quat(itf.fc_quaternion)).as_quat(),
                 rng.normal(0, rate, 3)]
     tgt = np.r_[rng.normal(0, 0.2, 3), rng.normal(0, speed, 3),
                 Rotation.from_rotvec(rng.normal(0, 1.0, 3)).as_quat(), rng.normal(0, rate, 3)]
@@ -81,16 +84,18 @@ def test_the_target_takes_the_exact_reaction(seed):
     F, tau_c, tau_t = model.wrench(x, u)
     h, ha = 1e-7, 1e-6
 
+    E0 = float(model.mechanical_energy(tuple(x), tuple(u)))
+
     def U(xx):
-        return float(model.mechanical_energy(tuple(xx), tuple(u)) - model.mechanical_energy(tuple(x), tuple(u))
-                     + 0.0)
+        return float(model.mechanical_energy(tuple(xx), tuple(u))) - E0
 
     def moved(dr=None, rot=None, body=13):
         xx = x.copy()
         if dr is not None:
             xx[body:body + 3] += dr
         if rot is not None:  # rotate the body about its own centre of mass, inertial axes
-            xx[body + 6:body + 10] = (Rotation.from_rotvec(rot) * Rotation.from_quat(x[body + 6:body + 10])).as_quat()
+            q0 = Rotation.from_quat(x[body + 6:body + 10])
+            xx[body + 6:body + 10] = (Rotation.from_rotvec(rot) * q0).as_quat()
         return xx
 
     # kinetic energy does not change with the pose: differences of the energy are of U alone
@@ -124,8 +129,10 @@ def test_momentum_and_energy_are_conserved_over_a_free_run(seed):
     mc, mt = model.chaser.mass, model.target.mass
     # momentum scales: the sum of the magnitudes of each body's contributions
     p_scale = mc * np.linalg.norm(x0[3:6]) + mt * np.linalg.norm(x0[16:19])
-    l_scale = (mc * np.linalg.norm(np.cross(x0[0:3], x0[3:6])) + mt * np.linalg.norm(np.cross(x0[13:16], x0[16:19]))
-               + np.linalg.norm(model.chaser.inertia @ x0[10:13]) + np.linalg.norm(model.target.inertia @ x0[23:26]))
+    l_scale = (mc * np.linalg.norm(np.cross(x0[0:3], x0[3:6]))
+               + mt * np.linalg.norm(np.cross(x0[13:16], x0[16:19]))
+               + np.linalg.norm(model.chaser.inertia @ x0[10:13])
+               + np.linalg.norm(model.target.inertia @ x0[23:26]))
     # issue 12: linear and angular momentum to 1e-10 relative (DOP853 at rtol 1e-12)
     assert np.max(np.abs(P - P[0])) < 1e-10 * p_scale
     assert np.max(np.abs(L - L[0])) < 1e-10 * l_scale
@@ -277,13 +284,15 @@ def test_free_relative_motion_is_clohessy_wiltshire_over_one_orbit():
 
 
 def test_hill_terms_in_the_linear_plant_and_the_v_bar_equilibrium():
-    from fpcontrol.design import load_design
     from conftest import ROOT
+
+    from fpcontrol.design import load_design
 
     d = load_design(ROOT / "designs" / "cubesat_free_target.toml")
     model = d.model
     assert model.mean_motion == pytest.approx(0.0011)
-    eq = find_two_body_equilibrium(model, target_pose=(d.target.initial_state[0:3], d.target.initial_state[6:10]))
+    pose = (d.target.initial_state[0:3], d.target.initial_state[6:10])
+    eq = find_two_body_equilibrium(model, target_pose=pose)
     # V-bar: the docking axis is along-track, where the Hill terms load nothing: both at rest
     assert eq.residual_acceleration < 1e-15
     np.testing.assert_allclose(eq.state[0:3] - eq.state[13:16], [0, 0.33, 0], atol=1e-12)

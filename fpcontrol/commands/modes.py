@@ -6,8 +6,8 @@ import json
 
 from ..errors import DesignError
 from ..plant.linearization import CONVENTIONS, linearize
-from ..plant.relative_plant import FRAMES
 from ..plant.modes import modal_analysis
+from ..plant.relative_plant import FRAMES
 from ._common import add_design_argument, design_from_args
 
 NAME = "modes"

@@ -66,6 +66,17 @@ class Backend:
         """
         raise NotImplementedError
 
+    def select(self, values, index):  # pragma: no cover - interface
+        """Per-pose scalars ``values[index[p]]`` laid out on a per-pair axis.
+
+        Parameters
+        ----------
+        values : sequence of components (or floats), one per item
+        index : (P,) int array
+            The item of each pair.
+        """
+        raise NotImplementedError
+
     def block_sum(self, a, n_targets: int, n_sources: int):  # pragma: no cover - interface
         """Per-target sums of pairs ordered target-major (pair ``i * n_sources + s``).
 
@@ -111,6 +122,9 @@ class _Numpy(Backend):
     def gather(self, a, index):
         return a[..., index]
 
+    def select(self, values, index):
+        return np.stack(np.broadcast_arrays(*values), axis=-1)[..., index]
+
     def block_sum(self, a, n_targets, n_sources):
         # pairs are ordered target-major: pair p = i * n_sources + s
         return a.reshape(a.shape[:-1] + (n_targets, n_sources)).sum(axis=-1)
@@ -154,6 +168,11 @@ class _Casadi(Backend):
             # indexing a 1x1 with a list gives a row: repeat it as a column instead
             return self.ca.repmat(a, len(index), 1)
         return a[index]
+
+    def select(self, values, index):
+        ca = self.ca
+        column = ca.vertcat(*[ca.SX(v) if isinstance(v, float | int) else v for v in values])
+        return self.gather(column, index)
 
     def block_sum(self, a, n_targets, n_sources):
         # column-major reshape: element (s, i) is pair i * n_sources + s

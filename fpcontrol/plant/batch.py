@@ -20,13 +20,17 @@ import numpy as np
 from ..errors import ModelError
 from .interface import Interface
 from .rotations import rotation_matrix_components
+from .twobody import TwoBody
 
 __all__ = ["stack_interfaces", "BatchGeometry"]
 
 
-def _signature(itf: Interface):
-    return (itf.n_magnets, itf.n_superconductors,
-            [(a.name, a.kind, tuple(a.axis), a.magnet) for a in itf.actuators])
+def _signature(itf):
+    if isinstance(itf, TwoBody):
+        return ("two-body", _signature(itf.interface), itf.mean_motion,
+                [(a.name, a.kind, tuple(a.axis)) for a in itf.target_actuators])
+    return (itf.n_magnets, itf.n_superconductors, len(itf.coils),
+            [(a.name, a.kind, tuple(a.axis), a.magnet, a.coil) for a in itf.actuators])
 
 
 def _check_same_structure(interfaces, who: str) -> list:
@@ -34,13 +38,14 @@ def _check_same_structure(interfaces, who: str) -> list:
     if not items:
         raise ModelError(f"{who} needs at least one interface")
     for k, itf in enumerate(items):
-        if not isinstance(itf, Interface):
-            raise ModelError(f"{who}: item {k} is a {type(itf).__name__}, not an Interface")
+        if not isinstance(itf, Interface | TwoBody):
+            raise ModelError(f"{who}: item {k} is a {type(itf).__name__}, not an Interface or a "
+                             "TwoBody")
     sig = _signature(items[0])
     for k, itf in enumerate(items):
         if _signature(itf) != sig:
-            raise ModelError(f"{who}: interface {k} differs in magnets, superconductors or "
-                             "actuators from interface 0")
+            raise ModelError(f"{who}: interface {k} differs in magnets, superconductors, coils, "
+                             "actuators or orbit from interface 0")
     return items
 
 
@@ -54,13 +59,15 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
 
     Parameters
     ----------
-    interfaces : sequence of Interface
-        Same structure: number of magnets and superconductors, and the same actuators.
+    interfaces : sequence of Interface or of TwoBody
+        Same structure: number of magnets, superconductors and coils, and the same
+        actuators (for two bodies also the same target actuators and orbit).
 
     Returns
     -------
-    Interface
-        A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis.
+    Interface or TwoBody
+        A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis
+        (for two bodies: the stacked interface and per-run target masses and inertias).
         Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench`,
         :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs` and
         :meth:`~Interface.terms` are meaningful, and only with a batch of exactly
@@ -75,6 +82,8 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         An empty sequence, or interfaces of different structure.
     """
     items = _check_same_structure(interfaces, "stack_interfaces")
+    if isinstance(items[0], TwoBody):
+        return _stack_two_bodies(items)
     first = items[0]
 
     def comps(attr):
@@ -85,7 +94,10 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         return np.array([float(v) for v in values])
 
     out = copy.copy(first)
-    for attr in ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"):
+    tables = ["_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"]
+    if first._n_coil_sources:  # coil images move with perturbed planes
+        tables += ["_coil_pair_pos", "_coil_pair_base", "_coil_pair_unit"]
+    for attr in tables:
         setattr(out, attr, comps(attr))
     out.body = _StackedBody(per_run(i.body.mass for i in items),
                             np.stack([i.body.inertia for i in items]))
@@ -96,6 +108,19 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
     for attr in ("_I", "_Iinv"):
         setattr(out, attr, tuple(tuple(per_run(getattr(i, attr)[r][c] for i in items) for c in range(3))
                                  for r in range(3)))
+    return out
+
+
+def _stack_two_bodies(items) -> TwoBody:
+    """:func:`stack_interfaces` of two-body models: the interfaces stacked, and per-run
+    target masses and inertias."""
+    out = copy.copy(items[0])
+    out.interface = stack_interfaces([m.interface for m in items])
+    out.target = _StackedBody(np.array([float(m.target.mass) for m in items]),
+                              np.stack([m.target.inertia for m in items]))
+    for attr in ("_It", "_Itinv"):
+        setattr(out, attr, tuple(tuple(np.array([float(getattr(m, attr)[r][c]) for m in items])
+                                       for c in range(3)) for r in range(3)))
     return out
 
 
@@ -112,9 +137,10 @@ class BatchGeometry:
 
     Parameters
     ----------
-    interfaces : sequence of Interface
+    interfaces : sequence of Interface or of TwoBody
         One per run, same structure (as for :func:`stack_interfaces`); their own
-        superconductor planes, magnet positions and field-cooling poses are used.
+        superconductor planes, magnet positions and field-cooling poses are used. For two
+        bodies the chaser's pose relative to the target is measured (target frame).
 
     Raises
     ------
@@ -124,8 +150,13 @@ class BatchGeometry:
 
     def __init__(self, interfaces: Sequence[Interface]):
         items = _check_same_structure(interfaces, "BatchGeometry")
-        self.normals = np.array([[s.normal for s in i.superconductors] for i in items])  # (n, K, 3)
-        self.offsets = np.array([[s.point @ s.normal for s in i.superconductors] for i in items])
+        self._two_body = items[0] if isinstance(items[0], TwoBody) else None
+        if self._two_body is not None:
+            items = [m.interface for m in items]
+        K = items[0].n_superconductors
+        self.normals = np.array([[s.normal for s in i.superconductors] for i in items]).reshape(-1, K, 3)
+        self.offsets = np.array([[s.point @ s.normal for s in i.superconductors]
+                                 for i in items]).reshape(-1, K)
         self.body_positions = np.array([[m.position for m in i.magnets] for i in items])  # (n, M, 3)
         fc_r = np.array([i.fc_position for i in items])
         fc_q = np.array([i.fc_quaternion for i in items])
@@ -155,7 +186,7 @@ class BatchGeometry:
 
         Parameters
         ----------
-        X : (n, 13) array
+        X : (n, 13) or (n, 26) array
             States of the runs (one per interface, in order).
 
         Returns
@@ -166,6 +197,8 @@ class BatchGeometry:
         excursion : (n,) array, m
             Largest distance of any magnet from its field-cooled position.
         """
+        if self._two_body is not None:
+            X = self._two_body.relative_states(X)
         p = self.magnet_positions(X[:, 0:3], X[:, 6:10])  # (n, M, 3)
         gaps = np.einsum("nmc,nkc->nmk", p, self.normals) - self.offsets[:, None, :]
         dist = np.linalg.norm(p - self.field_cooled_positions, axis=-1).max(axis=1)

@@ -30,6 +30,7 @@ __all__ = [
     "cross3",
     "dipole_field",
     "dipole_force",
+    "dipole_force_and_field",
     "dipole_torque",
     "dipole_energy",
     "field_vec",
@@ -124,6 +125,38 @@ def dipole_force(a, b, rho, be: Backend = NUMPY):
     k = 3.0 * K_MU * inv_r5
     s = ab - 5.0 * ar * br * inv_r2
     return tuple(k * (ar * b[c] + br * a[c] + s * rho[c]) for c in range(3))
+
+
+def dipole_force_and_field(a, b, rho, be: Backend = NUMPY):
+    """:func:`dipole_force` and :func:`dipole_field` of the same pairs, sharing their terms.
+
+    Parameters
+    ----------
+    a, b : 3-tuples, A·m²
+        Moment components of the dipole acted on and of the source.
+    rho : 3-tuple, m
+        ``r_a − r_b``.
+    be : Backend
+        :data:`~fpcontrol.plant.backends.NUMPY` (default) or
+        :data:`~fpcontrol.plant.backends.CASADI`.
+
+    Returns
+    -------
+    force : 3-tuple, N
+        On ``a`` from ``b`` (eq. 10).
+    field : 3-tuple, T
+        Of ``b`` at ``a`` (eq. 1).
+    """
+    inv_r2, inv_r3, inv_r5 = _inverse_powers(rho, be)
+    ar = dot3(a, rho)
+    br = dot3(b, rho)
+    ab = dot3(a, b)
+    k = 3.0 * K_MU * inv_r5
+    s = ab - 5.0 * ar * br * inv_r2
+    force = tuple(k * (ar * b[c] + br * a[c] + s * rho[c]) for c in range(3))
+    sb = br * k
+    field = tuple(sb * rho[c] - K_MU * b[c] * inv_r3 for c in range(3))
+    return force, field
 
 
 def dipole_torque(a, b, rho, be: Backend = NUMPY):

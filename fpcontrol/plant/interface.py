@@ -63,6 +63,7 @@ from .dipole import (
     cross3,
     dipole_field,
     dipole_force,
+    dipole_force_and_field,
     dot3,
     moment_from_electromagnet,
     moment_from_surface_field,
@@ -605,7 +606,11 @@ class Interface:
         self._coil_pair_target = np.repeat(np.arange(M), Q)
         self._coil_pair_pos = tuple(pos[g, c].copy() for c in range(3))
         self._coil_pair_base = tuple(base[g, c].copy() for c in range(3))
-        self._coil_pair_per = tuple(per[cc][g, c].copy() for cc in range(C) for c in range(3))
+        # per pair: the coil whose current drives its source, and the moment per ampere
+        src_coil = np.repeat(np.arange(C), 1 + K)
+        self._coil_pair_coil = src_coil[g]
+        unit = per.sum(axis=0)  # each source belongs to one coil
+        self._coil_pair_unit = tuple(unit[g, c].copy() for c in range(3))
 
     def _check_geometry(self):
         gaps = self.gaps(self.fc_position, self.fc_quaternion)  # (M, K)
@@ -772,13 +777,15 @@ class Interface:
             pa = tuple(be.gather(p[c], tgt) for c in range(3))
             a = tuple(be.gather(m[c], tgt) for c in range(3))
             rho = tuple(pa[c] - C(self._coil_pair_pos[c]) for c in range(3))
-            b = [C(self._coil_pair_base[c]) for c in range(3)]
-            for coil, cur in coil_currents or ():
-                per = self._coil_pair_per[3 * coil:3 * coil + 3]
-                for c in range(3):
-                    b[c] = b[c] + be.lift(cur) * C(per[c])
-            F_c = dipole_force(a, tuple(b), rho, be)
-            B_c = dipole_field(tuple(b), rho, be)
+            b = tuple(C(self._coil_pair_base[c]) for c in range(3))
+            if coil_currents:
+                cur = [0.0] * len(self.coils)
+                for coil, value in coil_currents:
+                    cur[coil] = cur[coil] + value
+                # the current of each pair's coil (A), per pose
+                cp = be.select(cur, self._coil_pair_coil)
+                b = tuple(b[c] + cp * C(self._coil_pair_unit[c]) for c in range(3))
+            F_c, B_c = dipole_force_and_field(a, b, rho, be)
             Fi = tuple(Fi[c] + be.block_sum(F_c[c], M, Q) for c in range(3))
             Bc = tuple(be.block_sum(B_c[c], M, Q) for c in range(3))
         Bi = tuple(Bf[c] + Bm[c] + Bc[c] for c in range(3))
