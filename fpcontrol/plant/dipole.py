@@ -50,6 +50,7 @@ K_MU = 1.0e-7
 
 def dot3(a, b):
     """Dot product of two component tuples.
+
     Parameters
     ----------
     a, b : 3-tuples
@@ -60,6 +61,7 @@ def dot3(a, b):
 
 def cross3(a, b):
     """Cross product of two component tuples.
+
     Parameters
     ----------
     a, b : 3-tuples

@@ -372,21 +372,13 @@ def _rotate_T(R, v):
     return tuple(R[0][c] * v[0] + R[1][c] * v[1] + R[2][c] * v[2] for c in range(3))
 
 
-def _body_inputs(actuators, u, offset: int):
-    """Body-frame force and torque components of the force and torque actuators; actuator
-    ``ia`` reads input ``u[offset + ia]``."""
-    Fb = [0.0, 0.0, 0.0]
-    Tb = [0.0, 0.0, 0.0]
-    for ia, act in enumerate(actuators):
-        if act.kind == "force":
-            for c in range(3):
-                if act.axis[c] != 0.0:
-                    Fb[c] = Fb[c] + float(act.axis[c]) * u[offset + ia]
-        elif act.kind == "torque":
-            for c in range(3):
-                if act.axis[c] != 0.0:
-                    Tb[c] = Tb[c] + float(act.axis[c]) * u[offset + ia]
-    return tuple(Fb), tuple(Tb)
+def _allocated(terms, u, offset: int = 0):
+    """Body-frame force or torque components of an input allocation given entry by entry,
+    ``terms = ((input index, component, gain), ...)``; input ``ia`` is ``u[offset + ia]``."""
+    out = [0.0, 0.0, 0.0]
+    for ia, c, gain in terms:
+        out[c] = out[c] + gain * u[offset + ia]
+    return tuple(out)
 
 
 def _euler_rate(I, Iinv, w, torque):
@@ -566,6 +558,12 @@ class Interface:
                 self._B_force[:, ia] = a.axis
             elif a.kind == "torque":
                 self._B_torque[:, ia] = a.axis
+        # the same allocation as (input, component, gain) terms for the component-tuple rhs
+        # (python floats; zero entries left out so CasADi expressions stay sparse)
+        self._force_terms = tuple((ia, c, float(self._B_force[c, ia]))
+                                  for ia in range(nu) for c in range(3) if self._B_force[c, ia] != 0.0)
+        self._torque_terms = tuple((ia, c, float(self._B_torque[c, ia]))
+                                   for ia in range(nu) for c in range(3) if self._B_torque[c, ia] != 0.0)
         I = self.body.inertia
         # python floats, not numpy scalars: numpy scalars on the left of a CasADi symbol
         # would route the arithmetic through numpy
@@ -671,6 +669,19 @@ class Interface:
     def input_limits(self) -> np.ndarray:
         """Saturation limit of each input in its own unit (``inf`` where none)."""
         return np.array([a.limit for a in self.actuators], dtype=float)
+
+    def input_allocation(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body-frame force and torque per unit of each input, the one input allocation.
+
+        Returns
+        -------
+        force : (3, n_inputs) array
+            N per input unit: the axis of each ``"force"`` actuator, zero columns otherwise.
+        torque : (3, n_inputs) array
+            N·m per input unit: the axis of each ``"torque"`` actuator, zero columns
+            otherwise (electromagnet inputs act through the image model instead).
+        """
+        return self._B_force.copy(), self._B_torque.copy()
 
     @property
     def frozen_images(self) -> tuple[np.ndarray, np.ndarray]:
@@ -849,7 +860,8 @@ class Interface:
                                 self._coil_currents(u) if u else None)
         R = rotation_matrix_components(q)
         mass = self.body.mass
-        Fb, Tb = _body_inputs(self.actuators, u, 0)
+        Fb = _allocated(self._force_terms, u)  # input_allocation(), entry by entry
+        Tb = _allocated(self._torque_terms, u)
         Fn = _rotate(R, Fb, be, lift=False)
         ct, cr = self.translational_damping, self.rotational_damping
         g, Fe, Te = self._g, self._Fe, self._Te

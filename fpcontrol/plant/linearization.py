@@ -39,12 +39,7 @@ import numpy as np
 
 from ..errors import ModelError
 from .backends import CASADI, NUMPY
-from .equilibrium import (
-    Equilibrium,
-    find_equilibrium,
-    interface_force_inputs,
-    interface_torque_inputs,
-)
+from .equilibrium import Equilibrium, find_equilibrium
 from .interface import Interface
 from .jacobians import (
     magnet_geometry,
@@ -87,8 +82,7 @@ def _closed_form(interface: Interface, eq: Equilibrium):
     R = rotation_matrix(eq.quaternion)
     m = interface.body.mass
     Iinv = np.linalg.inv(interface.body.inertia)
-    Fb = interface_force_inputs(interface)
-    Tb = interface_torque_inputs(interface)
+    Fb, Tb = interface.input_allocation()
     A = np.zeros((12, 12))
     B = np.zeros((12, nu))
     eye = np.eye(3)
@@ -345,8 +339,9 @@ def zhu2018_matrices(
     R = rotation_matrix(eq.quaternion)
     nu = interface.n_inputs
     B = np.zeros((13, nu))
-    B[3:6, :] = R @ interface_force_inputs(interface) / m
-    B[10:13, :] = Iinv @ interface_torque_inputs(interface)
+    F_per_u, T_per_u = interface.input_allocation()
+    B[3:6, :] = R @ F_per_u / m
+    B[10:13, :] = Iinv @ T_per_u
     return A, B
 
 

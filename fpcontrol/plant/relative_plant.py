@@ -57,17 +57,6 @@ __all__ = [
 FRAMES = ("relative", "absolute")
 
 
-def _allocation(actuators, nu: int, offset: int):
-    Fb = np.zeros((3, nu))
-    Tb = np.zeros((3, nu))
-    for i, a in enumerate(actuators):
-        if a.kind == "force":
-            Fb[:, offset + i] = a.axis
-        elif a.kind == "torque":
-            Tb[:, offset + i] = a.axis
-    return Fb, Tb
-
-
 # ---------------------------------------------------------------------------- closed form
 def _closed_form_absolute(model: TwoBody, eq: TwoBodyEquilibrium):
     """A (24×24), B (24×n_inputs) of the absolute deviations, closed form."""
@@ -98,8 +87,7 @@ def _closed_form_absolute(model: TwoBody, eq: TwoBodyEquilibrium):
     dtau_u = np.zeros((3, nu))
     dF_u[:, :ni] = Rt @ J[0:3, 6:]
     dtau_u[:, :ni] = Rt @ J[3:6, 6:]
-    Fbc, Tbc = _allocation(itf.actuators, nu, 0)
-    Fbt, Tbt = _allocation(model.target_actuators, nu, ni)
+    Fbc, Tbc, Fbt, Tbt = model.input_allocation()
     mc, mt = float(model.chaser.mass), float(model.target.mass)
     Icinv = np.linalg.inv(model.chaser.inertia)
     Itinv = np.linalg.inv(model.target.inertia)

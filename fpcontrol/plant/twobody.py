@@ -53,8 +53,8 @@ from .interface import (
     Actuator,
     Interface,
     RigidBody,
+    _allocated,
     _as_array,
-    _body_inputs,
     _euler_rate,
     _rotate,
     _rotate_T,
@@ -150,6 +150,12 @@ class TwoBody:
 
         self.mean_motion = _checks.nonnegative(mean_motion, "TwoBody mean_motion")
         self._n_itf = interface.n_inputs
+        # the target's input allocation entry by entry (as Interface._force_terms)
+        acts = list(enumerate(self.target_actuators))
+        self._target_force_terms = tuple((i, c, float(a.axis[c])) for i, a in acts
+                                         if a.kind == "force" for c in range(3) if a.axis[c] != 0.0)
+        self._target_torque_terms = tuple((i, c, float(a.axis[c])) for i, a in acts
+                                          if a.kind == "torque" for c in range(3) if a.axis[c] != 0.0)
         It = target.inertia
         self._It = tuple(tuple(float(v) for v in row) for row in It)
         self._Itinv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(It))
@@ -177,6 +183,27 @@ class TwoBody:
     def input_limits(self) -> np.ndarray:
         """Saturation limit of each input in its own unit (``inf`` where none)."""
         return np.array([a.limit for a in self.actuators], dtype=float)
+
+    def input_allocation(self):
+        """Body-frame force and torque per unit of each input, for each body.
+
+        Returns
+        -------
+        chaser_force, chaser_torque : (3, n_inputs) arrays
+            N and N·m per input unit in the chaser's body frame (the interface's
+            :meth:`~fpcontrol.plant.interface.Interface.input_allocation`, padded).
+        target_force, target_torque : (3, n_inputs) arrays
+            The same for the target's actuators, target body frame.
+        """
+        nu, ni = self.n_inputs, self._n_itf
+        Fc, Tc = (np.zeros((3, nu)) for _ in range(2))
+        Ft, Tt = (np.zeros((3, nu)) for _ in range(2))
+        Fi, Ti = self.interface.input_allocation()
+        Fc[:, :ni], Tc[:, :ni] = Fi, Ti
+        for terms, out in ((self._target_force_terms, Ft), (self._target_torque_terms, Tt)):
+            for i, c, gain in terms:
+                out[c, ni + i] = gain
+        return Fc, Tc, Ft, Tt
 
     @property
     def total_mass(self) -> float:
@@ -364,8 +391,9 @@ class TwoBody:
         F, tau, tau_t, _ = self.interaction(x, u, be)
         Rc = rotation_matrix_components(qc)
         Rt = rotation_matrix_components(qt)
-        Fbc, Tbc = _body_inputs(itf.actuators, u, 0)
-        Fbt, Tbt = _body_inputs(self.target_actuators, u, self._n_itf)
+        Fbc, Tbc = _allocated(itf._force_terms, u), _allocated(itf._torque_terms, u)
+        Fbt = _allocated(self._target_force_terms, u, self._n_itf)
+        Tbt = _allocated(self._target_torque_terms, u, self._n_itf)
         Fc = _rotate(Rc, Fbc, be, lift=False)
         Ft = _rotate(Rt, Fbt, be, lift=False)
         mc, mt = itf.body.mass, self.target.mass
