@@ -53,7 +53,12 @@ def test_closed_form_matches_casadi_ad(name):
 def test_every_design_linearizes_and_matches_ad(path):
     design = load_design(path)
     plant = linearize(design)
-    Aa, Ba = state_matrices(design.interface, plant.equilibrium, method="casadi")
+    if design.free_target:  # the relative plant of two bodies (plant/relative_plant.py)
+        from fpcontrol.plant.relative_plant import two_body_state_matrices
+
+        Aa, Ba = two_body_state_matrices(design.model, plant.two_body_equilibrium, method="casadi")
+    else:
+        Aa, Ba = state_matrices(design.interface, plant.equilibrium, method="casadi")
     assert _rel(plant.A, Aa) < 1e-9  # issue 3 acceptance: closed form = AD everywhere
     assert _rel(plant.B, Ba) < 1e-9
     assert plant.equilibrium.residual < 1e-9 * max(1.0, design.interface.body.mass * 9.81)

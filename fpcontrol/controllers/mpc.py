@@ -833,7 +833,7 @@ def _matrix(a, what):
 
 # ---------------------------------------------------------------------------- builder
 def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equilibrium=None,
-              envelope=None, name: str = "mpc") -> LinearMPC:
+              envelope=None, name: str = "mpc", input_limits=None) -> LinearMPC:
     """Build the linear MPC of a design from its discrete plant and settings.
 
     Parameters
@@ -859,6 +859,9 @@ def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equili
         Validity envelope for ``settings.envelope_bounds``; computed when needed and absent.
     name : str, keyword-only
         Controller name.
+    input_limits : (m,) array, optional, keyword-only
+        Limits of the plant's inputs in their units; ``interface.input_limits`` by default
+        (a free target's thrusters are inputs of the two-body model, not of its interface).
 
     Returns
     -------
@@ -896,7 +899,7 @@ def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equili
     if tuple(s for s in states if s in kept) != kept:
         raise MPCError(f"weights list states {list(kept)} in another order than the plant {list(states)}")
     check_decoupled(A, states, keep, where="linear MPC")
-    limits = np.asarray(interface.input_limits, dtype=float)
+    limits = np.asarray(interface.input_limits if input_limits is None else input_limits, dtype=float)
     need_pose = settings.min_gap is not None or settings.corridor_half_angle is not None
     if need_pose and equilibrium is None:
         from ..plant.equilibrium import find_equilibrium

@@ -20,6 +20,7 @@ Checks made here because they need the plant (one-line :class:`SynthesisError`, 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -236,16 +237,15 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
     dt = check_sample_time(sample_time, plant, where=where)
     if plant.discrete is None or not np.isclose(float(plant.discrete.dt), dt, rtol=1e-12, atol=0.0):
         discrete = control.c2d(plant.continuous, dt, method="zoh", name=f"{plant.continuous.name}_zoh")
-        plant = type(plant)(continuous=plant.continuous, discrete=discrete, equilibrium=plant.equilibrium,
-                            convention=plant.convention, method=plant.method,
-                            state_units=plant.state_units)
+        plant = dataclasses.replace(plant, discrete=discrete)
     if plant.convention != "physical":
         raise SynthesisError(f"{where}: controllers are designed on the 'physical' linear plant, not "
                              f"{plant.convention!r}")
     if not plant.inputs:
         raise SynthesisError(f"{where}: [actuators] the design declares no actuators: controllers need "
                              "force_limit_N, torque_limit_N_m or an electromagnet current_limit_A")
-    limits = np.asarray(interface.input_limits, dtype=float)
+    # every input of the model flown: the chaser's, the target's coils and thrusters
+    limits = np.asarray(getattr(design, "model", interface).input_limits, dtype=float)
     for name, value in settings.weights.input.items():
         if not (math.isfinite(value) and value > 0.0):
             raise SynthesisError(
@@ -284,7 +284,7 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
             # the fallback gain on the kept states (dropped columns are zero)
             k_kept = out.controllers["dlqr"].K[:, keep]
             out.controllers["mpc"] = build_mpc(plant, settings.mpc, weights, interface=interface,
-                                               fallback_gain=k_kept)
+                                               fallback_gain=k_kept, input_limits=limits)
     if settings.nmpc is not None:
         if not nmpc:
             out.notes.append("nonlinear MPC skipped on request")

@@ -67,7 +67,9 @@ from .rotations import (
     rotation_matrix_components,
 )
 
-__all__ = ["TwoBody", "TwoBodyEquilibrium", "find_two_body_equilibrium", "hill_matrices"]
+__all__ = ["TwoBody", "TwoBodyEquilibrium", "find_two_body_equilibrium", "hill_matrices",
+           "relative_pose", "relative_state", "absolute_state", "relative_rate",
+           "relative_states", "absolute_states"]
 
 
 def hill_matrices(mean_motion: float) -> tuple[np.ndarray, np.ndarray]:
@@ -218,113 +220,48 @@ class TwoBody:
 
     # ------------------------------------------------------------------ one definition
     def relative_pose(self, x):
-        """Chaser position (m) and attitude relative to the target, target frame.
+        """Chaser position and attitude relative to the target (:func:`relative_pose`).
 
         Parameters
         ----------
         x : 26-tuple
             State components (numpy or CasADi).
-
-        Returns
-        -------
-        rho : 3-tuple, m
-        q_rel : 4-tuple
-            ``q_t* ⊗ q_c`` (norm ``|q_t| |q_c|``).
         """
-        Rt = rotation_matrix_components(x[19:23])
-        rho = _rotate_T(Rt, tuple(x[c] - x[13 + c] for c in range(3)))
-        q_rel = quaternion_multiply_components(quaternion_conjugate_components(x[19:23]), x[6:10])
-        return rho, q_rel
+        return relative_pose(x)
 
     def relative_state(self, x):
-        """The 13 relative states ``[ρ, ρ̇, q_rel, ω_rel]`` of a 26-state (components).
+        """The 13 relative states of a 26-state on components (:func:`relative_state`).
 
         Parameters
         ----------
         x : 26-tuple
             State components (numpy or CasADi).
-
-        Returns
-        -------
-        13-tuple
-            ``ρ`` (m) and ``ρ̇`` (m/s) in the target frame, ``q_rel = q_t* ⊗ q_c``,
-            ``ω_rel = ω_c − R_relᵀ ω_t`` (rad/s, chaser axes).
         """
-        Rt = rotation_matrix_components(x[19:23])
-        wt = x[23:26]
-        rho = _rotate_T(Rt, tuple(x[c] - x[13 + c] for c in range(3)))
-        dv = _rotate_T(Rt, tuple(x[3 + c] - x[16 + c] for c in range(3)))
-        wxr = cross3(wt, rho)
-        rho_dot = tuple(dv[c] - wxr[c] for c in range(3))
-        q_rel = quaternion_multiply_components(quaternion_conjugate_components(x[19:23]), x[6:10])
-        Rrel = rotation_matrix_components(q_rel)
-        wt_c = _rotate_T(Rrel, wt)
-        w_rel = tuple(x[10 + c] - wt_c[c] for c in range(3))
-        return tuple(rho) + rho_dot + tuple(q_rel) + w_rel
+        return relative_state(x)
 
     def absolute_state(self, x_rel, x_target):
-        """The 26-state of relative states ``x_rel`` and a target state (components).
+        """The 26-state of relative states and a target state (:func:`absolute_state`).
 
         Parameters
         ----------
         x_rel : 13-tuple
-            ``[ρ (m), ρ̇ (m/s), q_rel, ω_rel (rad/s)]`` as :meth:`relative_state`.
+            Relative states.
         x_target : 13-tuple
-            ``[r_t, v_t, q_t, ω_t]``.
-
-        Returns
-        -------
-        26-tuple
+            Target state.
         """
-        rt, vt, qt, wt = x_target[0:3], x_target[3:6], x_target[6:10], x_target[10:13]
-        Rt = rotation_matrix_components(qt)
-        rho, rho_dot, q_rel, w_rel = x_rel[0:3], x_rel[3:6], x_rel[6:10], x_rel[10:13]
-        d = _rotate(Rt, tuple(rho), NUMPY, lift=False)
-        wxr = cross3(wt, rho)
-        dv = _rotate(Rt, tuple(rho_dot[c] + wxr[c] for c in range(3)), NUMPY, lift=False)
-        qc = quaternion_multiply_components(tuple(qt), tuple(q_rel))
-        Rrel = rotation_matrix_components(q_rel)
-        wt_c = _rotate_T(Rrel, wt)
-        wc = tuple(w_rel[c] + wt_c[c] for c in range(3))
-        xc = (tuple(rt[c] + d[c] for c in range(3)) + tuple(vt[c] + dv[c] for c in range(3))
-              + qc + wc)
-        return xc + tuple(x_target)
+        return absolute_state(x_rel, x_target)
 
     def relative_rate(self, x, xdot):
-        """Time derivative of :meth:`relative_state` along ``xdot`` (components).
+        """Time derivative of the relative states along ``xdot`` (:func:`relative_rate`).
 
         Parameters
         ----------
         x : 26-tuple
             State components.
         xdot : 26-tuple
-            Their time derivatives (:meth:`rhs`).
-
-        Returns
-        -------
-        13-tuple
-            ``d/dt [ρ, ρ̇, q_rel, ω_rel]``: ``ρ̈ = R_tᵀ Δa − ω_t × R_tᵀ Δv − ω̇_t × ρ −
-            ω_t × ρ̇``, ``q̇_rel = q̇_t* ⊗ q_c + q_t* ⊗ q̇_c``, ``ω̇_rel = ω̇_c +
-            ω_rel × R_relᵀ ω_t − R_relᵀ ω̇_t``.
+            Their derivatives.
         """
-        rel = self.relative_state(x)
-        rho, rho_dot, q_rel, w_rel = rel[0:3], rel[3:6], rel[6:10], rel[10:13]
-        Rt = rotation_matrix_components(x[19:23])
-        wt, wtd = x[23:26], xdot[23:26]
-        da = _rotate_T(Rt, tuple(xdot[3 + c] - xdot[16 + c] for c in range(3)))
-        dv = _rotate_T(Rt, tuple(x[3 + c] - x[16 + c] for c in range(3)))
-        a1, a2, a3 = cross3(wt, dv), cross3(wtd, rho), cross3(wt, rho_dot)
-        rho_dd = tuple(da[c] - a1[c] - a2[c] - a3[c] for c in range(3))
-        qt_conj = quaternion_conjugate_components(x[19:23])
-        p1 = quaternion_multiply_components(quaternion_conjugate_components(xdot[19:23]), x[6:10])
-        p2 = quaternion_multiply_components(qt_conj, xdot[6:10])
-        q_rel_dot = tuple(p1[c] + p2[c] for c in range(4))
-        Rrel = rotation_matrix_components(q_rel)
-        wt_c = _rotate_T(Rrel, wt)
-        wtd_c = _rotate_T(Rrel, wtd)
-        g = cross3(w_rel, wt_c)
-        w_rel_dot = tuple(xdot[10 + c] + g[c] - wtd_c[c] for c in range(3))
-        return tuple(rho_dot) + rho_dd + q_rel_dot + w_rel_dot
+        return relative_rate(x, xdot)
 
     def interaction(self, x, u=(), backend: Backend = NUMPY):
         """Image wrench on the chaser and its reaction on the target, inertial frame.
@@ -517,40 +454,26 @@ class TwoBody:
         return P, L
 
     def relative_states(self, x) -> np.ndarray:
-        """numpy form of :meth:`relative_state`.
+        """numpy form of :func:`relative_state` (:func:`relative_states`).
 
         Parameters
         ----------
         x : (26,) or (n, 26) array
             States.
-
-        Returns
-        -------
-        (13,) or (n, 13) array
-            ``[ρ (m), ρ̇ (m/s), q_rel, ω_rel (rad/s)]``, target frame / chaser axes.
         """
-        _, xc = self._split(x)
-        return NUMPY.stack(self.relative_state(xc))
+        return relative_states(x)
 
     def absolute_states(self, x_rel, x_target) -> np.ndarray:
-        """numpy form of :meth:`absolute_state`.
+        """numpy form of :func:`absolute_state` (:func:`absolute_states`).
 
         Parameters
         ----------
         x_rel : (13,) or (n, 13) array
             Relative states.
         x_target : (13,) or (n, 13) array
-            Target states ``[r_t, v_t, q_t, ω_t]``.
-
-        Returns
-        -------
-        (26,) or (n, 26) array
+            Target states.
         """
-        xr = _as_array(x_rel, "x_rel", 13)
-        xt = _as_array(x_target, "x_target", 13)
-        out = self.absolute_state(tuple(xr[..., i] for i in range(13)),
-                                  tuple(xt[..., i] for i in range(13)))
-        return NUMPY.stack(out)
+        return absolute_states(x_rel, x_target)
 
     def wrench(self, x, u=None):
         """Interaction force and torques of :meth:`interaction`, numpy.
@@ -590,27 +513,159 @@ class TwoBody:
         rel = self.relative_states(x)
         return self.interface.gaps(rel[..., 0:3], rel[..., 6:10])
 
-    def state_at(self, chaser_relative, target) -> np.ndarray:
-        """The 26-state of a chaser relative state and a target state (numpy).
-
-        Parameters
-        ----------
-        chaser_relative : (13,) array
-            ``[ρ, ρ̇, q_rel, ω_rel]`` of the chaser relative to the target.
-        target : (13,) array
-            ``[r_t, v_t, q_t, ω_t]``.
-
-        Returns
-        -------
-        (26,) array
-        """
-        return self.absolute_states(chaser_relative, target)
-
     def __repr__(self) -> str:
         return (f"TwoBody(chaser {self.chaser.mass:g} kg, target {self.target.mass:g} kg, "
                 f"{self.interface.n_magnets} magnet(s), {self.interface.n_superconductors} "
                 f"superconductor(s), {len(self.interface.coils)} coil(s), {self.n_inputs} "
                 f"input(s), n = {self.mean_motion:g} rad/s)")
+
+
+# ---------------------------------------------------------------------------- kinematics
+def relative_pose(x):
+    """Chaser position (m) and attitude relative to the target, target frame.
+
+    Parameters
+    ----------
+    x : 26-tuple
+        State components (numpy or CasADi).
+
+    Returns
+    -------
+    rho : 3-tuple, m
+    q_rel : 4-tuple
+        ``q_t* ⊗ q_c`` (norm ``|q_t| |q_c|``).
+    """
+    Rt = rotation_matrix_components(x[19:23])
+    rho = _rotate_T(Rt, tuple(x[c] - x[13 + c] for c in range(3)))
+    q_rel = quaternion_multiply_components(quaternion_conjugate_components(x[19:23]), x[6:10])
+    return rho, q_rel
+
+def relative_state(x):
+    """The 13 relative states ``[ρ, ρ̇, q_rel, ω_rel]`` of a 26-state (components).
+
+    Parameters
+    ----------
+    x : 26-tuple
+        State components (numpy or CasADi).
+
+    Returns
+    -------
+    13-tuple
+        ``ρ`` (m) and ``ρ̇`` (m/s) in the target frame, ``q_rel = q_t* ⊗ q_c``,
+        ``ω_rel = ω_c − R_relᵀ ω_t`` (rad/s, chaser axes).
+    """
+    Rt = rotation_matrix_components(x[19:23])
+    wt = x[23:26]
+    rho = _rotate_T(Rt, tuple(x[c] - x[13 + c] for c in range(3)))
+    dv = _rotate_T(Rt, tuple(x[3 + c] - x[16 + c] for c in range(3)))
+    wxr = cross3(wt, rho)
+    rho_dot = tuple(dv[c] - wxr[c] for c in range(3))
+    q_rel = quaternion_multiply_components(quaternion_conjugate_components(x[19:23]), x[6:10])
+    Rrel = rotation_matrix_components(q_rel)
+    wt_c = _rotate_T(Rrel, wt)
+    w_rel = tuple(x[10 + c] - wt_c[c] for c in range(3))
+    return tuple(rho) + rho_dot + tuple(q_rel) + w_rel
+
+def absolute_state(x_rel, x_target):
+    """The 26-state of relative states ``x_rel`` and a target state (components).
+
+    Parameters
+    ----------
+    x_rel : 13-tuple
+        ``[ρ (m), ρ̇ (m/s), q_rel, ω_rel (rad/s)]`` as :func:`relative_state`.
+    x_target : 13-tuple
+        ``[r_t, v_t, q_t, ω_t]``.
+
+    Returns
+    -------
+    26-tuple
+    """
+    rt, vt, qt, wt = x_target[0:3], x_target[3:6], x_target[6:10], x_target[10:13]
+    Rt = rotation_matrix_components(qt)
+    rho, rho_dot, q_rel, w_rel = x_rel[0:3], x_rel[3:6], x_rel[6:10], x_rel[10:13]
+    d = _rotate(Rt, tuple(rho), NUMPY, lift=False)
+    wxr = cross3(wt, rho)
+    dv = _rotate(Rt, tuple(rho_dot[c] + wxr[c] for c in range(3)), NUMPY, lift=False)
+    qc = quaternion_multiply_components(tuple(qt), tuple(q_rel))
+    Rrel = rotation_matrix_components(q_rel)
+    wt_c = _rotate_T(Rrel, wt)
+    wc = tuple(w_rel[c] + wt_c[c] for c in range(3))
+    xc = (tuple(rt[c] + d[c] for c in range(3)) + tuple(vt[c] + dv[c] for c in range(3))
+          + qc + wc)
+    return xc + tuple(x_target)
+
+def relative_rate(x, xdot):
+    """Time derivative of :func:`relative_state` along ``xdot`` (components).
+
+    Parameters
+    ----------
+    x : 26-tuple
+        State components.
+    xdot : 26-tuple
+        Their time derivatives (:meth:`TwoBody.rhs`).
+
+    Returns
+    -------
+    13-tuple
+        ``d/dt [ρ, ρ̇, q_rel, ω_rel]``: ``ρ̈ = R_tᵀ Δa − ω_t × R_tᵀ Δv − ω̇_t × ρ −
+        ω_t × ρ̇``, ``q̇_rel = q̇_t* ⊗ q_c + q_t* ⊗ q̇_c``, ``ω̇_rel = ω̇_c +
+        ω_rel × R_relᵀ ω_t − R_relᵀ ω̇_t``.
+    """
+    rel = relative_state(x)
+    rho, rho_dot, q_rel, w_rel = rel[0:3], rel[3:6], rel[6:10], rel[10:13]
+    Rt = rotation_matrix_components(x[19:23])
+    wt, wtd = x[23:26], xdot[23:26]
+    da = _rotate_T(Rt, tuple(xdot[3 + c] - xdot[16 + c] for c in range(3)))
+    dv = _rotate_T(Rt, tuple(x[3 + c] - x[16 + c] for c in range(3)))
+    a1, a2, a3 = cross3(wt, dv), cross3(wtd, rho), cross3(wt, rho_dot)
+    rho_dd = tuple(da[c] - a1[c] - a2[c] - a3[c] for c in range(3))
+    qt_conj = quaternion_conjugate_components(x[19:23])
+    p1 = quaternion_multiply_components(quaternion_conjugate_components(xdot[19:23]), x[6:10])
+    p2 = quaternion_multiply_components(qt_conj, xdot[6:10])
+    q_rel_dot = tuple(p1[c] + p2[c] for c in range(4))
+    Rrel = rotation_matrix_components(q_rel)
+    wt_c = _rotate_T(Rrel, wt)
+    wtd_c = _rotate_T(Rrel, wtd)
+    g = cross3(w_rel, wt_c)
+    w_rel_dot = tuple(xdot[10 + c] + g[c] - wtd_c[c] for c in range(3))
+    return tuple(rho_dot) + rho_dd + q_rel_dot + w_rel_dot
+
+
+def relative_states(x) -> np.ndarray:
+    """numpy form of :func:`relative_state`.
+
+    Parameters
+    ----------
+    x : (26,) or (n, 26) array
+        States.
+
+    Returns
+    -------
+    (13,) or (n, 13) array
+        ``[ρ (m), ρ̇ (m/s), q_rel, ω_rel (rad/s)]``, target frame / chaser axes.
+    """
+    x = _as_array(x, "x", 26)
+    return NUMPY.stack(relative_state(tuple(x[..., i] for i in range(26))))
+
+
+def absolute_states(x_rel, x_target) -> np.ndarray:
+    """numpy form of :func:`absolute_state`.
+
+    Parameters
+    ----------
+    x_rel : (13,) or (n, 13) array
+        Relative states.
+    x_target : (13,) or (n, 13) array
+        Target states ``[r_t, v_t, q_t, ω_t]``.
+
+    Returns
+    -------
+    (26,) or (n, 26) array
+    """
+    xr = _as_array(x_rel, "x_rel", 13)
+    xt = _as_array(x_target, "x_target", 13)
+    return NUMPY.stack(absolute_state(tuple(xr[..., i] for i in range(13)),
+                                      tuple(xt[..., i] for i in range(13))))
 
 
 def _hill(acc, r, v, n: float):

@@ -47,7 +47,8 @@ from ..errors import SimulationError, SolverStatusError
 from ..plant.batch import BatchGeometry, stack_interfaces
 from ..plant.interface import Interface
 from ..plant.rotations import compose_rotation_vector, small_rotation
-from ..plant.simulation import EventIntegrator
+from ..plant.simulation import EventIntegrator, image_interface, n_states
+from ..plant.twobody import TwoBody, TwoBodyEquilibrium, absolute_states, relative_states
 from .metrics import MetricAccumulator, Metrics
 
 __all__ = [
@@ -62,6 +63,7 @@ __all__ = [
     "deviation_from_state",
     "state_from_deviation",
     "loss_thresholds",
+    "loop_equilibrium",
     "INTEGRATORS",
 ]
 
@@ -83,8 +85,9 @@ class Scenario:
     Attributes
     ----------
     duration : float, s
-    x0 : (13,) array
-        Initial nonlinear state ``[r (m), v (m/s), q (xyzw), ω (rad/s, body)]``.
+    x0 : (13,) or (26,) array
+        Initial nonlinear state ``[r (m), v (m/s), q (xyzw), ω (rad/s, body)]`` (for a
+        free target the chaser's then the target's, :mod:`fpcontrol.plant.twobody`).
     reference : (12,) array
         Commanded deviation from the equilibrium (m, m/s, rad, rad/s).
     delay_samples : int
@@ -92,9 +95,9 @@ class Scenario:
     noise_std : (12,) array
         Sensor-noise standard deviation per deviation state (SI); zero: no noise.
     disturbance_force : (3,) array, N
-        Constant force on the centre of mass, inertial frame.
+        Constant force on the (chaser's) centre of mass, inertial frame.
     disturbance_torque : (3,) array, N·m
-        Constant torque, body frame.
+        Constant torque on the chaser, body frame.
     saturate : bool
         Clip the applied inputs at the actuator limits.
     seed : int
@@ -114,11 +117,13 @@ class Scenario:
     def __post_init__(self):
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise SimulationError(f"Scenario duration = {self.duration!r} s must be finite and > 0")
-        for name, n in (("x0", 13), ("reference", 12), ("noise_std", 12),
+        x0_size = 26 if np.size(self.x0) == 26 else 13
+        for name, n in (("x0", x0_size), ("reference", 12), ("noise_std", 12),
                         ("disturbance_force", 3), ("disturbance_torque", 3)):
             v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
             if v.shape != (n,) or not np.all(np.isfinite(v)):
-                raise SimulationError(f"Scenario {name} must be {n} finite numbers, got {v.tolist()}")
+                what = "13 (or 26 for a free target)" if name == "x0" else n
+                raise SimulationError(f"Scenario {name} must be {what} finite numbers, got {v.tolist()}")
             object.__setattr__(self, name, v)
         if np.any(self.noise_std < 0):
             raise SimulationError("Scenario noise_std must be >= 0")
@@ -132,19 +137,49 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
     """12-state deviation ``[δr, δv, δθ, δω]`` of nonlinear states ``x (..., 13)``.
 
     ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
-    :mod:`fpcontrol.plant.linearization`), taken on the short way round.
+    :mod:`fpcontrol.plant.linearization`), taken on the short way round. States of two
+    bodies ``x (..., 26)`` give the deviation of the chaser relative to the target from the
+    relative equilibrium (:func:`fpcontrol.plant.twobody.relative_states`).
     """
     x = np.asarray(x, dtype=float)
+    if x.shape[-1] == 26:
+        x = relative_states(x)
+    equilibrium = getattr(equilibrium, "relative", equilibrium)
     dth = small_rotation(x[..., 6:10], equilibrium.quaternion)
     return np.concatenate([x[..., 0:3] - equilibrium.position, x[..., 3:6], dth, x[..., 10:13]],
                           axis=-1)
 
 
 def state_from_deviation(dx, equilibrium) -> np.ndarray:
-    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
+    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`).
+
+    About a :class:`~fpcontrol.plant.twobody.TwoBodyEquilibrium` the deviation is the
+    chaser's relative to the target, and the result is the 26-state with the target at
+    rest at its equilibrium.
+    """
     dx = np.asarray(dx, dtype=float).reshape(12)
-    q = compose_rotation_vector(equilibrium.quaternion, dx[6:9])
-    return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
+    rel = getattr(equilibrium, "relative", equilibrium)
+    q = compose_rotation_vector(rel.quaternion, dx[6:9])
+    x = np.concatenate([rel.position + dx[0:3], dx[3:6], q, dx[9:12]])
+    if isinstance(equilibrium, TwoBodyEquilibrium):
+        return absolute_states(x, equilibrium.target_state)
+    return x
+
+
+def loop_equilibrium(plant):
+    """What the loop measures deviations from: the plant's equilibrium, or for a free target
+    its :class:`~fpcontrol.plant.twobody.TwoBodyEquilibrium` (relative pose and target).
+
+    Parameters
+    ----------
+    plant : LinearPlant
+    """
+    return getattr(plant, "two_body_equilibrium", None) or plant.equilibrium
+
+
+def _chaser_relative(X):
+    """The states the metrics read: the chaser's own (13), or relative to the target."""
+    return relative_states(X) if X.shape[-1] == 26 else X
 
 
 # ---------------------------------------------------------------------------- policies
@@ -299,6 +334,7 @@ def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=N
 
     The escape distance is that of :func:`fpcontrol.plant.simulation.simulate`.
     """
+    interface = image_interface(interface)
     g0 = float(interface.gaps(interface.fc_position, interface.fc_quaternion).min())
     return (0.05 * g0 if contact_gap is None else float(contact_gap),
             5.0 * g0 if escape_distance is None else float(escape_distance))
@@ -372,7 +408,7 @@ class BatchResult:
     Attributes
     ----------
     metrics : list of Metrics
-    final_state : (n, 13) array
+    final_state : (n, 13) or (n, 26) array
         State at the end of each run (at the loss for lost runs).
     integrator : str
     wall_time_s : float
@@ -391,14 +427,17 @@ class BatchResult:
 
 # ---------------------------------------------------------------------------- steppers
 class _RK4:
-    """Fixed-step RK4 over one ZOH interval, vectorized over runs."""
+    """Fixed-step RK4 over one ZOH interval, vectorized over runs (disturbances act on the
+    chaser: the one body, or the first of two)."""
 
     def __init__(self, stacked: Interface, masses, inertias, dist_force, dist_torque, h, substeps):
         self.itf = stacked
         self.h = h / substeps
         self.substeps = substeps
         n = masses.shape[0]
-        self.acc = np.zeros((n, 13))
+        self.acc = np.zeros((n, n_states(stacked)))
+        # unit scalar parts of the quaternions: a lost run's state is replaced by rest
+        self.qw = [9, 22] if isinstance(stacked, TwoBody) else [9]
         self.acc[:, 3:6] = dist_force / masses[:, None]
         self.acc[:, 10:13] = np.einsum("nij,nj->ni", np.linalg.inv(inertias), dist_torque)
         self.any_dist = bool(np.any(self.acc))
@@ -420,7 +459,8 @@ class _RK4:
                 X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
                 bad |= ~np.all(np.isfinite(X), axis=1)
                 X = np.where(bad[:, None], 0.0, X)
-                X[bad, 9] = 1.0
+                for j in self.qw:
+                    X[bad, j] = 1.0
         return X, bad
 
 
@@ -428,9 +468,10 @@ class _DOP853:
     """DOP853 per ZOH interval (one run), terminal contact and escape events."""
 
     def __init__(self, interface, dist_force, dist_torque, h, rtol, atol, contact_gap, escape):
-        acc = np.zeros(13)
-        acc[3:6] = np.asarray(dist_force) / interface.body.mass
-        acc[10:13] = np.linalg.solve(interface.body.inertia, np.asarray(dist_torque))
+        acc = np.zeros(n_states(interface))
+        body = image_interface(interface).body
+        acc[3:6] = np.asarray(dist_force) / body.mass
+        acc[10:13] = np.linalg.solve(body.inertia, np.asarray(dist_torque))
         self.integrator = EventIntegrator(interface, rtol=rtol, atol=atol, method="DOP853",
                                           contact_gap=contact_gap, escape_distance=escape,
                                           extra_rate=acc)
@@ -510,7 +551,7 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
     gmin, _, _ = check_state(X, ~lost)
     if history:
         hist["gap"].append(gmin.copy())
-    acc.state(0, X, gmin, ~lost)
+    acc.state(0, _chaser_relative(X), gmin, ~lost)
     if trace is not None:
         trace(0, X, gmin, ~lost)
     for k in range(n_steps):
@@ -537,6 +578,8 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
         Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
+        if Xn.shape[1] == 26:  # and the target's
+            Xn[:, 19:23] /= np.linalg.norm(Xn[:, 19:23], axis=1, keepdims=True)
         gmin, dist, geo_bad = check_state(Xn, active & ~bad)
         newly = active & (bad | geo_bad)
         for i in np.flatnonzero(newly):
@@ -561,7 +604,7 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
             hist["u"].append(u_app.copy())
             hist["uc"].append(u_cmd.copy())
             hist["gap"].append(gmin.copy())
-        acc.state(k + 1, X, gmin, keep)
+        acc.state(k + 1, _chaser_relative(X), gmin, keep)
         if trace is not None:
             trace(k + 1, X, gmin, keep)
         if progress is not None:
@@ -577,6 +620,7 @@ def _limits_of(interface: Interface) -> np.ndarray:
 
 
 def _reference_pose(equilibrium, reference):
+    equilibrium = getattr(equilibrium, "relative", equilibrium)
     r_ref = equilibrium.position + reference[0:3]
     q_ref = compose_rotation_vector(equilibrium.quaternion, reference[6:9])
     return r_ref, q_ref
@@ -604,8 +648,10 @@ def simulate_closed_loop(
 
     Parameters
     ----------
-    interface : Interface
-        The nonlinear model flown (may differ from the one the controller was designed on).
+    interface : Interface or TwoBody
+        The nonlinear model flown (may differ from the one the controller was designed on);
+        a :class:`~fpcontrol.plant.twobody.TwoBody` flies the chaser and the free target,
+        and the loop measures the chaser relative to the target.
     plant : LinearPlant
         The linear plant of the controller: its equilibrium defines the deviation states,
         its discrete model the linear prediction.
@@ -641,17 +687,21 @@ def simulate_closed_loop(
         raise SimulationError(f"integrator = {integrator!r} must be one of {', '.join(INTEGRATORS)}")
     policy = as_policy(controller)
     dt = _sample_time(sample_time, policy, plant)
-    eq = plant.equilibrium
+    eq = loop_equilibrium(plant)
     n_steps = int(round(scenario.duration / dt))
     if n_steps < 1:
         raise SimulationError(f"duration {scenario.duration:g} s is shorter than the sample time {dt:g} s")
+    if scenario.x0.size != n_states(interface):
+        raise SimulationError(f"Scenario x0 has {scenario.x0.size} states; the model flown has "
+                              f"{n_states(interface)}")
     cg, esc = loss_thresholds(interface, contact_gap=contact_gap, escape_distance=escape_distance)
     limits = _limits_of(interface)
     X0 = scenario.x0[None, :]
     geometry = BatchGeometry([interface])
+    chaser = image_interface(interface).body
     if integrator == "rk4":
-        rk = _RK4(stack_interfaces([interface]), np.array([interface.body.mass]),
-                  interface.body.inertia[None], scenario.disturbance_force[None],
+        rk = _RK4(stack_interfaces([interface]), np.array([chaser.mass]),
+                  chaser.inertia[None], scenario.disturbance_force[None],
                   scenario.disturbance_torque[None], dt, int(substeps))
 
         stepper = _Stepper(lambda X, U, _t0: rk.advance(X, U))
@@ -662,7 +712,8 @@ def simulate_closed_loop(
         stepper = _Stepper(dop.advance, lambda _i: (dop.event, dop.t_event))
         how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
     r_ref, q_ref = _reference_pose(eq, scenario.reference)
-    acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
+    r0 = _chaser_relative(scenario.x0[None, :])[:, 0:3]
+    acc = MetricAccumulator(r_ref[None], q_ref[None], r0 - r_ref, n_steps + 1, dt,
                             limits, settling_band_pct, settling_band, min_gap_required)
     rng = [np.random.default_rng(scenario.seed)]
     setup = _LoopSetup(policy=policy, stepper=stepper, geometry=geometry, equilibrium=eq,
@@ -703,12 +754,18 @@ def _linear_run(plant, policy, scenario: Scenario, dt, n_steps, limits, interfac
     from scipy.linalg import expm
 
     A, B = plant.A, plant.B
-    eq = plant.equilibrium
+    eq = loop_equilibrium(plant)
     n, m = A.shape[0], B.shape[1]
     # disturbances as the nonlinear loop applies them: inertial force / m, I⁻¹ body torque
+    # (on the chaser; for a free target the force seen in the target's frame at rest)
+    body = image_interface(interface).body
     Bw = np.zeros((n, 6))
-    Bw[3:6, 0:3] = np.eye(3) / interface.body.mass
-    Bw[9:12, 3:6] = np.linalg.inv(interface.body.inertia)
+    Bw[3:6, 0:3] = np.eye(3) / body.mass
+    if isinstance(eq, TwoBodyEquilibrium):
+        from ..plant.rotations import rotation_matrix
+
+        Bw[3:6, 0:3] = rotation_matrix(eq.target_state[6:10]).T / body.mass
+    Bw[9:12, 3:6] = np.linalg.inv(body.inertia)
     M = np.zeros((n + m + 6, n + m + 6))
     M[:n, :n] = A * dt
     M[:n, n:n + m] = B * dt
@@ -762,14 +819,14 @@ def simulate_batch(
 
     Parameters
     ----------
-    interfaces : sequence of Interface
+    interfaces : sequence of Interface or of TwoBody
         One (perturbed) model per run, all of the same structure.
     plant : LinearPlant
         Nominal plant of the controller (equilibrium, sample time).
     controller
         A batched policy (LQR/LQI, gain matrix) runs all at once; any other controller runs
         the batch one run at a time through the same loop.
-    x0 : (n, 13) array
+    x0 : (n, 13) or (n, 26) array
         Initial states.
     duration : float, s
     reference : (12,) array, optional
@@ -800,7 +857,8 @@ def simulate_batch(
     t_start = time.perf_counter()
     items = list(interfaces)
     n = len(items)
-    X0 = np.asarray(x0, dtype=float).reshape(n, 13)
+    ns = n_states(items[0]) if items else 13
+    X0 = np.asarray(x0, dtype=float).reshape(n, ns)
     policy = as_policy(controller)
     dt = _sample_time(sample_time, policy, plant)
     n_steps = int(round(duration / dt))
@@ -825,7 +883,7 @@ def simulate_batch(
     else:
         groups = [np.array([i]) for i in range(n)]
     metrics: list[Metrics] = [None] * n
-    final = np.zeros((n, 13))
+    final = np.zeros((n, ns))
     results = _run_groups(job, groups, workers, progress, n)
     every = job["trace_every"]
     trace = None
@@ -861,15 +919,17 @@ _PROGRESS = None
 
 def _run_group(job, g, progress=None):
     sub = [job["items"][i] for i in g]
-    dt, n_steps, eq = job["dt"], job["n_steps"], job["plant"].equilibrium
+    dt, n_steps, eq = job["dt"], job["n_steps"], loop_equilibrium(job["plant"])
     stacked = stack_interfaces(sub)
-    rk = _RK4(stacked, stacked.body.mass, stacked.body.inertia, job["Fd"][g], job["Td"][g], dt,
+    chaser = image_interface(stacked).body
+    rk = _RK4(stacked, chaser.mass, chaser.inertia, job["Fd"][g], job["Td"][g], dt,
               job["substeps"])
     geometry = BatchGeometry(sub)
     r_ref, q_ref = _reference_pose(eq, job["ref"])
     limits = _limits_of(sub[0])
     acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
-                            job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
+                            _chaser_relative(job["X0"][g])[:, 0:3] - r_ref, n_steps + 1, dt, limits,
+                            job["band_pct"],
                             job["band"], job["min_gap"])
     rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
     every = job.get("trace_every", 0)

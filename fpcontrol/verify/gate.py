@@ -28,7 +28,13 @@ import numpy as np
 
 from ..design.requirements import Requirements, Uncertainty
 from ..errors import DesignError
-from .closedloop import ClosedLoopResult, Scenario, simulate_closed_loop, state_from_deviation
+from .closedloop import (
+    ClosedLoopResult,
+    Scenario,
+    loop_equilibrium,
+    simulate_closed_loop,
+    state_from_deviation,
+)
 from .margins import loop_margins
 from .montecarlo import MonteCarloResult, run_monte_carlo
 from .requirements import RequirementResult, check_margins, check_metrics, judge
@@ -165,7 +171,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         ctrl = controller
         name = getattr(controller, "name", "custom")
     verdict = Verdict(design=design.name, source=where, controller=name)
-    limits = design.interface.input_limits
+    limits = design.model.input_limits
     scales = getattr(cs.weights, "state_scale", None)
     if scales is not None and len(scales) != 12:
         scales = None
@@ -181,10 +187,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             + f" of the linear loop with {req.delay_samples} sample(s) delay"))
     verdict.results += check_margins(verdict.margins, req)
     # nominal nonlinear run
-    eq = plant.equilibrium
+    eq = loop_equilibrium(plant)  # for a free target: the chaser relative to the target
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
-    nominal = simulate_closed_loop(design.interface, plant, ctrl, scen, integrator="dop853",
+    nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
                                    settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
                                    min_gap_required=req.min_gap)
     verdict.nominal = nominal
@@ -249,9 +255,9 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0) -> ClosedLoopRe
                           f"synthesized (available: {', '.join(controllers.names)})")
     plant = controllers.plant
     dx0 = np.r_[man.initial_offset, np.zeros(3), man.initial_rotation, np.zeros(3)]
-    scen = Scenario(duration=man.duration, x0=state_from_deviation(dx0, plant.equilibrium),
+    scen = Scenario(duration=man.duration, x0=state_from_deviation(dx0, loop_equilibrium(plant)),
                     reference=controllers.reference, delay_samples=int(delay_samples))
-    return simulate_closed_loop(design.interface, plant, controllers[man.controller], scen,
+    return simulate_closed_loop(design.model, plant, controllers[man.controller], scen,
                                 integrator="dop853")
 
 

@@ -26,7 +26,8 @@ import numpy as np
 from .._json import jsonable
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
-from .closedloop import simulate_batch, state_from_deviation
+from ..plant.twobody import TwoBody
+from .closedloop import loop_equilibrium, simulate_batch, state_from_deviation
 from .requirements import check_metrics
 
 __all__ = ["MonteCarloResult", "MonteCarloBands", "run_monte_carlo", "perturbed_interface",
@@ -56,7 +57,19 @@ def _tilted(normal, angle, rng):
 
 
 def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
-    """One draw of the model (steps 1–4 of the module notes)."""
+    """One draw of the model (steps 1–4 of the module notes).
+
+    A :class:`~fpcontrol.plant.twobody.TwoBody` draws its interface first (the same draws
+    as one body), then the target's mass and inertia with the same half-widths.
+    """
+    if isinstance(nominal, TwoBody):
+        itf = perturbed_interface(nominal.interface, unc, rng)
+        d = unc.distribution
+        e_mass = float(_draw(rng, d, unc.mass))
+        S = np.diag(np.sqrt(1.0 + _draw(rng, d, np.full(3, unc.inertia))))
+        target = RigidBody(nominal.target.mass * (1.0 + e_mass), S @ nominal.target.inertia @ S)
+        return TwoBody(itf, target, target_actuators=nominal.target_actuators,
+                       mean_motion=nominal.mean_motion)
     d = unc.distribution
     mags = []
     eps_m = _draw(rng, d, np.full(nominal.n_magnets, unc.magnet_moment))
@@ -81,6 +94,7 @@ def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
         translational_damping=nominal.translational_damping,
         rotational_damping=nominal.rotational_damping, actuators=nominal.actuators,
         external_force=nominal.external_force, external_torque=nominal.external_torque,
+        coils=nominal.coils,
     )
 
 
@@ -266,8 +280,8 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     """
     n = int(uncertainty.runs if runs is None else runs)
     s = int(uncertainty.seed if seed is None else seed)
-    eq = plant.equilibrium
-    items, x0, fd, td, noise = sample_runs(design.interface, eq, uncertainty, requirements, n, s)
+    eq = loop_equilibrium(plant)
+    items, x0, fd, td, noise = sample_runs(design.model, eq, uncertainty, requirements, n, s)
     bar = ProgressBar(f"{design.name}: Monte Carlo {n} runs", enabled=progress)
     try:
         batch = simulate_batch(
