@@ -30,7 +30,9 @@ from ..controllers import synthesize
 from ..design import Design
 from ..errors import FPControlError
 from ..plant import find_equilibrium, linearize, modal_analysis, validity_envelope
+from ..plant.twobody import find_two_body_equilibrium
 from ..verify.gate import requirements_of, uncertainty_of, verify_design
+from ..verify.target import target_motion
 
 __all__ = [
     "Unavailable",
@@ -42,6 +44,7 @@ __all__ = [
     "MarginsData",
     "MonteCarloData",
     "ManeuverRun",
+    "TwoBodyData",
     "MC_BAND_POINTS",
     "PAPER_TABLE_II",
     "collect_report",
@@ -178,6 +181,42 @@ class TableIIComparison:
 
 
 @dataclass(frozen=True)
+class TwoBodyData:
+    """A free target: where both bodies rest, the relative plant's modes beside the fixed
+    target's, and how the target moved in the verification runs.
+
+    Attributes
+    ----------
+    equilibrium : TwoBodyEquilibrium
+        Both bodies at rest (:func:`~fpcontrol.plant.twobody.find_two_body_equilibrium`).
+    relative_modes : ModalAnalysis or Unavailable
+        Modes of the 12-state relative plant (the one the controllers see).
+    fixed_modes : ModalAnalysis or Unavailable
+        Modes of the same chaser pinned to an immovable target (the interface alone).
+    absolute_modes : ModalAnalysis or Unavailable
+        Modes of the 24-state plant of both bodies (adds the pair's free motion).
+    nominal_target : TargetMotion, Unavailable or None
+        The target in the nominal verification run.
+    maneuver_target : TargetMotion, Unavailable or None
+        The target in the ``[control.maneuver]`` run.
+    """
+
+    equilibrium: Any
+    relative_modes: Any
+    fixed_modes: Any
+    absolute_modes: Any
+    nominal_target: Any = None
+    maneuver_target: Any = None
+
+    def mode_rows(self) -> list[tuple]:
+        """``(i, fixed Mode or None, relative Mode or None)``, both in the modal tables' order."""
+        cols = [list(self.fixed_modes.modes) if available(self.fixed_modes) else [],
+                list(self.relative_modes.modes) if available(self.relative_modes) else []]
+        n = max(len(c) for c in cols)
+        return [(i + 1, *(c[i] if i < len(c) else None for c in cols)) for i in range(n)]
+
+
+@dataclass(frozen=True)
 class Provenance:
     """Where and how the report was made.
 
@@ -239,6 +278,8 @@ class ReportData:
     maneuver : ManeuverRun, Unavailable or None
         None when the design declares no ``[control.maneuver]``.
     provenance : Provenance
+    two_body : TwoBodyData, Unavailable or None
+        For a free target (:attr:`Design.free_target`); None otherwise.
     """
 
     design: Design
@@ -259,6 +300,7 @@ class ReportData:
     maneuver: Any = None
     provenance: Provenance | None = None
     extra: dict = field(default_factory=dict)
+    two_body: Any = None
 
     def sections(self) -> dict:
         """Section name -> data or :class:`Unavailable`, in report order (``maneuver`` only
@@ -267,6 +309,7 @@ class ReportData:
             "configuration": self.geometry,
             "equilibrium": self.equilibrium,
             "modes": self.modes,
+            **({} if self.two_body is None else {"two_body": self.two_body}),
             "envelope": self.envelope,
             "controllers": self.controllers,
             "margins": self.margins,
@@ -315,18 +358,39 @@ def _parameters(design: Design) -> list:
     for s in itf.superconductors:
         rows.append((f"superconductor {s.name}", "surface point", s.point, "m"))
         rows.append((f"superconductor {s.name}", "normal", s.normal, "—"))
-    rows.append(("field cooling", "position", itf.fc_position, "m"))
-    rows.append(("field cooling", "quaternion (x, y, z, w)", itf.fc_quaternion, "—"))
-    rows.append(("initial state", "position", design.initial_state[0:3], "m"))
-    rows.append(("initial state", "quaternion (x, y, z, w)", design.initial_state[6:10], "—"))
+    for c in itf.coils:
+        rows.append((f"coil {c.name}", "position (target frame)" if design.free_target else "position",
+                     c.position, "m"))
+        rows.append((f"coil {c.name}", "moment per ampere (eq. 3)", c.moment_per_ampere, "A·m²/A"))
+        rows.append((f"coil {c.name}", "field-cooling current", c.field_cooling_current, "A"))
+        rows.append((f"coil {c.name}", "resistance", c.resistance, "Ω"))
+    free = design.free_target
+    rel = " (relative to the target, target frame)" if free else ""
+    rows.append(("field cooling", "position" + rel, itf.fc_position, "m"))
+    rows.append(("field cooling", "quaternion (x, y, z, w)" + rel, itf.fc_quaternion, "—"))
+    rows.append(("initial state", "position" + (" (chaser, inertial)" if free else ""),
+                 design.initial_state[0:3], "m"))
+    rows.append(("initial state", "quaternion (x, y, z, w)" + (" (chaser, inertial)" if free else ""),
+                 design.initial_state[6:10], "—"))
+    if free:
+        model = design.model
+        rows.append(("target", "mass", model.target.mass, "kg"))
+        rows.append(("target", "inertia (diagonal)", np.diag(model.target.inertia), "kg·m²"))
+        rows.append(("target", "initial position", design.initial_state[13:16], "m"))
+        rows.append(("target", "initial quaternion (x, y, z, w)", design.initial_state[19:23], "—"))
+        rows.append(("target", "initial velocity", design.initial_state[16:19], "m/s"))
+        rows.append(("target", "initial rate (body)", design.initial_state[23:26], "rad/s"))
+        rows.append(("target", "reduced mass m_c m_t / (m_c + m_t)", model.reduced_mass, "kg"))
+        rows.append(("orbit", "mean motion (Hill terms, LVLH frame)", model.mean_motion, "rad/s"))
     rows.append(("environment", "gravity", itf.gravity, "m/s²"))
     rows.append(("environment", "translational damping", itf.translational_damping, "N·s/m"))
     rows.append(("environment", "rotational damping", itf.rotational_damping, "N·m·s/rad"))
     rows.append(("environment", "external force", itf.external_force, "N"))
     rows.append(("environment", "external torque", itf.external_torque, "N·m"))
-    if not itf.actuators:
+    acts = design.model.actuators
+    if not acts:
         rows.append(("actuators", "inputs", "none", "—"))
-    for a in itf.actuators:
+    for a in acts:
         rows.append(("actuators", f"{a.name} ({a.kind}) limit", a.limit, a.unit.replace("*", "·")))
     rows.append(("control", "sample time", "none" if design.sample_time is None
                  else design.sample_time, "s"))
@@ -427,11 +491,18 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
                              or seed < 0):
         raise DesignError(f"seed = {seed!r} must be an integer >= 0")
     itf = design.interface
-    eq = _stage("equilibrium", find_equilibrium, itf)
+    two_eq = None
+    if design.free_target:
+        tgt = design.target.initial_state
+        two_eq = _stage("equilibrium", find_two_body_equilibrium, design.model,
+                        target_pose=(tgt[0:3], tgt[6:10]))
+        eq = two_eq if isinstance(two_eq, Unavailable) else two_eq.relative
+    else:
+        eq = _stage("equilibrium", find_equilibrium, itf)
     geometry = _after((eq,), "configuration", _geometry, design, eq)
     gaps = _after((eq,), "gaps", lambda: itf.gaps(eq.position, eq.quaternion))
     plant = _after((eq,), "linearization", linearize, design,
-                   equilibrium=eq)
+                   equilibrium=eq if two_eq is None else two_eq)
     modes = _after((plant,), "modal analysis", modal_analysis, plant)
     table_ii = None
     if is_table1_design(design):
@@ -441,10 +512,38 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
         design=design, parameters=_parameters(design), geometry=geometry, equilibrium=eq,
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
     )
+    if design.free_target:
+        data.two_body = _after((two_eq,), "free target", _two_body, design, two_eq, modes)
     _collect_downstream(data, runs=runs, seed=seed)
+    if available(data.two_body):
+        data.two_body = _with_target_motion(data.two_body, data)
     mc = data.monte_carlo
     data.provenance = _provenance(design, seed=mc.result.seed if available(mc) else seed, runs=runs)
     return data
+
+
+def _two_body(design: Design, two_eq, relative_modes) -> TwoBodyData:
+    fixed = _stage("fixed-target modes", lambda: modal_analysis(linearize(design.interface)))
+    absolute = _stage("absolute modes", lambda: modal_analysis(
+        linearize(design.model, equilibrium=two_eq, frame="absolute")))
+    return TwoBodyData(equilibrium=two_eq, relative_modes=relative_modes, fixed_modes=fixed,
+                       absolute_modes=absolute)
+
+
+def _with_target_motion(tb: TwoBodyData, data: ReportData) -> TwoBodyData:
+    """The target's motion in the verification runs (once they have been flown)."""
+    model = data.design.model
+    masses = (model.chaser.mass, model.target.mass)
+
+    def motion(run):
+        if not available(run) or getattr(run, "result", None) is None:
+            return run if isinstance(run, Unavailable) else None
+        return _stage("target motion", target_motion, run.result.t, run.result.x, *masses)
+
+    import dataclasses
+
+    return dataclasses.replace(tb, nominal_target=motion(data.closed_loop),
+                               maneuver_target=motion(data.maneuver))
 
 
 def _synthesize(design: Design, plant):
@@ -552,7 +651,7 @@ def _margins(design: Design, verdict) -> MarginsData:
     marks = [x for x in marks if np.isfinite(x) and omega[0] <= x <= omega[-1]]
     omega = np.unique(np.r_[omega, marks])  # every form's crossovers lie on the curves
     response = {form: m.channel_response(omega)[1] for form, m in forms.items()}
-    acts = design.interface.actuators
+    acts = design.model.actuators
     return MarginsData(forms=forms, omega=omega, response=response,
                        channels=tuple(a.name for a in acts),
                        units=tuple(a.unit.replace("*", "·") for a in acts),

@@ -352,7 +352,7 @@ _AXIS_COLORS = ("#1f5fa8", "#c0392b", "#2e8b57")
 def time_history_figure(result, input_names, input_units, *, controller: str = "",
                         min_gap_m: float | None = None, key: str = "closed_loop",
                         title: str = "Closed-loop time histories",
-                        what: str = "Nominal closed-loop run") -> Figure:
+                        what: str = "Nominal closed-loop run", relative: bool = False) -> Figure:
     """Nonlinear closed-loop run against the linear model's prediction.
 
     Parameters
@@ -369,6 +369,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         Figure identifier and title.
     what : str
         How the caption names the run.
+    relative : bool
+        The deviations are of the chaser relative to a free target (target frame): say so
+        on the axes and in the caption.
 
     Returns
     -------
@@ -412,8 +415,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         ax_g.plot(r.t, r.gap * 1e3, color="k", label="smallest gap")
         if min_gap_m is not None:
             ax_g.axhline(min_gap_m * 1e3, color="#b3261e", ls=":", label="required minimum")
-        ax_p.set_ylabel("position deviation (mm)")
-        ax_a.set_ylabel("attitude deviation (mrad)")
+        rel = " relative to target" if relative else ""
+        ax_p.set_ylabel(f"position deviation{rel} (mm)")
+        ax_a.set_ylabel(f"attitude deviation{rel} (mrad)")
         ax_f.set_ylabel("applied force (N)")
         ax_t.set_ylabel("applied torque (mN·m)")
         ax_g.set_ylabel("smallest gap (mm)")
@@ -433,13 +437,16 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
     tag = f" ({_plain(controller)})" if controller else ""
     refnote = (" Dotted lines on the position panel are the commanded reference."
                if np.any(ref[0:3] != 0.0) else "")
+    frame = (" The deviations are the chaser's relative to the free target, in the target's frame "
+             "(the relative plant's states); the target's own recoil is in the free-target table."
+             if relative else "")
     caption = (
         f"{what}{tag} on the nonlinear image model, with the linear model's "
         "prediction for the same controller, delay and saturation (dashed)." + refnote +
         " Look for: the solid and dashed curves on top of each other (the bottom-right panel "
         f"gives their difference, {dunit}) — a growing difference means the run leaves the "
         "linear envelope; inputs inside their limits; the gap staying above its required "
-        f"minimum. Outcome: {r.message}."
+        f"minimum.{frame} Outcome: {r.message}."
     )
     return Figure(key, title, caption, uri)
 

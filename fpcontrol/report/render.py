@@ -115,7 +115,7 @@ def build_figures(data: ReportData) -> dict:
         cl = {name: c.continuous_poles for name, c in data.controllers.controllers.items()
               if hasattr(c, "continuous_poles")}
         out["poles"] = _fig.pole_map_figure(data.plant.eigenvalues, cl)
-    acts = data.design.interface.actuators
+    acts = data.design.model.actuators
     names, units = [a.name for a in acts], [a.unit for a in acts]
     if available(data.margins):
         mg = data.margins
@@ -124,14 +124,15 @@ def build_figures(data: ReportData) -> dict:
         run = data.closed_loop
         out["closed_loop"] = _fig.time_history_figure(
             run.result, names, units, controller=run.controller,
-            min_gap_m=run.requirements.min_gap)
+            min_gap_m=run.requirements.min_gap, relative=data.design.free_target)
     if available(data.maneuver):
         man = data.maneuver
         out["maneuver"] = _fig.time_history_figure(
             man.result, names, units, controller=man.controller, key="maneuver",
             title="Docking manoeuvre ([control.maneuver])",
             what=(f"The design's manoeuvre, released {_vec(man.settings.initial_offset, 3, 1e3)} mm "
-                  "from the equilibrium and commanded to [control.reference],"))
+                  "from the equilibrium and commanded to [control.reference],"),
+            relative=data.design.free_target)
     if available(data.monte_carlo) and data.monte_carlo.result.bands is not None:
         mc = data.monte_carlo
         nominal = data.closed_loop.result if available(data.closed_loop) else None
