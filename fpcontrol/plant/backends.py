@@ -87,6 +87,20 @@ class Backend:
         """
         raise NotImplementedError
 
+    def block_product_sum(self, a, n_targets: int, n_sources: int):  # pragma: no cover
+        """:meth:`block_sum` as a product with the 0/1 matrix of the blocks.
+
+        The same sums in another rounding order; on numpy several times faster than the
+        reduction over a short last axis (used where no earlier result must stay bit for
+        bit, e.g. the coil pairs).
+
+        Parameters
+        ----------
+        a : component with ``n_targets * n_sources`` pairs
+        n_targets, n_sources : int
+        """
+        raise NotImplementedError
+
     def stack(self, comps):  # pragma: no cover - interface
         """Components stacked on a last axis (numpy) or as columns (CasADi).
 
@@ -109,6 +123,9 @@ class Backend:
 class _Numpy(Backend):
     name = "numpy"
 
+    def __init__(self):
+        self._blocks = {}
+
     def const(self, a):
         return np.asarray(a, dtype=float)
 
@@ -128,6 +145,13 @@ class _Numpy(Backend):
     def block_sum(self, a, n_targets, n_sources):
         # pairs are ordered target-major: pair p = i * n_sources + s
         return a.reshape(a.shape[:-1] + (n_targets, n_sources)).sum(axis=-1)
+
+    def block_product_sum(self, a, n_targets, n_sources):
+        key = (n_targets, n_sources)
+        S = self._blocks.get(key)
+        if S is None:
+            S = self._blocks[key] = np.kron(np.eye(n_targets), np.ones((n_sources, 1)))
+        return a @ S
 
     def stack(self, comps):
         return np.stack(np.broadcast_arrays(*comps), axis=-1)
@@ -177,6 +201,9 @@ class _Casadi(Backend):
     def block_sum(self, a, n_targets, n_sources):
         # column-major reshape: element (s, i) is pair i * n_sources + s
         return self.ca.sum1(self.ca.reshape(a, n_sources, n_targets)).T
+
+    def block_product_sum(self, a, n_targets, n_sources):
+        return self.block_sum(a, n_targets, n_sources)
 
     def stack(self, comps):
         ca = self.ca
