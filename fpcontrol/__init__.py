@@ -24,7 +24,8 @@ _WHERE = {
     "Superconductor": "plant", "Equilibrium": "plant", "find_equilibrium": "plant",
     "LinearPlant": "plant", "linearize": "plant", "ModalAnalysis": "plant",
     "modal_analysis": "plant", "Envelope": "plant", "validity_envelope": "plant",
-    "Trajectory": "plant", "simulate": "plant",
+    "Trajectory": "plant", "simulate": "plant", "Coil": "plant", "TwoBody": "plant",
+    "TwoBodyEquilibrium": "plant", "find_two_body_equilibrium": "plant",
     # controllers
     "ControllerSet": "controllers", "synthesize": "controllers",
     # verify
