@@ -109,11 +109,13 @@ def test_a_very_heavy_target_flies_the_fixed_plane_loop():
 def test_a_broken_free_target_design_fails_check(tmp_path):
     # thrusters, wheels and coils a hundred times weaker: saturated, the LQR cannot damp the
     # release (with ten times weaker thrusters alone the coils and wheels still hold it)
-    text = (FREE.read_text()
-            .replace("force_limit_N = [0.1, 0.1, 0.1]", "force_limit_N = [0.001, 0.001, 0.001]")
-            .replace("torque_limit_N_m = [5e-3, 5e-3, 5e-3]", "torque_limit_N_m = [5e-5, 5e-5, 5e-5]")
-            .replace("current_limit_A = 1.0", "current_limit_A = 0.01")
-            .replace('name = "cubesat_free_target"', 'name = "weak_free_target"'))
+    text = FREE.read_text()
+    for old, new in (("force_limit_N = [0.5, 0.5, 0.5]", "force_limit_N = [0.005, 0.005, 0.005]"),
+                     ("torque_limit_N_m = [5e-3, 5e-3, 5e-3]", "torque_limit_N_m = [5e-5, 5e-5, 5e-5]"),
+                     ("current_limit_A = 1.0", "current_limit_A = 0.01"),
+                     ('name = "cubesat_free_target"', 'name = "weak_free_target"')):
+        assert old in text, old
+        text = text.replace(old, new)
     bad = tmp_path / "weak_free_target.toml"
     bad.write_text(text)
     junit = tmp_path / "j.xml"
@@ -126,8 +128,17 @@ def test_a_broken_free_target_design_fails_check(tmp_path):
 
 
 def test_monte_carlo_on_two_bodies(free):
+    import dataclasses
+
+    from fpcontrol.plant.envelope import validity_envelope
+    from fpcontrol.verify.gate import envelope_bound
+
     d, cs = free
-    mc = run_monte_carlo(d, cs.plant, cs.dlqr, d.requirements, d.uncertainty, runs=6, seed=3)
+    # as the gate does: the 5 % validity envelope of the interface (in the target frame)
+    # bounds the excursions relative to the target
+    bound = envelope_bound(validity_envelope(d.interface, cs.plant.equilibrium))
+    req = dataclasses.replace(d.requirements, envelope_bound=bound)
+    mc = run_monte_carlo(d, cs.plant, cs.dlqr, req, d.uncertainty, runs=6, seed=3)
     assert mc.runs == 6 and mc.lost_pinning == 0
     # every run flies its own perturbed chaser and target, from its own relative release
     assert mc.pass_rate_pct == 100.0
