@@ -173,3 +173,26 @@ def test_scenario_states_must_match_the_model(free):
                              Scenario(duration=0.1, x0=d.interface.field_cooled_state()))
     with pytest.raises(SimulationError, match="13 \\(or 26 for a free target\\)"):
         Scenario(duration=0.1, x0=np.zeros(7))
+
+
+def test_target_thrusters_are_inputs_of_the_controllers():
+    from fpcontrol.design import loads_design
+
+    text = FREE.read_text().replace("[[target.superconductors]]",
+                                    "[target.actuators]\nforce_limit_N = [1.0, 1.0, 1.0]\n\n"
+                                    "[[target.superconductors]]", 1)
+    d = loads_design(text, where="with_target_thrusters.toml")
+    assert d.model.input_names[-3:] == ("target_fx", "target_fy", "target_fz")
+    cs = synthesize(d, nmpc=False)
+    assert cs.plant.inputs == d.model.input_names
+    # the MPC's input limits are the model's, the target's thrusters included
+    np.testing.assert_array_equal(cs.mpc.problem.input_limits, d.input_limits)
+    eq = loop_equilibrium(cs.plant)
+    res = simulate_closed_loop(d.model, cs.plant, cs.dlqr, Scenario(
+        duration=1.0, x0=state_from_deviation(_dx0(d.requirements), eq), delay_samples=1),
+        integrator="rk4", linear_prediction=False)
+    j = d.model.input_names.index("target_fy")
+    # the LQR pushes the target too, and the loop flies it: the target's thrust changes
+    # the pair's momentum along with the chaser's
+    assert np.abs(res.u[:, j]).max() > 1e-3
+    assert not res.lost_pinning

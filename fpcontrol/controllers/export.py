@@ -112,7 +112,7 @@ def export_controllers(cset, out_dir) -> Path:
         "states": list(cset.plant.states),
         "state_units": list(cset.plant.state_units),
         "inputs": list(cset.plant.inputs),
-        "input_limits": [json_number(v) for v in design.interface.input_limits],
+        "input_limits": [json_number(v) for v in design.model.input_limits],
         "reference_state": cset.reference.tolist(),
         "weights": {
             "source": w.source, "states": list(w.states), "inputs": list(w.inputs),
