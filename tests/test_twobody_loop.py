@@ -106,7 +106,7 @@ def test_a_very_heavy_target_flies_the_fixed_plane_loop():
     assert np.max(np.abs(free.dx - fixed.dx) / scale) < 1e-6
 
 
-def test_a_broken_free_target_design_fails_check(tmp_path):
+def test_a_broken_free_target_design_fails_the_gate(tmp_path):
     # thrusters, wheels and coils a hundred times weaker: saturated, the LQR cannot damp the
     # release (with ten times weaker thrusters alone the coils and wheels still hold it)
     text = FREE.read_text()
@@ -119,8 +119,11 @@ def test_a_broken_free_target_design_fails_check(tmp_path):
     bad = tmp_path / "weak_free_target.toml"
     bad.write_text(text)
     junit = tmp_path / "j.xml"
-    r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "check", str(bad), "--no-monte-carlo",
-                        "--junit", str(junit)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    # the gate's verify, nominal run only (the shipped design's check, Monte Carlo and
+    # manoeuvre included, is tests/test_check.py)
+    r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "verify", str(bad), "--runs", "0",
+                        "--no-maneuver", "--junit", str(junit)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=600)
     assert r.returncode == 1, r.stdout + r.stderr
     failed = {c.get("name") for c in ET.parse(junit).getroot().findall(".//testcase[failure]")}
     assert {"settling_time_s", "max_steady_state_error_mm"} <= failed
