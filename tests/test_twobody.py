@@ -440,3 +440,34 @@ def test_simulate_two_bodies_stops_at_contact_relative_to_the_target():
     tr = simulate(model, x0, 0.5, sample_time=1e-3)
     assert tr.status == "escaped" and tr.x.shape[1] == 26
     assert model.relative_states(tr.x[-1])[5] > 0.0
+
+
+def test_the_jacobi_integral_is_conserved_in_orbit():
+    # pinned pair in LEO, released off its rest state: the Hill terms are conservative in
+    # the LVLH frame (the Coriolis terms do no work), so kinetic + interaction + Hill
+    # potential is conserved; linear momentum is not (gravity is an external force)
+    from conftest import ROOT
+
+    from fpcontrol.design import load_design
+
+    d = load_design(ROOT / "designs" / "cubesat_free_target.toml")
+    model = d.model
+    x0 = d.initial_state.copy()
+    x0[0:3] += [3e-4, -2e-4, 4e-4]
+    x0[16:19] = [1e-3, 2e-3, -1e-3]
+    f = dynamics_function(model)
+    u = np.zeros(model.n_inputs)
+    sol = solve_ivp(lambda t, x: f(x, u).full().ravel(), (0.0, 2.0), x0, method="DOP853",
+                    rtol=1e-12, atol=1e-15, t_eval=np.linspace(0.0, 2.0, 21))
+    assert sol.success
+    E = model.energy(sol.y.T)
+    itf = model.interface
+    scale = abs(itf.potential_energy(itf.fc_position, itf.fc_quaternion))
+    # 1e-8 of the interaction-energy scale (DOP853 at rtol 1e-12)
+    assert np.max(np.abs(E - E[0])) < 1e-8 * scale
+    # the Hill potential is in it: without it the energy drifts by more than the tolerance
+    hill = -0.5 * 4.0 * 0.0011**2 * (3 * sol.y[0] ** 2 - sol.y[2] ** 2) \
+        - 0.5 * 12.0 * 0.0011**2 * (3 * sol.y[13] ** 2 - sol.y[15] ** 2)
+    assert np.ptp(E - hill) > 10 * np.max(np.abs(E - E[0]))
+    P, _ = model.momentum(sol.y.T)
+    assert np.max(np.abs(P - P[0])) > 1e-9  # the tidal and Coriolis terms change it
