@@ -71,7 +71,8 @@ class Backend:
 
         Parameters
         ----------
-        values : sequence of components (or floats), one per item
+        values : sequence of components or floats
+            One per item (per-pose scalars).
         index : (P,) int array
             The item of each pair.
         """
@@ -82,8 +83,10 @@ class Backend:
 
         Parameters
         ----------
-        a : component with ``n_targets * n_sources`` pairs
+        a : component
+            One entry per pair, ``n_targets * n_sources`` pairs.
         n_targets, n_sources : int
+            Block counts.
         """
         raise NotImplementedError
 
@@ -96,8 +99,10 @@ class Backend:
 
         Parameters
         ----------
-        a : component with ``n_targets * n_sources`` pairs
+        a : component
+            One entry per pair, ``n_targets * n_sources`` pairs.
         n_targets, n_sources : int
+            Block counts.
         """
         raise NotImplementedError
 

@@ -134,7 +134,9 @@ def relative_maps(model: TwoBody, eq: TwoBodyEquilibrium) -> tuple[np.ndarray, n
     Parameters
     ----------
     model : TwoBody
+        The chaser and the free target.
     eq : TwoBodyEquilibrium
+        Both bodies at rest.
 
     Returns
     -------
@@ -227,6 +229,7 @@ def relative_deviation_dynamics(model: TwoBody, equilibrium: TwoBodyEquilibrium)
     Parameters
     ----------
     model : TwoBody
+        The chaser and the free target.
     equilibrium : TwoBodyEquilibrium
         The target's state is held there; ``f(0, 0) ≈ 0``.
     """
@@ -239,7 +242,9 @@ def absolute_deviation_dynamics(model: TwoBody, equilibrium: TwoBodyEquilibrium)
     Parameters
     ----------
     model : TwoBody
+        The chaser and the free target.
     equilibrium : TwoBodyEquilibrium
+        Both bodies at rest; ``f(0, 0) ≈ 0``.
     """
     return _numpy_map(model, equilibrium, _absolute_deviation_rhs, 24)
 
@@ -254,8 +259,11 @@ def two_body_casadi_jacobian_function(model: TwoBody, equilibrium: TwoBodyEquili
     Parameters
     ----------
     model : TwoBody
+        The chaser and the free target.
     equilibrium : TwoBodyEquilibrium
+        Both bodies at rest.
     frame : {"relative", "absolute"}
+        The 12 relative or the 24 absolute deviations.
     """
     import casadi as ca
 
@@ -285,9 +293,13 @@ def two_body_state_matrices(model: TwoBody, equilibrium: TwoBodyEquilibrium, *,
     Parameters
     ----------
     model : TwoBody
+        The chaser and the free target.
     equilibrium : TwoBodyEquilibrium
+        Both bodies at rest.
     frame : {"relative", "absolute"}
+        The 12 relative or the 24 absolute deviations.
     method : {"closed_form", "casadi", "finite_difference"}
+        How the Jacobians are computed (they agree).
     fd_step : float
         Relative central-difference step: positions and velocities by ``fd_step`` times
         the smallest gap (m, m/s), angles and rates by ``fd_step`` rad (rad/s), inputs by

@@ -308,6 +308,7 @@ def n_states(model) -> int:
     Parameters
     ----------
     model : Interface or TwoBody
+        The nonlinear model.
     """
     return 26 if isinstance(model, TwoBody) else 13
 
@@ -318,6 +319,7 @@ def image_interface(model) -> Interface:
     Parameters
     ----------
     model : Interface or TwoBody
+        The nonlinear model.
     """
     return model.interface if isinstance(model, TwoBody) else model
 
@@ -328,6 +330,7 @@ def pose_in_superconductor_frame(model, x):
     Parameters
     ----------
     model : Interface or TwoBody
+        The nonlinear model.
     x : (..., 13) or (..., 26) array
         States; for two bodies the pose is the one relative to the target.
 

@@ -742,6 +742,7 @@ def find_two_body_equilibrium(model: TwoBody, *, target_pose=None, inputs=None,
     Parameters
     ----------
     model : TwoBody
+        The chaser and the free target.
     target_pose : (position (3,), quaternion (4,)), optional
         The target's pose (m, xyzw); the origin and identity by default. With an orbit,
         the pair's centre of mass goes there.

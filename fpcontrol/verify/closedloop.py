@@ -136,17 +136,17 @@ class Scenario:
 def deviation_from_state(x, equilibrium) -> np.ndarray:
     """12-state deviation ``[δr, δv, δθ, δω]`` of nonlinear states ``x (..., 13)``.
 
+    ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
+    :mod:`fpcontrol.plant.linearization`), taken on the short way round.
+
     Parameters
     ----------
-    x : (..., 13) array
-        Nonlinear states ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
-    equilibrium : Equilibrium
-        The pose the deviation is taken from.
-
-    ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
-    :mod:`fpcontrol.plant.linearization`), taken on the short way round. States of two
-    bodies ``x (..., 26)`` give the deviation of the chaser relative to the target from the
-    relative equilibrium (:func:`fpcontrol.plant.twobody.relative_states`).
+    x : (..., 13) or (..., 26) array
+        Nonlinear states ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``; states of two
+        bodies give the deviation of the chaser relative to the target from the relative
+        equilibrium (:func:`fpcontrol.plant.twobody.relative_states`).
+    equilibrium : Equilibrium or TwoBodyEquilibrium
+        The pose the deviation is taken from (for two bodies its relative pose).
     """
     x = np.asarray(x, dtype=float)
     if x.shape[-1] == 26:
@@ -186,6 +186,7 @@ def loop_equilibrium(plant):
     Parameters
     ----------
     plant : LinearPlant
+        The controller's linear plant.
     """
     return getattr(plant, "two_body_equilibrium", None) or plant.equilibrium
 
