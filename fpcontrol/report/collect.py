@@ -124,6 +124,15 @@ class Geometry:
     sc_points, sc_normals : (K, 3) arrays, m and unit
     com_fc, com_eq : (3,) arrays, m
         Centre of mass at field cooling and at the equilibrium.
+    frame : str
+        The frame of every vector: ``"inertial frame"``, or ``"target frame"`` for a free
+        target (the chaser's pose relative to the target).
+    coil_names : tuple of str
+    coil_positions, coil_axes : (C, 3) arrays, m and unit
+        The coils fixed with the superconductors (on the target).
+    target_com : (3,) array or None, m
+        The free target's centre of mass (the origin of the target frame); None for a
+        fixed target.
     """
 
     magnet_names: tuple[str, ...]
@@ -139,6 +148,11 @@ class Geometry:
     sc_normals: np.ndarray
     com_fc: np.ndarray
     com_eq: np.ndarray
+    frame: str = "inertial frame"
+    coil_names: tuple[str, ...] = ()
+    coil_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    coil_axes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    target_com: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -422,6 +436,11 @@ def _geometry(design: Design, eq) -> Geometry:
         frozen_positions=fpos, frozen_moments=fmom,
         mobile_positions=mob_pos, mobile_moments=mob_mom,
         sc_points=O, sc_normals=n, com_fc=itf.fc_position.copy(), com_eq=eq.position.copy(),
+        frame="target frame" if design.free_target else "inertial frame",
+        coil_names=tuple(c.name for c in itf.coils),
+        coil_positions=np.array([c.position for c in itf.coils]).reshape(-1, 3),
+        coil_axes=np.array([c.axis for c in itf.coils]).reshape(-1, 3),
+        target_com=np.zeros(3) if design.free_target else None,
     )
 
 

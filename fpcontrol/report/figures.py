@@ -45,6 +45,7 @@ _RC = {
     "savefig.dpi": DPI,
 }
 _C_MAGNET, _C_FROZEN, _C_MOBILE, _C_SC = "#c0392b", "#1f5fa8", "#2e8b57", "#555555"
+_C_COIL = "#8e44ad"
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     geometry : Geometry
         From :func:`fpcontrol.report.collect.collect`.
     title : str
+        Figure title.
 
     Returns
     -------
@@ -121,8 +123,11 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     """
     g = geometry
     mm = 1e3
+    coils = np.asarray(getattr(g, "coil_positions", np.zeros((0, 3)))).reshape(-1, 3)
+    tcom = getattr(g, "target_com", None)
+    tcom = np.zeros((0, 3)) if tcom is None else np.asarray(tcom, dtype=float).reshape(1, 3)
     pts = np.vstack([g.magnets_eq, g.frozen_positions, g.mobile_positions, g.sc_points,
-                     g.com_eq[None, :]]) * mm
+                     g.com_eq[None, :], coils, tcom]) * mm
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(np.max(hi - lo), 1.0))
     arrow = 0.16 * span
@@ -159,6 +164,12 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
                     color=_C_MAGNET, zorder=5)
             _arrows(ax, g.magnets_eq * mm, g.moments_eq, a, b, arrow, _C_MAGNET)
             ax.plot(g.com_eq[a] * mm, g.com_eq[b] * mm, "+", ms=9, color="k", mew=1.3)
+            if coils.size:
+                ax.plot(coils[:, a] * mm, coils[:, b] * mm, "D", ms=5, mfc="none", mec=_C_COIL,
+                        mew=1.3, zorder=4)
+                _arrows(ax, coils * mm, g.coil_axes, a, b, 0.6 * arrow, _C_COIL)
+            if tcom.size:
+                ax.plot(tcom[0, a] * mm, tcom[0, b] * mm, "P", ms=8, mfc="none", mec="k", mew=1.2)
             if top_view:
                 for i, name in enumerate(g.magnet_names):
                     ax.annotate(_plain(name), (g.magnets_eq[i, a] * mm, g.magnets_eq[i, b] * mm),
@@ -169,7 +180,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
             ax.set_title(f"{bn} over {an}" + (" (top view)" if top_view else " (side view)"))
             ax.set_aspect("equal", adjustable="box")
             if top_view:  # zoom on the magnets and surface points: that is what it is for
-                xy = np.vstack([g.magnets_eq, g.sc_points])[:, [a, b]] * mm
+                xy = np.vstack([g.magnets_eq, g.sc_points, coils])[:, [a, b]] * mm
                 c2 = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
                 h2 = max(0.8 * float(np.max(xy.max(axis=0) - xy.min(axis=0))), 0.3 * span)
                 ax.set_xlim(c2[0] - h2, c2[0] + h2)
@@ -188,11 +199,23 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
             Line2D([], [], marker="+", ls="none", color="k", ms=9, mew=1.3,
                    label="centre of mass"),
         ]
-        fig.legend(handles=handles, loc="outside lower center", ncol=5, frameon=False,
+        if coils.size:
+            handles.append(Line2D([], [], marker="D", ls="none", mfc="none", mec=_C_COIL, mew=1.3,
+                                  ms=5, label="coil (axis)"))
+        if tcom.size:
+            handles[4] = Line2D([], [], marker="+", ls="none", color="k", ms=9, mew=1.3,
+                                label="chaser centre of mass")
+            handles.append(Line2D([], [], marker="P", ls="none", mfc="none", mec="k", mew=1.2,
+                                  ms=8, label="target centre of mass"))
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
+                   frameon=False,
                    handletextpad=0.3, columnspacing=1.0)
         uri = _encode(fig)
     caption = (
-        "Three orthogonal views of the interface, inertial frame, mm. Arrows give the moment "
+        f"Three orthogonal views of the interface, {getattr(g, 'frame', 'inertial frame')}, mm. "
+        + ("The superconductors and coils belong to the free target; the chaser is drawn at its "
+           "pose relative to the target. " if getattr(g, "frame", "") == "target frame" else "")
+        + "Arrows give the moment "
         "directions (not to scale). Each magnet leaves a frozen image at the mirror of its "
         "field-cooled position in every superconductor and has a mobile image that mirrors "
         "its current position. Look for: every magnet in front of every surface; frozen and "
