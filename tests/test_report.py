@@ -391,3 +391,39 @@ def test_html_only_writes_the_report_without_weasyprint(tmp_path, monkeypatch, c
     assert sorted(p.name for p in out.iterdir()) == ["report.html"]
     assert "fpcontrol design report" in (out / "report.html").read_text(encoding="utf-8")
     assert "report.pdf" not in capsys.readouterr().out
+
+
+def test_free_target_section_shows_both_bodies(zhu_data):
+    """A free target's §3.1: relative-plant modes beside the fixed target's, both bodies at
+    rest, the target's recoil and attitude (the data of one short two-body run)."""
+    from fpcontrol.design import load_design
+    from fpcontrol.plant import find_two_body_equilibrium, linearize, modal_analysis, simulate
+    from fpcontrol.report.collect import TwoBodyData, _parameters
+    from fpcontrol.verify.target import target_motion
+
+    d = load_design(ROOT / "designs" / "cubesat_free_target.toml")
+    tgt = d.target.initial_state
+    eq = find_two_body_equilibrium(d.model, target_pose=(tgt[0:3], tgt[6:10]))
+    x0 = d.initial_state.copy()
+    x0[1] += 1e-3  # 1 mm out along the docking axis (inertial y, V-bar)
+    run = simulate(d.model, x0, 0.3, sample_time=0.01)
+    tm = target_motion(run.t, run.x, d.model.chaser.mass, d.model.target.mass)
+    tb = TwoBodyData(equilibrium=eq, relative_modes=modal_analysis(linearize(d, equilibrium=eq)),
+                     fixed_modes=modal_analysis(linearize(d.interface)),
+                     absolute_modes=modal_analysis(linearize(d, equilibrium=eq, frame="absolute")),
+                     nominal_target=tm, maneuver_target=None)
+    gone = Unavailable("not drawn in this test")
+    data = dataclasses.replace(zhu_data, design=d, two_body=tb, parameters=_parameters(d),
+                               equilibrium=eq.relative, gaps_eq=d.interface.gaps(eq.relative.position,
+                                                                                 eq.relative.quaternion),
+                               geometry=gone, modes=tb.relative_modes, table_ii=None)
+    html = render_html(data, figures={})
+    assert "3.1 Free target: relative plant and target motion" in html
+    assert "free target, relative plant (12 states)" in html and "fixed target (12 states)" in html
+    # the axial mode: the reduced mass 3 kg against the chaser's 4 kg, sqrt(4/3)
+    assert "1.1547" in html and "reduced mass 3 kg" in html
+    assert "peak recoil distance" in html and "peak drift of the pair" in html
+    assert tm.peak_displacement_norm > 0  # the target moved
+    # the target's rows of the parameter table
+    assert any(g == "target" and q == "mass" for g, q, _, _ in data.parameters)
+    assert any(g.startswith("coil ") for g, _, _, _ in data.parameters)
