@@ -494,6 +494,8 @@ class MonteCarloResult:
         Where the runs ran and where the time went.
     store : Path or None
         The campaign directory, when kept.
+    inputs : tuple of str
+        ``(name, unit)`` of each input, for the per-input columns (effort, impulse).
     """
 
     runs: int
