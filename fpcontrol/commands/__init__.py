@@ -12,6 +12,7 @@ COMMANDS = [
     "report",
     "verify",
     "check",
+    "sweep",
     "init",
     "completion",
 ]

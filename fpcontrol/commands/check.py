@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument
 
 NAME = "check"
@@ -32,6 +33,7 @@ def add_arguments(p):
                    help="skip the Monte Carlo (min_pass_rate_pct is then not checked)")
     p.add_argument("--allow-empty", action="store_true",
                    help="let a design without requirements (not judged) pass instead of failing")
+    add_campaign_arguments(p)
 
 
 def run(args) -> int:
@@ -39,6 +41,7 @@ def run(args) -> int:
     from .verify import check_counts
 
     check_counts(args)
+    campaign = campaign_options(args)
 
     def show(verdict):
         print(format_table(verdict))
@@ -49,7 +52,7 @@ def run(args) -> int:
 
     gate = check_designs(args.designs, runs=args.runs, seed=args.seed,
                          monte_carlo=not args.no_monte_carlo, on_verdict=show, on_error=bad,
-                         allow_empty=args.allow_empty)
+                         allow_empty=args.allow_empty, campaign=campaign)
     wrote = ""
     if args.junit:
         out = write_junit(gate.verdicts, args.junit, errors=gate.errors, allow_empty=args.allow_empty)

@@ -26,7 +26,7 @@ from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 from .target import TargetSettings, read_orbit, read_target
 
-__all__ = ["Design", "load_design", "loads_design"]
+__all__ = ["Design", "load_design", "loads_design", "design_from_data"]
 
 _AXES = ("x", "y", "z")
 
@@ -265,7 +265,7 @@ def _read(data: dict, where: str) -> Design:
         magnets.append(m)
         current_limits.append(lim)
     tgt_t = top.table("target")
-    target = None if tgt_t is None else read_target(tgt_t)
+    target, coil_tables = (None, ()) if tgt_t is None else read_target(tgt_t)
     free = target is not None and target.free
     sc_tables = top.array_of_tables("superconductors")
     if free and sc_tables:
@@ -394,7 +394,8 @@ def _read(data: dict, where: str) -> Design:
     top.finish(_TOP_KEYS)
 
     if target is not None:
-        _check_coils(where, target, magnets, scs, ((fpos, fq, "field-cooling"), (ipos, iq, "initial")))
+        _check_coils(where, target, coil_tables, magnets, scs,
+                     ((fpos, fq, "field-cooling"), (ipos, iq, "initial")))
     try:
         interface = Interface(
             body, magnets, scs, field_cooling_position=fpos, field_cooling_quaternion=fq,
@@ -450,11 +451,11 @@ def _check_names(where: str, magnets, coils) -> None:
                               "and magnet names must differ (their inputs are i_<name>)")
 
 
-def _check_coils(where: str, target: TargetSettings, magnets, scs, poses) -> None:
+def _check_coils(where: str, target: TargetSettings, coil_tables, magnets, scs, poses) -> None:
     """Coils in front of every superconductor and away from every magnet, with the key."""
     from ..plant.rotations import rotation_matrix
 
-    for coil, t in zip(target.coils, target.coil_tables, strict=True):
+    for coil, t in zip(target.coils, coil_tables, strict=True):
         key = f"{where}: {t.label} position_m = {_show_vec(coil.position)}"
         for s in scs:
             gap = float((coil.position - s.point) @ s.normal)
@@ -533,3 +534,26 @@ def load_design(path) -> Design:
     except UnicodeDecodeError:
         raise DesignError(f"{p}: design file is not UTF-8 text") from None
     return loads_design(text, where=str(p))
+
+
+def design_from_data(data: dict, *, where: str = "<string>") -> Design:
+    """Read a design from already-parsed TOML data (a dict, e.g. a sweep's modified file).
+
+    Parameters
+    ----------
+    data : dict
+        What :func:`tomllib.loads` returns for a design file.
+    where : str
+        Labels error messages (the file it came from).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+    """
+    if not isinstance(data, dict):
+        raise DesignError(f"{where}: design data must be a table, got {type(data).__name__}")
+    return _read(data, where)

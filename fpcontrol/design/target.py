@@ -80,8 +80,6 @@ class TargetSettings:
         Current (``i_<coil>``, A) or voltage (``v_<coil>``, V) inputs of the coils.
     initial_state : (13,) array
         The target's initial ``[r (m), v (m/s), q (xyzw), ω (rad/s, body)]``, inertial.
-    coil_tables : tuple of Table
-        Where each coil came from (for error messages).
     """
 
     fixed: bool
@@ -92,7 +90,6 @@ class TargetSettings:
     coil_actuators: tuple = ()
     initial_state: np.ndarray = field(
         default_factory=lambda: np.array([0.0] * 6 + [0.0, 0.0, 0.0, 1.0] + [0.0] * 3))
-    coil_tables: tuple = ()
 
     @property
     def free(self) -> bool:
@@ -164,7 +161,7 @@ def _prefixed(t: Table, reader, *args):
         raise DesignError(f"{t.where}: {t.label}: {e}") from None
 
 
-def read_target(t: Table) -> TargetSettings:
+def read_target(t: Table) -> tuple[TargetSettings, tuple[Table, ...]]:
     """Read and validate ``[target]`` (a key-tracking table of the loader).
 
     Parameters
@@ -174,7 +171,9 @@ def read_target(t: Table) -> TargetSettings:
 
     Returns
     -------
-    TargetSettings
+    settings : TargetSettings
+    coil_tables : tuple of Table
+        Where each coil came from (for the loader's error messages).
 
     Raises
     ------
@@ -204,7 +203,7 @@ def read_target(t: Table) -> TargetSettings:
                 )
         t.finish(_TARGET_KEYS)
         return TargetSettings(fixed=True, superconductors=scs, coils=tuple(coils),
-                              coil_actuators=tuple(coil_acts), coil_tables=tuple(coil_tables))
+                              coil_actuators=tuple(coil_acts)), tuple(coil_tables)
     mass = t.number("mass_kg", positive=True)
     if mass is None:
         raise DesignError(f"{t.where}: [target] mass_kg is required for a free target (kg, > 0; "
@@ -241,8 +240,8 @@ def read_target(t: Table) -> TargetSettings:
     return TargetSettings(
         fixed=False, body=RigidBody(mass, inertia), actuators=tuple(acts), superconductors=scs,
         coils=tuple(coils), coil_actuators=tuple(coil_acts),
-        initial_state=np.r_[pos, vel, q, rate], coil_tables=tuple(coil_tables),
-    )
+        initial_state=np.r_[pos, vel, q, rate],
+    ), tuple(coil_tables)
 
 
 def read_orbit(t: Table) -> float:
