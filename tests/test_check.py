@@ -30,7 +30,8 @@ def test_every_design_passes_check(tmp_path):
         assert "min_disk_margin[discrete]" in names and "min_pass_rate_pct" in names
         assert "min_damping_ratio[discrete]" in names and "max_saturation_pct" in names
         assert not s.findall("testcase/failure")
-        if s.get("name") == "cubesat_docking":  # the manoeuvre is judged, in its own testcases
+        # the manoeuvre is judged, in its own testcases (the free target's MPC approach too)
+        if s.get("name") in ("cubesat_docking", "cubesat_free_target"):
             for want in ("maneuver.pinning", "maneuver.max_overshoot_pct", "maneuver.min_gap_mm",
                          "maneuver.settling_time_s", "maneuver.max_saturation_pct",
                          "maneuver.max_steady_state_error_mm"):
