@@ -18,8 +18,9 @@ Monte Carlo
     Ours: 1000 runs of the design's discrete LQR on the two-body model, batched RK4
     (``simulate_batch``) with the design's ``[uncertainty]``. Peer: today's one-body run,
     ``designs/cubesat_docking.toml`` (the same chaser over fixed pucks, no coils), the same
-    number of runs, duration and sample time. The row is seconds per run per simulated
-    second; ratio = one-body / two-body (issue 12 asks for >= 1/1.5). A second row flies
+    number of runs, duration (1 s) and sample time. Each sample is one whole batch, the
+    sides interleaved, three samples each. The row is seconds per run per simulated second;
+    ratio = one-body / two-body (issue 12 asks for >= 1/1.5). A second row flies
     the one-body design's chaser and pucks on a free 12 kg target (no coils): the two-body
     overhead alone; the first row adds the four coils' 48 dipole pairs to the 64 of the
     pucks.
@@ -121,20 +122,41 @@ def _rhs_and_jacobian(quick: bool, casadi_ok: bool) -> list[dict]:
     return rows
 
 
-def _monte_carlo(design, n_runs: int, duration: float) -> dict:
+def _monte_carlo(design, n_runs: int, duration: float):
+    """A callable flying one batch of the design's Monte Carlo (runs drawn once, outside)."""
     cs = synthesize(design, mpc=False, nmpc=False)
     plant, ctrl = cs.plant, cs["dlqr"]
     req, unc = design.requirements, design.uncertainty
     items, x0, fd, td, noise = sample_runs(design.model, loop_equilibrium(plant), unc, req, n_runs,
                                            seed=1)
-    t0 = time.perf_counter()
-    batch = simulate_batch(items, plant, ctrl, x0, duration=duration, delay_samples=1,
-                           noise_std=unc.noise_std, noise_seeds=noise, disturbance_force=fd,
-                           disturbance_torque=td, settling_band_pct=req.settling_band_pct,
-                           settling_band=req.settling_band, min_gap_required=req.min_gap)
-    wall = time.perf_counter() - t0
-    return {"s_per_run_per_s": wall / n_runs / duration, "wall_s": wall,
-            "lost": int(sum(m.lost_pinning for m in batch.metrics)), "integrator": batch.integrator}
+
+    def fly():
+        return simulate_batch(items, plant, ctrl, x0, duration=duration, delay_samples=1,
+                              noise_std=unc.noise_std, noise_seeds=noise, disturbance_force=fd,
+                              disturbance_torque=td, settling_band_pct=req.settling_band_pct,
+                              settling_band=req.settling_band, min_gap_required=req.min_gap)
+
+    return fly
+
+
+def _interleaved_batches(flies: dict, repeats: int, per: float) -> dict:
+    """Time each batch ``repeats`` times, the sides interleaved (A, B, C, A, B, C): on a
+    shared machine the load drifts alike on every side. Seconds per run per simulated second."""
+    samples = {k: [] for k in flies}
+    last = {}
+    for _ in range(repeats):
+        for k, fly in flies.items():
+            t0 = time.perf_counter()
+            last[k] = fly()
+            samples[k].append((time.perf_counter() - t0) / per)
+    out = {}
+    for k, v in samples.items():
+        v = np.asarray(v)
+        out[k] = {"median": float(np.median(v)), "spread": float(np.subtract(*np.percentile(v, [75, 25]))),
+                  "repeats": len(v), "spread_kind": "iqr",
+                  "lost": int(sum(m.lost_pinning for m in last[k].metrics)),
+                  "integrator": last[k].integrator}
+    return out
 
 
 def _free_copy_of(fixed: Design) -> Design:
@@ -146,31 +168,31 @@ def _free_copy_of(fixed: Design) -> Design:
 
 
 def _mc_rows(quick: bool) -> list[dict]:
-    n_runs, duration = (8, 0.05) if quick else (1000, 2.0)
+    n_runs, duration, repeats = (8, 0.05, 1) if quick else (1000, 1.0, 3)
     free, fixed = load_design(FREE), load_design(FIXED)
-    bare = _free_copy_of(fixed)
-    one = _monte_carlo(fixed, n_runs, duration)
-    two = _monte_carlo(free, n_runs, duration)
-    two_bare = _monte_carlo(bare, n_runs, duration)
+    flies = {"one": _monte_carlo(fixed, n_runs, duration),
+             "two": _monte_carlo(free, n_runs, duration),
+             "bare": _monte_carlo(_free_copy_of(fixed), n_runs, duration)}
+    t = _interleaved_batches(flies, repeats, n_runs * duration)
     peer = (f"one-body Monte Carlo of cubesat_docking (fixed pucks, no coils), {n_runs} runs, "
             "same duration and sample time")
 
     def m(r):
-        return {"median": r["s_per_run_per_s"], "spread": 0.0, "repeats": 1, "spread_kind": "iqr"}
+        return {k: r[k] for k in ("median", "spread", "repeats", "spread_kind")}
 
     common = {"runs": n_runs, "duration_s": duration, "sample_time_s": fixed.sample_time,
-              "peer_wall_s": one["wall_s"], "integrator": two["integrator"],
-              "note": "one timed batch per side; ratio >= 0.667 meets issue 12's 1.5x bound"}
+              "integrator": t["two"]["integrator"],
+              "note": "each sample one whole batch, the three sides interleaved; ratio >= 0.667 "
+                      "meets issue 12's 1.5x bound"}
     return [
         row(f"twobody.montecarlo.lqr.{n_runs}x{duration:g}s.cubesat_free_target.vs_one_body",
-            "s/run/s_simulated", m(two), peer, m(one), ours_label="simulate_batch, two bodies + 4 coils",
-            ours_wall_s=two["wall_s"], lost_pinning_runs=two["lost"], dipole_pairs=112,
-            peer_dipole_pairs=64, **common),
+            "s/run/s_simulated", m(t["two"]), peer, m(t["one"]),
+            ours_label="simulate_batch, two bodies + 4 coils", lost_pinning_runs=t["two"]["lost"],
+            dipole_pairs=112, peer_dipole_pairs=64, **common),
         row(f"twobody.montecarlo.lqr.{n_runs}x{duration:g}s.cubesat_docking_free.vs_one_body",
-            "s/run/s_simulated", m(two_bare), peer, m(one),
+            "s/run/s_simulated", m(t["bare"]), peer, m(t["one"]),
             ours_label="simulate_batch, two bodies, the one-body design's pucks (no coils)",
-            ours_wall_s=two_bare["wall_s"], lost_pinning_runs=two_bare["lost"], dipole_pairs=64,
-            peer_dipole_pairs=64, **common),
+            lost_pinning_runs=t["bare"]["lost"], dipole_pairs=64, peer_dipole_pairs=64, **common),
     ]
 
 
