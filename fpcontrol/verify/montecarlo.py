@@ -35,8 +35,9 @@ import numpy as np
 from .._json import jsonable
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
+from ..plant.twobody import TwoBody
 from .campaign import Campaign, CampaignOptions, CampaignStats, content_hash, design_hash, run_campaign
-from .closedloop import as_policy, simulate_batch, state_from_deviation
+from .closedloop import as_policy, loop_equilibrium, simulate_batch, state_from_deviation
 from .metrics import Metrics
 from .requirements import check_metrics
 
@@ -78,17 +79,30 @@ def _tilted(normal, angle, rng):
 def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
     """One draw of the model (steps 1–4 of the module notes).
 
+    A :class:`~fpcontrol.plant.twobody.TwoBody` draws its interface first (the same draws
+    as one body), then the target's mass and inertia with the same half-widths.
+
     Parameters
     ----------
-    nominal : Interface
+    nominal : Interface or TwoBody
+        The nominal model.
     unc : Uncertainty
+        The half-widths (or standard deviations) of the draws.
     rng : numpy.random.Generator
         The run's generator (drawn from in the order of the module notes).
 
     Returns
     -------
-    Interface
+    Interface or TwoBody
     """
+    if isinstance(nominal, TwoBody):
+        itf = perturbed_interface(nominal.interface, unc, rng)
+        d = unc.distribution
+        e_mass = float(_draw(rng, d, unc.mass))
+        S = np.diag(np.sqrt(1.0 + _draw(rng, d, np.full(3, unc.inertia))))
+        target = RigidBody(nominal.target.mass * (1.0 + e_mass), S @ nominal.target.inertia @ S)
+        return TwoBody(itf, target, target_actuators=nominal.target_actuators,
+                       mean_motion=nominal.mean_motion)
     d = unc.distribution
     mags = []
     eps_m = _draw(rng, d, np.full(nominal.n_magnets, unc.magnet_moment))
@@ -113,6 +127,7 @@ def perturbed_interface(nominal: Interface, unc: Uncertainty, rng) -> Interface:
         translational_damping=nominal.translational_damping,
         rotational_damping=nominal.rotational_damping, actuators=nominal.actuators,
         external_force=nominal.external_force, external_torque=nominal.external_torque,
+        coils=nominal.coils,
     )
 
 
@@ -123,9 +138,12 @@ def sample_runs(nominal: Interface, equilibrium, unc: Uncertainty, requirements:
 
     Parameters
     ----------
-    nominal : Interface
-    equilibrium : Equilibrium
-        The nominal plant's; the initial states are offsets from it.
+    nominal : Interface or TwoBody
+        The nominal model (for a free target, the chaser's release is relative to the
+        target, which starts at rest at its equilibrium).
+    equilibrium : Equilibrium or TwoBodyEquilibrium
+        The nominal plant's (:func:`~fpcontrol.verify.closedloop.loop_equilibrium`); the
+        initial states are offsets from it.
     unc : Uncertainty
     requirements : Requirements
         Their initial offset and rotation are the nominal start.
@@ -135,8 +153,10 @@ def sample_runs(nominal: Interface, equilibrium, unc: Uncertainty, requirements:
 
     Returns
     -------
-    (list of Interface, (runs, 13) array, (runs, 3) array, (runs, 3) array, list of SeedSequence)
-        Models, initial states, disturbance forces (N), torques (N·m), noise seeds.
+    tuple
+        Models (list of Interface or TwoBody), initial states ((runs, 13) or (runs, 26)
+        array), disturbance forces ((runs, 3), N), torques ((runs, 3), N·m), noise seeds
+        (list of SeedSequence).
     """
     items, x0, fd, td, noise = [], [], [], [], []
     d = unc.distribution
@@ -388,9 +408,9 @@ def monte_carlo_chunk(task: MonteCarloTask, start: int, stop: int, progress=None
         (K·12 deviations per run, SI) and ``trace_gap_m`` (K per run).
     """
     design, req, unc = task.design, task.requirements, task.uncertainty
-    eq = task.plant.equilibrium
+    eq = loop_equilibrium(task.plant)  # for a free target: the chaser relative to the target
     n = int(stop) - int(start)
-    items, x0, fd, td, noise = sample_runs(design.interface, eq, unc, req, n, task.seed, start=start)
+    items, x0, fd, td, noise = sample_runs(design.model, eq, unc, req, n, task.seed, start=start)
     batch = simulate_batch(
         items, task.plant, task.resolved_controller(), x0, duration=req.duration, reference=task.reference,
         delay_samples=req.delay_samples, noise_std=unc.noise_std, noise_seeds=noise,
@@ -398,7 +418,7 @@ def monte_carlo_chunk(task: MonteCarloTask, start: int, stop: int, progress=None
         settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
         min_gap_required=req.min_gap, progress=progress, trace_every=task.trace_every)
     cols = {"run": np.arange(start, stop, dtype=np.int64)}
-    cols.update(metrics_columns(batch.metrics, _inputs(design.interface)))
+    cols.update(metrics_columns(batch.metrics, _inputs(design.model)))
     checks = [check_metrics(m, req) for m in batch.metrics]
     keys = ["pinning"] + list(req.time_domain)
     for j, key in enumerate(keys):
@@ -646,7 +666,7 @@ def summarize(res, requirements: Requirements, uncertainty: Uncertainty, design,
         runs=runs, seed=seed, table=t, passed=passed, pass_rate_pct=float(100.0 * passed.mean()),
         per_requirement=per, lost_pinning=int(res.column("lost_pinning").astype(bool).sum()),
         wall_time_s=res.stats.wall_s, integrator=how, uncertainty=uncertainty, bands=bands,
-        campaign=res.stats, store=res.store, inputs=tuple(_inputs(design.interface)))
+        campaign=res.stats, store=res.store, inputs=tuple(_inputs(design.model)))
 
 
 def _trace_every(duration: float, plant, controller, points: int) -> int:
