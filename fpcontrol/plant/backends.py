@@ -66,13 +66,43 @@ class Backend:
         """
         raise NotImplementedError
 
+    def select(self, values, index):  # pragma: no cover - interface
+        """Per-pose scalars ``values[index[p]]`` laid out on a per-pair axis.
+
+        Parameters
+        ----------
+        values : sequence of components or floats
+            One per item (per-pose scalars).
+        index : (P,) int array
+            The item of each pair.
+        """
+        raise NotImplementedError
+
     def block_sum(self, a, n_targets: int, n_sources: int):  # pragma: no cover - interface
         """Per-target sums of pairs ordered target-major (pair ``i * n_sources + s``).
 
         Parameters
         ----------
-        a : component with ``n_targets * n_sources`` pairs
+        a : component
+            One entry per pair, ``n_targets * n_sources`` pairs.
         n_targets, n_sources : int
+            Block counts.
+        """
+        raise NotImplementedError
+
+    def block_product_sum(self, a, n_targets: int, n_sources: int):  # pragma: no cover
+        """:meth:`block_sum` as a product with the 0/1 matrix of the blocks.
+
+        The same sums in another rounding order; on numpy several times faster than the
+        reduction over a short last axis (used where no earlier result must stay bit for
+        bit, e.g. the coil pairs).
+
+        Parameters
+        ----------
+        a : component
+            One entry per pair, ``n_targets * n_sources`` pairs.
+        n_targets, n_sources : int
+            Block counts.
         """
         raise NotImplementedError
 
@@ -98,6 +128,9 @@ class Backend:
 class _Numpy(Backend):
     name = "numpy"
 
+    def __init__(self):
+        self._blocks = {}
+
     def const(self, a):
         return np.asarray(a, dtype=float)
 
@@ -111,9 +144,19 @@ class _Numpy(Backend):
     def gather(self, a, index):
         return a[..., index]
 
+    def select(self, values, index):
+        return np.stack(np.broadcast_arrays(*values), axis=-1)[..., index]
+
     def block_sum(self, a, n_targets, n_sources):
         # pairs are ordered target-major: pair p = i * n_sources + s
         return a.reshape(a.shape[:-1] + (n_targets, n_sources)).sum(axis=-1)
+
+    def block_product_sum(self, a, n_targets, n_sources):
+        key = (n_targets, n_sources)
+        S = self._blocks.get(key)
+        if S is None:
+            S = self._blocks[key] = np.kron(np.eye(n_targets), np.ones((n_sources, 1)))
+        return a @ S
 
     def stack(self, comps):
         return np.stack(np.broadcast_arrays(*comps), axis=-1)
@@ -150,11 +193,22 @@ class _Casadi(Backend):
         index = [int(i) for i in np.asarray(index).ravel()]
         if isinstance(a, float | int):
             return self.ca.DM([a] * len(index))
+        if a.shape == (1, 1):
+            # indexing a 1x1 with a list gives a row: repeat it as a column instead
+            return self.ca.repmat(a, len(index), 1)
         return a[index]
+
+    def select(self, values, index):
+        ca = self.ca
+        column = ca.vertcat(*[ca.SX(v) if isinstance(v, float | int) else v for v in values])
+        return self.gather(column, index)
 
     def block_sum(self, a, n_targets, n_sources):
         # column-major reshape: element (s, i) is pair i * n_sources + s
         return self.ca.sum1(self.ca.reshape(a, n_sources, n_targets)).T
+
+    def block_product_sum(self, a, n_targets, n_sources):
+        return self.block_sum(a, n_targets, n_sources)
 
     def stack(self, comps):
         ca = self.ca

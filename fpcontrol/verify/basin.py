@@ -770,6 +770,9 @@ def run_basin_atlas(design, *, controllers=None, controller_set=None, settings: 
     from .certificate import energy_certificate
 
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
+    if getattr(design, "free_target", False):
+        raise DesignError(f"{where}: the capture-basin atlas is for a fixed target; [target] makes this "
+                          "target free (not supported by the atlas)")
     s = settings or design.basin
     if s is None:
         raise DesignError(f"{where}: the capture-basin atlas needs a [basin] table (axes and ranges, "
@@ -932,6 +935,9 @@ def judge_basin(design, controller_set, requirements, *, campaign: CampaignOptio
     from .requirements import judge
 
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
+    if getattr(design, "free_target", False):
+        raise DesignError(f"{where}: [requirements] {next(iter(requirements.basin))} is for a fixed target; "
+                          "[target] makes this target free (no energy certificate or atlas for it)")
     th = requirements.basin
     out = []
     eq = controller_set.plant.equilibrium

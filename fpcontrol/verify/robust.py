@@ -908,6 +908,9 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
     from ..plant.linearization import linearize
 
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
+    if getattr(design, "free_target", False):
+        raise DesignError(f"{where}: the worst-case margins re-derive a fixed target's plant; [target] makes "
+                          "this target free (not supported by the worst-case search)")
     unc = design.uncertainty
     if unc is None:
         raise DesignError(f"{where}: the worst-case margins need an [uncertainty] table (the box searched)")
