@@ -153,7 +153,8 @@ def test_atlas_outcomes_certificate_and_files(tmp_path):
     centre = int(np.ravel_multi_index((2, 2), (5, 5)))
     low_z = int(np.ravel_multi_index((0, 2), (5, 5)))
     assert grid[0][0] == pytest.approx(-6e-3) and grid[1][2] == 0.0
-    assert atlas.controllers["passive"].outcome[centre] == 0 and atlas.controllers["dlqr"].outcome[centre] == 0
+    assert atlas.controllers["passive"].outcome[centre] == 0
+    assert atlas.controllers["dlqr"].outcome[centre] == 0
     assert OUTCOMES[atlas.controllers["passive"].outcome[low_z]] == "escaped"
     box = atlas.controllers["passive"].box
     assert box.held and box.low[0] <= 0.0 <= box.high[0]
@@ -187,7 +188,8 @@ theta_y_deg = [-60.0, 60.0]
     # magnet height 10 mm + z -+ 10 mm sin 60 deg: behind the plane at z = -9 and -4.5 mm with
     # the tilt that lowers it, in front everywhere else
     assert ca.counts["invalid_start"] == 2
-    bad = [np.unravel_index(int(i), (3, 3)) for i in np.flatnonzero(ca.outcome == OUTCOMES.index("invalid_start"))]
+    invalid = np.flatnonzero(ca.outcome == OUTCOMES.index("invalid_start"))
+    bad = [np.unravel_index(int(i), (3, 3)) for i in invalid]
     assert sorted(int(r) for r, _ in bad) == [0, 1] and bad[0][1] == bad[1][1] != 1
     assert np.all(np.isnan(ca.min_gap_mm[ca.outcome == OUTCOMES.index("invalid_start")]))
 
@@ -205,11 +207,14 @@ def test_bad_basin_tables_are_one_line(axes, message):
 
 
 def test_range_into_the_superconductor_and_too_many_runs_name_the_key(tmp_path, capsys):
-    design = loads_design(_text("\n[basin]\ncontrollers = [\"passive\"]\n[basin.axes]\nz_mm = [-12.0, 1.0]\n"),
+    deep = '\n[basin]\ncontrollers = ["passive"]\n[basin.axes]\nz_mm = [-12.0, 1.0]\n'
+    design = loads_design(_text(deep),
                           where="deep.toml")
-    with pytest.raises(DesignError, match=r"deep.toml: \[basin.axes\] z_mm = \[-12, 1\]: the start z = -12 mm"):
+    with pytest.raises(DesignError,
+                       match=r"deep.toml: \[basin.axes\] z_mm = \[-12, 1\]: the start z = -12 mm"):
         run_basin_atlas(design, campaign=INPROC)
-    big = loads_design(_text("\n[basin]\npoints = 400\n[basin.axes]\nz_mm = [-1.0, 1.0]\nvz_mm_s = [-1.0, 1.0]\n"
+    big = loads_design(_text("\n[basin]\npoints = 400\n[basin.axes]\nz_mm = [-1.0, 1.0]\n"
+                             "vz_mm_s = [-1.0, 1.0]\n"
                              "x_mm = [-1.0, 1.0]\n"), where="big.toml")
     with pytest.raises(DesignError, match=r"big.toml: \[basin\] points = 400: 1.28e\+08 runs"):
         run_basin_atlas(big, campaign=INPROC)
@@ -228,7 +233,8 @@ def test_basin_command_writes_the_atlas_and_runs_the_certificate_test(tmp_path, 
                "--certificate-runs", "200", "--certificate-duration", "0.05"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert {f.name for f in (tmp_path / "o").iterdir()} == {"basin.npz", "basin.json", "basin_z_mm_vz_mm_s.png"}
+    files = {f.name for f in (tmp_path / "o").iterdir()}
+    assert files == {"basin.npz", "basin.json", "basin_z_mm_vz_mm_s.png"}
     assert re.search(r"smallest certified offset at rest: 3\.\d+ mm along -z", out)
     assert "critical energy" in out and "200 states inside the certified set" in out and "passed" in out
 
@@ -273,7 +279,8 @@ def test_robust_command_prints_the_worst_case_with_its_parameters(tmp_path, caps
     rc = main(["robust", str(p), "--refine", "0", "--scheduler", "in-process", "--out", str(tmp_path / "r")])
     out = capsys.readouterr().out
     assert rc == 0, out  # no min_worst_case_* declared: nothing to fail
-    assert re.search(r"disk_margin: worst \d\.\d+ \(nominal \d\.\d+\), sample \d", out) and "moment[m1]" in out
+    assert re.search(r"disk_margin: worst \d\.\d+ \(nominal \d\.\d+\), sample \d", out)
+    assert "moment[m1]" in out
     doc = json.loads((tmp_path / "r" / "robust.json").read_text())
     assert doc["worst"]["disk_margin"]["parameters"].keys() == {"moment[m1]", "mass"}
     assert len((tmp_path / "r" / "robust.csv").read_text().splitlines()) == 1 + 5
@@ -294,7 +301,8 @@ def test_each_new_requirement_fails_check_when_the_design_misses_it(tmp_path, mo
     text = _text(SMALL_BASIN, **ROBUST_UNC,
                  **{"min_certified_offset_mm = 2.0": "min_certified_offset_mm = 50.0",
                     "min_basin_box_mm = 1.0": "min_basin_box_mm = 50.0",
-                    "min_pass_rate_pct = 95.0\n": "min_pass_rate_pct = 95.0\nmin_worst_case_disk_margin = 1.9\n"
+                    "min_pass_rate_pct = 95.0\n": "min_pass_rate_pct = 95.0\n"
+                                                  "min_worst_case_disk_margin = 1.9\n"
                                                   "min_worst_case_gain_margin_db = 60.0\n"
                                                   "min_worst_case_phase_margin_deg = 170.0\n"})
     p = tmp_path / "impossible.toml"
@@ -346,5 +354,6 @@ def test_basin_requirement_without_a_basin_table_names_the_key(tmp_path):
     from fpcontrol.verify.basin import judge_basin
 
     design = loads_design(_text(""), where="nobasin.toml")
-    with pytest.raises(DesignError, match=r"nobasin.toml: \[requirements\] min_basin_box_mm needs a \[basin\]"):
+    with pytest.raises(DesignError,
+                       match=r"nobasin.toml: \[requirements\] min_basin_box_mm needs a \[basin\]"):
         judge_basin(design, synthesize(design), design.requirements, campaign=INPROC)

@@ -234,8 +234,8 @@ def test_capture_basin_and_robustness_sections(zhu_data, drawn):
     sec = html[html.index('id="basin"'):html.index('id="robustness"')]
     assert render_mod._num(cert.critical_energy_J, 6) in sec
     for name, ca in b.atlas.controllers.items():
-        assert f"<td>{name}</td>" in sec and sum(ca.counts[o] for o in
-                                                  ("held", "contact", "escaped", "undecided", "invalid_start")) == 225
+        outcomes = ("held", "contact", "escaped", "undecided", "invalid_start")
+        assert f"<td>{name}</td>" in sec and sum(ca.counts[o] for o in outcomes) == 225
     assert "sampled, not proved" in sec
     rob = html[html.index('id="robustness"'):html.index('id="requirements"')]
     import html as html_mod

@@ -45,10 +45,12 @@ def certificate_text(cert) -> str:
     cert : EnergyCertificate
     """
     lines = [f"energy certificate: critical energy {cert.critical_energy_J:.6g} J on {cert.boundary.label} "
-             f"({cert.margin_J:.4g} J above the equilibrium); IPOPT minimum {cert.optimizer_minimum_J:.6g} J, "
+             f"({cert.margin_J:.4g} J above the equilibrium); IPOPT minimum "
+             f"{cert.optimizer_minimum_J:.6g} J, "
              f"lowest of {cert.sampled_points} boundary samples {cert.sampled_minimum_J:.6g} J "
              f"(check {'passed' if cert.check_passed else 'FAILED'}); damping: {cert.damping}"]
-    offs = ", ".join(f"{a} -{lo * 1e3:.4g}/+{hi * 1e3:.4g} mm" for a, (lo, hi) in cert.offsets_at_rest_m.items())
+    offs = ", ".join(f"{a} -{lo * 1e3:.4g}/+{hi * 1e3:.4g} mm"
+                     for a, (lo, hi) in cert.offsets_at_rest_m.items())
     rots = ", ".join(f"{a} ±{math.degrees(min(lo, hi)):.4g} deg" for a, (lo, hi) in
                      cert.rotations_at_rest_rad.items())
     lines.append(f"  certified at rest: offsets {offs}; rotations {rots}")

@@ -51,7 +51,8 @@ def worst_case_text(wc, thresholds=None) -> str:
 
     th = thresholds or {}
     nom = wc.nominal
-    lines = [f"{wc.design}: worst-case margins of {wc.controller} ({wc.delay_samples} sample(s) of delay) over "
+    lines = [f"{wc.design}: worst-case margins of {wc.controller} ({wc.delay_samples} sample(s) of delay) "
+             "over "
              f"{wc.plants} perturbed plants: {wc.method}; {wc.invalid} sample(s) without an equilibrium"]
     for metric, (_, key) in METRICS.items():
         wp = wc.worst[metric]
@@ -75,8 +76,8 @@ def run(args) -> int:
 
     from .._files import staged_directory
     from ..controllers.synthesis import synthesize
-    from ..verify.gate import requirements_of
     from ..errors import DesignError, ReportError
+    from ..verify.gate import requirements_of
     from ..verify.robust import worst_case_margins
 
     opts = campaign_options(args)
@@ -111,7 +112,8 @@ def run(args) -> int:
             pts = wc.points
             with open(tmp / "robust.csv", "w", newline="") as f:
                 w = csv.writer(f)
-                w.writerow(["sample"] + [f"{p.name}_{p.unit.replace('%', 'pct')}" for p in wc.parameters] + cols)
+                w.writerow(["sample"] + [f"{p.name}_{p.unit.replace('%', 'pct')}" for p in wc.parameters]
+                           + cols)
                 for i in range(wc.table.num_rows):
                     vals = list(parameter_values(wc.parameters, pts[i]).values())
                     w.writerow([i] + vals + [data[c][i] for c in cols])

@@ -152,6 +152,8 @@ class EnergyCertificate:
         The equilibrium pose.
     damping : str
         How the energy decreases (``"none: energy conserved"`` or the damping values).
+    interface : Interface
+        The model the certificate is for (its energy and geometry decide membership).
     """
 
     critical_energy_J: float
@@ -859,9 +861,9 @@ def certificate_test(design, cert: EnergyCertificate, *, runs: int, duration: fl
     ident = {"design_sha256": design_hash(design), "critical_energy_J": float(cert.critical_energy_J).hex(),
              "duration_s": float(duration).hex(), "substeps": sub, "seed": int(seed)}
     steps = int(round(duration / dt)) * sub
-    camp = Campaign(kind="certificate_test", label=f"{design.name} certificate test", chunk_fn=certificate_chunk,
-                    payload=task, size=int(runs), chunk_size=int((campaign.chunk_size if campaign else None)
-                                                                or 1000),
+    chunk = int((campaign.chunk_size if campaign else None) or 1000)
+    camp = Campaign(kind="certificate_test", label=f"{design.name} certificate test",
+                    chunk_fn=certificate_chunk, payload=task, size=int(runs), chunk_size=chunk,
                     identity=ident, unit="run", cost_s=runs * steps * 5e-6)
     res = run_campaign(camp, campaign or CampaignOptions())
     reason = res.column("lost_reason")
