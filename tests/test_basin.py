@@ -299,7 +299,8 @@ def test_each_new_requirement_fails_check_when_the_design_misses_it(tmp_path, mo
 
     monkeypatch.setattr(robust, "DEFAULT_REFINE_STARTS", 0)
     text = _text(SMALL_BASIN, **ROBUST_UNC,
-                 **{"min_certified_offset_mm = 2.0": "min_certified_offset_mm = 50.0",
+                 **{"duration_s = 2.0": "duration_s = 0.5",  # the nominal run: settles in 0.2 s
+                    "min_certified_offset_mm = 2.0": "min_certified_offset_mm = 50.0",
                     "min_basin_box_mm = 1.0": "min_basin_box_mm = 50.0",
                     "min_pass_rate_pct = 95.0\n": "min_pass_rate_pct = 95.0\n"
                                                   "min_worst_case_disk_margin = 1.9\n"
