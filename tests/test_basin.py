@@ -358,3 +358,18 @@ def test_basin_requirement_without_a_basin_table_names_the_key(tmp_path):
     with pytest.raises(DesignError,
                        match=r"nobasin.toml: \[requirements\] min_basin_box_mm needs a \[basin\]"):
         judge_basin(design, synthesize(design), design.requirements, campaign=INPROC)
+
+
+def test_shipped_fixed_target_designs_declare_a_valid_basin_table():
+    """The atlas of every shipped fixed-target design is in its report: each declares a
+    [basin] table whose ranges keep every magnet in front of every surface."""
+    from conftest import DESIGNS
+
+    from fpcontrol.design import load_design
+    from fpcontrol.verify.basin import _check_ranges
+
+    fixed = [d for d in map(load_design, DESIGNS) if not d.free_target]
+    assert len(fixed) >= 3
+    for d in fixed:
+        assert d.basin is not None, d.name
+        _check_ranges(d, d.basin, find_equilibrium(d.interface))  # raises DesignError otherwise
