@@ -1,7 +1,8 @@
 # PYTHON_ARGCOMPLETE_OK  (lets argcomplete's global completion find this entry point)
 """The ``fpcontrol`` command line.
 
-Exit codes: 0 ok, 1 a check failed, 2 bad input. Errors raised on purpose
+Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 the environment lacks a system library
+or package (:class:`~fpcontrol.errors.SystemDependencyError`). Errors raised on purpose
 (:class:`~fpcontrol.errors.FPControlError`) print one line on stderr, never a traceback.
 """
 
@@ -15,18 +16,18 @@ import argcomplete
 
 from . import __version__
 from .commands import COMMANDS
-from .errors import FPControlError
+from .errors import FPControlError, SystemDependencyError
 
 __all__ = ["main", "build_parser"]
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_ENVIRONMENT = 0, 1, 2, 3
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fpcontrol",
         description="Control design for docking across flux-pinned interfaces.",
-        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input.",
+        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library.",
     )
     parser.add_argument("--version", action="version", version=f"fpcontrol {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code) if e.code is not None else EXIT_OK
     try:
         return int(args._run(args))
+    except SystemDependencyError as e:
+        print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_ENVIRONMENT
     except FPControlError as e:
         print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -2,7 +2,9 @@
 
 Every error a user can provoke with bad input derives from :class:`FPControlError`, so
 callers (and the CLI, which maps it to exit code 2) can catch one type. Messages are
-single lines that name what was wrong, where, and what is allowed.
+single lines that name what was wrong, where, and what is allowed. A machine that lacks
+something fpcontrol needs (a system library, an optional package) is not bad input:
+:class:`SystemDependencyError`, exit code 3.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ __all__ = [
     "SolverStatusError",
     "ExportError",
     "ReportError",
+    "SystemDependencyError",
 ]
 
 
@@ -71,3 +74,12 @@ class ExportError(FPControlError, OSError):
 
 class ReportError(FPControlError, RuntimeError):
     """A report could not be rendered or written."""
+
+
+class SystemDependencyError(FPControlError, OSError):
+    """The environment lacks a library or package that this step needs (not bad input).
+
+    Raised before any long computation starts; the message names the library and what
+    provides it, e.g. the Debian package of a missing shared library. The CLI maps it to
+    exit code 3.
+    """

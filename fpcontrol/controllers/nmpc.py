@@ -924,13 +924,8 @@ class NonlinearMPC:
         key = x_ref.tobytes()
         if self._ref_key == key:
             return self._u_ref
-        import casadi as ca
-
         if not hasattr(self, "_acc_fun"):
-            xs = ca.SX.sym("x", _N_X)
-            us = ca.SX.sym("u", self._nu)
-            acc = dynamics_function(self.interface)(xs, us)[[3, 4, 5, 10, 11, 12]]
-            self._acc_fun = ca.Function("fpcontrol_nmpc_hold", [xs, us], [acc, ca.jacobian(acc, us)])
+            self._acc_fun = self.hold_function()
         xr = x_ref.copy()
         xr[3:6] = 0.0
         xr[10:13] = 0.0
@@ -943,6 +938,21 @@ class NonlinearMPC:
         u = self._clip(u)
         self._ref_key, self._u_ref = key, u
         return u
+
+    def hold_function(self):
+        """``casadi.Function('fpcontrol_nmpc_hold', [x (13), u], [acc (6), J (6, m)])``.
+
+        The translational and angular accelerations of the image model at ``(x, u)`` and
+        their Jacobian in ``u``: the Gauss–Newton step of the reference input (the inputs
+        that hold the body at rest at the reference pose). Also what the C export
+        generates for the same step.
+        """
+        import casadi as ca
+
+        xs = ca.SX.sym("x", _N_X)
+        us = ca.SX.sym("u", self._nu)
+        acc = dynamics_function(self.interface)(xs, us)[[3, 4, 5, 10, 11, 12]]
+        return ca.Function("fpcontrol_nmpc_hold", [xs, us], [acc, ca.jacobian(acc, us)])
 
     def __repr__(self) -> str:
         return (f"NonlinearMPC(horizon {self.horizon}, sample time {self.sample_time:g} s, "

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._files import staged_directory
-from .._json import json_number, jsonable
-from ..errors import ExportError
+from ..._files import staged_directory
+from ..._json import json_number, jsonable
+from ...errors import ExportError
 
 __all__ = ["export_controllers", "ExportError", "MANIFEST", "controller_summary"]
 
