@@ -266,11 +266,12 @@ def _casadi_source(nmpc, out: Path) -> dict:
 
     L = nmpc._layout
 
-    def renamed(f, name):
+    def renamed(f, name):  # outputs dense: the C reads every entry, column-major
         ins = f.sx_in()
-        return ca.Function(name, ins, f.call(ins), f.name_in(), f.name_out())
+        return ca.Function(name, ins, [ca.densify(o) for o in f.call(ins)], f.name_in(), f.name_out())
 
-    stage1 = ca.Function("fpc_stage1", *nmpc._stage_def)
+    ins, outs, names_in, names_out = nmpc._stage_def
+    stage1 = ca.Function("fpc_stage1", ins, [ca.densify(o) for o in outs], names_in, names_out)
     stage = stage1.map("fpc_stage", "serial", L.N, [], [])
     funcs = [renamed(nmpc._F, "fpc_rk4"), renamed(nmpc._dev, "fpc_deviation"), stage,
              renamed(nmpc.hold_function(), "fpc_hold")]
@@ -305,7 +306,7 @@ def _nmpc_data(nmpc, out: Path):
     nz = L.N * nu + L.ns
     nc = L.N * L.npath
     d = {"NU": nu, "HORIZON": L.N, "NS": L.ns, "NPATH": L.npath, "NB": L.nb, "NW": L.nw,
-         "MAX_ITER": int(nmpc.max_iterations), "WS": float(nmpc._ws), **sizes}
+         "MAX_ITER": int(nmpc.max_iterations), "SLACK_WEIGHT": float(nmpc._ws), **sizes}
     data = _defines(d)
     data += _array("X_E", nmpc._x_e) + _array("U_E", nmpc._u_e) + _array("XS", nmpc._xs)
     data += _array("US", nmpc._us) + _array("LIMITS", nmpc.input_limits)

@@ -42,6 +42,7 @@ static fpc_real u_ref_[NU];
 
 /* work of one step */
 static fpc_real wk_[NW], lbw_[NW], ubw_[NW], x_ref_[NXS], pval_[NXS + NU];
+static casadi_real pmap_[(NXS + NU) * HORIZON]; /* the parameters, once per stage of the map */
 static casadi_real Xa_[NXS * HORIZON], Ua_[NU * HORIZON], X1_[NXS * HORIZON];
 static casadi_real Ao_[NXS * NXS * HORIZON], Bo_[NXS * NU * HORIZON], Do_[NXS * HORIZON];
 static casadi_real Eo_[NE * HORIZON], EJ_[NE * NXS * HORIZON];
@@ -213,7 +214,9 @@ static int solve_rti(fpc_real *w, int n_iter, int *iters) {
         carg_[0] = Xa_;
         carg_[1] = Ua_;
         carg_[2] = X1_;
-        carg_[3] = pval_;
+        for (k = 0; k < HORIZON; ++k)
+            for (i = 0; i < NXS + NU; ++i) pmap_[k * (NXS + NU) + i] = pval_[i];
+        carg_[3] = pmap_;
         cres_[0] = Ao_;
         cres_[1] = Bo_;
         cres_[2] = Do_;
@@ -317,8 +320,8 @@ static int solve_rti(fpc_real *w, int n_iter, int *iters) {
         if (NS) {
             fpc_real sbar = w[HORIZON * nb + NXS];
             if (NS) {
-                H_[NUV * NZ + NUV] = (c_float)WS;
-                g_[NUV] = (c_float)(WS * (sbar + 1));
+                H_[NUV * NZ + NUV] = (c_float)SLACK_WEIGHT;
+                g_[NUV] = (c_float)(SLACK_WEIGHT * (sbar + 1));
                 lbz_[NUV] = -sbar;
                 ubz_[NUV] = (fpc_real)INFINITY;
             }
