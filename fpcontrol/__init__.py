@@ -26,7 +26,8 @@ _WHERE = {
     "modal_analysis": "plant", "Envelope": "plant", "validity_envelope": "plant",
     "Trajectory": "plant", "simulate": "plant",
     # controllers
-    "ControllerSet": "controllers", "synthesize": "controllers",
+    "ControllerSet": "controllers", "synthesize": "controllers", "load_controllers": "controllers",
+    "export_c": "controllers", "load_c_controller": "controllers",
     # verify
     "Verdict": "verify", "verify_design": "verify", "MonteCarloResult": "verify",
     "run_monte_carlo": "verify", "GateResult": "verify", "check_designs": "verify",
@@ -36,7 +37,7 @@ _WHERE = {
     "FPControlError": "errors", "DesignError": "errors", "ModelError": "errors",
     "SimulationError": "errors", "EquilibriumError": "errors", "SynthesisError": "errors",
     "MPCError": "errors", "SolverStatusError": "errors", "ExportError": "errors",
-    "ReportError": "errors",
+    "ReportError": "errors", "SystemDependencyError": "errors",
 }
 
 __all__ = ["__version__", *sorted(_WHERE)]

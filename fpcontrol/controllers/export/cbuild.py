@@ -106,6 +106,12 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
     if timing:
         flags.append("-DFPCONTROL_TIMING")
     own, solver = _sources(lib_dir)
+    lib = out / "libfpcontrol.so"
+    stamp = out / "flags.txt"
+    key = "\n".join([compiler, *flags])
+    newest = max(p.stat().st_mtime for p in [*own, *solver, *lib_dir.glob("*.h")])
+    if lib.is_file() and stamp.is_file() and stamp.read_text() == key and lib.stat().st_mtime >= newest:
+        return lib  # built from these sources with these flags already
     objects = []
     for src in own + solver:
         obj = out / (src.stem + ".o")
@@ -113,8 +119,8 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
             ["-w"] if src.name == "fpcontrol_casadi.c" else ["-Wall"])
         _run([compiler, *flags, *extra, "-c", str(src), "-o", str(obj)], cwd=out, what=src.name)
         objects.append(obj)
-    lib = out / "libfpcontrol.so"
     _run([compiler, "-shared", "-o", str(lib), *map(str, objects), "-lm"], cwd=out, what="link")
+    stamp.write_text(key)
     return lib
 
 
