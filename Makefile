@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench clean report
+.PHONY: install test lint bench clean report sources
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,10 +14,22 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# DAQP's C sources (its sdist, the version installed in the venv): the C export copies them
+# into every MPC/NMPC library it writes; fpcontrol looks for them here (and in
+# ~/.cache/fpcontrol/sources). Not committed: fetched by pip from the package index.
+SOURCES := $(VENV)/share/fpcontrol/sources
+$(SOURCES)/.fetched: $(STAMP)
+	mkdir -p $(SOURCES)
+	$(PY) -m pip download --quiet --no-deps --no-binary daqp -d $(SOURCES) \
+		"daqp==$$($(PY) -c 'import importlib.metadata as m; print(m.version("daqp"))')"
+	touch $@
+
+sources: $(SOURCES)/.fetched
+
 lint: $(STAMP)
 	$(PY) -m ruff check fpcontrol tests benchmarks designs _build_designs.py
 
-test: $(STAMP) lint
+test: $(STAMP) $(SOURCES)/.fetched lint
 	$(PY) -m pytest -q
 
 # Peers (cvxpy, clarabel, daqp, do-mpc, magpylib) come from the bench extra, not the runtime

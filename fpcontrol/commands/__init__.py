@@ -9,6 +9,7 @@ COMMANDS = [
     "linearize",
     "modes",
     "design",
+    "export",
     "report",
     "verify",
     "check",

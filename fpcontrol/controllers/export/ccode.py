@@ -128,7 +128,7 @@ def _config(arena_bytes: int) -> str:
 
 /* DAQP exit flags through fpcontrol.controllers.status.DAQP_STATUS (the one table);
  * fpcontrol's own codes: -100 the arena was too small, -101 a non-finite solution */
-static fpcontrol_status_t fpcontrol_daqp_status(int flag, int *mapped) {{
+static inline fpcontrol_status_t fpcontrol_daqp_status(int flag, int *mapped) {{
     *mapped = 1;
     switch (flag) {{
 {cases}
