@@ -761,6 +761,23 @@ class Interface:
         uc = self._input_components(u, x.shape[:-1])
         return NUMPY.stack(self.rhs(tuple(x[..., i] for i in range(13)), uc, NUMPY))
 
+    def to_nlsys(self, name: str | None = None):
+        """The image model as a continuous ``control.nlsys`` with named states and inputs.
+
+        Parameters
+        ----------
+        name : str, optional
+            System name.
+
+        Returns
+        -------
+        control.NonlinearIOSystem
+            See :func:`fpcontrol.plant.iosys.interface_nlsys`.
+        """
+        from .iosys import interface_nlsys
+
+        return interface_nlsys(self, name=name)
+
     def energy(self, x, u=None) -> np.ndarray:
         """Total mechanical energy: kinetic + magnetic interaction + gravity/load potential, J.
 

@@ -62,7 +62,8 @@ def _sources(lib_dir: Path):
 
 
 def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt: str = "-O2",
-                    extra_flags=(), build_dir=None, timing: bool = False) -> Path:
+                    casadi_opt: str = "-O1", extra_flags=(), build_dir=None, timing: bool = False,
+                    object_cache=None) -> Path:
     """Compile ``lib_dir`` into a shared library and return its path.
 
     Parameters
@@ -74,7 +75,10 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
     cc : str, optional, keyword-only
         Compiler (:func:`find_compiler`).
     opt : str, keyword-only
-        Optimization flag.
+        Optimization flag of fpcontrol's C and DAQP.
+    casadi_opt : str, keyword-only
+        Optimization flag of the CasADi-generated NMPC functions: ``-O1`` by default, as in
+        the Makefile (the CubeSat design's 12 MB of generated C take minutes at ``-O2``).
     extra_flags : sequence of str, keyword-only
         More compiler flags (``-fstack-usage``, ``-fcallgraph-info=su``).
     build_dir : str or Path, optional, keyword-only
@@ -83,6 +87,9 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
     timing : bool, keyword-only
         Build with ``-DFPCONTROL_TIMING`` (each step's wall time in
         ``fpcontrol_last_step_ns()``).
+    object_cache : str or Path, optional, keyword-only
+        A directory where the solver's (DAQP's) objects are kept by the hash of their
+        source and flags, so that libraries of several controllers compile it once.
 
     Raises
     ------
@@ -95,7 +102,8 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
     if not (lib_dir / "fpcontrol.h").is_file():
         raise ExportError(f"{lib_dir}: not an exported fpcontrol C library (no fpcontrol.h)")
     compiler = find_compiler(cc)
-    tag = ("float" if single else "double") + ("-timing" if timing else "")
+    tag = ("float" if single else "double") + ("-timing" if timing else "") + \
+        ("" if casadi_opt == "-O1" else f"-casadi{casadi_opt.lstrip('-')}")
     out = Path(build_dir) if build_dir is not None else lib_dir / f"build-{tag}"
     out.mkdir(parents=True, exist_ok=True)
     flags = ["-std=c99", "-fPIC", opt, f"-I{lib_dir}", "-include", "fpcontrol_precision.h", *extra_flags]
@@ -108,7 +116,7 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
     own, solver = _sources(lib_dir)
     lib = out / "libfpcontrol.so"
     stamp = out / "flags.txt"
-    key = "\n".join([compiler, *flags])
+    key = "\n".join([compiler, *flags, casadi_opt])
     newest = max(p.stat().st_mtime for p in [*own, *solver, *lib_dir.glob("*.h")])
     if lib.is_file() and stamp.is_file() and stamp.read_text() == key and lib.stat().st_mtime >= newest:
         return lib  # built from these sources with these flags already
@@ -116,8 +124,23 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
     for src in own + solver:
         obj = out / (src.stem + ".o")
         extra = ["-include", "fpcontrol_alloc.h", "-w"] if src in solver else (
-            ["-w"] if src.name == "fpcontrol_casadi.c" else ["-Wall"])
+            ["-w", casadi_opt] if src.name == "fpcontrol_casadi.c" else ["-Wall"])
+        cached = None
+        if object_cache is not None and src in solver:
+            headers = b"".join(f.read_bytes() for f in sorted((lib_dir / "daqp" / "include").glob("*.h")))
+            key_flags = [f for f in [compiler, *flags, *extra] if not f.startswith("-I")]
+            h = hashlib.sha256(src.read_bytes() + headers + (lib_dir / "fpcontrol_alloc.h").read_bytes()
+                               + (lib_dir / "fpcontrol_precision.h").read_bytes()
+                               + " ".join(key_flags).encode()).hexdigest()[:24]
+            cached = Path(object_cache) / f"{src.stem}-{h}.o"
+            if cached.is_file():
+                shutil.copy2(cached, obj)
+                objects.append(obj)
+                continue
         _run([compiler, *flags, *extra, "-c", str(src), "-o", str(obj)], cwd=out, what=src.name)
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(obj, cached)
         objects.append(obj)
     _run([compiler, "-shared", "-o", str(lib), *map(str, objects), "-lm"], cwd=out, what="link")
     stamp.write_text(key)
@@ -171,6 +194,8 @@ class CController:
         self.inputs = tuple(entry.get("inputs", ()))
         self.n_x, self.n_u = int(entry["n_x"]), int(entry["n_u"])
         self.accepts_full_state = self.kind == "nmpc"
+        self._eq_pos = np.asarray(entry.get("equilibrium_position_m", np.zeros(3)), dtype=float)
+        self._eq_q = np.asarray(entry.get("equilibrium_quaternion_xyzw", [0.0, 0.0, 0.0, 1.0]), dtype=float)
         d = ctypes.POINTER(ctypes.c_double)
         self._step = self._lib.fpcontrol_step
         self._step.argtypes = [d, d, d, ctypes.POINTER(ctypes.c_int)]
@@ -217,7 +242,8 @@ class CController:
         Parameters
         ----------
         x : (n_x,) array
-            The deviation (LQR, MPC) or the full 13-state (NMPC), SI.
+            The deviation (LQR, MPC) or the full 13-state (NMPC; a 12-element deviation
+            from the equilibrium is also accepted), SI.
         reference : (12,) array, optional
             Commanded deviation; None for the equilibrium.
 
@@ -228,9 +254,15 @@ class CController:
         """
         t0 = time.perf_counter()
         xv = np.asarray(x, dtype=float).reshape(-1)
-        if xv.size != self.n_x:
+        if self.kind == "nmpc" and xv.size == 12:  # a deviation: the state it stands for
+            from ...plant.rotations import compose_rotation_vector
+
+            self._x[:] = np.r_[self._eq_pos + xv[0:3], xv[3:6],
+                               compose_rotation_vector(self._eq_q, xv[6:9]), xv[9:12]]
+        elif xv.size != self.n_x:
             raise ExportError(f"C controller {self.name}: x has {xv.size} entries, it takes {self.n_x}")
-        self._x[:] = xv
+        else:
+            self._x[:] = xv
         if reference is None:
             pr = None
         else:

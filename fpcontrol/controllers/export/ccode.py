@@ -163,6 +163,8 @@ def _makefile(name: str, *, daqp: bool, casadi: bool) -> str:
 CC ?= cc
 AR ?= ar
 CFLAGS ?= -O2
+# the CasADi-generated functions (NMPC): large, so -O1 (minutes at -O2 on big designs)
+CASADI_CFLAGS ?= -O1
 ALL_CFLAGS = -std=c99 -fPIC $(CFLAGS) -I. {'-Idaqp/include ' if daqp else ''}-include fpcontrol_precision.h
 OWN = {' '.join(own)}
 {'SOLVER = $(wildcard daqp/src/*.c)' if daqp else 'SOLVER ='}
@@ -174,7 +176,7 @@ daqp/src/%.o: daqp/src/%.c
 \t$(CC) $(ALL_CFLAGS) -include fpcontrol_alloc.h -w -c $< -o $@
 
 fpcontrol_casadi.o: fpcontrol_casadi.c
-\t$(CC) $(ALL_CFLAGS) -w -c $< -o $@
+\t$(CC) $(ALL_CFLAGS) $(CASADI_CFLAGS) -w -c $< -o $@
 
 %.o: %.c fpcontrol.h fpcontrol_config.h fpcontrol_data.h
 \t$(CC) $(ALL_CFLAGS) -Wall -c $< -o $@
@@ -385,7 +387,15 @@ def write_c_library(ctrl, out_dir, *, design_name: str, design_sha256: str | Non
         (out / f).write_text(pkg.joinpath(f).read_text())
     (out / "Makefile").write_text(_makefile(name, daqp=daqp_from is not None, casadi=kind == "nmpc"))
     solver = {"lqr": "closed form", "mpc": "daqp", "nmpc": "rti + daqp"}[kind]
-    return {"name": name, "kind": kind, "n_x": n_x, "n_u": n_u, "inputs": inputs,
+    extra = {}
+    if kind == "lqr":  # the linear law compiled in (margins of the exported controller use it)
+        extra = {"states": list(ctrl.states), "integrated": list(ctrl.integrated), "K": ctrl.K.tolist(),
+                 "K_i": np.asarray(ctrl.K_i).tolist(), "feedforward": ctrl.feedforward.tolist(),
+                 "saturate": bool(ctrl.saturate)}
+    elif kind == "nmpc":
+        extra = {"equilibrium_position_m": np.asarray(ctrl.equilibrium.position).tolist(),
+                 "equilibrium_quaternion_xyzw": np.asarray(ctrl.equilibrium.quaternion).tolist()}
+    return {**extra, "name": name, "kind": kind, "n_x": n_x, "n_u": n_u, "inputs": inputs,
             "input_limits": [None if not np.isfinite(v) else float(v) for v in limits],
             "sample_time_s": float(ctrl.sample_time), "solver": solver,
             "arena_bytes": int(arena) if kind != "lqr" else 0,

@@ -175,7 +175,7 @@ def read_c_manifest(path, *, design=None) -> dict:
 
 
 def load_c_controller(path, name: str | None = None, *, design=None, single: bool = False,
-                      timing: bool = False, cc: str | None = None):
+                      timing: bool = False, cc: str | None = None, casadi_opt: str = "-O1"):
     """Compile (when needed) and load one controller of a C export.
 
     Parameters
@@ -192,6 +192,8 @@ def load_c_controller(path, name: str | None = None, *, design=None, single: boo
         The build that times each step inside the library.
     cc : str, optional, keyword-only
         C compiler.
+    casadi_opt : str, keyword-only
+        Optimization of the CasADi-generated NMPC functions (:func:`compile_library`).
 
     Returns
     -------
@@ -212,5 +214,5 @@ def load_c_controller(path, name: str | None = None, *, design=None, single: boo
     name = name or doc.get("requirements_controller")
     if name not in entries:
         raise ExportError(f"{root}: no C controller {name!r} (it has {', '.join(entries)})")
-    lib = compile_library(root / name, single=single, timing=timing, cc=cc)
+    lib = compile_library(root / name, single=single, timing=timing, cc=cc, casadi_opt=casadi_opt)
     return CController(lib, entries[name])
