@@ -30,6 +30,11 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=None, metavar="S", help="Monte Carlo seed")
     p.add_argument("--no-monte-carlo", action="store_true",
                    help="skip the Monte Carlo (min_pass_rate_pct is then not checked)")
+    p.add_argument("--exported", metavar="DIR", default=None,
+                   help="gate the design on its exported C controller (fpcontrol export --c DIR): the "
+                        "[requirements] controller's library is compiled and flown instead of Python's")
+    p.add_argument("--c-precision", choices=("double", "float"), default="double",
+                   help="with --exported: the library's precision (float: -DFPCONTROL_FLOAT=float)")
 
 
 def run(args) -> int:
@@ -37,6 +42,10 @@ def run(args) -> int:
     from .verify import check_counts
 
     check_counts(args)
+    if args.exported is not None:
+        from .export import check_exported
+
+        return check_exported(args)
 
     def show(verdict):
         print(format_table(verdict))

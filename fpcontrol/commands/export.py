@@ -9,6 +9,8 @@ missing C compiler or missing DAQP sources.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ._common import add_design_argument, design_from_args
 
 NAME = "export"
@@ -68,3 +70,61 @@ def run(args) -> int:
                      f"{'y' if len(doc['controllers']) == 1 else 'ies'} (build: make -C {out})")
     print("\n".join(lines))
     return 0
+
+
+# ---------------------------------------------------------------------------- check --exported
+def exported_policy(ctrl, entry: dict):
+    """The exported C controller as the closed loop and the margins see it.
+
+    The loop flies the C library one step at a time. For an LQR/LQI library the margins
+    take the linear law compiled into it (its gains and integrators, from the export's
+    manifest); an MPC or NMPC library is linearized by differences of its own steps, as
+    the Python one is.
+
+    Parameters
+    ----------
+    ctrl : CController
+    entry : dict
+        The controller's entry of ``fpcontrol_c.json``.
+    """
+    from ..verify.closedloop import as_policy
+
+    if entry["kind"] != "lqr":
+        return ctrl
+    policy = as_policy(ctrl, batched=False)
+    policy.K = np.asarray(entry["K"], dtype=float)
+    policy.K_i = np.asarray(entry["K_i"], dtype=float).reshape(policy.K.shape[0], -1)
+    policy.integrated = tuple(entry["integrated"])
+    policy.states = tuple(entry["states"])
+    policy.feedforward = np.asarray(entry["feedforward"], dtype=float)
+    return policy
+
+
+def check_exported(args) -> int:
+    """``fpcontrol check DESIGN --exported DIR``: the design's requirements on its C controller."""
+    import json
+    from pathlib import Path
+
+    from ..controllers.export import load_c_controller
+    from ..design import load_design
+    from ..errors import DesignError
+    from ..verify.gate import format_table, requirements_of, verify_design, write_junit
+
+    if len(args.designs) != 1:
+        raise DesignError(f"--exported gates one design on its export, got {len(args.designs)} designs")
+    design = load_design(args.designs[0])
+    req = requirements_of(design)
+    single = args.c_precision == "float"
+    ctrl = load_c_controller(args.exported, req.controller, design=design, single=single)
+    doc = json.loads((Path(args.exported) / "fpcontrol_c.json").read_text())
+    entry = next(e for e in doc["controllers"] if e["name"] == req.controller)
+    ctrl.name = f"C {req.controller} ({args.c_precision})"
+    print(f"{design.name}: exported C {req.controller} ({args.c_precision} precision) from {args.exported}")
+    verdict = verify_design(design, controller=exported_policy(ctrl, entry), runs=args.runs, seed=args.seed,
+                            monte_carlo=not args.no_monte_carlo)
+    print(format_table(verdict))
+    if args.junit:
+        write_junit([verdict], args.junit)
+    print(f"fpcontrol check: exported C {req.controller} ({args.c_precision}) "
+          f"{'passed' if verdict.passed else 'failed'}")
+    return 0 if verdict.passed else 1

@@ -1,0 +1,281 @@
+"""Controllers that leave the toolkit: the load round-trip, the .mat copy, and the C
+libraries compiled with the system C compiler, loaded through ctypes and flown in the same
+nonlinear closed loop as the Python controllers on every shipped design."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fpcontrol.cli import main
+from fpcontrol.controllers import export_c, export_controllers, load_c_controller, load_controllers, synthesize
+from fpcontrol.controllers.mpc import LinearMPC
+from fpcontrol.design import load_design
+from fpcontrol.errors import ExportError
+from fpcontrol.verify.closedloop import Scenario, simulate_closed_loop, state_from_deviation
+from fpcontrol.verify.gate import requirements_of
+
+ROOT = Path(__file__).resolve().parents[1]
+DESIGNS = sorted((ROOT / "designs").glob("*.toml"))
+NAMES = ("lqr", "dlqr", "lqi", "dlqi", "mpc", "nmpc")
+
+# Samples flown per closed-loop comparison: long enough for the MPC's soft rows, the LQI's
+# integrators and the NMPC's warm starts to act, short enough for CI (NMPC steps cost
+# milliseconds in Python).
+STEPS = {"lqr": 300, "mpc": 120, "nmpc": 60}
+
+
+@pytest.fixture(scope="session")
+def designs(tmp_path_factory):
+    """Per shipped design: the design, its controllers and their C export (written once)."""
+    cache = {}
+    objects = tmp_path_factory.mktemp("objects")
+
+    def get(path: Path):
+        if path not in cache:
+            d = load_design(path)
+            cs = synthesize(d)
+            out = export_c(cs, tmp_path_factory.mktemp(d.name) / "c")
+            cache[path] = (d, cs, out, objects)
+        return cache[path]
+
+    return get
+
+
+def _scenario(design, cs, steps):
+    req = requirements_of(design)
+    eq = cs.plant.equilibrium
+    x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
+    ref = cs.reference if req.reference is None else req.reference
+    return Scenario(duration=steps * cs.plant.sample_time, x0=x0, reference=ref,
+                    delay_samples=req.delay_samples)
+
+
+def _fly(design, cs, ctrl, scen):
+    return simulate_closed_loop(design.interface, cs.plant, ctrl, scen, integrator="rk4", substeps=1,
+                                linear_prediction=False)
+
+
+def _python_twin(cs, name):
+    """The Python controller the C library equals: the design's, with the MPC solved by DAQP
+    (the QP solver compiled into the C library; docs/export.md says why)."""
+    c = cs[name]
+    if name == "mpc":
+        return LinearMPC(c.problem, "daqp", max_iterations=c.max_iterations, name="mpc")
+    return c
+
+
+def _kind(name):
+    return "lqr" if name not in ("mpc", "nmpc") else name
+
+
+def _load(designs, path, name, **kw):
+    d, cs, out, objects = designs(path)
+    return load_c_controller(out, name, design=d, casadi_opt="-O0", **kw), d, cs
+
+
+# ---------------------------------------------------------------------------- load round trip
+@pytest.mark.parametrize("path", DESIGNS, ids=lambda p: p.stem)
+def test_loaded_controllers_step_like_the_exported_ones_over_a_closed_loop(path, tmp_path, designs):
+    d, cs, _, _ = designs(path)
+    out = export_controllers(cs, tmp_path / "export")
+    loaded = load_controllers(out)
+    assert set(loaded.controllers) == set(cs.controllers)
+    assert loaded.design_sha256 is not None and loaded.format_version == 1
+    lim = np.asarray(d.interface.input_limits)
+    for name in cs.controllers:
+        steps = STEPS[_kind(name)] // 3
+        run = _fly(d, cs, cs[name], _scenario(d, cs, steps))
+        twin = loaded[name]
+        twin.reset()
+        ref = run.reference
+        for k in range(len(run.u_command)):
+            x = run.x[k] if name == "nmpc" else run.dx[k]
+            u = twin.step(x, ref).u
+            # 1e-12 of the input range: the loaded controller is rebuilt from the same numbers
+            # by the same code, so only a change of the data would show
+            assert np.max(np.abs(u - run.u_command[k]) / (2 * lim)) <= 1e-12, (name, k)
+
+
+def test_mat_copy_reads_back_the_same_matrices(tmp_path, designs):
+    from scipy.io import loadmat
+
+    d, cs, _, _ = designs(ROOT / "designs" / "zhu2018_table1.toml")
+    out = export_controllers(cs, tmp_path / "export")
+    mat = loadmat(out / "controllers.mat")
+    npz = np.load(out / "controllers.npz")
+    for key in ("dlqr/K", "dlqi/K_i", "mpc/A", "mpc/P", "nmpc/terminal_weight"):
+        ctrl, matrix = key.split("/")
+        got = mat[ctrl][matrix][0, 0]
+        np.testing.assert_array_equal(got.reshape(npz[key].shape), npz[key])  # a copy, bit for bit
+    np.testing.assert_array_equal(mat["plant"]["Ad"][0, 0], np.asarray(cs.plant.discrete.A))
+
+
+def test_load_refuses_other_format_versions_and_changed_designs(tmp_path, designs):
+    d, cs, _, _ = designs(ROOT / "designs" / "zhu2018_table1.toml")
+    out = export_controllers(cs, tmp_path / "export")
+    doc = json.loads((out / "controllers.json").read_text())
+    doc["format_version"] = 99
+    (out / "controllers.json").write_text(json.dumps(doc))
+    with pytest.raises(ExportError, match="format_version = 99.*reads format_version 1"):
+        load_controllers(out)
+    out = export_controllers(cs, tmp_path / "export2")
+    (out / "design.toml").write_text((out / "design.toml").read_text() + "\n# edited\n")
+    with pytest.raises(ExportError, match="does not match design_sha256"):
+        load_controllers(out)
+    out = export_controllers(cs, tmp_path / "export3")
+    other = load_design(ROOT / "designs" / "lab_gravity.toml")
+    with pytest.raises(ExportError, match="exported from design 'zhu2018_table1'"):
+        load_controllers(out, design=other)
+    with pytest.raises(ExportError, match="no controller 'pid'"):
+        load_controllers(out, names=["pid"])
+
+
+# ---------------------------------------------------------------------------- C == Python
+CASES = [(p, n) for p in DESIGNS for n in NAMES]
+
+
+@pytest.mark.parametrize("path,name", CASES, ids=[f"{p.stem}-{n}" for p, n in CASES])
+def test_c_library_flies_the_same_closed_loop_as_the_python_controller(path, name, designs):
+    c, d, cs = _load(designs, path, name)
+    py = _python_twin(cs, name)
+    scen = _scenario(d, cs, STEPS[_kind(name)])
+    a = _fly(d, cs, py, scen)
+    b = _fly(d, cs, c, scen)
+    assert c.precision_bytes == 8
+    lim = np.asarray(d.interface.input_limits)
+    diff = np.max(np.abs(a.u_command - b.u_command) / (2 * lim))
+    # the issue's bounds: 1e-9 of the input range for LQR/MPC (exact laws, exact active-set
+    # QP), 1e-6 for the NMPC (its condensing sums in another order than numpy's BLAS)
+    assert diff <= (1e-6 if name == "nmpc" else 1e-9), f"{d.name} {name}: worst input difference {diff:.3g}"
+    assert a.status == b.status and len(a.t) == len(b.t)
+    if _kind(name) == "lqr":  # the Python gain law flies batched and records no statuses
+        assert {s.value for s in b.controller_statuses} == {"closed_form"}
+    else:
+        assert [s.value for s in a.controller_statuses] == [s.value for s in b.controller_statuses]
+    ma, mb = vars(a.metrics), vars(b.metrics)
+    for key, va in ma.items():
+        vb = mb[key]
+        if isinstance(va, float | np.ndarray):
+            # the inputs agree to 1e-6 of their range at worst: every metric to 1e-5 relative
+            np.testing.assert_allclose(vb, va, rtol=1e-5, atol=1e-12, err_msg=key)
+        else:
+            assert va == vb, key
+
+
+@pytest.mark.parametrize("path", DESIGNS, ids=lambda p: p.stem)
+def test_single_precision_library_passes_the_design_requirements(path, designs, capsys):
+    d, cs, out, _ = designs(path)
+    req = requirements_of(d)
+    code = main(["check", str(path), "--exported", str(out), "--c-precision", "float", "--no-monte-carlo"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert f"C {req.controller}" in text and "float" in text
+
+
+def test_check_exported_fails_a_broken_exported_controller(tmp_path, designs, capsys):
+    """The gate flies the C code: a library whose gain is wrong fails the design."""
+    path = ROOT / "designs" / "zhu2018_table1.toml"
+    d, cs, out, _ = designs(path)
+    broken = tmp_path / "c"
+    shutil.copytree(out, broken, ignore=shutil.ignore_patterns("build-*"))
+    law = broken / "dlqr" / "fpcontrol_step.c"
+    text = law.read_text()
+    assert "uu[i] = ff - fb - in;" in text
+    law.write_text(text.replace("uu[i] = ff - fb - in;", "uu[i] = ff + fb - in;"))  # positive feedback
+    code = main(["check", str(path), "--exported", str(broken), "--no-monte-carlo"])
+    text = capsys.readouterr()
+    assert code == 1, text.out + text.err
+
+
+def test_check_exported_refuses_an_export_of_another_design(designs, capsys):
+    _, _, out, _ = designs(ROOT / "designs" / "zhu2018_table1.toml")
+    code = main(["check", str(ROOT / "designs" / "lab_gravity.toml"), "--exported", str(out),
+                 "--no-monte-carlo"])
+    err = capsys.readouterr().err
+    assert code == 2 and "exported from design 'zhu2018_table1'" in err
+
+
+# ---------------------------------------------------------------------------- the command
+def test_export_command_writes_a_library_that_make_builds(tmp_path, capsys):
+    if shutil.which("make") is None:
+        pytest.fail("make is needed: the issue's acceptance is `make -C out`")
+    out = tmp_path / "out"
+    code = main(["export", str(ROOT / "designs" / "zhu2018_table1.toml"), "--c", str(out), "--no-build",
+                 "--out", str(tmp_path / "loadable")])
+    assert code == 0, capsys.readouterr().err
+    r = subprocess.run(["make", "-C", str(out), "-j2", "CASADI_CFLAGS=-O0"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads((out / "fpcontrol_c.json").read_text())
+    for e in doc["controllers"]:
+        assert (out / e["name"] / "libfpcontrol.so").is_file() and (out / e["name"] / "libfpcontrol.a").is_file()
+    from fpcontrol.controllers.export import CController
+
+    c = CController(out / "dlqr" / "libfpcontrol.so", next(e for e in doc["controllers"] if e["name"] == "dlqr"))
+    py = load_controllers(tmp_path / "loadable")["dlqr"]
+    x = np.r_[1e-5, -1e-5, 2e-5, np.zeros(9)]
+    np.testing.assert_allclose(c.step(x).u, py.step(x).u, rtol=0, atol=1e-15)  # round-off of one dot product
+
+
+def test_export_of_an_undeclared_controller_is_bad_input(tmp_path, capsys):
+    text = (ROOT / "designs" / "zhu2018_table1.toml").read_text()
+    start = text.index("[control.nmpc]")
+    end = text.index("[requirements]")
+    design = tmp_path / "no_nmpc.toml"
+    design.write_text(text[:start] + text[end:])
+    code = main(["export", str(design), "--c", str(tmp_path / "c"), "--controller", "nmpc", "--no-build"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "--controller 'nmpc' is not a controller this design declares" in err and "[control.nmpc]" in err
+    assert not (tmp_path / "c").exists()  # nothing half-written
+
+
+def test_missing_compiler_is_an_environment_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))  # no cc, gcc, clang
+    monkeypatch.delenv("CC", raising=False)
+    code = main(["export", str(ROOT / "designs" / "zhu2018_table1.toml"), "--c", str(tmp_path / "c"),
+                 "--controller", "dlqr"])
+    err = capsys.readouterr().err
+    assert code == 3
+    assert "no C compiler" in err and "apt-get install gcc" in err
+
+
+def test_missing_daqp_sources_are_an_environment_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("FPCONTROL_DAQP_SOURCE", str(tmp_path / "nowhere.tar.gz"))
+    code = main(["export", str(ROOT / "designs" / "zhu2018_table1.toml"), "--c", str(tmp_path / "c"),
+                 "--controller", "mpc", "--no-build"])
+    err = capsys.readouterr().err
+    assert code == 3 and "pip download daqp==" in err
+    assert not (tmp_path / "c").exists()
+
+
+def test_c_library_refuses_non_finite_input(designs):
+    c, d, cs = _load(designs, ROOT / "designs" / "zhu2018_table1.toml", "mpc")
+    with pytest.raises(ExportError, match="refused the step"):
+        c.step(np.full(12, np.nan))
+    with pytest.raises(ExportError, match="refused the step"):
+        c.step(np.zeros(12), np.r_[0, 0, 0, 1e-3, np.zeros(8)])  # a moving reference
+
+
+def test_c_library_allocates_within_its_static_arena(designs):
+    for name in ("mpc", "nmpc"):
+        c, d, cs = _load(designs, ROOT / "designs" / "cubesat_docking.toml", name)
+        scen = _scenario(d, cs, 5)
+        _fly(d, cs, c, scen)
+        assert 0 < c.arena_peak_bytes <= c.arena_bytes
+
+
+def test_environment_variable_of_the_sources_is_honoured(tmp_path, monkeypatch):
+    from fpcontrol.controllers.export.sources import daqp_search_paths, find_daqp_sources
+
+    found = find_daqp_sources()
+    assert found.name.startswith("daqp-") and any(found.parent == p for p in daqp_search_paths()) \
+        or os.environ.get("FPCONTROL_DAQP_SOURCE")
+    monkeypatch.setenv("FPCONTROL_DAQP_SOURCE", str(found))
+    assert find_daqp_sources() == found
