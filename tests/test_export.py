@@ -170,13 +170,36 @@ def test_c_library_flies_the_same_closed_loop_as_the_python_controller(path, nam
 
 
 @pytest.mark.parametrize("path", DESIGNS, ids=lambda p: p.stem)
-def test_single_precision_library_passes_the_design_requirements(path, designs, capsys):
+def test_single_precision_library_passes_the_design_requirements(path, designs):
+    from fpcontrol.verify.requirements import check_metrics
+
     d, cs, out, _ = designs(path)
     req = requirements_of(d)
+    c = load_c_controller(out, req.controller, design=d, single=True)
+    assert c.precision_bytes == 4
+    ref = cs.reference if req.reference is None else req.reference
+    eq = cs.plant.equilibrium
+    x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
+    scen = Scenario(duration=req.duration, x0=x0, reference=ref, delay_samples=req.delay_samples)
+    kw = dict(integrator="rk4", substeps=1, linear_prediction=False, settling_band_pct=req.settling_band_pct,
+              settling_band=req.settling_band, min_gap_required=req.min_gap)
+    single = simulate_closed_loop(d.interface, cs.plant, c, scen, **kw)
+    results = check_metrics(single.metrics, req)
+    assert results and all(r.passed for r in results), [r.text() for r in results if not r.passed]
+    double = simulate_closed_loop(d.interface, cs.plant, cs[req.controller], scen, **kw)
+    diff = np.max(np.abs(single.u_command - double.u_command) / (2 * np.asarray(d.interface.input_limits)))
+    # single precision: unit round-off 6e-8 on states and gains spanning eight decades; the
+    # measured worst is 4e-8 of the range (docs/export.md), the bound leaves a factor 100
+    assert diff < 1e-5, f"worst single-precision input difference {diff:.3g} of the range"
+
+
+def test_check_exported_gates_the_single_precision_library(designs, capsys):
+    path = ROOT / "designs" / "zhu2018_table1.toml"
+    d, cs, out, _ = designs(path)
     code = main(["check", str(path), "--exported", str(out), "--c-precision", "float", "--no-monte-carlo"])
     text = capsys.readouterr().out
     assert code == 0, text
-    assert f"C {req.controller}" in text and "float" in text
+    assert "exported C dlqr (float precision)" in text and "passed" in text
 
 
 def test_check_exported_fails_a_broken_exported_controller(tmp_path, designs, capsys):

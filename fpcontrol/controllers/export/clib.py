@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 from ... import __version__
-from ...errors import ExportError
+from ...errors import ExportError, FPControlError
 from .ccode import controller_kind, write_c_library
 from .directory import FORMAT_VERSION, design_sha256
 
@@ -94,8 +94,11 @@ def export_c(cset, out_dir, *, controllers=None, daqp_source=None) -> Path:
         raise ExportError(f"--c {out}: directory exists and is not an fpcontrol C export (no {C_MANIFEST}); "
                           "choose an empty or new directory")
     names = _check_names(cset, controllers)
-    for n in names:
-        controller_kind(cset[n])  # refuse before writing anything
+    kinds = [controller_kind(cset[n]) for n in names]  # refuse before writing anything
+    if any(k in ("mpc", "nmpc") for k in kinds):
+        from .sources import find_daqp_sources
+
+        find_daqp_sources(daqp_source)  # a missing solver source is an environment error, up front
     design = cset.design
     sha = design_sha256(design)
     parent = out.parent if str(out.parent) else Path(".")
@@ -131,6 +134,8 @@ def export_c(cset, out_dir, *, controllers=None, daqp_source=None) -> Path:
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, out)
+    except FPControlError:
+        raise
     except OSError as e:
         raise ExportError(f"{out}: cannot write ({e.strerror or e})") from None
     finally:
