@@ -217,6 +217,23 @@ class LQRController:
         rows.sort(key=lambda r: (r["wn_rad_s"], r["pole"].imag))
         return rows
 
+    def to_statespace(self, name: str | None = None):
+        """The sampled law as a discrete ``control.StateSpace`` with named signals.
+
+        Inputs: the state deviation (the plant's state names) and the reference
+        (``<state>_ref``); outputs: the plant's inputs; states: the integrators
+        ``int_<state>``. Equal to :meth:`step` while no input saturates
+        (:func:`fpcontrol.controllers.iosys.lqr_statespace`).
+
+        Parameters
+        ----------
+        name : str, optional
+            System name (the controller's by default).
+        """
+        from .iosys import lqr_statespace
+
+        return lqr_statespace(self, name=name)
+
     def to_dict(self) -> dict:
         """JSON-ready summary: names, units, gains, poles, settings."""
         return {

@@ -127,6 +127,37 @@ class LoopMargins:
     sample_time: float | None = None
 
     @property
+    def loop_system(self):
+        """The loop broken at the plant input as a ``control.StateSpace`` (input ``u_i`` →
+        ``−`` controller output ``y_i``; discrete with ``dt = sample_time`` or continuous),
+        for python-control's ``stability_margins``, ``feedback`` and ``interconnect``;
+        None when not kept."""
+        if self.loop is None:
+            return None
+        import control
+
+        AL, BL, CL, DL = self.loop
+        m = BL.shape[1]
+        dt = float(self.sample_time) if self.form == "discrete" else 0
+        return control.ss(AL, BL, CL, DL, dt, inputs=[f"u{i}" for i in range(m)],
+                          outputs=[f"y{i}" for i in range(m)], name=f"loop_at_input_{self.form}")
+
+    def channel_system(self, j: int):
+        """Channel ``j``'s SISO loop with the other channels closed, a ``control.StateSpace``
+        (what the loop-at-a-time margins of :attr:`channels` are taken on).
+
+        Parameters
+        ----------
+        j : int
+            Input channel.
+        """
+        import control
+
+        A, B, C, D = _close_others(*self.loop, j)
+        dt = float(self.sample_time) if self.form == "discrete" else 0
+        return control.ss(A, B, C, D, dt, name=f"channel_{j}_{self.form}")
+
+    @property
     def gain_margin_db(self) -> float:
         return min((c.gain_margin_db for c in self.channels), default=math.inf) if self.stable else 0.0
 
