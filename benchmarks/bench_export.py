@@ -78,12 +78,13 @@ def _scenario(design, cs, steps):
     eq = cs.plant.equilibrium
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     ref = cs.reference if req.reference is None else req.reference
-    return Scenario(duration=steps * cs.plant.sample_time, x0=x0, reference=ref, delay_samples=req.delay_samples)
+    return Scenario(duration=steps * cs.plant.sample_time, x0=x0, reference=ref,
+                    delay_samples=req.delay_samples)
 
 
 def _fly(design, cs, ctrl, steps):
-    return simulate_closed_loop(design.interface, cs.plant, ctrl, _scenario(design, cs, steps), integrator="rk4",
-                                substeps=1, linear_prediction=False)
+    return simulate_closed_loop(design.interface, cs.plant, ctrl, _scenario(design, cs, steps),
+                                integrator="rk4", substeps=1, linear_prediction=False)
 
 
 def _stats(times):

@@ -14,7 +14,13 @@ import numpy as np
 import pytest
 
 from fpcontrol.cli import main
-from fpcontrol.controllers import export_c, export_controllers, load_c_controller, load_controllers, synthesize
+from fpcontrol.controllers import (
+    export_c,
+    export_controllers,
+    load_c_controller,
+    load_controllers,
+    synthesize,
+)
 from fpcontrol.controllers.mpc import LinearMPC
 from fpcontrol.design import load_design
 from fpcontrol.errors import ExportError
@@ -237,10 +243,12 @@ def test_export_command_writes_a_library_that_make_builds(tmp_path, capsys):
     assert r.returncode == 0, r.stderr[-2000:]
     doc = json.loads((out / "fpcontrol_c.json").read_text())
     for e in doc["controllers"]:
-        assert (out / e["name"] / "libfpcontrol.so").is_file() and (out / e["name"] / "libfpcontrol.a").is_file()
+        lib = out / e["name"]
+        assert (lib / "libfpcontrol.so").is_file() and (lib / "libfpcontrol.a").is_file()
     from fpcontrol.controllers.export import CController
 
-    c = CController(out / "dlqr" / "libfpcontrol.so", next(e for e in doc["controllers"] if e["name"] == "dlqr"))
+    entry = next(e for e in doc["controllers"] if e["name"] == "dlqr")
+    c = CController(out / "dlqr" / "libfpcontrol.so", entry)
     py = load_controllers(tmp_path / "loadable")["dlqr"]
     x = np.r_[1e-5, -1e-5, 2e-5, np.zeros(9)]
     np.testing.assert_allclose(c.step(x).u, py.step(x).u, rtol=0, atol=1e-15)  # round-off of one dot product

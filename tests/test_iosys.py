@@ -59,7 +59,8 @@ def test_lqr_statespace_equals_step_while_unsaturated(table1):
     rng = np.random.default_rng(3)
     ref = cs.reference
     xs = rng.normal(size=(40, 12)) * 1e-6
-    resp = ct.input_output_response(K, np.arange(40) * ctrl.sample_time, np.hstack([xs, np.tile(ref, (40, 1))]).T)
+    inputs = np.hstack([xs, np.tile(ref, (40, 1))]).T
+    resp = ct.input_output_response(K, np.arange(40) * ctrl.sample_time, inputs)
     ctrl.reset()
     want = np.array([ctrl.step(x, ref).u for x in xs])
     np.testing.assert_allclose(resp.outputs.T, want, rtol=0, atol=1e-14)  # same sums, other order
@@ -69,7 +70,8 @@ def test_interface_nlsys_integrates_the_same_model_as_simulate(table1):
     d, cs = table1
     sys = d.interface.to_nlsys()
     assert sys.state_labels == list(STATE_NAMES) and sys.input_labels == list(d.interface.input_names)
-    x0 = state_from_deviation(np.r_[1e-5, 0, -2e-5, np.zeros(3), 1e-3, 0, 0, np.zeros(3)], cs.plant.equilibrium)
+    dx0 = np.r_[1e-5, 0, -2e-5, np.zeros(3), 1e-3, 0, 0, np.zeros(3)]
+    x0 = state_from_deviation(dx0, cs.plant.equilibrium)
     ref = simulate(d.interface, x0, 0.05, sample_time=1e-3, rtol=1e-11, atol=1e-14)
     t = ref.t
     resp = ct.input_output_response(sys, t, np.zeros((6, t.size)), X0=x0,

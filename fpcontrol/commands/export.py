@@ -62,9 +62,9 @@ def run(args) -> int:
             if not args.no_build:
                 compile_library(out / e["name"])
                 built = ", compiled"
+            arena = f", solver arena {e['arena_bytes']:,} B" if e["arena_bytes"] else ""
             lines.append(f"  {e['name']:6s} {e['kind']:5s} {e['solver']:12s} x[{e['n_x']}] -> u[{e['n_u']}]"
-                         f"{', solver arena ' + format(e['arena_bytes'], ',') + ' B' if e['arena_bytes'] else ''}"
-                         f"{built}")
+                         f"{arena}{built}")
         lines.insert(len(lines) - len(doc["controllers"]),
                      f"wrote {out}/: {len(doc['controllers'])} C99 librar"
                      f"{'y' if len(doc['controllers']) == 1 else 'ies'} (build: make -C {out})")

@@ -138,4 +138,5 @@ def controller_nlsys(ctrl, *, states=None, inputs=None, reference=None, name: st
 
     mem_names = [f"plan{i}" for i in range(nmem)]
     return ct.nlsys(update, output, states=[f"{u}_cmd" for u in u_names] + mem_names, inputs=x_names,
-                    outputs=u_names, dt=float(ctrl.sample_time), name=name or getattr(ctrl, "name", "controller"))
+                    outputs=u_names, dt=float(ctrl.sample_time),
+                    name=name or getattr(ctrl, "name", "controller"))

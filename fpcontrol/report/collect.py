@@ -31,6 +31,7 @@ from ..design import Design
 from ..errors import FPControlError
 from ..plant import find_equilibrium, linearize, modal_analysis, validity_envelope
 from ..verify.gate import requirements_of, uncertainty_of, verify_design
+from .c_export import c_export_rows
 
 __all__ = [
     "Unavailable",
@@ -592,6 +593,7 @@ def _downstream_of(verdict, design: Design) -> dict:
 def _collect_downstream(data: ReportData, *, runs: int, seed: int | None) -> None:
     """Controllers, then the verification stage once (what ``fpcontrol verify`` runs)."""
     design = data.design
+    data.extra["c_export"] = c_export_rows(design.name)
     data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
                               data.plant)
     data.verification = _after((data.controllers,), "closed-loop verification", _verify,

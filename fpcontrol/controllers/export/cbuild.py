@@ -273,7 +273,8 @@ class CController:
             pr = self._pr
         rc = self._step(self._px, pr, self._pu, ctypes.byref(self._st))
         if rc < 0:
-            what = {-1: "a non-finite or zero-norm state or reference", -2: "a moving or unholdable reference",
+            what = {-1: "a non-finite or zero-norm state or reference",
+                    -2: "a moving or unholdable reference",
                     -3: "a solver flag that fpcontrol does not map"}.get(rc, f"code {rc}")
             raise ExportError(f"C controller {self.name}: fpcontrol_step refused the step ({what})")
         self._lib.fpcontrol_last_info(ctypes.byref(self._info))

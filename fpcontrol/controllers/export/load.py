@@ -61,7 +61,8 @@ class LoadedControllers:
         try:
             return self.controllers[name]
         except KeyError:
-            raise KeyError(f"{self.path}: no controller {name!r}; it has {', '.join(self.controllers)}") from None
+            have = ", ".join(self.controllers)
+            raise KeyError(f"{self.path}: no controller {name!r}; it has {have}") from None
 
     def __contains__(self, name: str) -> bool:
         return name in self.controllers
@@ -192,7 +193,8 @@ def _mpc(entry, a):
         a["A"], a["B"], a["Q"], a["R"], a["input_limits"], horizon=int(entry["horizon"]),
         sample_time=float(entry["sample_time_s"]), constraints=cons,
         hard_state_constraints=bool(entry["hard_state_constraints"]),
-        slack_weight=float(entry["slack_weight"]), slack_quadratic_weight=float(entry["slack_quadratic_weight"]),
+        slack_weight=float(entry["slack_weight"]),
+        slack_quadratic_weight=float(entry["slack_quadratic_weight"]),
         state_scale=a["state_scale"], input_scale=a["input_scale"], fallback_gain=a["K"],
         states=tuple(entry["states"]), inputs=tuple(entry["inputs"]), full_states=tuple(rb["full_states"]),
     )
