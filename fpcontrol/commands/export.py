@@ -106,6 +106,7 @@ def check_exported(args) -> int:
     from pathlib import Path
 
     from ..controllers.export import load_c_controller
+    from ..controllers.synthesis import synthesize
     from ..design import load_design
     from ..errors import DesignError
     from ..verify.gate import format_table, requirements_of, verify_design, write_junit
@@ -115,16 +116,28 @@ def check_exported(args) -> int:
     design = load_design(args.designs[0])
     req = requirements_of(design)
     single = args.c_precision == "float"
-    ctrl = load_c_controller(args.exported, req.controller, design=design, single=single)
-    doc = json.loads((Path(args.exported) / "fpcontrol_c.json").read_text())
-    entry = next(e for e in doc["controllers"] if e["name"] == req.controller)
-    ctrl.name = f"C {req.controller} ({args.c_precision})"
-    print(f"{design.name}: exported C {req.controller} ({args.c_precision} precision) from {args.exported}")
-    verdict = verify_design(design, controller=exported_policy(ctrl, entry), runs=args.runs, seed=args.seed,
-                            monte_carlo=not args.no_monte_carlo)
+    doc = json.loads((Path(args.exported) / "fpcontrol_c.json").read_text()) \
+        if (Path(args.exported) / "fpcontrol_c.json").is_file() else None
+    # the requirements' controller and the manoeuvre's (when declared) both fly in C
+    man = design.control.maneuver
+    names = [req.controller] + ([man.controller] if man is not None and man.controller != req.controller
+                                else [])
+    loaded = {}
+    for name in names:
+        c = load_c_controller(args.exported, name, design=design, single=single)
+        entry = next(e for e in doc["controllers"] if e["name"] == name)
+        c.name = f"C {name} ({args.c_precision})"
+        loaded[name] = exported_policy(c, entry)
+    print(f"{design.name}: exported C {', '.join(names)} ({args.c_precision} precision) from {args.exported}")
+    cs = synthesize(design, mpc="mpc" in names, nmpc="nmpc" in names)
+    for name, c in loaded.items():
+        cs.controllers[name] = c
+    verdict = verify_design(design, controller=loaded[req.controller], controllers=cs, runs=args.runs,
+                            seed=args.seed, monte_carlo=not args.no_monte_carlo)
     print(format_table(verdict))
     if args.junit:
-        write_junit([verdict], args.junit)
+        write_junit([verdict], args.junit, allow_empty=args.allow_empty)
+    ok = verdict.passed or (args.allow_empty and verdict.status != "FAIL")
     print(f"fpcontrol check: exported C {req.controller} ({args.c_precision}) "
-          f"{'passed' if verdict.passed else 'failed'}")
-    return 0 if verdict.passed else 1
+          f"{'passed' if ok else 'failed'}: {verdict.status_text}")
+    return 0 if ok else 1

@@ -131,6 +131,13 @@ class Scenario:
 def deviation_from_state(x, equilibrium) -> np.ndarray:
     """12-state deviation ``[δr, δv, δθ, δω]`` of nonlinear states ``x (..., 13)``.
 
+    Parameters
+    ----------
+    x : (..., 13) array
+        Nonlinear states ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
+    equilibrium : Equilibrium
+        The pose the deviation is taken from.
+
     ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
     :mod:`fpcontrol.plant.linearization`), taken on the short way round.
     """
@@ -141,7 +148,15 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
 
 
 def state_from_deviation(dx, equilibrium) -> np.ndarray:
-    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
+    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`).
+
+    Parameters
+    ----------
+    dx : (12,) array
+        Deviation ``[δr (m), δv (m/s), δθ (rad), δω (rad/s)]``.
+    equilibrium : Equilibrium
+        The pose the deviation is taken from.
+    """
     dx = np.asarray(dx, dtype=float).reshape(12)
     q = compose_rotation_vector(equilibrium.quaternion, dx[6:9])
     return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
@@ -185,13 +200,16 @@ class _GainPolicy(Policy):
         self.sample_time = sample_time
         self.name = name
         self.z = np.zeros((1, self.idx.size))
+        self.unclipped = None  # the last step's law before clipping (effort is judged on it)
 
     def reset(self, n: int = 1) -> None:
         self.z = np.zeros((n, self.idx.size))
+        self.unclipped = None
 
     def step(self, dx, x, reference):
         r = np.broadcast_to(reference, dx.shape)
         u = r @ self.Nu.T - (dx - r) @ self.K.T - self.z @ self.K_i.T
+        self.unclipped = u
         sat = np.zeros(dx.shape[0], dtype=bool)
         if self.saturate:
             uc = np.clip(u, -self.limits, self.limits)
@@ -297,6 +315,15 @@ def as_policy(controller, *, full_state: bool | None = None, batched: bool | Non
 def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=None):
     """Default ``(contact_gap, escape_distance)``, m: 5 % and 5× the smallest field-cooling gap.
 
+    Parameters
+    ----------
+    interface : Interface
+        The image model (its field-cooling gaps set the defaults).
+    contact_gap : float, m, optional
+        Override of the gap below which the run counts as contact.
+    escape_distance : float, m, optional
+        Override of the excursion beyond which the run counts as escaped.
+
     The escape distance is that of :func:`fpcontrol.plant.simulation.simulate`.
     """
     g0 = float(interface.gaps(interface.fc_position, interface.fc_quaternion).min())
@@ -335,6 +362,10 @@ class ClosedLoopResult:
         empty for a batched gain law.
     integrator : str
         What integrated the model and with which tolerance or step.
+    reference : (12,) array
+        The commanded deviation of the run.
+    wall_time_s : float
+        Wall time of the run, s.
     """
 
     t: np.ndarray
@@ -532,7 +563,7 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         u_app = buf[delay]
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
-        acc.inputs(u_cmd, u_app, active, fb, failed)
+        acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=getattr(policy, "unclipped", None))
         Xn, bad = stepper.advance(X, u_app + equilibrium.inputs, k * dt)
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
@@ -663,7 +694,8 @@ def simulate_closed_loop(
         how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
     r_ref, q_ref = _reference_pose(eq, scenario.reference)
     acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
-                            limits, settling_band_pct, settling_band, min_gap_required)
+                            limits, settling_band_pct, settling_band, min_gap_required,
+                            equilibrium=(eq.position, eq.quaternion))
     rng = [np.random.default_rng(scenario.seed)]
     setup = _LoopSetup(policy=policy, stepper=stepper, geometry=geometry, equilibrium=eq,
                        reference=scenario.reference, n_steps=n_steps, dt=dt,
@@ -870,7 +902,7 @@ def _run_group(job, g, progress=None):
     limits = _limits_of(sub[0])
     acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
                             job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
-                            job["band"], job["min_gap"])
+                            job["band"], job["min_gap"], equilibrium=(eq.position, eq.quaternion))
     rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
     every = job.get("trace_every", 0)
     kept = None
