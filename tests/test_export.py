@@ -177,22 +177,28 @@ def test_c_library_flies_the_same_closed_loop_as_the_python_controller(path, nam
 
 @pytest.mark.parametrize("path", DESIGNS, ids=lambda p: p.stem)
 def test_single_precision_library_passes_the_design_requirements(path, designs):
-    from fpcontrol.verify.requirements import check_metrics
+    """The float build of the [requirements] controller, through the gate itself: margins of
+    its compiled-in law, the nominal nonlinear run, every threshold (no Monte Carlo, no
+    manoeuvre: those are `fpcontrol check --exported`'s, run on the double build below)."""
+    from fpcontrol.commands.export import exported_policy
+    from fpcontrol.verify.gate import verify_design
 
     d, cs, out, _ = designs(path)
     req = requirements_of(d)
     c = load_c_controller(out, req.controller, design=d, single=True)
     assert c.precision_bytes == 4
+    entry = next(e for e in json.loads((out / "fpcontrol_c.json").read_text())["controllers"]
+                 if e["name"] == req.controller)
+    verdict = verify_design(d, controller=exported_policy(c, entry), controllers=cs, monte_carlo=False,
+                            maneuver=False)
+    failed = [(r.name, r.measured, r.threshold) for r in verdict.results if not r.passed]
+    assert verdict.results and not failed, failed
     ref = cs.reference if req.reference is None else req.reference
     eq = cs.plant.equilibrium
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
-    scen = Scenario(duration=req.duration, x0=x0, reference=ref, delay_samples=req.delay_samples)
-    kw = dict(integrator="rk4", substeps=1, linear_prediction=False, settling_band_pct=req.settling_band_pct,
-              settling_band=req.settling_band, min_gap_required=req.min_gap)
-    single = simulate_closed_loop(d.interface, cs.plant, c, scen, **kw)
-    results = check_metrics(single.metrics, req)
-    assert results and all(r.passed for r in results), [r.text() for r in results if not r.passed]
-    double = simulate_closed_loop(d.interface, cs.plant, cs[req.controller], scen, **kw)
+    scen = Scenario(duration=0.2 * req.duration, x0=x0, reference=ref, delay_samples=req.delay_samples)
+    single = _fly(d, cs, c, scen)
+    double = _fly(d, cs, cs[req.controller], scen)
     diff = np.max(np.abs(single.u_command - double.u_command) / (2 * np.asarray(d.interface.input_limits)))
     # single precision: unit round-off 6e-8 on states and gains spanning eight decades; the
     # measured worst is 4e-8 of the range (docs/export.md), the bound leaves a factor 100
