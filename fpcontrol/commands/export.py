@@ -101,7 +101,19 @@ def exported_policy(ctrl, entry: dict):
 
 
 def check_exported(args) -> int:
-    """``fpcontrol check DESIGN --exported DIR``: the design's requirements on its C controller."""
+    """``fpcontrol check DESIGN --exported DIR``: the design's requirements on its C controller.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``fpcontrol check``'s arguments (``designs``, ``exported``, ``c_precision``, ``runs``,
+        ``seed``, ``no_monte_carlo``, ``junit``, ``allow_empty``).
+
+    Returns
+    -------
+    int
+        0 every requirement met, 1 one failed (or a run not judged).
+    """
     import json
     from pathlib import Path
 

@@ -294,7 +294,7 @@ class CController:
 class StackUsage:
     """Stack use of ``fpcontrol_step`` from ``-fstack-usage``/``-fcallgraph-info=su`` (GCC).
 
-    Attributes
+    Parameters
     ----------
     worst_path_bytes : int
         The largest sum of static frames along any call chain from ``fpcontrol_step``.
