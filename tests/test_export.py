@@ -316,3 +316,14 @@ def test_environment_variable_of_the_sources_is_honoured(tmp_path, monkeypatch):
         or os.environ.get("FPCONTROL_DAQP_SOURCE")
     monkeypatch.setenv("FPCONTROL_DAQP_SOURCE", str(found))
     assert find_daqp_sources() == found
+
+
+def test_c_export_refuses_another_format_version(tmp_path, designs):
+    d, cs, out, _ = designs(ROOT / "designs" / "zhu2018_table1.toml")
+    copy = tmp_path / "c"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("build-*", "mpc", "nmpc"))
+    doc = json.loads((copy / "fpcontrol_c.json").read_text())
+    doc["format_version"] = 0
+    (copy / "fpcontrol_c.json").write_text(json.dumps(doc))
+    with pytest.raises(ExportError, match="format_version = 0, this fpcontrol reads format_version 1"):
+        load_c_controller(copy, "dlqr")
