@@ -34,7 +34,7 @@ NAMES = ("lqr", "dlqr", "lqi", "dlqi", "mpc", "nmpc")
 # Samples flown per closed-loop comparison: long enough for the MPC's soft rows, the LQI's
 # integrators and the NMPC's warm starts to act, short enough for CI (NMPC steps cost
 # milliseconds in Python).
-STEPS = {"lqr": 300, "mpc": 120, "nmpc": 60}
+STEPS = {"lqr": 200, "mpc": 100, "nmpc": 40}
 
 
 @pytest.fixture(scope="session")

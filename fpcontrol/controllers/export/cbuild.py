@@ -135,12 +135,18 @@ def compile_library(lib_dir, *, single: bool = False, cc: str | None = None, opt
             cached = Path(object_cache) / f"{src.stem}-{h}.o"
             if cached.is_file():
                 shutil.copy2(cached, obj)
+                for ext in (".su", ".ci"):  # -fstack-usage / -fcallgraph-info output goes along
+                    if cached.with_suffix(ext).is_file():
+                        shutil.copy2(cached.with_suffix(ext), obj.with_suffix(ext))
                 objects.append(obj)
                 continue
         _run([compiler, *flags, *extra, "-c", str(src), "-o", str(obj)], cwd=out, what=src.name)
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(obj, cached)
+            for ext in (".su", ".ci"):
+                if obj.with_suffix(ext).is_file():
+                    shutil.copy2(obj.with_suffix(ext), cached.with_suffix(ext))
         objects.append(obj)
     _run([compiler, "-shared", "-o", str(lib), *map(str, objects), "-lm"], cwd=out, what="link")
     stamp.write_text(key)
