@@ -13,6 +13,7 @@ COMMANDS = [
     "report",
     "verify",
     "check",
+    "sweep",
     "init",
     "completion",
 ]

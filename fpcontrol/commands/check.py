@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument
 
 NAME = "check"
@@ -37,6 +38,7 @@ def add_arguments(p):
                    help="with --exported: the library's precision (float: -DFPCONTROL_FLOAT=float)")
     p.add_argument("--allow-empty", action="store_true",
                    help="let a design without requirements (not judged) pass instead of failing")
+    add_campaign_arguments(p)
 
 
 def run(args) -> int:
@@ -44,10 +46,11 @@ def run(args) -> int:
     from .verify import check_counts
 
     check_counts(args)
+    campaign = campaign_options(args)
     if args.exported is not None:
         from .export import check_exported
 
-        return check_exported(args)
+        return check_exported(args, campaign=campaign)
 
     def show(verdict):
         print(format_table(verdict))
@@ -58,7 +61,7 @@ def run(args) -> int:
 
     gate = check_designs(args.designs, runs=args.runs, seed=args.seed,
                          monte_carlo=not args.no_monte_carlo, on_verdict=show, on_error=bad,
-                         allow_empty=args.allow_empty)
+                         allow_empty=args.allow_empty, campaign=campaign)
     wrote = ""
     if args.junit:
         out = write_junit(gate.verdicts, args.junit, errors=gate.errors, allow_empty=args.allow_empty)

@@ -100,7 +100,7 @@ def exported_policy(ctrl, entry: dict):
     return policy
 
 
-def check_exported(args) -> int:
+def check_exported(args, campaign=None) -> int:
     """``fpcontrol check DESIGN --exported DIR``: the design's requirements on its C controller.
 
     Parameters
@@ -108,6 +108,9 @@ def check_exported(args) -> int:
     args : argparse.Namespace
         ``fpcontrol check``'s arguments (``designs``, ``exported``, ``c_precision``, ``runs``,
         ``seed``, ``no_monte_carlo``, ``junit``, ``allow_empty``).
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs (the C library is pickled by path: workers load the
+        same file).
 
     Returns
     -------
@@ -145,7 +148,7 @@ def check_exported(args) -> int:
     for name, c in loaded.items():
         cs.controllers[name] = c
     verdict = verify_design(design, controller=loaded[req.controller], controllers=cs, runs=args.runs,
-                            seed=args.seed, monte_carlo=not args.no_monte_carlo)
+                            seed=args.seed, monte_carlo=not args.no_monte_carlo, campaign=campaign)
     print(format_table(verdict))
     if args.junit:
         write_junit([verdict], args.junit, allow_empty=args.allow_empty)

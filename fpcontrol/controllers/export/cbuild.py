@@ -178,18 +178,28 @@ class CController:
     entry : dict
         The controller's entry of the export manifest (``name``, ``kind``, ``n_x``,
         ``n_u``, ``sample_time_s``, ``inputs``).
+    library_sha256 : str, optional
+        The SHA-256 the library's file must have (an unpickled controller passes the one
+        it was loaded with); a differing file is refused.
 
     Notes
     -----
     One library holds one controller instance (its state is static): two
     ``CController`` objects on the same file share it. :func:`compile_library` builds
-    each precision into its own file.
+    each precision into its own file. A pickled ``CController`` is its library's path and
+    manifest entry: unpickled (a campaign worker on the same file system) it loads the
+    library again, freshly reset, and refuses a file whose content changed since.
     """
 
-    def __init__(self, library, entry: dict):
+    def __init__(self, library, entry: dict, *, library_sha256: str | None = None):
         self.library = Path(library)
+        self.entry = dict(entry)
         # a private copy: dlopen caches by path, and two builds of one file must not alias
-        digest = hashlib.sha256(self.library.read_bytes()).hexdigest()[:16]
+        self.library_sha256 = hashlib.sha256(self.library.read_bytes()).hexdigest()
+        if library_sha256 is not None and library_sha256 != self.library_sha256:
+            raise ExportError(f"C controller {entry['name']}: {self.library} changed since it was "
+                              f"loaded (sha256 {self.library_sha256[:12]}, expected {library_sha256[:12]})")
+        digest = self.library_sha256[:16]
         self._copy = self.library.with_name(f".{self.library.stem}-{digest}.so")
         if not self._copy.exists():
             shutil.copy2(self.library, self._copy)
@@ -221,6 +231,14 @@ class CController:
         self._pr = self._r.ctypes.data_as(d)
         self._pu = self._u.ctypes.data_as(d)
         self.reset()
+
+    def __getstate__(self):
+        return {"library": str(self.library), "entry": self.entry, "library_sha256": self.library_sha256,
+                "name": self.name}
+
+    def __setstate__(self, state):
+        self.__init__(state["library"], state["entry"], library_sha256=state["library_sha256"])
+        self.name = state["name"]
 
     def reset(self) -> None:
         """``fpcontrol_reset()``: integrators, warm starts and plans forgotten."""
