@@ -208,10 +208,36 @@ def test_single_precision_library_passes_the_design_requirements(path, designs):
 def test_check_exported_gates_the_single_precision_library(designs, capsys):
     path = ROOT / "designs" / "zhu2018_table1.toml"
     d, cs, out, _ = designs(path)
-    code = main(["check", str(path), "--exported", str(out), "--c-precision", "float", "--no-monte-carlo"])
+    code = main(["check", str(path), "--exported", str(out), "--c-precision", "float", "--runs", "2"])
     text = capsys.readouterr().out
     assert code == 0, text
     assert "exported C dlqr (float precision)" in text and "passed" in text
+    # the Monte Carlo flew too (two runs: the gate's path, not its statistics)
+    assert "min_pass_rate_pct" in text and "2 runs" in text
+
+
+def test_c_controller_pickles_as_its_library_and_refuses_a_changed_file(tmp_path, designs):
+    """Campaign workers receive the C controller pickled: the same library, loaded again."""
+    import pickle
+
+    c, d, cs = _load(designs, ROOT / "designs" / "zhu2018_table1.toml", "dlqi")
+    lib = tmp_path / "libfpcontrol.so"
+    shutil.copy2(c.library, lib)
+    from fpcontrol.controllers.export import CController
+
+    c = CController(lib, c.entry)
+    twin = pickle.loads(pickle.dumps(c))
+    assert twin.library == lib and twin.kind == "lqr"
+    x = np.r_[1e-5, -2e-5, 3e-5, np.zeros(9)]
+    c.reset()
+    a = [c.step(x).u for _ in range(3)]  # the integrators act: three different inputs
+    twin.reset()
+    b = [twin.step(x).u for _ in range(3)]
+    np.testing.assert_array_equal(np.array(a), np.array(b))  # one library, one law: bit for bit
+    state = pickle.dumps(c)
+    lib.write_bytes(lib.read_bytes() + b"\0")
+    with pytest.raises(ExportError, match="changed since it was loaded"):
+        pickle.loads(state)
 
 
 def test_check_exported_fails_a_broken_exported_controller(tmp_path, designs, capsys):
