@@ -13,14 +13,16 @@ Ours
     stack of ``fpcontrol_step``'s deepest call chain from GCC's ``-fcallgraph-info=su``
     (static frames summed along the chain) and the peak of the solver's static arena.
 Peer
-    The Python controller the C library equals (the MPC solved by DAQP, as in C), its step
-    timed by ``perf_counter`` inside ``step`` (``StepResult.solve_time``), in the same
-    closed loop over fewer steps (LQR 10 000, MPC 2 000, NMPC 300; quick: 100).
+    The Python controller the C library equals (the MPC solved by DAQP, as in C), stepped
+    in the *same* closed loop on the same states as the C library that flies it, for the
+    loop's first steps (LQR 10 000, MPC 2 000, NMPC 300; quick: 100), its step timed by
+    ``perf_counter`` inside ``step`` (``StepResult.solve_time``).
 Accuracy
-    ``ours_error``: the largest input difference C − Python over the Python run's steps, as a
-    share of the input range (2 × limit), double precision; ``float_error``: the same for
-    the library built with ``-DFPCONTROL_FLOAT=float``. ``peer_error`` is 0 by definition
-    (the Python controller is the reference).
+    ``ours_error``: the largest input difference C − Python over those steps, as a share of
+    the input range (2 × limit), double precision; ``float_error``: the same for the library
+    built with ``-DFPCONTROL_FLOAT=float``, flown in its own closed loop (LQR 2 000, MPC
+    1 000, NMPC 300 steps) against the Python controller flown alone. ``peer_error`` is 0
+    by definition (the Python controller is the reference).
 
 The QP route row (``export.mpc_route``) says why the C MPC compiles DAQP rather than
 OSQP's code generation: on the same MPC problem it times Python OSQP (the design's solver)
@@ -51,25 +53,54 @@ DESIGNS = ("zhu2018_table1", "lab_gravity", "cubesat_docking")
 PEER = "Python step (fpcontrol, same controller)"
 
 
-class _Timed:
-    """A controller whose steps' times are kept (C: inside the library; Python: its own)."""
+class _Tee:
+    """The C library flying the loop, with the Python controller stepped beside it.
 
-    def __init__(self, ctrl, c: bool):
+    Every step the C library's input is applied; for the first ``n_python`` steps the
+    Python controller steps on the same state and reference, its input compared and its
+    time kept. The C step's time is measured inside the library.
+    """
+
+    def __init__(self, c, python, n_python: int, span):
+        self.c, self.py, self.n_python = c, python, int(n_python)
+        self.span = np.asarray(span, dtype=float)
+        self.name = c.name
+        self.sample_time = c.sample_time
+        self.accepts_full_state = c.accepts_full_state
+        self.reset()
+
+    def reset(self):
+        self.c.reset()
+        self.py.reset()
+        self.c_times, self.py_times, self.iterations = [], [], []
+        self.worst = 0.0
+
+    def step(self, x, reference=None):
+        res = self.c.step(x, reference)
+        self.c_times.append(self.c.last_step_ns * 1e-9)
+        self.iterations.append(res.iterations)
+        if len(self.py_times) < self.n_python:
+            ref = self.py.step(np.array(x, dtype=float), reference)
+            self.py_times.append(ref.solve_time)
+            self.worst = max(self.worst, float(np.max(np.abs(res.u - ref.u) / self.span)))
+        return res
+
+
+class _Timed:
+    """A Python controller whose steps' times are kept (the QP route row)."""
+
+    def __init__(self, ctrl):
         self.c = ctrl
-        self.is_c = c
         self.name = ctrl.name
         self.sample_time = ctrl.sample_time
-        self.accepts_full_state = getattr(ctrl, "accepts_full_state", False) or \
-            type(ctrl).__name__ == "NonlinearMPC"
-        self.times, self.iterations = [], []
+        self.times = []
 
     def reset(self):
         self.c.reset()
 
     def step(self, x, reference=None):
         res = self.c.step(x, reference)
-        self.times.append(self.c.last_step_ns * 1e-9 if self.is_c else res.solve_time)
-        self.iterations.append(res.iterations)
+        self.times.append(res.solve_time)
         return res
 
 
@@ -102,9 +133,13 @@ def _twin(cs, name):
 
 
 def _steps(name, quick):
+    """Steps of the C loop, of the Python controller beside it, of the float build's loop."""
     if quick:
-        return 300, 100
-    return 10_000, {"mpc": 2000, "nmpc": 300}.get(name, 10_000)
+        return 300, 100, 0
+    kind = name if name in ("mpc", "nmpc") else "lqr"
+    python = {"lqr": 10_000, "mpc": 2000, "nmpc": 300}[kind]
+    single = {"lqr": 2000, "mpc": 1000, "nmpc": 300}[kind]
+    return 10_000, python, single
 
 
 def _controller_rows(design_name, names, quick, work: Path, objects: Path):
@@ -112,44 +147,43 @@ def _controller_rows(design_name, names, quick, work: Path, objects: Path):
     cs = synthesize(d, mpc="mpc" in names, nmpc="nmpc" in names)
     out = export_c(cs, work / design_name, controllers=names)
     doc = {e["name"]: e for e in json.loads((out / "fpcontrol_c.json").read_text())["controllers"]}
-    lim = 2.0 * np.asarray(d.interface.input_limits)
+    span = 2.0 * np.asarray(d.interface.input_limits)
     rows = []
     for name in names:
-        n_c, n_py = _steps(name, quick)
+        n_c, n_py, n_float = _steps(name, quick)
         t0 = time.perf_counter()
         build = out / name / "build-bench"
         lib = compile_library(out / name, timing=True, extra_flags=("-fstack-usage", "-fcallgraph-info=su"),
                               build_dir=build, object_cache=objects)
         compile_s = time.perf_counter() - t0
-        c = _Timed(CController(lib, doc[name]), True)
-        c_run = _fly(d, cs, c, n_c)
-        py = _Timed(_twin(cs, name), False)
-        py_run = _fly(d, cs, py, n_py)
-        k = min(len(py_run.u_command), len(c_run.u_command))
-        err = float(np.max(np.abs(c_run.u_command[:k] - py_run.u_command[:k]) / lim))
+        c = CController(lib, doc[name])
+        tee = _Tee(c, _twin(cs, name), n_py, span)
+        c_run = _fly(d, cs, tee, n_c)
         float_err = None
-        if not quick:
+        if n_float:
             flib = compile_library(out / name, single=True, casadi_opt="-O0", object_cache=objects)
-            f_run = _fly(d, cs, CController(flib, doc[name]), n_py)
-            kf = min(len(py_run.u_command), len(f_run.u_command))
-            float_err = float(np.max(np.abs(f_run.u_command[:kf] - py_run.u_command[:kf]) / lim))
+            f_run = _fly(d, cs, CController(flib, doc[name]), n_float)
+            py_run = _fly(d, cs, _twin(cs, name), n_float)
+            k = min(len(py_run.u_command), len(f_run.u_command))
+            float_err = float(np.max(np.abs(f_run.u_command[:k] - py_run.u_command[:k]) / span))
         stack = stack_usage(build)
-        ours, peer = _stats(c.times), _stats(py.times)
+        ours, peer = _stats(tee.c_times), _stats(tee.py_times)
         rows.append(row(
             f"export.step.{design_name}.{name}.c.vs_python", "s/step", ours, PEER, peer,
             ours_label=f"C library ({doc[name]['kind']}, {doc[name]['solver']})",
-            ours_error=err, peer_error=0.0,
-            error_reference="the Python controller's input at the same step (share of the input range)",
+            ours_error=tee.worst, peer_error=0.0,
+            error_reference="the Python controller's input on the same state of the same closed loop "
+                            "(share of the input range)",
             error_kind="max |u_C - u_Python| / (2 u_max)",
-            design=design_name, controller=name, kind=doc[name]["kind"], c_steps=len(c.times),
-            python_steps=len(py.times), c_p99_s=ours["p99"], c_max_s=ours["max"],
+            design=design_name, controller=name, kind=doc[name]["kind"], c_steps=len(tee.c_times),
+            python_steps=len(tee.py_times), float_steps=n_float, c_p99_s=ours["p99"], c_max_s=ours["max"],
             python_p99_s=peer["p99"], python_max_s=peer["max"],
-            worst_iterations=int(max(c.iterations) if c.iterations else 0),
+            worst_iterations=int(max(tee.iterations) if tee.iterations else 0),
             stack_bytes=int(stack.worst_path_bytes), stack_dynamic=bool(stack.dynamic),
             stack_path=" > ".join(stack.path[:6]),
-            arena_peak_bytes=int(c.c.arena_peak_bytes), arena_bytes=int(c.c.arena_bytes),
+            arena_peak_bytes=int(c.arena_peak_bytes), arena_bytes=int(c.arena_bytes),
             float_error=float_err, compile_s=round(compile_s, 2),
-            c_outcome=c_run.status.value, python_outcome=py_run.status.value,
+            c_outcome=c_run.status.value,
         ))
     return rows
 
@@ -162,8 +196,8 @@ def _route_row(quick, work: Path):
     cs = synthesize(d, nmpc=False)
     mpc = cs["mpc"]
     n = 100 if quick else 1000
-    daqp_c = _Timed(LinearMPC(mpc.problem, "daqp", max_iterations=mpc.max_iterations), False)
-    osqp_c = _Timed(LinearMPC(mpc.problem, "osqp", max_iterations=mpc.max_iterations), False)
+    daqp_c = _Timed(LinearMPC(mpc.problem, "daqp", max_iterations=mpc.max_iterations))
+    osqp_c = _Timed(LinearMPC(mpc.problem, "osqp", max_iterations=mpc.max_iterations))
     from fpcontrol.controllers._qp import OSQP_SETTINGS
 
     fixed = LinearMPC(mpc.problem, "osqp", max_iterations=mpc.max_iterations,
@@ -213,6 +247,53 @@ def run(quick: bool = False) -> list[dict]:
 
     shutil.rmtree(work, ignore_errors=True)
     return rows
+
+
+def _us(v) -> str:
+    return "—" if v is None else f"{v * 1e6:.3g}"
+
+
+def summary_markdown(rows: list[dict]) -> str:
+    """The per-controller table of ``RESULTS.md`` (the extra keys of the step rows) and the
+    QP route's figures.
+
+    Parameters
+    ----------
+    rows : list of dict
+        This module's rows.
+    """
+    steps = [r for r in rows if r["name"].startswith("export.step.")]
+    lines = ["Per controller (C step timed inside the library over the closed loop of `C steps`; "
+             "Python step by `perf_counter` inside `step`, on the same states of that loop; |Δu| as "
+             "a share of the input range 2·u_max, the float build in its own loop; stack: GCC "
+             "`-fcallgraph-info=su`, static frames summed along the deepest call chain of "
+             "`fpcontrol_step`; arena: peak use of the solver's static arena):", "",
+             "| design | controller | C steps | C median (µs) | C p99 (µs) | C max (µs) | Python steps "
+             "| Python median (µs) | Python p99 (µs) | ratio | worst iterations | stack (B) "
+             "| arena peak / size (B) | \\|Δu\\| double | \\|Δu\\| float |",
+             "|" + "---|" * 15]
+    for r in steps:
+        ferr = "—" if r.get("float_error") is None else f"{r['float_error']:.2g}"
+        stack = f"{r['stack_bytes']}{' (dynamic: a lower bound)' if r.get('stack_dynamic') else ''}"
+        lines.append(
+            f"| {r['design']} | {r['controller']} | {r['c_steps']} | {_us(r['ours_median'])} | "
+            f"{_us(r['c_p99_s'])} | {_us(r['c_max_s'])} | {r['python_steps']} | {_us(r['peer_median'])} | "
+            f"{_us(r['python_p99_s'])} | {r['ratio']:.3g}× | {r['worst_iterations']} | {stack} | "
+            f"{r['arena_peak_bytes']} / {r['arena_bytes']} | {r['ours_error']:.2g} | {ferr} |")
+    for r in rows:
+        if r["name"].startswith("export.mpc_route."):
+            text = (f"\nQP route (Table I MPC, {r['steps']} closed-loop steps): "
+                    f"DAQP {_us(r['ours_median'])} µs against OSQP {_us(r['peer_median'])} µs per step "
+                    f"({r['ratio']:.3g}×); OSQP's inputs "
+                    f"{r['peer_error']:.2g} of the range from the exact QP; adaptive rho off (as OSQP's "
+                    f"embedded mode 1 must run) moves them by {r['osqp_fixed_rho_vs_adaptive']:.2g}")
+            if "osqp_codegen_files" in r:
+                text += (f"; OSQP's code generation: {r['osqp_codegen_files']} files, "
+                         f"{r['osqp_codegen_bytes'] / 1e3:.0f} kB, "
+                         f"compiled in {r['osqp_codegen_compile_s']} s "
+                         f"({'ok' if r['osqp_codegen_compiled'] else 'failed'})")
+            lines.append(text + ".")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":  # pragma: no cover

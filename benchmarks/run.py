@@ -5,10 +5,13 @@ Usage::
     .venv/bin/python benchmarks/run.py            # full run (make bench)
     .venv/bin/python benchmarks/run.py --quick    # smallest sizes, to check it all runs
     .venv/bin/python benchmarks/run.py --only model --out /tmp/bench
+    .venv/bin/python benchmarks/run.py --only export --merge   # replace one module's rows
 
 Each module exposes ``run(quick: bool) -> list[dict]`` returning rows built with
-``_harness.row``. A module that raises is reported (traceback on stderr, listed under
-``failures`` in the JSON) and the others still run; the exit code is then 1.
+``_harness.row``, and optionally ``summary_markdown(rows) -> str``: a text (e.g. a table
+of extra row keys) printed under the module's table in ``RESULTS.md``. A module that
+raises is reported (traceback on stderr, listed under ``failures`` in the JSON) and the
+others still run; the exit code is then 1.
 """
 
 from __future__ import annotations
@@ -115,8 +118,12 @@ def collect(quick: bool, only: str | None = None, *, echo=print) -> dict:
     for path in discover(only):
         t0 = time.perf_counter()
         echo(f"[bench] {path.name} (quick={quick}) ...")
+        summary = None
         try:
-            mod_rows = list(load(path).run(quick=quick))
+            module = load(path)
+            mod_rows = list(module.run(quick=quick))
+            if mod_rows and callable(getattr(module, "summary_markdown", None)):
+                summary = module.summary_markdown(mod_rows)
         except Exception as e:
             traceback.print_exc()
             failures.append({"module": path.name, "error": f"{type(e).__name__}: {e}"})
@@ -126,7 +133,8 @@ def collect(quick: bool, only: str | None = None, *, echo=print) -> dict:
             r.setdefault("module", path.stem)
         rows += mod_rows
         modules.append({"module": path.stem, "rows": len(mod_rows), "wall_s": round(dt, 2),
-                        "doc": _first_line(sys.modules.get(f"_fpcontrol_bench_{path.stem}"))})
+                        "doc": _first_line(sys.modules.get(f"_fpcontrol_bench_{path.stem}")),
+                        **({"summary": summary} if summary else {})})
         echo(f"[bench] {path.name}: {len(mod_rows)} rows in {dt:.1f} s")
     machine["load_average_end"] = _loadavg()
     return {
@@ -249,6 +257,8 @@ def render_markdown(doc: dict) -> str:
         refs = sorted({r["error_reference"] for r in mod_rows if r.get("error_reference")})
         for ref in refs:
             lines.append(f"\nError reference: {ref}.")
+        if mod.get("summary"):
+            lines += ["", mod["summary"].rstrip()]
     lines.append("")
     return "\n".join(lines)
 
@@ -261,16 +271,60 @@ def write(doc: dict, out: Path) -> tuple[Path, Path]:
     return js, md
 
 
+def merge(old: dict, new: dict, only: str) -> dict:
+    """``old`` with the modules of ``new`` (a ``--only`` run) replacing their rows.
+
+    The machine record, the other modules and their rows stay ``old``'s; each replaced
+    module's title says when, at which commit and under which load its rows were run.
+
+    Parameters
+    ----------
+    old, new : dict
+        Results documents (``results.json``).
+    only : str
+        The ``--only`` filter of the new run, for the note.
+    """
+    m = new["machine"]
+    note = (f" (Rows from a separate `run.py --only {only}` run at {new['generated_utc']}, commit "
+            f"{m.get('git_commit')}, load average {m.get('load_average_start')} / "
+            f"{m.get('load_average_end')}; the machine record above is the main run's.)")
+    names = {mod["module"] for mod in new["modules"]}
+    out = dict(old)
+    out["rows"] = [r for r in old["rows"] if r.get("module") not in names] + new["rows"]
+    mods = [mod for mod in old["modules"] if mod["module"] not in names]
+    mods += [dict(mod, doc=mod["doc"] + note) for mod in new["modules"]]
+    out["modules"] = mods
+    out["failures"] = [f for f in old.get("failures", []) if Path(f["module"]).stem not in names] + \
+        new["failures"]
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smallest sizes and few repeats")
     ap.add_argument("--only", help="run only bench_*.py modules whose name contains this")
     ap.add_argument("--out", type=Path, default=HERE,
                     help="folder for results.json and RESULTS.md (default: benchmarks/)")
+    ap.add_argument("--merge", action="store_true",
+                    help="with --only: replace those modules' rows in the results.json already in --out "
+                         "(machine record and other modules kept; the section notes the separate run)")
     args = ap.parse_args(argv)
+    if args.merge and not args.only:
+        ap.error("--merge replaces the rows of the modules chosen by --only; give --only")
+    old = None
+    if args.merge:
+        try:
+            old = json.loads((args.out / "results.json").read_text())
+        except (OSError, ValueError) as e:
+            ap.error(f"--merge: cannot read {args.out / 'results.json'}: {e}")
+        if old.get("quick") != args.quick:
+            ap.error(f"--merge: {args.out / 'results.json'} is a {'quick' if old.get('quick') else 'full'} "
+                     "run; merge a run of the same kind")
     t0 = time.perf_counter()
     doc = collect(args.quick, args.only)
     doc["wall_s"] = round(time.perf_counter() - t0, 1)
+    if old is not None:
+        doc = merge(old, doc, args.only)
     js, md = write(doc, args.out)
     print(f"[bench] wrote {js} and {md} ({len(doc['rows'])} rows, {doc['wall_s']} s)")
     for r in doc["rows"]:

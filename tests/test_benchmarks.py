@@ -168,3 +168,37 @@ def test_importtime_report_is_read_per_package():
     assert bench_import.import_seconds(report, "fpcontrol") == pytest.approx(1300e-6, rel=1e-12)
     with pytest.raises(RuntimeError, match="no entry for 'numpy'"):
         bench_import.import_seconds(report, "numpy")  # numpy only nested here
+
+
+def test_module_summary_is_printed_under_its_table(quick_rows, tmp_path):
+    """A module's ``summary_markdown`` (bench_export's per-controller table) reaches RESULTS.md."""
+    mod = bench_run.load(BENCH_DIR / "bench_export.py")
+    rows = [dict(r, module="bench_export") for r in quick_rows["bench_export"]]
+    summary = mod.summary_markdown(rows)
+    for r in rows:
+        if r["name"].startswith("export.step."):
+            # one line per controller, with the stack and the worst iterations measured
+            assert f"| {r['design']} | {r['controller']} | {r['c_steps']} |" in summary
+            assert f"| {r['worst_iterations']} | {r['stack_bytes']} |" in summary
+    doc = {"generated_utc": "2000-01-01T00:00:00Z", "quick": True, "machine": bench_run.machine_info(),
+           "modules": [{"module": "bench_export", "rows": len(rows), "wall_s": 0.0, "doc": "export",
+                        "summary": summary}], "failures": [], "rows": rows}
+    doc["machine"]["load_average_end"] = None
+    _, md = bench_run.write(doc, tmp_path)
+    assert summary.strip() in md.read_text()
+
+
+def test_merge_replaces_the_rows_of_the_modules_run_again():
+    def doc(stamp, commit, modules):
+        return {"generated_utc": stamp, "quick": False, "failures": [],
+                "machine": {"git_commit": commit, "load_average_start": [1.0], "load_average_end": [2.0]},
+                "modules": [{"module": m, "rows": 1, "wall_s": 1.0, "doc": m} for m in modules],
+                "rows": [{"name": f"{m}.{commit}", "module": m} for m in modules]}
+
+    old, new = doc("T0", "aaa", ["bench_model", "bench_export"]), doc("T1", "bbb", ["bench_export"])
+    out = bench_run.merge(old, new, "export")
+    assert [r["name"] for r in out["rows"]] == ["bench_model.aaa", "bench_export.bbb"]
+    assert out["machine"]["git_commit"] == "aaa"  # the main run's record stays
+    mods = {m["module"]: m["doc"] for m in out["modules"]}
+    assert mods["bench_model"] == "bench_model"
+    assert "separate `run.py --only export` run at T1, commit bbb" in mods["bench_export"]
