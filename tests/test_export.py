@@ -334,6 +334,22 @@ def test_c_library_allocates_within_its_static_arena(designs):
         assert 0 < c.arena_peak_bytes <= c.arena_bytes
 
 
+def test_c_libraries_take_no_heap(designs):
+    """No heap in the step: the compiled libraries import no allocator at all (DAQP's
+    malloc/calloc/free go to the static arena; fpcontrol's and CasADi's C use static buffers)."""
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.fail("nm (binutils, beside the C compiler) is needed to list the library's imports")
+    for name in ("dlqi", "mpc", "nmpc"):
+        c, _, _ = _load(designs, ROOT / "designs" / "zhu2018_table1.toml", name)
+        r = subprocess.run([nm, "-D", "--undefined-only", str(c.library)], capture_output=True, text=True,
+                           check=True)
+        imported = {line.split()[-1].split("@")[0] for line in r.stdout.splitlines() if line.strip()}
+        assert "memcpy" in imported or "memset" in imported or name == "dlqi", imported  # nm did list
+        heap = imported & {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign"}
+        assert not heap, f"{name}: the library imports {sorted(heap)}"
+
+
 def test_environment_variable_of_the_sources_is_honoured(tmp_path, monkeypatch):
     from fpcontrol.controllers.export.sources import daqp_search_paths, find_daqp_sources
 

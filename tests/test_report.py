@@ -392,3 +392,25 @@ def test_html_only_writes_the_report_without_weasyprint(tmp_path, monkeypatch, c
     assert sorted(p.name for p in out.iterdir()) == ["report.html"]
     assert "fpcontrol design report" in (out / "report.html").read_text(encoding="utf-8")
     assert "report.pdf" not in capsys.readouterr().out
+
+
+def test_controller_section_states_the_exported_c_figures(zhu_report, tmp_path):
+    """The report shows bench_export's measured C figures for the design, or says where to get them."""
+    import json
+
+    from fpcontrol.report.c_export import RESULTS, c_export_rows
+
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    assert "Exported C controllers" in html
+    rows = c_export_rows("zhu2018_table1")["rows"]
+    expected = [r for r in json.loads(RESULTS.read_text())["rows"]
+                if r["name"].startswith("export.step.zhu2018_table1.")]
+    assert rows == expected and rows  # the checkout's results.json holds the design's rows
+    for r in rows:  # each controller's line: its worst iterations and stack, as measured
+        line = (rf"<td>{r['controller']}</td>(<td[^>]*>[^<]*</td>){{5}}<td class=\"n\">"
+                rf"{r['worst_iterations']}</td><td class=\"n\">{r['stack_bytes']}</td>")
+        assert re.search(line, html), r["name"]
+    missing = c_export_rows("zhu2018_table1", tmp_path / "none.json")
+    assert missing["rows"] == [] and "make bench" in missing["source"]
+    other = c_export_rows("no_such_design")
+    assert other["rows"] == [] and "no bench_export rows" in other["source"]
