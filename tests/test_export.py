@@ -201,7 +201,8 @@ def test_single_precision_library_passes_the_design_requirements(path, designs):
     double = _fly(d, cs, cs[req.controller], scen)
     diff = np.max(np.abs(single.u_command - double.u_command) / (2 * np.asarray(d.interface.input_limits)))
     # single precision: unit round-off 6e-8 on states and gains spanning eight decades; the
-    # measured worst is 4e-8 of the range (docs/export.md), the bound leaves a factor 100
+    # measured worst over the whole requirement run is 6e-8 of the range (docs/export.md),
+    # the bound leaves a factor 100
     assert diff < 1e-5, f"worst single-precision input difference {diff:.3g} of the range"
 
 
