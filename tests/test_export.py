@@ -335,6 +335,30 @@ def test_c_library_allocates_within_its_static_arena(designs):
         assert 0 < c.arena_peak_bytes <= c.arena_bytes
 
 
+def test_stack_usage_sums_the_frames_of_the_deepest_chain_also_from_cached_objects(designs, tmp_path):
+    """-fstack-usage/-fcallgraph-info: the worst chain of fpcontrol_step goes into DAQP, its
+    figure is the sum of the .su frames along it, and a build from the object cache (DAQP's
+    objects reused) gives the same figure."""
+    from fpcontrol.controllers.export import compile_library, stack_usage
+
+    _, _, out, _ = designs(ROOT / "designs" / "zhu2018_table1.toml")
+    flags = ("-fstack-usage", "-fcallgraph-info=su")
+    cache = tmp_path / "objects"
+    first = stack_usage(compile_library(out / "mpc", extra_flags=flags, build_dir=tmp_path / "a",
+                                        object_cache=cache).parent)
+    again = stack_usage(compile_library(out / "mpc", extra_flags=flags, build_dir=tmp_path / "b",
+                                        object_cache=cache).parent)
+    assert again == first
+    assert first.path[0] == "fpcontrol_step" and any(f.startswith("daqp_") for f in first.path), first.path
+    frames = {}
+    for su in (tmp_path / "a").glob("*.su"):
+        for line in su.read_text().splitlines():
+            where, size, kind = line.split("\t")
+            frames[where.split(":")[-1]] = max(frames.get(where.split(":")[-1], 0), int(size))
+    assert first.worst_path_bytes == sum(frames[f] for f in first.path) > 0
+    assert not first.dynamic
+
+
 def test_c_libraries_take_no_heap(designs):
     """No heap in the step: the compiled libraries import no allocator at all (DAQP's
     malloc/calloc/free go to the static arena; fpcontrol's and CasADi's C use static buffers)."""
