@@ -45,7 +45,7 @@ from fpcontrol.controllers import export_c, synthesize
 from fpcontrol.controllers.export import CController, compile_library, stack_usage
 from fpcontrol.controllers.mpc import LinearMPC
 from fpcontrol.design import load_design
-from fpcontrol.verify.closedloop import Scenario, simulate_closed_loop, state_from_deviation
+from fpcontrol.verify.closedloop import Scenario, loop_equilibrium, simulate_closed_loop, state_from_deviation
 from fpcontrol.verify.gate import requirements_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,7 +106,7 @@ class _Timed:
 
 def _scenario(design, cs, steps):
     req = requirements_of(design)
-    eq = cs.plant.equilibrium
+    eq = loop_equilibrium(cs.plant)
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     ref = cs.reference if req.reference is None else req.reference
     return Scenario(duration=steps * cs.plant.sample_time, x0=x0, reference=ref,
@@ -114,7 +114,7 @@ def _scenario(design, cs, steps):
 
 
 def _fly(design, cs, ctrl, steps):
-    return simulate_closed_loop(design.interface, cs.plant, ctrl, _scenario(design, cs, steps),
+    return simulate_closed_loop(design.model, cs.plant, ctrl, _scenario(design, cs, steps),
                                 integrator="rk4", substeps=1, linear_prediction=False)
 
 
@@ -147,7 +147,7 @@ def _controller_rows(design_name, names, quick, work: Path, objects: Path):
     cs = synthesize(d, mpc="mpc" in names, nmpc="nmpc" in names)
     out = export_c(cs, work / design_name, controllers=names)
     doc = {e["name"]: e for e in json.loads((out / "fpcontrol_c.json").read_text())["controllers"]}
-    span = 2.0 * np.asarray(d.interface.input_limits)
+    span = 2.0 * np.asarray(d.model.input_limits)
     rows = []
     for name in names:
         n_c, n_py, n_float = _steps(name, quick)
@@ -203,7 +203,7 @@ def _route_row(quick, work: Path):
     fixed = LinearMPC(mpc.problem, "osqp", max_iterations=mpc.max_iterations,
                       osqp_settings={**OSQP_SETTINGS, "adaptive_rho": False})
     runs = {k: _fly(d, cs, c, n) for k, c in (("daqp", daqp_c), ("osqp", osqp_c), ("fixed", fixed))}
-    lim = 2.0 * np.asarray(d.interface.input_limits)
+    lim = 2.0 * np.asarray(d.model.input_limits)
     osqp_vs_daqp = float(np.max(np.abs(runs["osqp"].u_command - runs["daqp"].u_command) / lim))
     fixed_vs_adaptive = float(np.max(np.abs(runs["fixed"].u_command - runs["osqp"].u_command) / lim))
     extra = {}

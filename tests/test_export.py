@@ -24,7 +24,7 @@ from fpcontrol.controllers import (
 from fpcontrol.controllers.mpc import LinearMPC
 from fpcontrol.design import load_design
 from fpcontrol.errors import ExportError
-from fpcontrol.verify.closedloop import Scenario, simulate_closed_loop, state_from_deviation
+from fpcontrol.verify.closedloop import Scenario, loop_equilibrium, simulate_closed_loop, state_from_deviation
 from fpcontrol.verify.gate import requirements_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +56,7 @@ def designs(tmp_path_factory):
 
 def _scenario(design, cs, steps):
     req = requirements_of(design)
-    eq = cs.plant.equilibrium
+    eq = loop_equilibrium(cs.plant)
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     ref = cs.reference if req.reference is None else req.reference
     return Scenario(duration=steps * cs.plant.sample_time, x0=x0, reference=ref,
@@ -64,7 +64,7 @@ def _scenario(design, cs, steps):
 
 
 def _fly(design, cs, ctrl, scen):
-    return simulate_closed_loop(design.interface, cs.plant, ctrl, scen, integrator="rk4", substeps=1,
+    return simulate_closed_loop(design.model, cs.plant, ctrl, scen, integrator="rk4", substeps=1,
                                 linear_prediction=False)
 
 
@@ -94,7 +94,7 @@ def test_loaded_controllers_step_like_the_exported_ones_over_a_closed_loop(path,
     loaded = load_controllers(out)
     assert set(loaded.controllers) == set(cs.controllers)
     assert loaded.design_sha256 is not None and loaded.format_version == 1
-    lim = np.asarray(d.interface.input_limits)
+    lim = np.asarray(d.model.input_limits)
     for name in cs.controllers:
         steps = STEPS[_kind(name)] // 3
         run = _fly(d, cs, cs[name], _scenario(d, cs, steps))
@@ -144,7 +144,15 @@ def test_load_refuses_other_format_versions_and_changed_designs(tmp_path, design
 
 
 # ---------------------------------------------------------------------------- C == Python
-CASES = [(p, n) for p in DESIGNS for n in NAMES]
+def _declares(path: Path, name: str) -> bool:
+    """Whether the design file declares the controller (a free target has no NMPC: the design
+    loader refuses [control.nmpc] there); read from the TOML, so collection builds no model."""
+    import tomllib
+
+    return name != "nmpc" or "nmpc" in tomllib.loads(path.read_text()).get("control", {})
+
+
+CASES = [(p, n) for p in DESIGNS for n in NAMES if _declares(p, n)]
 
 
 @pytest.mark.parametrize("path,name", CASES, ids=[f"{p.stem}-{n}" for p, n in CASES])
@@ -155,7 +163,7 @@ def test_c_library_flies_the_same_closed_loop_as_the_python_controller(path, nam
     a = _fly(d, cs, py, scen)
     b = _fly(d, cs, c, scen)
     assert c.precision_bytes == 8
-    lim = np.asarray(d.interface.input_limits)
+    lim = np.asarray(d.model.input_limits)
     diff = np.max(np.abs(a.u_command - b.u_command) / (2 * lim))
     # the issue's bounds: 1e-9 of the input range for LQR/MPC (exact laws, exact active-set
     # QP), 1e-6 for the NMPC (its condensing sums in another order than numpy's BLAS)
@@ -194,12 +202,12 @@ def test_single_precision_library_passes_the_design_requirements(path, designs):
     failed = [(r.name, r.measured, r.threshold) for r in verdict.results if not r.passed]
     assert verdict.results and not failed, failed
     ref = cs.reference if req.reference is None else req.reference
-    eq = cs.plant.equilibrium
+    eq = loop_equilibrium(cs.plant)
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=0.2 * req.duration, x0=x0, reference=ref, delay_samples=req.delay_samples)
     single = _fly(d, cs, c, scen)
     double = _fly(d, cs, cs[req.controller], scen)
-    diff = np.max(np.abs(single.u_command - double.u_command) / (2 * np.asarray(d.interface.input_limits)))
+    diff = np.max(np.abs(single.u_command - double.u_command) / (2 * np.asarray(d.model.input_limits)))
     # single precision: unit round-off 6e-8 on states and gains spanning eight decades; the
     # measured worst over the whole requirement run is 6e-8 of the range (docs/export.md),
     # the bound leaves a factor 100
