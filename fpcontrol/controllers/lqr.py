@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..design.control import LQISettings
 from .base import StepResult, SynthesisError
 from .checks import check_decoupled, check_detectable, check_stabilizable
@@ -45,6 +46,7 @@ __all__ = [
 DEFAULT_INTEGRAL_TIME_S = 0.1
 
 
+@displayed
 @dataclass
 class LQRController:
     """An LQR or LQI law with its synthesis data; a sampled controller with a step method.
@@ -249,6 +251,26 @@ class LQRController:
         """Matrices for an ``.npz``."""
         return {"K": self.K, "K_i": self.K_i, "P": self.P, "Q": self.Q, "R": self.R,
                 "poles": self.poles, "feedforward": self.feedforward}
+
+    def _display(self):
+        poles = np.asarray(self.poles)
+        if poles.size:
+            rho = np.abs(poles).max() if self.discrete else poles.real.max()
+            stab = f"{'max |z|' if self.discrete else 'max Re'} {rho:.4g}"
+        else:
+            stab = "no poles"
+        ts = "" if self.sample_time is None else f"Ts {self.sample_time:g} s"
+        return Display("LQRController", [repr(self.name), f"K {self.K.shape[0]}x{self.K.shape[1]}",
+                                         stab, ts, f"{self.method} Riccati"], [
+            ("name", self.name), ("discrete design", self.discrete),
+            ("sample time (s)", self.sample_time if self.sample_time is not None else "none"),
+            ("gain shape", f"{self.K.shape[0]} × {self.K.shape[1]}"),
+            ("integrated states", ", ".join(self.integrated) or "none"),
+            ("dropped states", ", ".join(self.dropped) or "none"),
+            ("closed-loop poles", poles.size), ("stability", stab),
+            ("Riccati solver", self.method), ("Riccati residual", float(self.riccati_residual)),
+            ("saturates", self.saturate),
+        ])
 
 
 # ---------------------------------------------------------------------------- numerics

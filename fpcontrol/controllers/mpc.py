@@ -66,6 +66,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..errors import MPCError
 from ..plant.states import LINEAR_STATE_NAMES, POSE_STATES
 from ._qp import DAQPBackend, OSQPBackend, _ScaledProblem
@@ -632,6 +633,7 @@ def _from_problem(attr: str, doc: str) -> property:
     return property(lambda self: getattr(self.problem, attr), doc=doc)
 
 
+@displayed
 class LinearMPC:
     """A linear MPC: an :class:`MPCProblem` solved each sample by one QP back end.
 
@@ -794,8 +796,6 @@ class LinearMPC:
         """Matrices of the QP: :meth:`MPCProblem.arrays`."""
         return self.problem.arrays()
 
-    def __repr__(self) -> str:
-        return f"LinearMPC({self.problem!r}, solver={self.solver!r})"
 
     # ------------------------------------------------------------------ private
     def _prepare(self, reference):
@@ -819,6 +819,17 @@ class LinearMPC:
         self._target_key = key
         self._target = (ss, xh_ss, uh_ss, nu_lo, nu_hi, row_lo, row_hi)
         return self._target
+
+    def _display(self):
+        p = self.problem
+        return Display("LinearMPC", [f"horizon {p.horizon}", f"Ts {p.sample_time:g} s",
+                                     f"{p.n_states} states", f"{p.n_inputs} inputs", self.solver], [
+            ("name", self.name), ("solver", self.solver), ("horizon", p.horizon),
+            ("sample time (s)", p.sample_time), ("states", p.n_states), ("inputs", p.n_inputs),
+            ("state constraint rows", p.constraints.n_rows),
+            ("state constraints", "hard" if p.hard_state_constraints else "soft"),
+            ("max iterations", self.max_iterations),
+        ])
 
 
 def _matrix(a, what):

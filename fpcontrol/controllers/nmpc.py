@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..design.control import MPCSettings, NMPCSettings
 from ..errors import DesignError, ModelError
 from ..plant.backends import CASADI
@@ -391,6 +392,7 @@ def _from_problem(attr: str, doc: str) -> property:
     return property(lambda self: getattr(self.problem, attr), doc=doc)
 
 
+@displayed
 class NonlinearMPC:
     """Nonlinear MPC of a flux-pinned body on the full image model: an :class:`NMPCProblem`
     solved each sample by the real-time iteration or IPOPT.
@@ -944,9 +946,12 @@ class NonlinearMPC:
         self._ref_key, self._u_ref = key, u
         return u
 
-    def __repr__(self) -> str:
-        return (f"NonlinearMPC(horizon {self.horizon}, sample time {self.sample_time:g} s, "
-                f"solver {self.solver!r}, {self._nu} input(s))")
+    def _display(self):
+        return Display("NonlinearMPC", [f"horizon {self.horizon}", f"Ts {self.sample_time:g} s",
+                                        f"solver {self.solver}", f"{self._nu} input(s)"], [
+            ("horizon", self.horizon), ("sample time (s)", self.sample_time),
+            ("solver", self.solver), ("inputs", self._nu),
+        ])
 
 
 # ---------------------------------------------------------------------------- builder

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..design.control import ReferenceSettings
 from .base import SynthesisError
 from .checks import check_detectable
@@ -45,6 +46,7 @@ __all__ = [
 SAMPLES_PER_PERIOD = 10
 
 
+@displayed
 @dataclass
 class ControllerSet:
     """The controllers synthesized for one design, on one plant.
@@ -112,6 +114,12 @@ class ControllerSet:
     @property
     def nmpc(self):
         return self.controllers.get("nmpc")
+
+    def _display(self):
+        name = getattr(self.design, "name", "?")
+        return Display("ControllerSet", [f"design {name!r}", ", ".join(self.controllers) or "empty"],
+                       [("design", name)] + [(k, repr(c)) for k, c in self.controllers.items()]
+                       + [("note", n) for n in self.notes])
 
 
 def design_label(design) -> str:

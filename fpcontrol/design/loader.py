@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import _checks
+from .._display import Display, displayed
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
 from ..plant.states import LINEAR_STATE_NAMES
@@ -31,6 +32,7 @@ __all__ = ["Design", "load_design", "loads_design", "design_from_data"]
 _AXES = ("x", "y", "z")
 
 
+@displayed
 @dataclass(frozen=True)
 class Design:
     """A validated design: the interface model plus what the later pipeline stages need.
@@ -137,6 +139,22 @@ class Design:
         return cls(name=name, interface=interface, initial_state=x0, description=description,
                    sample_time=sample_time, sensors=sensors, control=control,
                    requirements=requirements, uncertainty=uncertainty, target=target, model=model)
+
+    def _display(self):
+        model = self.model
+        body = "free target" if self.target is not None else "fixed target"
+        req = self.requirements
+        return Display("Design", [repr(self.name), body,
+                                  f"{self.interface.n_magnets} magnet(s)",
+                                  f"{self.interface.n_superconductors} superconductor(s)",
+                                  f"{self.interface.n_inputs} input(s)"], [
+            ("name", self.name),
+            ("file", str(self.source) if self.source else "(in memory)"),
+            ("model", repr(model)),
+            ("sample time (s)", self.sample_time if self.sample_time is not None else "none"),
+            ("requirements", "none" if req is None else "declared"),
+            ("uncertainty (Monte Carlo)", "none" if self.uncertainty is None else "declared"),
+        ])
 
 
 # ---------------------------------------------------------------------------- sections

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._json import json_number
 from ..errors import ModelError
 from .equilibrium import Equilibrium, find_equilibrium
@@ -73,6 +74,7 @@ class AxisEnvelope:
         return float(min(lo, hi))
 
 
+@displayed
 @dataclass(frozen=True)
 class Envelope:
     """Validity envelope on all six axes (paper Figs. 5–9).
@@ -130,6 +132,17 @@ class Envelope:
                 for name, ax in self.axes.items()
             },
         }
+
+    def _display(self):
+        level = 0.05 if 0.05 in self.levels else (self.levels[0] if self.levels else None)
+        rows = []
+        for name, ax in self.axes.items():
+            if level is None or level not in ax.crossings:
+                continue
+            minus, plus = ax.crossings[level]
+            rows.append((f"{name} bound at {level:.0%} ({ax.unit})", f"-{minus:.4g} / +{plus:.4g}"))
+        return Display("Envelope", [f"{len(self.axes)} axes",
+                                    "levels " + ", ".join(f"{v:.0%}" for v in self.levels)], rows)
 
 
 def _first_crossing(d, err, level):

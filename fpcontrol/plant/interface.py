@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _checks
+from .._display import Display, displayed
 from ..errors import DesignError, ModelError
 from .backends import NUMPY, Backend
 from .dipole import (
@@ -392,6 +393,7 @@ def _euler_rate(I, Iinv, w, torque):
                  for c in range(3))
 
 
+@displayed
 class Interface:
     """A rigid body carrying magnets, flux-pinned to superconducting planes.
 
@@ -1082,11 +1084,13 @@ class Interface:
         u = _as_array(u, "u", nu)
         return tuple(u[..., i] for i in range(nu))
 
-    def __repr__(self) -> str:
-        return (
-            f"Interface({self._M} magnet(s), {self._K} superconductor(s), "
-            f"mass {self.body.mass:g} kg, {self.n_inputs} input(s))"
-        )
+    def _display(self):
+        return Display("Interface", [f"{self._M} magnet(s)", f"{self._K} superconductor(s)",
+                                     f"mass {self.body.mass:g} kg", f"{self.n_inputs} input(s)"], [
+            ("magnets", self._M), ("superconductors", self._K),
+            ("mass (kg)", float(self.body.mass)),
+            ("inputs", ", ".join(self.input_names) or "none"),
+        ])
 
 
 def _as_array(a, what: str, n: int) -> np.ndarray:

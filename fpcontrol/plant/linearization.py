@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..errors import ModelError
 from .backends import CASADI, NUMPY
 from .equilibrium import Equilibrium, find_equilibrium
@@ -346,6 +347,7 @@ def zhu2018_matrices(
 
 
 # ---------------------------------------------------------------------------- the plant
+@displayed
 @dataclass(frozen=True)
 class LinearPlant:
     """A linearized flux-pinned plant and where it came from.
@@ -446,6 +448,22 @@ class LinearPlant:
         if self.two_body_equilibrium is not None:
             out["two_body_equilibrium"] = self.two_body_equilibrium.to_dict()
         return out
+
+    def _display(self):
+        sys_ = self.continuous
+        dt = None if self.discrete is None else float(self.discrete.dt)
+        brief = [f"{sys_.nstates} states", f"{sys_.ninputs} inputs", f"{sys_.noutputs} outputs",
+                 self.frame, f"{self.method} Jacobians"]
+        if dt is not None:
+            brief.append(f"Ts {dt:g} s")
+        return Display("LinearPlant", brief, [
+            ("states", ", ".join(sys_.state_labels)),
+            ("inputs", ", ".join(sys_.input_labels) or "none"),
+            ("outputs", ", ".join(sys_.output_labels)),
+            ("frame", self.frame), ("convention", self.convention), ("Jacobians", self.method),
+            ("sample time (s)", dt if dt is not None else "continuous only"),
+            ("equilibrium residual", float(getattr(self.equilibrium, "residual", float("nan")))),
+        ])
 
 
 _UNSET = object()

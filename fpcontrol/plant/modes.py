@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._json import json_number
 from ..errors import ModelError
 
@@ -62,6 +63,7 @@ class Mode:
         }
 
 
+@displayed
 @dataclass(frozen=True)
 class ModalAnalysis:
     """All eigenpairs of a plant, oscillatory pairs first by decreasing frequency.
@@ -119,6 +121,16 @@ class ModalAnalysis:
                 f"{', '.join(m.dominant_states)}{tag}"
             )
         return "\n".join(lines)
+
+    def _display(self):
+        f = self.distinct_frequencies_rad_s()
+        brief = [f"{len(self.modes)} eigenvalues", f"{self.n_rigid_body} rigid-body"]
+        if f.size:
+            brief.append(f"{f.min():.4g}–{f.max():.4g} rad/s")
+        return Display("ModalAnalysis", brief, [
+            (f"mode {i + 1} ({'+'.join(m.dominant_states)})",
+             f"{m.frequency_rad_s:.4g} rad/s, damping {m.damping_ratio:.3g}")
+            for i, m in enumerate(self.modes)])
 
 
 def modal_analysis(plant, *, states=None, zero_rtol: float = 1e-6) -> ModalAnalysis:

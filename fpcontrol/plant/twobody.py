@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..errors import DesignError, EquilibriumError, ModelError
 from .backends import NUMPY, Backend
 from .dipole import cross3, dot3
@@ -93,6 +94,7 @@ def hill_matrices(mean_motion: float) -> tuple[np.ndarray, np.ndarray]:
     return C_r, C_v
 
 
+@displayed
 class TwoBody:
     """A chaser flux-pinned to a free target: two rigid bodies, one image model.
 
@@ -513,11 +515,16 @@ class TwoBody:
         rel = self.relative_states(x)
         return self.interface.gaps(rel[..., 0:3], rel[..., 6:10])
 
-    def __repr__(self) -> str:
-        return (f"TwoBody(chaser {self.chaser.mass:g} kg, target {self.target.mass:g} kg, "
-                f"{self.interface.n_magnets} magnet(s), {self.interface.n_superconductors} "
-                f"superconductor(s), {len(self.interface.coils)} coil(s), {self.n_inputs} "
-                f"input(s), n = {self.mean_motion:g} rad/s)")
+    def _display(self):
+        return Display("TwoBody", [f"chaser {self.chaser.mass:g} kg", f"target {self.target.mass:g} kg",
+                                   f"{self.interface.n_magnets} magnet(s)",
+                                   f"{len(self.interface.coils)} coil(s)",
+                                   f"n = {self.mean_motion:g} rad/s"], [
+            ("chaser mass (kg)", float(self.chaser.mass)), ("target mass (kg)", float(self.target.mass)),
+            ("magnets", self.interface.n_magnets), ("superconductors", self.interface.n_superconductors),
+            ("coils", len(self.interface.coils)), ("inputs", self.n_inputs),
+            ("mean motion (rad/s)", float(self.mean_motion)),
+        ])
 
 
 # ---------------------------------------------------------------------------- kinematics

@@ -4,7 +4,8 @@ Every function takes results gathered by :mod:`fpcontrol.report.collect` and ret
 :class:`Figure`: an inline PNG (``data:`` URI, so the HTML is self-contained and WeasyPrint
 fetches nothing) with a title and a caption that says what to look at. Nothing here
 computes a result: unit conversions for the axes (m → mm, fractions → %) are the only
-arithmetic. Matplotlib runs on the Agg back end; user strings are drawn as plain text
+arithmetic. Figures are built without pyplot (the user's
+back end is never switched; saving renders with Agg); user strings are drawn as plain text
 (mathtext is switched off for them).
 """
 
@@ -15,13 +16,12 @@ import io
 from dataclasses import dataclass
 
 import matplotlib
-
-matplotlib.use("Agg", force=False)
-import matplotlib.patches  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.artist
+import matplotlib.patches
+import matplotlib.ticker
+import numpy as np
+from matplotlib.figure import Figure as _MplFigure
+from matplotlib.lines import Line2D
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
            "time_history_figure", "loop_figure", "monte_carlo_figure", "DPI", "WIDTH_IN"]
@@ -77,7 +77,6 @@ def _plain(text: str) -> str:
 def _encode(fig) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.04)
-    plt.close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
@@ -131,8 +130,9 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(np.max(hi - lo), 1.0))
     arrow = 0.16 * span
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.75), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.75), layout="constrained")
+        axes = fig.subplots(1, 3)
         for ax, (an, bn, a, b) in zip(axes, _VIEWS, strict=True):
             top_view = (a, b) == (0, 1)
             half = 0.6 * span
@@ -248,8 +248,9 @@ def envelope_figure(envelope) -> Figure:
         The paper's Figs. 5–9 in one grid, with the 1 % and 5 % levels and their crossings.
     """
     levels = tuple(envelope.levels)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(2, 3, figsize=(WIDTH_IN, 4.6), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 4.6), layout="constrained")
+        axes = fig.subplots(2, 3)
         for ax, (name, axe) in zip(axes.ravel(), envelope.axes.items(), strict=True):
             rot = axe.unit == "rad"
             scale, unit = (1e3, "mrad") if rot else (1e3, "mm")
@@ -342,8 +343,9 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
     -------
     Figure
     """
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(WIDTH_IN, 3.3), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 3.3), layout="constrained")
+        ax = fig.subplots()
         ol = np.asarray(open_loop, dtype=complex)
         ax.plot(ol.real, ol.imag, "x", ms=8, mew=1.6, color="k", label="open loop (plant)",
                 zorder=6)
@@ -407,8 +409,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         n = min(len(r.t), len(r.linear_t))
         diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
     dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 5.5), layout="constrained", sharex=True)
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 5.5), layout="constrained")
+        axes = fig.subplots(3, 2, sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):
             col = _AXIS_COLORS[c]
@@ -504,8 +507,8 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
     ncol = 3 if m > 2 else m
     nrow = -(-m // ncol)
     w = np.asarray(omega, dtype=float)
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
         grid = fig.add_gridspec(2 * nrow, ncol, height_ratios=[1.0, 0.8] * nrow)
         for j, name in enumerate(names):
             r, c = divmod(j, ncol)
@@ -557,7 +560,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
             ax_m.set_ylabel("|ℓ| (dB)")
             ax_p.set_ylabel("∠ℓ (deg)")
             ax_p.set_xlabel("ω (rad/s)")
-            plt.setp(ax_m.get_xticklabels(), visible=False)
+            matplotlib.artist.setp(ax_m.get_xticklabels(), visible=False)
         handles = [
             Line2D([], [], color="#555555", ls="-", label="discrete (ZOH, delay z⁻ᵈ)"),
             Line2D([], [], color="#555555", ls="--", lw=0.9, label="continuous (Padé delay)"),
@@ -602,8 +605,8 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
     b = bands
     t = np.asarray(b.t)
     lo_i, mid_i, hi_i = 0, len(b.percentiles) // 2, len(b.percentiles) - 1
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 6.0), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 6.0), layout="constrained")
         grid = fig.add_gridspec(3, 3, height_ratios=[1.0, 1.0, 0.9])
         panels = []
         for row, (arr, amin, amax, off, unit, sym) in enumerate((

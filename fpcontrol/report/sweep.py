@@ -35,10 +35,7 @@ def plot_sweep(columns: dict, params, out_dir) -> list[Path]:
     -------
     list of Path
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     out = []
     valid = np.asarray(columns["valid"], dtype=bool)
@@ -49,7 +46,8 @@ def plot_sweep(columns: dict, params, out_dir) -> list[Path]:
         groups: dict = {}
         for i in range(x.size):
             groups.setdefault(tuple(columns[o.key][i] for o in others), []).append(i)
-        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True, constrained_layout=True)
+        fig = Figure(figsize=(7, 6.5), layout="constrained")
+        ax1, ax2 = fig.subplots(2, 1, sharex=True)
         for g, idx in list(groups.items())[:6]:
             idx = np.array([i for i in idx if valid[i]], dtype=int)
             if idx.size == 0:
@@ -78,6 +76,5 @@ def plot_sweep(columns: dict, params, out_dir) -> list[Path]:
             ax.grid(True, alpha=0.3)
         path = Path(out_dir) / plot_name(q.key)
         fig.savefig(path, dpi=110)
-        plt.close(fig)
         out.append(path)
     return out

@@ -42,6 +42,7 @@ from enum import Enum
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..controllers.status import SolveStatus
 from ..errors import SimulationError, SolverStatusError
 from ..plant.batch import BatchGeometry, stack_interfaces
@@ -367,6 +368,7 @@ def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=N
 
 
 # ---------------------------------------------------------------------------- results
+@displayed
 @dataclass(frozen=True)
 class ClosedLoopResult:
     """One closed-loop run on the nonlinear model, with the linear prediction.
@@ -429,6 +431,19 @@ class ClosedLoopResult:
         """Largest position difference nonlinear − linear over the common samples, m."""
         n = min(len(self.t), len(self.linear_t))
         return float(np.max(np.abs(self.dx[:n, 0:3] - self.linear_dx[:n, 0:3])))
+
+    def _display(self):
+        m = self.metrics
+        end = self.status.value + (f" ({self.lost_reason})" if self.lost_reason else "")
+        return Display("ClosedLoopResult", [f"{len(self.t)} samples", f"{self.t[-1]:g} s", end,
+                                            f"overshoot {m.overshoot_pct:.3g} %",
+                                            f"min gap {m.min_gap_mm:.4g} mm"], [
+            ("samples", len(self.t)), ("duration (s)", float(self.t[-1])), ("status", end),
+            ("settling time (s)", float(m.settling_time_s)), ("overshoot (%)", float(m.overshoot_pct)),
+            ("peak error (mm)", float(m.peak_error_mm)), ("min gap (mm)", float(m.min_gap_mm)),
+            ("max effort (%)", float(m.max_effort_pct)), ("saturated samples (%)", float(m.saturated_pct)),
+            ("integrator", self.integrator), ("wall time (s)", float(self.wall_time_s)),
+        ])
 
 
 @dataclass(frozen=True)

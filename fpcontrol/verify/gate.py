@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._format import fmt, unit_text
 from ..design.requirements import Requirements, Uncertainty
 from ..errors import DesignError
@@ -115,6 +116,7 @@ def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
     return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
+@displayed
 @dataclass
 class Verdict:
     """Everything verified for one design.
@@ -232,6 +234,18 @@ class Verdict:
         """Whether the verified (or the manoeuvre's) controller is designed on the linear
         model: anything but the nonlinear MPC (a custom gain is linear)."""
         return (self.maneuver_controller if maneuver else self.controller) != "nmpc"
+
+    def _display(self):
+        failed = self.failures
+        brief = [repr(self.design), self.status_text, f"{len(self.results)} requirement(s)",
+                 f"controller {self.controller}"]
+        if failed:
+            brief.insert(2, "failed: " + ", ".join(r.name for r in failed[:3])
+                         + (" …" if len(failed) > 3 else ""))
+        return Display("Verdict", brief, [("design", self.design), ("status", self.status_text),
+                                          ("controller", self.controller)]
+                       + [(r.name, ("pass" if r.passed else "FAIL") + f": {r.text}")
+                          for r in self.results])
 
 
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,

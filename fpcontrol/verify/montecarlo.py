@@ -32,6 +32,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._json import jsonable
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
@@ -488,6 +489,7 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
                     identity=identity, unit="run", cost_s=cost)
 
 
+@displayed
 @dataclass(frozen=True)
 class MonteCarloResult:
     """Statistics of a Monte Carlo verification.
@@ -547,6 +549,17 @@ class MonteCarloResult:
             "campaign": None if self.campaign is None else self.campaign.to_dict(),
             "store": None if self.store is None else str(self.store),
         })
+
+    def _display(self):
+        return Display("MonteCarloResult", [f"{self.runs} runs", f"seed {self.seed}",
+                                            f"pass {self.pass_rate_pct:.4g} %",
+                                            f"{self.lost_pinning} lost pinning",
+                                            f"{self.wall_time_s:.3g} s"], [
+            ("runs", self.runs), ("seed", self.seed), ("pass rate (%)", float(self.pass_rate_pct)),
+            ("lost pinning", self.lost_pinning), ("integrator", self.integrator),
+            ("wall time (s)", float(self.wall_time_s)),
+        ] + [(f"{k} worst", f"{v.get('worst')} (threshold {v.get('threshold')} {v.get('unit', '')})")
+             for k, v in self.per_requirement.items()])
 
 
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
