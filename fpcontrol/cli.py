@@ -15,6 +15,7 @@ import sys
 import argcomplete
 
 from . import __version__
+from ._progress import NORMAL, QUIET, VERBOSE, configure
 from .commands import COMMANDS
 from .errors import FPControlError, SystemDependencyError
 
@@ -30,11 +31,17 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library.",
     )
     parser.add_argument("--version", action="version", version=f"fpcontrol {__version__}")
+    talk = argparse.ArgumentParser(add_help=False)
+    loud = talk.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", dest="verbosity", action="store_const", const=QUIET,
+                      default=NORMAL, help="print results and errors only (no stage log, no bars)")
+    loud.add_argument("-v", "--verbose", dest="verbosity", action="store_const", const=VERBOSE,
+                      help="also log when each stage starts")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMANDS:
         mod = importlib.import_module(f"fpcontrol.commands.{name}")
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP, parents=[talk])
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -60,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2
         return int(e.code) if e.code is not None else EXIT_OK
+    configure(args.verbosity)  # the stage log on stderr: bars on a terminal, timestamped lines otherwise
     try:
         return int(args._run(args))
     except SystemDependencyError as e:

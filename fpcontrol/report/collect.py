@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._progress import stage
 from ..controllers import synthesize
 from ..design import Design
 from ..errors import FPControlError
@@ -351,7 +352,8 @@ def _stage(what: str, fn, *args, **kwargs):
     from ..errors import CampaignError
 
     try:
-        return fn(*args, **kwargs)
+        with stage(what):
+            return fn(*args, **kwargs)
     except CampaignError:
         raise
     except FPControlError as e:

@@ -28,6 +28,7 @@ from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescap
 
 from .._files import staged_directory
 from .._format import fmt
+from .._progress import stage
 from ..errors import ReportError, SystemDependencyError
 from ..plant.states import LINEAR_STATE_UNIT
 from . import figures as _fig
@@ -344,8 +345,10 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
     with staged_directory(target, files, ReportError) as tmp:
         if data is None:
             data = collect_report(design, runs=runs, seed=seed)
-        html = render_html(data)
-        (tmp / "report.html").write_text(html, encoding="utf-8")
+        with stage("HTML (figures and page)"):
+            html = render_html(data)
+            (tmp / "report.html").write_text(html, encoding="utf-8")
         if pdf:
-            render_pdf(html, tmp / "report.pdf")
+            with stage("PDF"):
+                render_pdf(html, tmp / "report.pdf")
     return target

@@ -65,6 +65,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._progress import LOGGER, bars_allowed, logged
 from ..errors import CampaignError
 
 __all__ = ["Campaign", "CampaignOptions", "CampaignResult", "CampaignStats", "CampaignStore",
@@ -424,8 +425,11 @@ class Progress:
 
     def __init__(self, label: str, total: int, unit: str = "run", enabled: bool | None = None,
                  stream=None):
+        self.own_stream = stream is None
         self.stream = stream or sys.stderr
         self.label, self.total, self.unit = label, int(total), unit
+        if enabled is None:
+            enabled = bars_allowed()  # -q on the command line: no bar, no lines
         self.silent = enabled is False
         tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.bar = None
@@ -447,7 +451,7 @@ class Progress:
         if self.bar is not None:
             self.bar.write(text, file=self.stream)
         else:
-            print(text, file=self.stream, flush=True)
+            self._line(text)
 
     def skip(self, n: int) -> None:
         """``n`` items were read from the store (not counted in the rate)."""
@@ -485,8 +489,14 @@ class Progress:
             rate = (now - self.start_done) / dt if dt > 0 else math.inf
             left = (self.total - now) / rate if rate > 0 else math.inf
             eta = "" if not math.isfinite(left) or now >= self.total else f", ETA {_duration(left)}"
-            print(f"{self.label}: {100 * now / self.total:.0f} % ({int(now)}/{self.total} {self.unit}s), "
-                  f"{rate:.4g} {self.unit}s/s{eta}", file=self.stream, flush=True)
+            self._line(f"{self.label}: {100 * now / self.total:.0f} % ({int(now)}/{self.total} "
+                       f"{self.unit}s), {rate:.4g} {self.unit}s/s{eta}")
+
+    def _line(self, text: str) -> None:
+        if self.own_stream and logged():  # the command line's stage log: timestamped
+            LOGGER.info("%s", text)
+        else:
+            print(text, file=self.stream, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -688,6 +688,7 @@ def simulate_closed_loop(
     settling_band: float = 2e-6,
     min_gap_required: float | None = None,
     linear_prediction: bool = True,
+    progress=None,
 ) -> ClosedLoopResult:
     """Fly a controller against the nonlinear image model (one run, histories kept).
 
@@ -716,6 +717,9 @@ def simulate_closed_loop(
         Metric settings (see :mod:`fpcontrol.verify.metrics`).
     linear_prediction : bool
         Also run the linear model with the same controller.
+    progress : callable, optional
+        ``progress(done_fraction)`` after every sample (e.g. a
+        :class:`fpcontrol._progress.Steps`); its ``close()``, if any, is called at the end.
 
     Returns
     -------
@@ -767,7 +771,12 @@ def simulate_closed_loop(
                        reference=scenario.reference, n_steps=n_steps, dt=dt,
                        delay=int(scenario.delay_samples), limits=limits, saturate=scenario.saturate,
                        noise_std=scenario.noise_std, contact_gap=cg, escape=esc)
-    final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True)
+    tick = None if progress is None else (lambda k: progress(k / n_steps))
+    try:
+        final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True, progress=tick)
+    finally:
+        if hasattr(progress, "close"):
+            progress.close()
     status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
     message = messages[0] or f"completed {n_steps * dt:.6g} s"
     metrics = acc.finish(reason, [message])[0]

@@ -36,6 +36,7 @@ import numpy as np
 
 from .._display import Display, displayed
 from .._format import fmt, unit_text
+from .._progress import Steps, stage
 from ..design.requirements import Requirements, Uncertainty
 from ..errors import DesignError
 from .closedloop import (
@@ -297,8 +298,11 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     man = design.control.maneuver
     fly = man is not None and maneuver
     wanted = {req.controller} | ({man.controller} if fly else set())
-    cs = controllers if controllers is not None else synthesize(
-        design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
+    if controllers is not None:
+        cs = controllers
+    else:
+        with stage("synthesize"):
+            cs = synthesize(design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
     plant = cs.plant
     reference = cs.reference if req.reference is None else req.reference
     if controller is None:
@@ -324,8 +328,9 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         scales = None
     # margins, both forms
     for disc in (True, False):
-        m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
-                         input_scale=limits, state_scale=scales)
+        with stage(f"margins ({'discrete' if disc else 'continuous'})"):
+            m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
+                             input_scale=limits, state_scale=scales)
         verdict.margins[m.form] = m
         verdict.results.append(RequirementResult(
             name=f"closed_loop_stable[{m.form}]", measured=m.spectral_abscissa,
@@ -337,9 +342,11 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     eq = loop_equilibrium(plant)  # for a free target: the chaser relative to the target
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
-    nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
-                                   settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
-                                   min_gap_required=req.min_gap)
+    with stage(f"nominal run ({name}, {req.duration:g} s)"):
+        nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
+                                       settling_band_pct=req.settling_band_pct,
+                                       settling_band=req.settling_band, min_gap_required=req.min_gap,
+                                       progress=Steps("nominal run"))
     verdict.nominal = nominal
     verdict.results += check_metrics(nominal.metrics, req)
     # Monte Carlo
@@ -347,9 +354,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         if unc is None:
             raise DesignError(f"{where}: [requirements] min_pass_rate_pct needs an [uncertainty] table")
         if monte_carlo:
-            mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                 reference=reference, progress=progress, workers=workers,
-                                 bands=bands, campaign=campaign)
+            with stage("Monte Carlo"):
+                mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
+                                     reference=reference, progress=progress, workers=workers,
+                                     bands=bands, campaign=campaign)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -359,16 +367,19 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             verdict.results.append(judge("min_pass_rate_pct", "min_pass_rate_pct", mc.pass_rate_pct,
                                          req.thresholds["min_pass_rate_pct"], detail))
     elif unc is not None and monte_carlo and runs:
-        verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                              reference=reference, progress=progress, workers=workers,
-                                              bands=bands, campaign=campaign)
+        with stage("Monte Carlo"):
+            verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
+                                                  reference=reference, progress=progress,
+                                                  workers=workers, bands=bands, campaign=campaign)
     # the manoeuvre
     if man is not None and not maneuver:
         verdict.unjudged.append("[control.maneuver] was not flown (maneuver=False)")
     elif man is not None:
         mreq = req.maneuver
         verdict.maneuver_controller = man.controller
-        verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples, requirements=mreq)
+        with stage(f"manoeuvre ({man.controller}, {man.duration:g} s)"):
+            verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples,
+                                            requirements=mreq, progress=Steps("manoeuvre"))
         if mreq is None or not mreq.thresholds:
             verdict.unjudged.append("[control.maneuver] is flown but no [requirements.maneuver] "
                                     "thresholds judge it")
@@ -384,7 +395,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
 
 
 def fly_maneuver(design, controllers, *, delay_samples: int = 0,
-                 requirements=None) -> ClosedLoopResult | None:
+                 requirements=None, progress=None) -> ClosedLoopResult | None:
     """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
 
     The named controller starts at the manoeuvre's offset and rotation from the equilibrium
@@ -427,7 +438,7 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
         "settling_band_pct": requirements.settling_band_pct, "settling_band": requirements.settling_band,
         "min_gap_required": requirements.min_gap}
     return simulate_closed_loop(design.model, plant, controllers[man.controller], scen,
-                                integrator="dop853", **band)
+                                integrator="dop853", progress=progress, **band)
 
 
 def format_table(verdict: Verdict) -> str:
