@@ -44,6 +44,8 @@ __all__ = ["__version__", *sorted(_WHERE)]
 
 
 def __getattr__(name: str):
+    if name in _SUBMODULES:  # fpcontrol.plot.poles(...) without importing fpcontrol.plot first
+        return _importlib.import_module(f".{name}", __name__)
     module = _WHERE.get(name)
     if module is None:
         raise AttributeError(f"module 'fpcontrol' has no attribute {name!r}")
@@ -52,5 +54,8 @@ def __getattr__(name: str):
     return value
 
 
+_SUBMODULES = frozenset({"plant", "design", "controllers", "verify", "report", "plot", "errors"})
+
+
 def __dir__():
-    return sorted(set(__all__) | {"plant", "design", "controllers", "verify", "report", "errors"})
+    return sorted(set(__all__) | _SUBMODULES)

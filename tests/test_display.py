@@ -14,22 +14,17 @@ from pathlib import Path
 
 import pytest
 
-import fpcontrol
 from fpcontrol._display import MAX_REPR_CHARS, Display, displayed
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def pipeline():
-    design = fpcontrol.load_design(ROOT / "designs" / "zhu2018_table1.toml")
-    plant = fpcontrol.linearize(design.interface, sample_time=design.sample_time)
-    modes = fpcontrol.modal_analysis(plant)
-    envelope = fpcontrol.validity_envelope(design.interface, n=21)
-    controllers = fpcontrol.synthesize(design, plant)
-    verdict = fpcontrol.verify_design(design, runs=4, controllers=controllers, maneuver=False)
-    objects = {"Design": design, "Interface": design.interface, "LinearPlant": plant,
-               "ModalAnalysis": modes, "Envelope": envelope, "ControllerSet": controllers,
+def pipeline(table1_pipeline):
+    p = table1_pipeline
+    verdict, controllers = p["verdict"], p["controllers"]
+    objects = {"Design": p["design"], "Interface": p["design"].interface, "LinearPlant": p["plant"],
+               "ModalAnalysis": p["modes"], "Envelope": p["envelope"], "ControllerSet": controllers,
                "Verdict": verdict, "ClosedLoopResult": verdict.nominal}
     if verdict.monte_carlo is not None:
         objects["MonteCarloResult"] = verdict.monte_carlo

@@ -24,7 +24,7 @@ import fpcontrol
 ROOT = Path(fpcontrol.__file__).parent
 LAYERS = {
     "errors": 0, "_checks": 0, "_files": 0, "_json": 0, "_format": 0, "_display": 0, "_progress": 0,
-    "plant": 1, "design": 2, "controllers": 3, "verify": 4, "report": 5, "commands": 6,
+    "plant": 1, "design": 2, "controllers": 3, "verify": 4, "report": 5, "plot": 5, "commands": 6,
     "cli": 7, "__main__": 8,
 }
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -130,6 +129,6 @@ def test_a_failing_stage_says_it_stopped():
     _progress.LOGGER.addHandler(keep)
     _progress.LOGGER.setLevel(logging.INFO)
     with pytest.raises(ZeroDivisionError), _progress.stage("margins"):
-        1 / 0
+        raise ZeroDivisionError("a stage that fails")
     _progress.LOGGER.removeHandler(keep)
     assert len(lines) == 1 and lines[0].startswith("margins stopped after ")

@@ -114,7 +114,7 @@ def test_html_is_self_contained_with_embedded_figures(zhu_report):
     ids = re.findall(r'<figure id="fig-([a-z_]+)"', html)
     assert ids == ["configuration", "envelope", "poles", "loops", "closed_loop", "monte_carlo"]
     assert len(imgs) == len(ids)
-    assert all(src.startswith("data:image/png;base64,") for src in imgs)
+    assert all(src.startswith("data:image/svg+xml;base64,") for src in imgs)  # vector figures
     # nothing to fetch: no external URLs, no linked stylesheets or scripts
     assert not re.search(r'(src|href)="(https?:|//|file:)', html)
     assert "<link" not in html and "<script" not in html

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import base64
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import matplotlib
 import matplotlib.artist
@@ -60,13 +60,16 @@ class Figure:
     caption : str
         What the figure shows and what to look at. Plain text (escaped by the template).
     uri : str
-        ``data:image/png;base64,...``.
+        ``data:image/svg+xml;base64,...``: vector graphics, sharp at any zoom and in print.
+    figure : matplotlib.figure.Figure or None
+        The drawing itself (what :mod:`fpcontrol.plot` hands to a user).
     """
 
     key: str
     title: str
     caption: str
     uri: str
+    figure: object = field(default=None, repr=False, compare=False)
 
 
 def _plain(text: str) -> str:
@@ -75,9 +78,12 @@ def _plain(text: str) -> str:
 
 
 def _encode(fig) -> str:
+    """The figure as an SVG ``data:`` URI (text drawn as paths, so no font is needed to show
+    it; no date in the file, so the same figure gives the same bytes)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.04)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "fpcontrol"}):
+        fig.savefig(buf, format="svg", bbox_inches="tight", pad_inches=0.04, metadata={"Date": None})
+    return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 # ---------------------------------------------------------------------------- configuration
@@ -222,7 +228,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
         "mobile images coincide when the equilibrium is the field-cooling pose, and separate "
         "by twice the sag under a load."
     )
-    return Figure("configuration", title, caption, uri)
+    return Figure("configuration", title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- envelope
@@ -319,7 +325,7 @@ def envelope_figure(envelope) -> Figure:
         "beyond those perturbations the linear plant, and any controller designed on it, "
         "should not be trusted." + zb + ("." if zb else "")
     )
-    return Figure("envelope", "Validity envelope of the linear model", caption, uri)
+    return Figure("envelope", "Validity envelope of the linear model", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- poles
@@ -367,7 +373,7 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
         "without control), and no closed-loop pole so fast that the sample time cannot "
         "resolve it."
     )
-    return Figure("poles", "Closed-loop pole map", caption, uri)
+    return Figure("poles", "Closed-loop pole map", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- time histories
@@ -474,7 +480,7 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         "linear envelope; inputs inside their limits; the gap staying above its required "
         f"minimum.{frame} Outcome: {r.message}."
     )
-    return Figure(key, title, caption, uri)
+    return Figure(key, title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- margins
@@ -579,7 +585,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
         "scaled by before it goes unstable; sharp peaks at the pinning frequencies, where the "
         "loop is barely damped."
     )
-    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri)
+    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- Monte Carlo
@@ -665,4 +671,4 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
         "nominal run (dashed) — a wide or late band means the requirements hold only for part "
         "of the uncertainty; the worst gap staying above the required minimum; no run lost."
     )
-    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
+    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri, fig)
