@@ -119,7 +119,28 @@ def test_html_is_self_contained_with_embedded_figures(zhu_report):
     assert not re.search(r'(src|href)="(https?:|//|file:)', html)
     assert "<link" not in html and "<script" not in html
     reader = pypdf.PdfReader(str(zhu_report / "report.pdf"))
-    assert sum(len(page.images) for page in reader.pages) >= len(imgs)
+    # the figures are SVG, drawn in the PDF as vector paths: no raster image at all
+    assert sum(len(page.images) for page in reader.pages) == 0
+
+
+def test_pdf_outline_names_the_design_then_the_sections(zhu_report):
+    outline = pypdf.PdfReader(str(zhu_report / "report.pdf")).outline
+    top = outline[0]
+    assert top.title == "zhu2018_table1 — fpcontrol design report"  # not "...reportzhu2018_table1"
+    children = next(x for x in outline[1:] if isinstance(x, list))
+    titles = [c.title for c in children if not isinstance(c, list)]
+    assert titles[0].startswith("Contents") and any(t.startswith("1 Configuration") for t in titles)
+
+
+def test_summary_page_has_key_figures(zhu_report, zhu_data):
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    head = html[: html.index("</header>")]
+    v = zhu_data.verification
+    for text in ("controller that flies", "worst margins", "disk margin", "95 % Wilson interval",
+                 "open risks"):
+        assert text in head, text
+    lo, hi = v.monte_carlo.pass_interval_pct
+    assert 0.0 <= lo <= v.monte_carlo.pass_rate_pct <= hi <= 100.0
 
 
 def test_user_strings_are_escaped(zhu_report):

@@ -147,6 +147,43 @@ def _envelope_flags(data: ReportData) -> list[str]:
     return out
 
 
+#: A passing requirement this close to its limit (fraction of the threshold) is an open risk.
+RISK_FRACTION = 0.10
+
+
+def _open_risks(verdict) -> list[str]:
+    """Passing requirements within :data:`RISK_FRACTION` of their threshold, closest first."""
+    from .._format import quantity
+
+    out = []
+    for r in verdict.results:
+        th, m = r.threshold, r.measured
+        if not r.passed or th is None or not math.isfinite(th) or th == 0.0 or not math.isfinite(m):
+            continue
+        slack = (th - m) / abs(th) if r.comparison == "max" else (m - th) / abs(th)
+        if 0.0 <= slack < RISK_FRACTION:
+            need = "at most" if r.comparison == "max" else "at least"
+            out.append((slack, f"{r.name}: {quantity(m, r.unit)} against {need} {quantity(th, r.unit)}"))
+    return [text for _, text in sorted(out)]
+
+
+def _worst_margins(verdict) -> list[tuple[str, str]]:
+    """(what, value) of the worst margins over both forms of the loop."""
+    forms = list(verdict.margins.values())
+    if not forms:
+        return []
+
+    def worst(attr):
+        return min(forms, key=lambda m: getattr(m, attr))
+
+    g, p, d, z = (worst("gain_margin_db"), worst("phase_margin_deg"), worst("disk_margin"),
+                  worst("damping_ratio"))
+    return [("gain margin", f"{_num(g.gain_margin_db, 3)} dB ({g.form})"),
+            ("phase margin", f"{_num(p.phase_margin_deg, 3)} deg ({p.form})"),
+            ("disk margin", f"{_num(d.disk_margin, 3)} ({d.form})"),
+            ("damping ratio", f"{_num(z.damping_ratio, 3)} ({z.form})")]
+
+
 def _environment() -> Environment:
     env = Environment(
         loader=PackageLoader("fpcontrol.report", "templates"),
@@ -168,6 +205,8 @@ def _environment() -> Environment:
     env.globals["status_class"] = _status_class
     env.globals["failing_in"] = _failing_in
     env.globals["envelope_flags"] = _envelope_flags
+    env.globals["open_risks"] = _open_risks
+    env.globals["worst_margins"] = _worst_margins
     return env
 
 

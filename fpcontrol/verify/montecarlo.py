@@ -44,7 +44,8 @@ from .requirements import check_metrics
 
 __all__ = ["MonteCarloResult", "MonteCarloBands", "MonteCarloTask", "run_monte_carlo",
            "monte_carlo_campaign", "monte_carlo_chunk", "metrics_columns", "metrics_from_table",
-           "perturbed_interface", "sample_runs", "summarize", "PERCENTILES", "bands_of", "CHUNK_RUNS"]
+           "perturbed_interface", "sample_runs", "summarize", "PERCENTILES", "bands_of", "CHUNK_RUNS",
+           "wilson_interval"]
 
 #: Runs per chunk: a batched controller (LQR/LQI) amortizes the per-sample Python overhead
 #: over the batch (Table I, 2 s: 31 ms/run at 100 runs, 11 ms/run at 1000); a controller
@@ -489,6 +490,33 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
                     identity=identity, unit="run", cost_s=cost)
 
 
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion, in percent (scipy's ``binomtest``).
+
+    Unlike the normal approximation it stays inside [0, 100] and is not empty at 0 or
+    ``trials`` successes (100 of 100 passing runs give about [96.3, 100] %).
+
+    Parameters
+    ----------
+    successes, trials : int
+        Passing runs and all runs.
+    confidence : float
+        Two-sided confidence level (0.95: z = 1.96).
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound, %; ``(nan, nan)`` without trials.
+    """
+    from scipy.stats import binomtest
+
+    n, k = int(trials), int(successes)
+    if n <= 0:
+        return math.nan, math.nan
+    ci = binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return 100.0 * float(ci.low), 100.0 * float(ci.high)
+
+
 @displayed
 @dataclass(frozen=True)
 class MonteCarloResult:
@@ -534,6 +562,11 @@ class MonteCarloResult:
     campaign: CampaignStats | None = field(repr=False, default=None)
     store: object = None
     inputs: tuple = field(repr=False, default=())
+
+    @property
+    def pass_interval_pct(self) -> tuple[float, float]:
+        """Wilson 95 % interval of the pass rate, % (:func:`wilson_interval`)."""
+        return wilson_interval(int(np.count_nonzero(self.passed)), self.runs)
 
     @cached_property
     def metrics(self) -> list:
