@@ -15,4 +15,5 @@ COMMANDS = [
     "sweep",
     "init",
     "completion",
+    "schema",
 ]
