@@ -148,8 +148,8 @@ def _reference_designs() -> list[Path]:
 def _node(rec: _Recorder, path: tuple) -> dict:
     props = {}
     for key, spec in sorted(rec.keys.get(path, {}).items()):
-        child = (*path, key + "[]") if spec.get("type") == "array" and spec.get("items") == {"type": "object"} \
-            else (*path, key)
+        of_tables = spec.get("type") == "array" and spec.get("items") == {"type": "object"}
+        child = (*path, key + "[]") if of_tables else (*path, key)
         if spec.get("type") == "object" or child in rec.keys or child in rec.closed:
             sub = _node(rec, child)
             props[key] = ({"type": "array", "items": sub} if child[-1].endswith("[]") else sub)
