@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench clean report
+.PHONY: install test lint bench clean report docs
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 lint: $(STAMP)
-	$(PY) -m ruff check fpcontrol tests benchmarks designs _build_designs.py
+	$(PY) -m ruff check fpcontrol tests benchmarks designs docs/examples _build_designs.py
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q
@@ -34,5 +34,11 @@ report: $(STAMP)
 		$(VENV)/bin/fpcontrol report "$$d" --runs $(REPORT_RUNS) || exit 1; \
 	done
 
+# The documentation site in site/: getting started, physics and conventions, the example
+# notebooks executed, and the API reference generated from the numpydoc docstrings.
+docs: $(STAMP)
+	$(VENV)/bin/pip install --quiet -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis site
