@@ -20,7 +20,7 @@ BOOKS = {
             "compare the natural frequencies with the paper's Table II (under the authors' "
             "convention, `convention=\"zhu2018\"`)."),
         new_code_cell(
-            "import fpcontrol\n"
+            "import fpcontrol\n\n"
             "design = fpcontrol.load_design('../../designs/zhu2018_table1.toml')\n"
             "design"),
         new_code_cell(
@@ -47,7 +47,7 @@ BOOKS = {
             "design's controllers, verify the declared one on the nonlinear image model (margins, "
             "nominal run, a small Monte Carlo) and look at the run."),
         new_code_cell(
-            "import fpcontrol\n"
+            "import fpcontrol\n\n"
             "design = fpcontrol.load_design('../../designs/lab_gravity.toml')\n"
             "plant = fpcontrol.linearize(design.interface, sample_time=design.sample_time)\n"
             "controllers = fpcontrol.synthesize(design, plant)\n"
@@ -58,6 +58,7 @@ BOOKS = {
             "verdict"),
         new_code_cell(
             "from fpcontrol.verify.gate import format_table\n"
+            "\n"
             "print(format_table(verdict))\n"
             "assert verdict.status == 'PASS'"),
         new_code_cell("fpcontrol.plot.time_history(verdict.nominal, design)"),
@@ -71,7 +72,7 @@ BOOKS = {
             "thrusters. We look at the configuration, the controllers' poles and the nominal "
             "verification of the LQI law (the report adds the MPC docking manoeuvre)."),
         new_code_cell(
-            "import fpcontrol\n"
+            "import fpcontrol\n\n"
             "design = fpcontrol.load_design('../../designs/cubesat_docking.toml')\n"
             "fpcontrol.plot.configuration(design)"),
         new_code_cell(
@@ -79,8 +80,9 @@ BOOKS = {
             "controllers = fpcontrol.synthesize(design, plant, nmpc=False)\n"
             "fpcontrol.plot.poles(plant, controllers)"),
         new_code_cell(
-            "verdict = fpcontrol.verify_design(design, controllers=controllers, runs=4, maneuver=False)\n"
             "from fpcontrol.verify.gate import format_table\n"
+            "\n"
+            "verdict = fpcontrol.verify_design(design, controllers=controllers, runs=4, maneuver=False)\n"
             "print(format_table(verdict))"),
     ],
     "04_free_target.ipynb": [
@@ -90,15 +92,16 @@ BOOKS = {
             "design against a free 12 kg target with four coils, in low Earth orbit: the "
             "relative plant's modes beside the fixed target's, and the target's recoil."),
         new_code_cell(
-            "import fpcontrol\n"
+            "import fpcontrol\n\n"
             "design = fpcontrol.load_design('../../designs/cubesat_free_target.toml')\n"
             "design.model"),
         new_code_cell(
             "relative = fpcontrol.linearize(design, sample_time=design.sample_time)\n"
             "fixed = fpcontrol.linearize(design.interface)\n"
             "print('relative plant :', relative)\n"
-            "print('relative modes, rad/s:', fpcontrol.modal_analysis(relative).distinct_frequencies_rad_s().round(3))\n"
-            "print('fixed target    :', fpcontrol.modal_analysis(fixed).distinct_frequencies_rad_s().round(3))"),
+            "for what, plant in (('relative', relative), ('fixed target', fixed)):\n"
+            "    f = fpcontrol.modal_analysis(plant).distinct_frequencies_rad_s()\n"
+            "    print(f'{what:>12} modes, rad/s:', f.round(3))"),
     ],
 }
 

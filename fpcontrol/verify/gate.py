@@ -412,6 +412,8 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
     requirements : ManeuverRequirements, optional
         ``[requirements.maneuver]``: its reference band and required gap set the run's
         metrics (settling into the band, the gap violation); the defaults otherwise.
+    progress : callable, optional
+        ``progress(done_fraction)`` during the run (see :func:`simulate_closed_loop`).
 
     Returns
     -------
