@@ -4,7 +4,8 @@ Every function takes results gathered by :mod:`fpcontrol.report.collect` and ret
 :class:`Figure`: an inline PNG (``data:`` URI, so the HTML is self-contained and WeasyPrint
 fetches nothing) with a title and a caption that says what to look at. Nothing here
 computes a result: unit conversions for the axes (m → mm, fractions → %) are the only
-arithmetic. Matplotlib runs on the Agg back end; user strings are drawn as plain text
+arithmetic. Figures are built without pyplot (the user's
+back end is never switched; saving renders with Agg); user strings are drawn as plain text
 (mathtext is switched off for them).
 """
 
@@ -12,16 +13,15 @@ from __future__ import annotations
 
 import base64
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import matplotlib
-
-matplotlib.use("Agg", force=False)
-import matplotlib.patches  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.artist
+import matplotlib.patches
+import matplotlib.ticker
+import numpy as np
+from matplotlib.figure import Figure as _MplFigure
+from matplotlib.lines import Line2D
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
            "time_history_figure", "loop_figure", "monte_carlo_figure", "DPI", "WIDTH_IN"]
@@ -60,13 +60,16 @@ class Figure:
     caption : str
         What the figure shows and what to look at. Plain text (escaped by the template).
     uri : str
-        ``data:image/png;base64,...``.
+        ``data:image/svg+xml;base64,...``: vector graphics, sharp at any zoom and in print.
+    figure : matplotlib.figure.Figure or None
+        The drawing itself (what :mod:`fpcontrol.plot` hands to a user).
     """
 
     key: str
     title: str
     caption: str
     uri: str
+    figure: object = field(default=None, repr=False, compare=False)
 
 
 def _plain(text: str) -> str:
@@ -75,10 +78,12 @@ def _plain(text: str) -> str:
 
 
 def _encode(fig) -> str:
+    """The figure as an SVG ``data:`` URI (text drawn as paths, so no font is needed to show
+    it; no date in the file, so the same figure gives the same bytes)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.04)
-    plt.close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "fpcontrol"}):
+        fig.savefig(buf, format="svg", bbox_inches="tight", pad_inches=0.04, metadata={"Date": None})
+    return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 # ---------------------------------------------------------------------------- configuration
@@ -131,8 +136,9 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(np.max(hi - lo), 1.0))
     arrow = 0.16 * span
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.75), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.75), layout="constrained")
+        axes = fig.subplots(1, 3)
         for ax, (an, bn, a, b) in zip(axes, _VIEWS, strict=True):
             top_view = (a, b) == (0, 1)
             half = 0.6 * span
@@ -222,7 +228,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
         "mobile images coincide when the equilibrium is the field-cooling pose, and separate "
         "by twice the sag under a load."
     )
-    return Figure("configuration", title, caption, uri)
+    return Figure("configuration", title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- envelope
@@ -248,8 +254,9 @@ def envelope_figure(envelope) -> Figure:
         The paper's Figs. 5–9 in one grid, with the 1 % and 5 % levels and their crossings.
     """
     levels = tuple(envelope.levels)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(2, 3, figsize=(WIDTH_IN, 4.6), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 4.6), layout="constrained")
+        axes = fig.subplots(2, 3)
         for ax, (name, axe) in zip(axes.ravel(), envelope.axes.items(), strict=True):
             rot = axe.unit == "rad"
             scale, unit = (1e3, "mrad") if rot else (1e3, "mm")
@@ -318,7 +325,7 @@ def envelope_figure(envelope) -> Figure:
         "beyond those perturbations the linear plant, and any controller designed on it, "
         "should not be trusted." + zb + ("." if zb else "")
     )
-    return Figure("envelope", "Validity envelope of the linear model", caption, uri)
+    return Figure("envelope", "Validity envelope of the linear model", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- poles
@@ -342,8 +349,9 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
     -------
     Figure
     """
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(WIDTH_IN, 3.3), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 3.3), layout="constrained")
+        ax = fig.subplots()
         ol = np.asarray(open_loop, dtype=complex)
         ax.plot(ol.real, ol.imag, "x", ms=8, mew=1.6, color="k", label="open loop (plant)",
                 zorder=6)
@@ -365,7 +373,7 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
         "without control), and no closed-loop pole so fast that the sample time cannot "
         "resolve it."
     )
-    return Figure("poles", "Closed-loop pole map", caption, uri)
+    return Figure("poles", "Closed-loop pole map", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- time histories
@@ -407,8 +415,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         n = min(len(r.t), len(r.linear_t))
         diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
     dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 5.5), layout="constrained", sharex=True)
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 5.5), layout="constrained")
+        axes = fig.subplots(3, 2, sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):
             col = _AXIS_COLORS[c]
@@ -471,7 +480,7 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         "linear envelope; inputs inside their limits; the gap staying above its required "
         f"minimum.{frame} Outcome: {r.message}."
     )
-    return Figure(key, title, caption, uri)
+    return Figure(key, title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- margins
@@ -504,8 +513,8 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
     ncol = 3 if m > 2 else m
     nrow = -(-m // ncol)
     w = np.asarray(omega, dtype=float)
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
         grid = fig.add_gridspec(2 * nrow, ncol, height_ratios=[1.0, 0.8] * nrow)
         for j, name in enumerate(names):
             r, c = divmod(j, ncol)
@@ -557,7 +566,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
             ax_m.set_ylabel("|ℓ| (dB)")
             ax_p.set_ylabel("∠ℓ (deg)")
             ax_p.set_xlabel("ω (rad/s)")
-            plt.setp(ax_m.get_xticklabels(), visible=False)
+            matplotlib.artist.setp(ax_m.get_xticklabels(), visible=False)
         handles = [
             Line2D([], [], color="#555555", ls="-", label="discrete (ZOH, delay z⁻ᵈ)"),
             Line2D([], [], color="#555555", ls="--", lw=0.9, label="continuous (Padé delay)"),
@@ -576,7 +585,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
         "scaled by before it goes unstable; sharp peaks at the pinning frequencies, where the "
         "loop is barely damped."
     )
-    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri)
+    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- Monte Carlo
@@ -602,8 +611,8 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
     b = bands
     t = np.asarray(b.t)
     lo_i, mid_i, hi_i = 0, len(b.percentiles) // 2, len(b.percentiles) - 1
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 6.0), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 6.0), layout="constrained")
         grid = fig.add_gridspec(3, 3, height_ratios=[1.0, 1.0, 0.9])
         panels = []
         for row, (arr, amin, amax, off, unit, sym) in enumerate((
@@ -662,4 +671,4 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
         "nominal run (dashed) — a wide or late band means the requirements hold only for part "
         "of the uncertainty; the worst gap staying above the required minimum; no run lost."
     )
-    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
+    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri, fig)
