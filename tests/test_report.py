@@ -449,3 +449,54 @@ def test_free_target_section_shows_both_bodies(zhu_data):
     # the target's rows of the parameter table
     assert any(g == "target" and q == "mass" for g, q, _, _ in data.parameters)
     assert any(g.startswith("coil ") for g, _, _, _ in data.parameters)
+
+
+# ---------------------------------------------------------------------------- page layout
+#: The least a page may be filled unless it ends a section (issue 19: no half-empty pages).
+MIN_FILL = 0.60
+
+
+def _page_fill(html: str) -> list[tuple[float, bool]]:
+    """(filled fraction of the content area, ends a section) of every rendered page.
+
+    The fill is the lowest text line, table row or image on the page below the top of the
+    content area (running header and footer excluded); a page ends a section when the next
+    page opens with a section heading (an outline entry of level 2 at its top) or it is the
+    last page.
+    """
+    import weasyprint
+    from weasyprint.formatting_structure import boxes as B
+
+    doc = weasyprint.HTML(string=html, base_url="data:,").render()
+    out = []
+    for i, page in enumerate(doc.pages):
+        pb = page._page_box
+        top, height = pb.content_box_y(), pb.height
+        bottom = top
+        stack = [c for c in pb.children if not isinstance(c, B.MarginBox)]
+        while stack:
+            box = stack.pop()
+            if isinstance(box, B.LineBox | B.ReplacedBox) or getattr(box, "element_tag", "") == "tr":
+                bottom = max(bottom, box.position_y + box.margin_height())
+            stack.extend(getattr(box, "children", []))
+        nxt = doc.pages[i + 1] if i + 1 < len(doc.pages) else None
+        ends = nxt is None or any(level == 2 and y <= top + 40.0
+                                  for level, _label, (_x, y), _state in nxt.bookmarks)
+        out.append(((bottom - top) / height, ends))
+    return out
+
+
+def test_no_half_empty_page_inside_a_section(zhu_report):
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    pages = _page_fill(html)
+    assert len(pages) >= 8
+    thin = [(k + 1, round(f, 2)) for k, (f, ends) in enumerate(pages) if f < MIN_FILL and not ends]
+    assert not thin, f"pages under {MIN_FILL:.0%} filled inside a section: {thin}"
+
+
+def test_the_fill_measure_sees_an_empty_page():
+    # the checker can fail: a forced break after one line leaves a page ~3 % full in a section
+    html = ("<html><body><h2>1 A</h2><p>one line</p><p style='break-before: page'>next</p>"
+            + "<p>filler</p>" * 80 + "</body></html>")
+    pages = _page_fill(html)
+    assert pages[0][0] < 0.1 and not pages[0][1]

@@ -160,6 +160,8 @@ def _open_risks(verdict) -> list[str]:
         th, m = r.threshold, r.measured
         if not r.passed or th is None or not math.isfinite(th) or th == 0.0 or not math.isfinite(m):
             continue
+        if r.name.endswith("pinning") or r.name.startswith("closed_loop_stable"):
+            continue  # yes/no verdicts: a stable loop's spectral radius is no slack to a limit
         slack = (th - m) / abs(th) if r.comparison == "max" else (m - th) / abs(th)
         if 0.0 <= slack < RISK_FRACTION:
             need = "at most" if r.comparison == "max" else "at least"
