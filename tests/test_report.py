@@ -500,3 +500,13 @@ def test_the_fill_measure_sees_an_empty_page():
             + "<p>filler</p>" * 80 + "</body></html>")
     pages = _page_fill(html)
     assert pages[0][0] < 0.1 and not pages[0][1]
+
+
+def test_round_off_is_shown_as_zero(zhu_report):
+    # Table I's modes are undamped: Re λ is round-off (~1e-14 against |λ| ~ 146 rad/s) and
+    # must read 0, as must the ~1e-18 deg attitude error of a run that never rotates
+    html = re.sub(r'data:image/[^"]+', "", (zhu_report / "report.html").read_text(encoding="utf-8"))
+    modes = html[html.index('id="modes"'):html.index('id="envelope"')]
+    assert not re.search(r"e−1[3-9]", modes), re.findall(r"[-−\d.]+e−1[3-9]", modes)
+    runs = html[html.index('id="closed_loop"'):]
+    assert not re.search(r"e−1[6-9] deg|e−1[6-9]</td><td[^>]*>deg", runs)
