@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench clean report sources
+.PHONY: install test lint bench clean report sources docs
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,7 +27,7 @@ $(SOURCES)/.fetched: $(STAMP)
 sources: $(SOURCES)/.fetched
 
 lint: $(STAMP)
-	$(PY) -m ruff check fpcontrol tests benchmarks designs _build_designs.py
+	$(PY) -m ruff check fpcontrol tests benchmarks designs docs/examples _build_designs.py
 
 test: $(STAMP) $(SOURCES)/.fetched lint
 	$(PY) -m pytest -q
@@ -46,5 +46,11 @@ report: $(STAMP)
 		$(VENV)/bin/fpcontrol report "$$d" --runs $(REPORT_RUNS) || exit 1; \
 	done
 
+# The documentation site in site/: getting started, physics and conventions, the example
+# notebooks executed, and the API reference generated from the numpydoc docstrings.
+docs: $(STAMP)
+	$(VENV)/bin/pip install --quiet -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis site

@@ -16,4 +16,5 @@ COMMANDS = [
     "sweep",
     "init",
     "completion",
+    "schema",
 ]
