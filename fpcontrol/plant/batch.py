@@ -99,6 +99,10 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         tables += ["_coil_pair_pos", "_coil_pair_base", "_coil_pair_unit"]
     for attr in tables:
         setattr(out, attr, comps(attr))
+    if any(i._src_mobile is not None for i in items):  # thermal states: per-run image masks
+        ones = np.ones(first._M * first._K)
+        out._src_mobile = (np.stack([ones if i._src_mobile is None else i._src_mobile[0]
+                                     for i in items]),)
     out.body = _StackedBody(per_run(i.body.mass for i in items),
                             np.stack([i.body.inertia for i in items]))
     out.translational_damping = per_run(i.translational_damping for i in items)

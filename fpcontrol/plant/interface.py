@@ -45,8 +45,15 @@ mobile term and the magnets' ½ terms against the coil's mobile image add up by
 reciprocity). Forces between a coil, its own images and the superconductors are internal
 to the target. ``docs/free_target.md`` has the derivation and its checks.
 
-With no superconductor at all (an interface of "warm" superconductors, or a body in free
-flight) the image terms vanish; coils still act directly.
+With no superconductor at all (a body in free flight) the image terms vanish; coils still
+act directly.
+
+Thermal states (``thermal_states``, one per superconductor): ``"field_cooled"`` is the model
+above; ``"zero_field_cooled"`` is the Meissner limit of a superconductor cooled far from any
+magnet (Kordyuk 1998): mobile images only, no frozen image, so the force is repulsive;
+``"warm"`` is a normal-state plate: no image, no force, but still a surface a magnet can
+touch. :meth:`Interface.field_cooled_at` is the cooling event: a new interface whose frozen
+images are set from the pose at the cooling instant (``docs/capture.md``).
 """
 
 from __future__ import annotations
@@ -78,7 +85,12 @@ __all__ = [
     "Coil",
     "Interface",
     "MIN_GAP_M",
+    "THERMAL_STATES",
 ]
+
+#: Thermal states of a superconductor: no image at all; mobile images only (Meissner limit);
+#: frozen and mobile images (the field-cooled image model).
+THERMAL_STATES = ("warm", "zero_field_cooled", "field_cooled")
 
 _MIN_SEPARATION_M = 1e-9
 #: Kinds of :class:`Actuator`.
@@ -424,6 +436,10 @@ class Interface:
     coils : sequence of Coil, optional
         Electromagnets fixed in the superconductors' frame; their current or voltage
         inputs are ``"coil_current"`` / ``"coil_voltage"`` actuators.
+    thermal_states : sequence of str, optional
+        One of :data:`THERMAL_STATES` per superconductor; all ``"field_cooled"`` by default.
+        Only field-cooled superconductors hold frozen images (set at the field-cooling
+        pose); warm ones act on nothing but still bound the gaps.
 
     Raises
     ------
@@ -448,7 +464,15 @@ class Interface:
         external_force=(0.0, 0.0, 0.0),
         external_torque=(0.0, 0.0, 0.0),
         coils: Sequence[Coil] = (),
+        thermal_states: Sequence[str] | None = None,
     ):
+        self._init_kwargs = dict(
+            body=body, magnets=tuple(magnets), superconductors=tuple(superconductors),
+            field_cooling_position=field_cooling_position,
+            field_cooling_quaternion=field_cooling_quaternion, gravity=gravity,
+            translational_damping=translational_damping, rotational_damping=rotational_damping,
+            actuators=tuple(actuators), external_force=external_force,
+            external_torque=external_torque, coils=tuple(coils))
         if not isinstance(body, RigidBody):
             raise DesignError(f"Interface body must be a RigidBody, not {type(body).__name__}")
         self.body = body
@@ -503,8 +527,92 @@ class Interface:
         if len(set(cnames)) != len(cnames) or set(cnames) & set(mnames):
             raise DesignError(f"coil names {cnames} must be unique and differ from the magnet "
                               f"names {mnames}")
+        if thermal_states is None:
+            thermal_states = ("field_cooled",) * len(self.superconductors)
+        elif isinstance(thermal_states, str):
+            raise DesignError(f"thermal_states must be a sequence of {THERMAL_STATES}, one per "
+                              f"superconductor, not the string {thermal_states!r}")
+        states = tuple(thermal_states)
+        if len(states) != len(self.superconductors):
+            raise DesignError(f"thermal_states has {len(states)} entries; the interface has "
+                              f"{len(self.superconductors)} superconductor(s)")
+        for s, st in zip(self.superconductors, states, strict=True):
+            if st not in THERMAL_STATES:
+                raise DesignError(f"thermal state {st!r} of superconductor {s.name!r} must be one "
+                                  f"of {', '.join(THERMAL_STATES)}")
+        self.thermal_states = states
         self._build_tables()
         self._check_geometry()
+
+    # ------------------------------------------------------------------ thermal states
+    @property
+    def all_field_cooled(self) -> bool:
+        """Every superconductor field-cooled (the paper's model)."""
+        return all(st == "field_cooled" for st in self.thermal_states)
+
+    @property
+    def n_field_cooled(self) -> int:
+        """Number of field-cooled superconductors (those holding frozen images)."""
+        return sum(st == "field_cooled" for st in self.thermal_states)
+
+    def with_thermal_states(self, thermal_states: Sequence[str], *, field_cooling_position=None,
+                            field_cooling_quaternion=None) -> Interface:
+        """The same interface with other thermal states (and optionally a new cooling pose).
+
+        Parameters
+        ----------
+        thermal_states : sequence of str
+            One of :data:`THERMAL_STATES` per superconductor.
+        field_cooling_position : (3,) array, m, optional
+            New centre-of-mass position at field cooling; the current one by default.
+        field_cooling_quaternion : (4,) array, optional
+            New attitude at field cooling, scalar last; the current one by default.
+
+        Returns
+        -------
+        Interface
+        """
+        kw = dict(self._init_kwargs)
+        if field_cooling_position is not None:
+            kw["field_cooling_position"] = field_cooling_position
+        if field_cooling_quaternion is not None:
+            kw["field_cooling_quaternion"] = field_cooling_quaternion
+        return Interface(**kw, thermal_states=tuple(thermal_states))
+
+    def field_cooled_at(self, position, quaternion, superconductors=None) -> Interface:
+        """The cooling event: superconductors become field-cooled at the pose given.
+
+        The frozen images of the returned interface are set from ``position`` and
+        ``quaternion`` (the pose at the cooling instant); superconductors already
+        field-cooled keep that state but take the new pose too (one cooling pose per
+        interface).
+
+        Parameters
+        ----------
+        position : (3,) array, m
+            Centre-of-mass position at the cooling instant.
+        quaternion : (4,) array
+            Attitude at the cooling instant, scalar last.
+        superconductors : sequence of int, optional
+            Indices of the superconductors cooled; all by default.
+
+        Returns
+        -------
+        Interface
+
+        Raises
+        ------
+        DesignError
+            A magnet on or behind a superconductor surface at that pose, or a bad index.
+        """
+        which = range(self.n_superconductors) if superconductors is None else superconductors
+        states = list(self.thermal_states)
+        for k in which:
+            if not 0 <= int(k) < len(states):
+                raise DesignError(f"superconductor index {k} out of range 0..{len(states) - 1}")
+            states[int(k)] = "field_cooled"
+        return self.with_thermal_states(states, field_cooling_position=position,
+                                        field_cooling_quaternion=quaternion)
 
     # ------------------------------------------------------------------ set-up
     def _build_tables(self):
@@ -543,6 +651,11 @@ class Interface:
         d = np.sum((pj - O[kk]) * nn, axis=1, keepdims=True)
         fpos = pj - 2.0 * d * nn
         fmom = -(mj - 2.0 * np.sum(mj * nn, axis=1, keepdims=True) * nn)
+        states = np.array(self.thermal_states, dtype=object).reshape(K)
+        fmom = fmom * (states[kk] == "field_cooled").astype(float)[:, None]  # no frozen image
+        mobile = (states[kk] != "warm").astype(float)
+        # per source: 1 where the superconductor has mobile images (None: all have)
+        self._src_mobile = None if np.all(mobile == 1.0) else (mobile.copy(),)
         self._frozen_positions = fpos  # (S, 3)
         self._frozen_moments = fmom
         g = self._pair_source
@@ -614,7 +727,7 @@ class Interface:
         gaps = self.gaps(self.fc_position, self.fc_quaternion)  # (M, K)
         for i, m in enumerate(self.magnets):
             for k, s in enumerate(self.superconductors):
-                if gaps[i, k] <= MIN_GAP_M:
+                if gaps[i, k] <= MIN_GAP_M and self.thermal_states[k] == "field_cooled":
                     raise DesignError(
                         f"magnet {m.name!r} is {gaps[i, k] * 1e3:.3g} mm from superconductor "
                         f"{s.name!r} at the field-cooling pose: it must be in front of the surface "
@@ -687,6 +800,13 @@ class Interface:
     def frozen_images(self) -> tuple[np.ndarray, np.ndarray]:
         """Frozen-image positions (m) and moments (A·m²), shape ``(K*M, 3)``, order (k, j)."""
         return self._frozen_positions.copy(), self._frozen_moments.copy()
+
+    def mobile_image_weights(self) -> np.ndarray:
+        """1 for each mobile image that acts, 0 for a warm superconductor's, ``(K*M,)``,
+        order (k, j)."""
+        if self._src_mobile is None:
+            return np.ones(self._M * self._K)
+        return np.asarray(self._src_mobile[0], dtype=float).copy()
 
     def field_cooled_state(self) -> np.ndarray:
         """The 13-state vector at rest at the field-cooling pose."""
@@ -819,6 +939,9 @@ class Interface:
         mn = dot3(mj, nk)
         mob_pos = tuple(pj[c] - 2.0 * d * nk[c] for c in range(3))
         mob_mom = tuple(mj[c] - 2.0 * mn * nk[c] for c in range(3))
+        if self._src_mobile is not None:  # warm superconductors: no mobile image
+            w = C(self._src_mobile[0])
+            mob_mom = tuple(w * mob_mom[c] for c in range(3))
         return mob_pos, mob_mom
 
     def _currents(self, u):
@@ -1083,8 +1206,9 @@ class Interface:
         return tuple(u[..., i] for i in range(nu))
 
     def __repr__(self) -> str:
+        states = "" if self.all_field_cooled else f" {list(self.thermal_states)},"
         return (
-            f"Interface({self._M} magnet(s), {self._K} superconductor(s), "
+            f"Interface({self._M} magnet(s), {self._K} superconductor(s),{states} "
             f"mass {self.body.mass:g} kg, {self.n_inputs} input(s))"
         )
 

@@ -299,8 +299,10 @@ def wrench_jacobian(interface: Interface, position, quaternion, u=None):
     d = np.einsum("sc,sc->s", pos[jj] - points[kk], normals[kk])
     mpos = pos[jj] - 2.0 * d[:, None] * normals[kk]
     mmom = np.einsum("sij,sj->si", S[kk], mom[jj])
+    w_mob = interface.mobile_image_weights()  # 0 for a warm superconductor's images
     Jmp = np.einsum("sij,sjk->sik", S[kk], Jp[jj])  # (M*K, 3, nc)
     Jmm = np.einsum("sij,sjk->sik", S[kk], Ja[jj])
+    mmom, Jmm = mmom * w_mob[:, None], Jmm * w_mob[:, None, None]
     # pairs: target i, source s (frozen then mobile)
     nS = M * K
     ti = np.repeat(np.arange(M), nS)

@@ -297,6 +297,9 @@ def zhu2018_matrices(
             f"convention 'zhu2018' needs the magnet at the centre of mass; magnet {mag.name!r} "
             f"is at {mag.position.tolist()} m: use convention 'physical'"
         )
+    if not interface.all_field_cooled:
+        raise ModelError("convention 'zhu2018' is the paper's field-cooled model; this interface "
+                         f"has thermal states {list(interface.thermal_states)}: use 'physical'")
     eq = find_equilibrium(interface) if equilibrium is None else equilibrium
     _, arm, pos, mom, _ = magnet_geometry(interface, eq.position, eq.quaternion, eq.inputs)
     arm, pos, mom = arm[0], pos[0], mom[0]

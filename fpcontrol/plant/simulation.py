@@ -77,9 +77,12 @@ class Segment:
         ``escape_distance`` from its field-cooled position) or ``"failed"`` (the integrator
         gave up; see ``message``).
     t_event : float or None, s
-        When the contact or escape happened.
+        When the contact, escape or guard happened.
     message : str
         The integrator's own account.
+    guard : int or None
+        Status ``"guard"``: the index of the guard (:meth:`EventIntegrator.integrate`) that
+        fired, located by the integrator's root finding; the segment ends there.
     """
 
     t: np.ndarray
@@ -87,6 +90,7 @@ class Segment:
     status: str
     t_event: float | None
     message: str
+    guard: int | None = None
 
     @property
     def x_final(self) -> np.ndarray:
@@ -117,7 +121,8 @@ class EventIntegrator:
         Gap at which the contact event fires; 0: at the surface.
     escape_distance : float, m, optional
         Magnet excursion at which the escape event fires. Default: five times the
-        smallest field-cooling gap (no escape without a superconductor).
+        smallest field-cooling gap (no escape without a field-cooled superconductor: a warm
+        or zero-field-cooled one holds no well to leave).
     extra_rate : (13,) or (26,) array, optional
         Constant term added to the state derivative, e.g. a disturbance force over the
         mass in entries 3:6 and ``I⁻¹`` times a body torque in entries 10:13.
@@ -150,13 +155,13 @@ class EventIntegrator:
             raise SimulationError(f"contact_gap = {contact_gap!r} m must be finite and >= 0")
         self.contact_gap = float(contact_gap)
         if escape_distance is None:
-            if itf.n_superconductors:
+            if itf.n_field_cooled:
                 gap_fc = itf.gaps(itf.fc_position, itf.fc_quaternion).min()
                 escape_distance = 5.0 * float(gap_fc)
             else:
                 escape_distance = np.inf  # no superconductor: no well to leave
         if not (escape_distance > 0.0
-                and (np.isfinite(escape_distance) or not itf.n_superconductors)):
+                and (np.isfinite(escape_distance) or not itf.n_field_cooled)):
             raise SimulationError(f"escape_distance = {escape_distance!r} m must be finite and > 0")
         self.escape_distance = float(escape_distance)
         if extra_rate is None:
@@ -170,8 +175,8 @@ class EventIntegrator:
         self._f = dynamics_function(interface)
         self._fc_positions, _ = itf.magnet_states(itf.fc_position, itf.fc_quaternion)
 
-    def integrate(self, x0, t_span, u=None, *, t_eval=None) -> Segment:
-        """Integrate one span with a constant input; stop at contact or escape.
+    def integrate(self, x0, t_span, u=None, *, t_eval=None, guards=(), max_step=np.inf) -> Segment:
+        """Integrate one span with a constant input; stop at contact, escape or a guard.
 
         Parameters
         ----------
@@ -183,6 +188,15 @@ class EventIntegrator:
             Constant input (N, N·m, A); zero by default.
         t_eval : array, s, optional
             Output times inside ``t_span``; by default the integrator's own steps.
+        guards : sequence of callables, optional
+            ``g(t, x) -> float``; a guard fires where it falls through zero (located by
+            the integrator's root finding, not at an output time) and ends the segment
+            with status ``"guard"`` (e.g. the cooling event of :mod:`fpcontrol.plant.thermal`).
+            The segment's last state is then the state at that instant. Events are seen
+            where they change sign between two steps: bound ``max_step`` when a guard can
+            hold only briefly (the integrator's steps in free flight are long).
+        max_step : float, s
+            Largest integrator step.
 
         Returns
         -------
@@ -215,17 +229,38 @@ class EventIntegrator:
 
         contact.terminal = escaped.terminal = True
         contact.direction = escaped.direction = -1
-        events = (contact, escaped) if itf.n_superconductors else ()
+        events = [contact] if itf.n_superconductors else []
+        kinds = ["contact"] if itf.n_superconductors else []
+        if itf.n_superconductors and np.isfinite(escape):
+            events.append(escaped)
+            kinds.append("escaped")
+        for ig, g in enumerate(guards):
+            def event(t, x, g=g):
+                return float(g(t, x))
+            event.terminal, event.direction = True, -1
+            events.append(event)
+            kinds.append(ig)
         sol = solve_ivp(rhs, tuple(t_span), np.asarray(x0, dtype=float), method=self.method,
-                        t_eval=t_eval, rtol=self.rtol, atol=self.atol, events=events)
-        status, t_event = "completed", None
+                        t_eval=t_eval, rtol=self.rtol, atol=self.atol, events=events or None,
+                        max_step=max_step)
+        status, t_event, guard = "completed", None, None
+        t_out, x_out = sol.t, sol.y.T
         if sol.status == -1:
             status = "failed"
         elif sol.status == 1:
-            which = 0 if sol.t_events[0].size else 1
-            status = ("contact", "escaped")[which]
+            which = min((float(te[0]), i) for i, te in enumerate(sol.t_events) if te.size)[1]
             t_event = float(sol.t_events[which][0])
-        return Segment(t=sol.t, x=sol.y.T, status=status, t_event=t_event, message=sol.message)
+            if isinstance(kinds[which], int):
+                status, guard = "guard", kinds[which]
+                # end the segment exactly at the guard's root
+                xe = sol.y_events[which][0]
+                keep = t_out < t_event
+                t_out = np.append(t_out[keep], t_event)
+                x_out = np.vstack([x_out[keep], xe])
+            else:
+                status = kinds[which]
+        return Segment(t=t_out, x=x_out, status=status, t_event=t_event, message=sol.message,
+                       guard=guard)
 
 
 def simulate(

@@ -162,6 +162,17 @@ class TwoBody:
         self._It = tuple(tuple(float(v) for v in row) for row in It)
         self._Itinv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(It))
 
+    def with_interface(self, interface: Interface) -> TwoBody:
+        """The same two bodies over another image model (e.g. after a cooling event).
+
+        Parameters
+        ----------
+        interface : Interface
+            The new image model, in the target's frame.
+        """
+        return TwoBody(interface, self.target, target_actuators=self.target_actuators,
+                       mean_motion=self.mean_motion)
+
     # ------------------------------------------------------------------ sizes and names
     @property
     def chaser(self) -> RigidBody:
