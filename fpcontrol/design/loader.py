@@ -22,6 +22,7 @@ from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody,
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.twobody import TwoBody
 from ._toml import Table
+from .capture import CaptureSettings, check_sequence, read_capture
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 from .target import TargetSettings, read_orbit, read_target
@@ -65,6 +66,12 @@ class Design:
     model : Interface or TwoBody
         What the nonlinear runs integrate: the interface for a fixed target, the
         :class:`~fpcontrol.plant.twobody.TwoBody` (chaser, free target, orbit) otherwise.
+        Its superconductors are field-cooled at ``[field_cooling]``: the pinned plant the
+        controllers are designed on.
+    capture : CaptureSettings or None
+        ``[capture]`` and its ``[[sequence]]``: a capture from a distance, starting at
+        ``initial_state`` with the superconductors in ``capture.thermal_states``
+        (:mod:`fpcontrol.design.capture`); None without one.
     """
 
     name: str
@@ -79,6 +86,7 @@ class Design:
     source: Path | None = None
     target: TargetSettings | None = None
     model: Interface | TwoBody | None = None
+    capture: CaptureSettings | None = None
 
     def __post_init__(self):
         if self.model is None:
@@ -156,7 +164,7 @@ _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
     "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "target",
-    "orbit",
+    "orbit", "capture", "sequence",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -391,6 +399,20 @@ def _read(data: dict, where: str) -> Design:
                               f"[control.maneuver] duration_s = {control.maneuver.duration:g}")
     unc_t = top.table("uncertainty")
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
+    cap_t = top.table("capture")
+    seq_t = top.array_of_tables("sequence")
+    capture = None
+    if cap_t is not None or seq_t:
+        if not seq_t:
+            raise DesignError(f"{where}: [capture] needs a [[sequence]] of phases (approach, cool, "
+                              "capture, hold)")
+        capture = read_capture(cap_t, seq_t, len(scs))
+        declared = ["lqr", "dlqr"] + (["lqi", "dlqi"] if control.lqi is not None else []) \
+            + (["mpc"] if control.mpc is not None else []) + (["nmpc"] if control.nmpc is not None else [])
+        check_sequence(capture, declared, where=where)
+    if requirements is not None and requirements.capture is not None and capture is None:
+        raise DesignError(f"{where}: [requirements.capture] judges a capture sequence, but the design "
+                          "declares no [capture] / [[sequence]]")
     top.finish(_TOP_KEYS)
 
     if target is not None:
@@ -434,6 +456,7 @@ def _read(data: dict, where: str) -> Design:
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
         source=None if where == "<string>" else Path(where), target=target, model=model,
+        capture=capture,
     )
 
 

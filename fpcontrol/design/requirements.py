@@ -78,6 +78,9 @@ __all__ = [
     "TIME_DOMAIN_KEYS",
     "MARGIN_KEYS",
     "CONTROLLER_NAMES",
+    "CaptureRequirements",
+    "CAPTURE_REQUIREMENT_KEYS",
+    "read_capture_requirements",
     "read_requirements",
     "read_uncertainty",
 ]
@@ -118,7 +121,91 @@ RENAMED_KEYS = {"max_saturated_pct": "max_saturation_pct"}
 
 _SCENARIO_KEYS = ("controller", "duration_s", "initial_offset_mm", "initial_rotation_deg",
                   "delay_samples", "settling_band_pct", "settling_band_mm", "reference_offset_mm",
-                  "reference_rotation_deg", "maneuver")
+                  "reference_rotation_deg", "maneuver", "capture")
+
+#: Thresholds of ``[requirements.capture]``, judged on the flown ``[[sequence]]``:
+#: name -> (comparison, unit, what is measured).
+CAPTURE_REQUIREMENT_KEYS = {
+    "max_time_to_capture_s": ("max", "s", "time from the start to the end of the capture phase"),
+    "max_speed_at_cooling_mm_s": ("max", "mm/s", "relative speed at the cooling instant"),
+    "min_gap_mm": ("min", "mm", "smallest magnet-to-superconductor gap over the whole sequence"),
+    "max_final_position_error_mm": ("max", "mm", "distance from the docked pose at the end"),
+    "max_final_attitude_error_deg": ("max", "deg", "rotation from the docked attitude at the end"),
+    "max_delta_v_mm_s": ("max", "mm/s", "thruster impulse over the chaser's mass, whole sequence"),
+    "min_capture_probability_pct": ("min", "%", "lower end of the Wilson 95 % interval of the "
+                                                "Monte Carlo capture probability"),
+}
+_CAPTURE_MC_KEYS = ("runs", "seed", "navigation_error_mm", "speed_error_mm_s",
+                    "attitude_error_deg", "cooling_delay_s")
+
+
+@dataclass(frozen=True)
+class CaptureRequirements:
+    """``[requirements.capture]``: thresholds on the flown sequence and its Monte Carlo.
+
+    Every judged sequence must end captured (held in the well, no contact, no escape, no
+    timeout); the thresholds add to that.
+
+    Attributes
+    ----------
+    thresholds : dict of str to float
+        By key of :data:`CAPTURE_REQUIREMENT_KEYS` (file units).
+    runs : int
+        Monte Carlo runs (0: none).
+    seed : int
+    navigation_error : float, m
+        Half-width (uniform, per axis) of the position error at the cooling instant: the
+        pose the guard believes differs from the true one by this.
+    speed_error : float, m/s
+        Half-width (per axis) of the velocity error at the start of the approach.
+    attitude_error : float, rad
+        Half-width (per axis) of the attitude error at the start.
+    cooling_delay : float, s
+        Largest extra delay of the cooling event (uniform in ``[0, cooling_delay]``).
+    """
+
+    thresholds: dict = field(default_factory=dict)
+    runs: int = 0
+    seed: int = 1
+    navigation_error: float = 0.0
+    speed_error: float = 0.0
+    attitude_error: float = 0.0
+    cooling_delay: float = 0.0
+
+
+def read_capture_requirements(t) -> CaptureRequirements:
+    """Read ``[requirements.capture]`` (a key-tracking table of the design loader).
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking ``[requirements.capture]`` table.
+
+    Returns
+    -------
+    CaptureRequirements
+    """
+    allowed = tuple(CAPTURE_REQUIREMENT_KEYS) + _CAPTURE_MC_KEYS
+    t.check_keys(allowed)
+    thresholds = {}
+    for key, (cmp, _, _) in CAPTURE_REQUIREMENT_KEYS.items():
+        if t.has(key):
+            v = t.number(key, nonneg=True)
+            if key.endswith("_pct") and v > 100.0:
+                raise t.error(key, v, "must be <= 100")
+            thresholds[key] = float(v)
+    runs = t.integer("runs", 0, minimum=0)
+    if "min_capture_probability_pct" in thresholds and runs < 1:
+        raise t.error("runs", runs, "must be >= 1: min_capture_probability_pct needs Monte Carlo runs")
+    seed = t.integer("seed", 1, minimum=0)
+    out = CaptureRequirements(
+        thresholds=thresholds, runs=runs, seed=seed,
+        navigation_error=1e-3 * t.number("navigation_error_mm", 0.0, nonneg=True),
+        speed_error=1e-3 * t.number("speed_error_mm_s", 0.0, nonneg=True),
+        attitude_error=math.radians(t.number("attitude_error_deg", 0.0, nonneg=True)),
+        cooling_delay=t.number("cooling_delay_s", 0.0, nonneg=True))
+    t.finish(allowed)
+    return out
 
 
 @dataclass(frozen=True)
@@ -174,6 +261,8 @@ class Requirements:
         ``reference_rotation_deg``); None: the design's ``[control.reference]``.
     maneuver : ManeuverRequirements or None
         ``[requirements.maneuver]``; None when absent.
+    capture : CaptureRequirements or None
+        ``[requirements.capture]``; None when absent.
     envelope_bound : (6,) array or None
         The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad) that
         ``max_envelope_fraction`` is judged against. Not read from the file: the
@@ -191,11 +280,13 @@ class Requirements:
     reference: np.ndarray | None = None
     maneuver: ManeuverRequirements | None = None
     envelope_bound: np.ndarray | None = None
+    capture: CaptureRequirements | None = None
 
     @property
     def declared(self) -> bool:
         """Whether any threshold is declared (here or in ``[requirements.maneuver]``)."""
-        return bool(self.thresholds) or (self.maneuver is not None and bool(self.maneuver.thresholds))
+        return (bool(self.thresholds) or (self.maneuver is not None and bool(self.maneuver.thresholds))
+                or self.capture is not None)
 
     @property
     def time_domain(self) -> dict:
@@ -366,11 +457,13 @@ def read_requirements(t) -> Requirements:
                       "applies to controllers designed on the linear model, not controller = 'nmpc'")
     mt = t.table("maneuver")
     maneuver = None if mt is None else read_maneuver_requirements(mt)
+    ct = t.table("capture")
+    capture = None if ct is None else read_capture_requirements(ct)
     t.finish(allowed)
     return Requirements(controller=controller, duration=duration, initial_offset=offset,
                         initial_rotation=rotation, delay_samples=delay, settling_band_pct=band_pct,
                         settling_band=band, thresholds=thresholds, reference=reference,
-                        maneuver=maneuver)
+                        maneuver=maneuver, capture=capture)
 
 
 _UNCERTAINTY_KEYS = (
