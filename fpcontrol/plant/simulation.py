@@ -375,8 +375,11 @@ def pose_in_superconductor_frame(model, x):
     quaternion : (..., 4) array
     """
     if isinstance(model, TwoBody):
-        rel = model.relative_states(x)
-        return rel[..., 0:3], rel[..., 6:10]
+        from .twobody import relative_pose
+
+        x = np.asarray(x, dtype=float)
+        rho, q = relative_pose(tuple(x[..., i] for i in range(26)))  # the pose only: no rates
+        return np.stack(rho, axis=-1), np.stack(q, axis=-1)
     return x[..., :3], x[..., 6:10]
 
 

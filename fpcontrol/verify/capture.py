@@ -250,7 +250,7 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
     integ = S.warm_integrator
     nu = model.n_inputs
     mass = float(itf.body.mass)
-    T, X, U, P, E = [0.0], [x.copy()], [], [], []
+    T, X, U, P, models = [0.0], [x.copy()], [], [], []
     records, outcome, message = [], None, ""
     t, eq, t_cool, v_cool, r_cool = 0.0, None, None, None, None
     u_prev = np.zeros(nu)
@@ -334,7 +334,7 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
             u_prev = u
             U.append(u)
             P.append(len(records))
-            E.append(float(model.energy(X[-1], u * 0.0)))
+            models.append(model)
             T.append(t)
             X.append(x.copy())
             if seg.status in ("contact", "escaped", "failed"):
@@ -371,15 +371,20 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
                        else "the sequence ended without cooling")
             break
         ph = cap.phase(ph.next)
-    E.append(float(model.energy(X[-1], np.zeros(nu))))
+    models.append(model)
     U.append(U[-1] if U else np.zeros(nu))
     P.append(max(len(records) - 1, 0))
     Xa = np.array(X)
     rel = model.relative_states(Xa) if isinstance(model, TwoBody) else Xa
+    # the energy of each sample on the model of its interval, one batched call per model
+    E = np.zeros(len(X))
+    for m in {id(mm): mm for mm in models}.values():
+        idx = np.array([k for k, mm in enumerate(models) if mm is m])
+        E[idx] = np.atleast_1d(m.energy(Xa[idx], np.zeros((idx.size, nu))))
     if outcome != "captured":
         time_to_capture = math.inf
     return CaptureRun(
-        t=np.array(T), x=Xa, rel=rel, u=np.array(U), phase=np.array(P), energy=np.array(E),
+        t=np.array(T), x=Xa, rel=rel, u=np.array(U), phase=np.array(P), energy=E,
         records=tuple(records), outcome=outcome, message=message, t_cool=t_cool,
         speed_at_cooling=v_cool, cooling_position=r_cool, docked_position=S.docked.position.copy(),
         min_gap=min_gap, delta_v=delta_v, time_to_capture=time_to_capture,

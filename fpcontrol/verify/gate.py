@@ -92,6 +92,8 @@ def requirement_group(name: str) -> str:
     """
     if name.startswith("maneuver."):
         return "manoeuvre"
+    if name.startswith("capture."):
+        return "capture"
     if name.startswith("closed_loop_stable"):
         return "stability"
     if "[" in name:
@@ -141,6 +143,10 @@ class Verdict:
         any is :data:`NOT_JUDGED` unless something failed.
     envelope_bound : (6,) array or None
         The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad).
+    capture : CaptureRun or None
+        The flown ``[[sequence]]`` (:func:`~fpcontrol.verify.capture.fly_sequence`).
+    capture_monte_carlo : CaptureMonteCarlo or None
+        Its Monte Carlo over the approach dispersions of ``[requirements.capture]``.
     """
 
     design: str
@@ -154,6 +160,8 @@ class Verdict:
     maneuver_controller: str = ""
     unjudged: list = field(default_factory=list)
     envelope_bound: np.ndarray | None = None
+    capture: object = None
+    capture_monte_carlo: object = None
 
     @property
     def failures(self) -> list[RequirementResult]:
@@ -226,6 +234,10 @@ class Verdict:
         }
         if self.maneuver is not None:
             out["maneuver"] = {"controller": self.maneuver_controller, **run(self.maneuver)}
+        if self.capture is not None:
+            out["capture"] = self.capture.to_dict()
+            if self.capture_monte_carlo is not None:
+                out["capture"]["monte_carlo"] = self.capture_monte_carlo.to_dict()
         return out
 
     def linear_controller(self, maneuver: bool = False) -> bool:
@@ -257,8 +269,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         Monte Carlo LocalCluster workers.
     maneuver : bool
         Fly and judge the design's ``[control.maneuver]`` when it declares one
-        (:func:`fly_maneuver`, ``[requirements.maneuver]``); False skips it (and says so
-        in :attr:`Verdict.unjudged`).
+        (:func:`fly_maneuver`, ``[requirements.maneuver]``) and its capture ``[[sequence]]``
+        (:func:`~fpcontrol.verify.capture.fly_sequence`, ``[requirements.capture]``, with the
+        capture Monte Carlo when ``monte_carlo``); False skips them (and says so in
+        :attr:`Verdict.unjudged`).
     bands : int
         Keep the Monte Carlo envelopes over time on about this many samples
         (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
@@ -283,6 +297,8 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     man = design.control.maneuver
     fly = man is not None and maneuver
     wanted = {req.controller} | ({man.controller} if fly else set())
+    if design.capture is not None:
+        wanted |= {p.controller for p in design.capture.phases}
     cs = controllers if controllers is not None else synthesize(
         design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
     plant = cs.plant
@@ -366,6 +382,23 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                                   f"controller = {man.controller!r}")
             verdict.results += check_metrics(verdict.maneuver.metrics, mreq, prefix="maneuver.",
                                              envelope_bound=bound_m)
+    # the capture sequence
+    if design.capture is not None and not maneuver:
+        verdict.unjudged.append("the capture [[sequence]] was not flown (maneuver=False)")
+    elif design.capture is not None:
+        from .capture import capture_monte_carlo, check_capture, fly_sequence
+
+        verdict.capture = fly_sequence(design, cs)
+        creq = req.capture
+        if creq is None:
+            verdict.unjudged.append("the capture [[sequence]] is flown but no [requirements.capture] "
+                                    "judges it")
+        else:
+            n_mc = creq.runs if runs is None else min(int(runs), creq.runs)
+            if monte_carlo and n_mc:
+                verdict.capture_monte_carlo = capture_monte_carlo(design, cs, runs=n_mc, seed=seed,
+                                                                  requirements=creq)
+            verdict.results += check_capture(verdict.capture, creq, verdict.capture_monte_carlo)
     return verdict
 
 
@@ -433,6 +466,8 @@ def format_table(verdict: Verdict) -> str:
         op = "<=" if r.comparison == "max" else ">="
         if r.name.endswith("pinning"):
             measured, threshold = ("held" if r.passed else "lost"), "held"
+        elif r.name == "capture.captured":
+            measured, threshold = ("captured" if r.passed else "not captured"), "captured"
         else:
             measured, threshold = fmt(r.measured), f"{op} {fmt(r.threshold)}"
         rows.append((r.name, measured, threshold, unit_text(r.unit), "PASS" if r.passed else "FAIL",

@@ -67,7 +67,7 @@ class RequirementResult:
     @property
     def sentence(self) -> str:
         """The verdict as a sentence (the JUnit text): what, measured, required, where."""
-        if self.name.endswith("pinning"):
+        if self.name.endswith("pinning") or self.name == "capture.captured":
             head = f"{self.name} {'passed' if self.passed else 'failed'}: "
             return head + (self.detail or ("held" if self.passed else "lost")) + "."
         need = "at most" if self.comparison == "max" else "at least"
