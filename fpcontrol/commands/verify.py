@@ -11,7 +11,8 @@ from ._common import add_design_argument, design_from_args
 
 NAME = "verify"
 HELP = ("Closed-loop verification of one design on the nonlinear image model: margins, the "
-        "nominal run, Monte Carlo ([uncertainty]), the [control.maneuver] and the [requirements]; "
+        "nominal run, Monte Carlo ([uncertainty]), the [control.maneuver], the capture [[sequence]] "
+        "and the [requirements]; "
         "exit 1 on a failure or when nothing is judged (unless --allow-empty).")
 
 
@@ -24,7 +25,8 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
     p.add_argument("--no-maneuver", action="store_true",
-                   help="do not fly the design's [control.maneuver] (it is then not judged)")
+                   help="do not fly the design's [control.maneuver] or its capture [[sequence]] "
+                        "(they are then not judged)")
     p.add_argument("--allow-empty", action="store_true",
                    help="exit 0 when the design declares no requirements (not judged)")
     add_campaign_arguments(p)
@@ -111,6 +113,17 @@ def run(args) -> int:
                   f"{fmt(m.steady_state_error_mm, 3)} mm, "
                   f"saturated {fmt(m.saturated_pct, 3)} % of samples, peak command "
                   f"{fmt(m.max_effort_pct, 3)} % of the limits")
+        if verdict.capture is not None:
+            cr = verdict.capture
+            phases = ", ".join(f"{p.name} {fmt(p.t_start, 4)}-{fmt(p.t_end, 4)} s ({p.ended})"
+                               for p in cr.records)
+            print(f"capture sequence: {cr.outcome} ({cr.message}); phases: {phases}")
+            mc = verdict.capture_monte_carlo
+            if mc is not None:
+                modes = ", ".join(f"{k} {v}" for k, v in mc.failure_modes.items()) or "none"
+                print(f"capture Monte Carlo: {mc.captured}/{mc.runs} captured, probability "
+                      f"{fmt(100 * mc.probability, 4)} % (Wilson 95 % [{fmt(100 * mc.wilson_low, 4)}, "
+                      f"{fmt(100 * mc.wilson_high, 4)}] %); failure modes: {modes}")
         if args.junit:
             print(f"wrote {args.junit}")
     if verdict.status == NOT_JUDGED and args.allow_empty:

@@ -332,13 +332,14 @@ def check_sequence(capture: CaptureSettings, controllers, *, where: str = "") ->
         raise DesignError(f"{cools[0].where} phase = 'cool': every superconductor is already "
                           "field-cooled ([capture] thermal_states): there is nothing to cool")
     # follow next from the first phase: it must reach the end without a cycle
-    seen, p = [], capture.phases[0]
+    seen, p, prev = [], capture.phases[0], None
     while p is not None:
         if p.name in seen:
-            raise DesignError(f"{p.where} next: the phases {' -> '.join(seen + [p.name])} form a "
-                              "cycle without an exit (the sequence could never end)")
+            raise DesignError(f"{prev.where} next = {prev.next!r}: the phases "
+                              f"{' -> '.join(seen + [p.name])} form a cycle without an exit "
+                              "(the sequence could never end)")
         seen.append(p.name)
-        p = capture.phase(p.next) if p.next is not None else None
+        prev, p = p, (capture.phase(p.next) if p.next is not None else None)
     # pinned controllers only once the well exists
     cooled = False
     for name in seen:

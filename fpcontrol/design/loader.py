@@ -451,6 +451,14 @@ def _read(data: dict, where: str) -> Design:
             raise DesignError(f"{where}: {e}") from None
         # [initial] is the chaser relative to the target (target frame); [target] is inertial
         x0 = model.absolute_states(x0, target.initial_state)
+    if capture is not None:
+        from ..plant.thermal import CoolingGuard
+
+        cp = capture.cool_phase
+        pos = interface.fc_position if cp.cooling_position is None else cp.cooling_position
+        key = "cooling_position_m" if cp.cooling_position is not None else "([field_cooling] position_m)"
+        CoolingGuard(position=pos, quaternion=interface.fc_quaternion,
+                     where=f"{cp.where} {key}").check_against(interface)
     return Design(
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,

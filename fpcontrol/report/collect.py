@@ -302,6 +302,8 @@ class ReportData:
         Sections added by later stages (free-form, shown where a template reads them).
     two_body : TwoBodyData, Unavailable or None
         For a free target (:attr:`Design.free_target`); None otherwise.
+    capture : CaptureData, Unavailable or None
+        The flown ``[[sequence]]`` and its Monte Carlo; None without ``[capture]``.
     """
 
     design: Design
@@ -323,6 +325,7 @@ class ReportData:
     provenance: Provenance | None = None
     extra: dict = field(default_factory=dict)
     two_body: Any = None
+    capture: Any = None
 
     def sections(self) -> dict:
         """Section name -> data or :class:`Unavailable`, in report order (``maneuver`` only
@@ -337,6 +340,7 @@ class ReportData:
             "margins": self.margins,
             "closed_loop": self.closed_loop,
             **({} if self.maneuver is None else {"maneuver": self.maneuver}),
+            **({} if self.capture is None else {"capture": self.capture}),
             "monte_carlo": self.monte_carlo,
             "requirements": self.requirements,
         }
@@ -714,6 +718,25 @@ def _margins(design: Design, verdict) -> MarginsData:
                        thresholds=dict(requirements_of(design).margins))
 
 
+@dataclass(frozen=True)
+class CaptureData:
+    """The capture section: the flown sequence, its Monte Carlo and its judged results.
+
+    Attributes
+    ----------
+    run : CaptureRun
+    monte_carlo : CaptureMonteCarlo or None
+    results : list of RequirementResult
+        The ``capture.*`` results.
+    settings : CaptureSettings
+    """
+
+    run: Any
+    monte_carlo: Any
+    results: list
+    settings: Any
+
+
 def _downstream_of(verdict, design: Design) -> dict:
     """The report's verification sections from one :class:`~fpcontrol.verify.gate.Verdict`."""
     req = requirements_of(design)
@@ -745,6 +768,14 @@ def _downstream_of(verdict, design: Design) -> dict:
             results=[r for r in verdict.results if r.name.startswith("maneuver.")],
             envelope_fraction=(verdict.envelope_fractions(verdict.maneuver)
                                if verdict.linear_controller(maneuver=True) else None))
+    if design.capture is None:
+        out["capture"] = None
+    elif verdict.capture is None:
+        out["capture"] = Unavailable("the verification stage did not fly the capture [[sequence]]")
+    else:
+        out["capture"] = CaptureData(run=verdict.capture, monte_carlo=verdict.capture_monte_carlo,
+                                     results=[r for r in verdict.results if r.name.startswith("capture.")],
+                                     settings=design.capture)
     return out
 
 
@@ -759,6 +790,7 @@ def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campai
         for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
             setattr(data, key, data.verification)
         data.maneuver = None if design.control.maneuver is None else data.verification
+        data.capture = None if design.capture is None else data.verification
         return
     for key, value in _downstream_of(data.verification, design).items():
         setattr(data, key, value)

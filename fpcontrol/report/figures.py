@@ -24,7 +24,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
-           "time_history_figure", "loop_figure", "monte_carlo_figure", "DPI", "WIDTH_IN"]
+           "time_history_figure", "loop_figure", "monte_carlo_figure", "capture_figure", "DPI",
+           "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -663,3 +664,82 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
         "of the uncertainty; the worst gap staying above the required minimum; no run lost."
     )
     return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
+
+
+# ---------------------------------------------------------------------------- capture
+_PHASE_COLORS = {"approach": "#dbe8f6", "cool": "#fde2c8", "capture": "#d7f0dd", "hold": "#eeeeee",
+                 "release": "#f6d7e4"}
+
+
+def capture_figure(run, *, axis_index: int = 2) -> Figure:
+    """The flown capture sequence: trajectory in the superconductors' frame, the distance to
+    the docked pose, and the well's energy, phases shaded.
+
+    Parameters
+    ----------
+    run : CaptureRun
+        From :func:`fpcontrol.verify.capture.fly_sequence`.
+    axis_index : int
+        The docking axis's coordinate in the superconductors' frame (z: 2).
+
+    Returns
+    -------
+    Figure
+    """
+    rel, t = run.rel, run.t
+    dock = run.docked_position
+    lat = [i for i in range(3) if i != axis_index]
+    with plt.rc_context(_RC):
+        fig, axes = plt.subplots(2, 2, figsize=(WIDTH_IN, 4.6), layout="constrained")
+        (ax_tr, ax_d), (ax_v, ax_e) = axes
+        along = (rel[:, axis_index] - dock[axis_index]) * 1e3
+        for k, i in enumerate(lat):
+            ax_tr.plot(along, (rel[:, i] - dock[i]) * 1e3, color=_AXIS_COLORS[k],
+                       label=f"{'xyz'[i]} offset")
+        if run.cooling_position is not None:
+            cp = run.cooling_position
+            ax_tr.plot([(cp[axis_index] - dock[axis_index]) * 1e3], [(cp[lat[0]] - dock[lat[0]]) * 1e3],
+                       "k*", ms=8, label="cooling pose")
+        ax_tr.set_xscale("symlog", linthresh=1.0)
+        ax_tr.invert_xaxis()
+        ax_tr.set_xlabel(f"distance along the docking axis from the docked pose ({'xyz'[axis_index]}, mm)")
+        ax_tr.set_ylabel("lateral offset (mm)")
+        ax_tr.set_title("trajectory in the superconductors' frame")
+        dist = np.linalg.norm(rel[:, 0:3] - dock, axis=1) * 1e3
+        ax_d.semilogy(t, np.maximum(dist, 1e-4), color="k")
+        ax_d.set_ylabel("distance to the docked pose (mm)")
+        ax_d.set_title("approach, cooling, pull-in and hold")
+        ax_v.plot(t, np.linalg.norm(rel[:, 3:6], axis=1) * 1e3, color="k")
+        ax_v.set_ylabel("relative speed (mm/s)")
+        ax_v.set_yscale("symlog", linthresh=0.1)
+        ax_v.set_title("relative speed")
+        if run.t_cool is not None:
+            after = t >= run.t_cool
+            ax_e.plot(t[after], (run.energy[after] - run.energy[after][0]) * 1e6, color="#1f5fa8")
+            ax_e.set_title("well energy after cooling, from its value at cooling")
+        else:
+            ax_e.text(0.5, 0.5, "never cooled", transform=ax_e.transAxes, ha="center")
+            ax_e.set_title("well energy")
+        ax_e.set_ylabel("energy change (µJ)")
+        for ax in (ax_d, ax_v, ax_e):
+            for r in run.records:
+                ax.axvspan(r.t_start, max(r.t_end, r.t_start + 1e-9), color=_PHASE_COLORS.get(r.kind, "#eee"),
+                           lw=0, zorder=0)
+            if run.t_cool is not None:
+                ax.axvline(run.t_cool, color="#c0392b", ls=":", lw=0.9)
+            ax.set_xlabel("time (s)")
+        handles = [matplotlib.patches.Patch(color=_PHASE_COLORS.get(r.kind, "#eee"), label=r.name)
+                   for r in run.records]
+        ax_d.legend(handles=handles, loc="best", frameon=False, fontsize=6.5)
+        ax_tr.legend(loc="best", frameon=False, fontsize=6.5)
+        uri = _encode(fig)
+    caption = (
+        "The capture sequence flown on the nonlinear model: the chaser's trajectory relative to "
+        "the superconductors (the docking axis runs right to left, symmetric-log scale), its "
+        "distance to the docked pose and its speed (phases shaded; the dotted red line is the "
+        "cooling event), and the mechanical energy after cooling (thrusters still act: it "
+        "changes only by their work). Look for: a slow, centred arrival inside the approach "
+        "cone, the cooling star near the docked pose, and the distance settling in the well. "
+        f"Outcome: {_plain(run.outcome)} ({_plain(run.message)})."
+    )
+    return Figure("capture", "Capture sequence", caption, uri)

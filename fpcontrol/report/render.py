@@ -207,6 +207,8 @@ def build_figures(data: ReportData) -> dict:
             what=(f"The design's manoeuvre, released {_vec(man.settings.initial_offset, 3, 1e3)} mm "
                   "from the equilibrium and commanded to [control.reference],"),
             relative=data.design.free_target)
+    if data.capture is not None and available(data.capture):
+        out["capture"] = _fig.capture_figure(data.capture.run)
     if available(data.monte_carlo) and data.monte_carlo.result.bands is not None:
         mc = data.monte_carlo
         nominal = data.closed_loop.result if available(data.closed_loop) else None
