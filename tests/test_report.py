@@ -428,3 +428,32 @@ def test_free_target_section_shows_both_bodies(zhu_data):
     # the target's rows of the parameter table
     assert any(g == "target" and q == "mass" for g, q, _, _ in data.parameters)
     assert any(g.startswith("coil ") for g, _, _, _ in data.parameters)
+
+
+def test_capture_section_shows_the_sequence(zhu_data):
+    """§7.3: the phase timeline, the capture results, the figure and the Monte Carlo line,
+    from one short ballistic capture (1 cm out, 5 mm/s) and a two-run Monte Carlo."""
+    from test_capture import _ballistic
+
+    from fpcontrol.design.loader import loads_design
+    from fpcontrol.report.collect import CaptureData
+    from fpcontrol.report.figures import capture_figure
+    from fpcontrol.verify.capture import CaptureMonteCarlo, check_capture, fly_sequence
+
+    d = loads_design(_ballistic(0.005), where="capture.toml")
+    run = fly_sequence(d)
+    mc = CaptureMonteCarlo(runs=2, seed=1, outcomes=("captured", "contact"), captured=1,
+                           probability=0.5, wilson_low=0.0945, wilson_high=0.9055,
+                           failure_modes={"contact": 1})
+    results = check_capture(run, d.requirements.capture, mc)
+    data = dataclasses.replace(zhu_data, capture=CaptureData(run=run, monte_carlo=mc, results=results,
+                                                             settings=d.capture))
+    fig = capture_figure(run)
+    assert fig.uri.startswith("data:image/png;base64,") and "captured" in fig.caption
+    html = render_html(data, figures={"capture": fig})
+    assert "7.3 Capture sequence" in html and "Phase timeline" in html
+    for p in run.records:
+        assert f"<td>{p.name}</td><td>{p.kind}</td>" in html
+    assert "capture.min_capture_probability_pct" in html and "failure modes" in html.lower()
+    assert "contact 1" in html and "Wilson 95 % interval" in html
+    assert "capture" in data.sections()

@@ -111,8 +111,9 @@ def test_energy_is_conserved_in_each_phase():
         e = run.energy[run.phase == k]
         fc = run.models[1]
         U_scale = abs(float(fc.potential_energy(fc.fc_position, fc.fc_quaternion)))
-        # 1e-10 of the interaction energy: DOP853 at rtol 1e-12 over ~1 s
-        assert np.ptp(e) <= 1e-10 * U_scale, (k, np.ptp(e) / U_scale)
+        # DOP853 at rtol 1e-12 over ~1 s of tumbling: measured 5.7e-11 (ZFC) and 9.3e-11
+        # (field-cooled) of the interaction energy; 1e-9 leaves room for other BLAS/CPUs
+        assert np.ptp(e) <= 1e-9 * U_scale, (k, np.ptp(e) / U_scale)
     # field cooling in motion: the frozen pose is the pose at 0.37 s
     xe = run.x[run.phase == 0][-1]
     np.testing.assert_array_equal(run.models[1].fc_position, xe[:3])

@@ -43,8 +43,20 @@ OUTCOMES = ("captured", "timeout", "contact", "escaped", "failed")
 
 @dataclass(frozen=True)
 class PhaseRecord:
-    """One phase flown: its name and kind, entry and exit times (s) and how it ended
-    (``"exit"``, ``"timeout"``, ``"contact"``, ``"escaped"``, ``"failed"``)."""
+    """One phase flown.
+
+    Attributes
+    ----------
+    name : str
+        The phase's name.
+    kind : str
+        Its kind (``approach``, ``cool``, ...).
+    t_start, t_end : float, s
+        Entry and exit times.
+    ended : str
+        ``"exit"`` (its guard held), ``"timeout"``, ``"contact"``, ``"escaped"`` or
+        ``"failed"``.
+    """
 
     name: str
     kind: str
