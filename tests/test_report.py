@@ -451,7 +451,7 @@ def test_capture_section_shows_the_sequence(zhu_data):
     fig = capture_figure(run)
     assert fig.uri.startswith("data:image/png;base64,") and "captured" in fig.caption
     html = render_html(data, figures={"capture": fig})
-    assert "7.3 Capture sequence" in html and "Phase timeline" in html
+    assert '<h3 id="capture">7.3 Capture sequence</h3>' in html and "Phase timeline" in html
     for p in run.records:
         assert f"<td>{p.name}</td><td>{p.kind}</td>" in html
     assert "capture.min_capture_probability_pct" in html and "failure modes" in html.lower()
