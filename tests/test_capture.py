@@ -70,7 +70,7 @@ def test_the_capture_design_flies_its_sequence(nominal):
     assert all(r.ended == "exit" for r in run.records)
     for a, b in zip(run.records, run.records[1:], strict=False):
         assert b.t_start == a.t_end  # each phase starts where the one before ended
-    ap, cl = run.records[0], run.records[1]
+    ap = run.records[0]
     # the cooling event comes delay_s after the approach's exit, exactly (a time guard's root)
     assert run.t_cool == pytest.approx(ap.t_end + 0.5, abs=1e-9)  # event location, round-off
     # the approach's exit is located by root finding: at that instant the guard is on its

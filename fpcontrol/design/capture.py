@@ -232,7 +232,7 @@ def read_sequence(tables) -> tuple:
             raise t.error("phase", kind, f"must be one of {', '.join(PHASE_KINDS)}")
         raw.append((i, t, kind, t.string("name", kind)))
     names = [r[3] for r in raw]
-    for i, _, kind, name in raw:
+    for i, _, _kind, name in raw:
         if names.count(name) > 1:
             raise tables[i].error("name", name, "is used by two phases: give each a unique name")
     phases = []
@@ -351,8 +351,6 @@ def check_sequence(capture: CaptureSettings, controllers, *, where: str = "") ->
             raise DesignError(f"{p.where} controller = {p.controller!r} is a pinned-phase controller "
                               "(designed about the field-cooled equilibrium), flown before the "
                               "'cool' phase: use 'approach' or 'none'")
-        if cooled and p.reference == "cooling_pose" and p.controller == "approach":
-            continue
     if capture.cool_phase.name not in seen:
         raise DesignError(f"{capture.cool_phase.where}: the 'cool' phase is never reached by "
                           "following next from the first phase")

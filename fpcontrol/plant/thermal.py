@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DesignError, SimulationError
-from .interface import MIN_GAP_M, Interface
+from .interface import MIN_GAP_M
 from .simulation import EventIntegrator, image_interface, n_states, pose_in_superconductor_frame
 from .twobody import TwoBody
 

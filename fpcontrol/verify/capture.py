@@ -295,8 +295,7 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
                                   attitude_tolerance=ph.attitude_tolerance,
                                   speed_limit=ph.speed_limit, where=ph.where).function(model)
         elif ph.kind == "cool":
-            t_fire = t_enter + ph.delay + float(cooling_delay)
-            exit_g = (lambda tt, xx, t_fire=t_fire: t_fire - tt)
+            exit_g = _at_time(t_enter + ph.delay + float(cooling_delay))
         elif ph.kind == "capture":
             if eq is None:
                 raise DesignError(f"{ph.where}: a 'capture' phase needs the well: put it after 'cool'")
@@ -306,10 +305,9 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
                                   attitude_tolerance=ph.attitude_tolerance,
                                   speed_limit=ph.speed_limit, where=ph.where).function(model)
         else:
-            t_done = t_enter + ph.duration
-            exit_g = (lambda tt, xx, t_done=t_done: t_done - tt)
+            exit_g = _at_time(t_enter + ph.duration)
         t_out = t_enter + ph.timeout
-        guards = (exit_g, lambda tt, xx, t_out=t_out: t_out - tt)
+        guards = (exit_g, _at_time(t_out))
         ended = None
         while ended is None:
             if exit_g(t, x) <= 0.0:
@@ -402,6 +400,13 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
         min_gap=min_gap, delta_v=delta_v, time_to_capture=time_to_capture,
         final_position_error=float(np.linalg.norm(rel[-1, 0:3] - S.docked.position)),
         final_attitude_error=_angle(rel[-1, 6:10], S.docked.quaternion))
+
+
+def _at_time(t_fire: float):
+    """A guard that falls through zero at ``t_fire`` (s)."""
+    def guard(t, _x):
+        return t_fire - t
+    return guard
 
 
 def _pinned_equilibrium(model, x):
