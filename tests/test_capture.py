@@ -159,3 +159,17 @@ def test_the_capture_monte_carlo_counts_outcomes():
     assert (mc.wilson_low, mc.wilson_high) == wilson_interval(mc.captured, 3)
     again = capture_monte_carlo(d, runs=3, seed=3)
     assert again.outcomes == mc.outcomes  # seeded: same runs
+
+
+def test_release_warms_the_superconductors():
+    """A release phase after the hold: the pucks go warm, no force acts, the chaser coasts
+    (free drift: its relative velocity stays what it was, up to the Hill terms)."""
+    text = _variant("duration_s = 1.0\ntimeout_s = 1.0\n",
+                    'duration_s = 1.0\ntimeout_s = 1.0\n\n[[sequence]]\nphase = "release"\n'
+                    'controller = "none"\nduration_s = 1.0\ntimeout_s = 1.0\n', _ballistic(0.005))
+    run = fly_sequence(loads_design(text, where="rel.toml"))
+    assert [r.kind for r in run.records][-1] == "release" and run.message == "captured, then released"
+    k = run.t >= run.records[-1].t_start
+    v = run.rel[k, 3:6]
+    # n = 0.0011 rad/s over 1 s changes a ~0.1 mm/s drift by ~n * v * 1 s: 1e-7 m/s is ample
+    assert np.abs(v - v[0]).max() < 1e-7

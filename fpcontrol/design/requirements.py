@@ -188,7 +188,7 @@ def read_capture_requirements(t) -> CaptureRequirements:
     allowed = tuple(CAPTURE_REQUIREMENT_KEYS) + _CAPTURE_MC_KEYS
     t.check_keys(allowed)
     thresholds = {}
-    for key in CAPTURE_REQUIREMENT_KEYS.items():
+    for key in CAPTURE_REQUIREMENT_KEYS:
         if t.has(key):
             v = t.number(key, nonneg=True)
             if key.endswith("_pct") and v > 100.0:

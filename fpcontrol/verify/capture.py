@@ -13,7 +13,9 @@ that instant, the model becomes the field-cooled one, and the pinned-phase contr
 bumpless transfer — the step between the last approach input and the pinned law's first
 one is added back and decays with the time constant ``[capture] transfer_time_s``.
 
-A run ends ``"captured"`` (the last phase completed with the well formed), ``"timeout"``
+A ``release`` phase warms the superconductors at its entry (the well is gone; the chaser
+leaves on its thrusters or its momentum). A run ends ``"captured"`` (the last phase
+completed with the well formed), ``"timeout"``
 (a phase timed out with ``on_timeout = "fail"``), ``"contact"`` or ``"escaped"`` (the
 integrator's terminal events), and records every phase's entry and exit times.
 """
@@ -279,6 +281,10 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
             break
         t_enter = t
         ctrl = ph.controller
+        if ph.kind == "release" and eq is not None:
+            # warming: the superconductors go normal, the well is gone
+            model, integ = S.warm, S.warm_integrator
+            itf = image_interface(model)
         if ctrl == "approach":
             S.guidance.reset()
             dt = cap.approach_sample_time
@@ -377,8 +383,9 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
             time_to_capture = t
         if ph.next is None:
             outcome = "captured" if eq is not None else "timeout"
-            message = ("held in the well at the end" if eq is not None
-                       else "the sequence ended without cooling")
+            released = any(r.kind == "release" for r in records)
+            message = ("the sequence ended without cooling" if eq is None else
+                       "captured, then released" if released else "held in the well at the end")
             break
         ph = cap.phase(ph.next)
     models.append(model)
