@@ -114,12 +114,33 @@ def test_html_is_self_contained_with_embedded_figures(zhu_report):
     ids = re.findall(r'<figure id="fig-([a-z_]+)"', html)
     assert ids == ["configuration", "envelope", "poles", "loops", "closed_loop", "monte_carlo"]
     assert len(imgs) == len(ids)
-    assert all(src.startswith("data:image/png;base64,") for src in imgs)
+    assert all(src.startswith("data:image/svg+xml;base64,") for src in imgs)  # vector figures
     # nothing to fetch: no external URLs, no linked stylesheets or scripts
     assert not re.search(r'(src|href)="(https?:|//|file:)', html)
     assert "<link" not in html and "<script" not in html
     reader = pypdf.PdfReader(str(zhu_report / "report.pdf"))
-    assert sum(len(page.images) for page in reader.pages) >= len(imgs)
+    # the figures are SVG, drawn in the PDF as vector paths: no raster image at all
+    assert sum(len(page.images) for page in reader.pages) == 0
+
+
+def test_pdf_outline_names_the_design_then_the_sections(zhu_report):
+    outline = pypdf.PdfReader(str(zhu_report / "report.pdf")).outline
+    top = outline[0]
+    assert top.title == "zhu2018_table1 — fpcontrol design report"  # not "...reportzhu2018_table1"
+    children = next(x for x in outline[1:] if isinstance(x, list))
+    titles = [c.title for c in children if not isinstance(c, list)]
+    assert titles[0].startswith("Contents") and any(t.startswith("1 Configuration") for t in titles)
+
+
+def test_summary_page_has_key_figures(zhu_report, zhu_data):
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    head = html[: html.index("</header>")]
+    v = zhu_data.verification
+    for text in ("controller that flies", "worst margins", "disk margin", "95 % Wilson interval",
+                 "open risks"):
+        assert text in head, text
+    lo, hi = v.monte_carlo.pass_interval_pct
+    assert 0.0 <= lo <= v.monte_carlo.pass_rate_pct <= hi <= 100.0
 
 
 def test_user_strings_are_escaped(zhu_report):
@@ -449,7 +470,7 @@ def test_capture_section_shows_the_sequence(zhu_data):
     data = dataclasses.replace(zhu_data, capture=CaptureData(run=run, monte_carlo=mc, results=results,
                                                              settings=d.capture))
     fig = capture_figure(run)
-    assert fig.uri.startswith("data:image/png;base64,") and "captured" in fig.caption
+    assert fig.uri.startswith("data:image/svg+xml;base64,") and "captured" in fig.caption
     html = render_html(data, figures={"capture": fig})
     assert '<h3 id="capture">7.3 Capture sequence</h3>' in html and "Phase timeline" in html
     for p in run.records:
@@ -457,3 +478,64 @@ def test_capture_section_shows_the_sequence(zhu_data):
     assert "capture.min_capture_probability_pct" in html and "failure modes" in html.lower()
     assert "contact 1" in html and "Wilson 95 % interval" in html
     assert "capture" in data.sections()
+
+
+# ---------------------------------------------------------------------------- page layout
+#: The least a page may be filled unless it ends a section (issue 19: no half-empty pages).
+MIN_FILL = 0.60
+
+
+def _page_fill(html: str) -> list[tuple[float, bool]]:
+    """(filled fraction of the content area, ends a section) of every rendered page.
+
+    The fill is the lowest text line, table row or image on the page below the top of the
+    content area (running header and footer excluded); a page ends a section when the next
+    page opens with a section heading (an outline entry of level 2 at its top) or it is the
+    last page.
+    """
+    import weasyprint
+    from weasyprint.formatting_structure import boxes as B
+
+    doc = weasyprint.HTML(string=html, base_url="data:,").render()
+    out = []
+    for i, page in enumerate(doc.pages):
+        pb = page._page_box
+        top, height = pb.content_box_y(), pb.height
+        bottom = top
+        stack = [c for c in pb.children if not isinstance(c, B.MarginBox)]
+        while stack:
+            box = stack.pop()
+            if isinstance(box, B.LineBox | B.ReplacedBox) or getattr(box, "element_tag", "") == "tr":
+                bottom = max(bottom, box.position_y + box.margin_height())
+            stack.extend(getattr(box, "children", []))
+        nxt = doc.pages[i + 1] if i + 1 < len(doc.pages) else None
+        ends = nxt is None or any(level == 2 and y <= top + 40.0
+                                  for level, _label, (_x, y), _state in nxt.bookmarks)
+        out.append(((bottom - top) / height, ends))
+    return out
+
+
+def test_no_half_empty_page_inside_a_section(zhu_report):
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    pages = _page_fill(html)
+    assert len(pages) >= 8
+    thin = [(k + 1, round(f, 2)) for k, (f, ends) in enumerate(pages) if f < MIN_FILL and not ends]
+    assert not thin, f"pages under {MIN_FILL:.0%} filled inside a section: {thin}"
+
+
+def test_the_fill_measure_sees_an_empty_page():
+    # the checker can fail: a forced break after one line leaves a page ~3 % full in a section
+    html = ("<html><body><h2>1 A</h2><p>one line</p><p style='break-before: page'>next</p>"
+            + "<p>filler</p>" * 80 + "</body></html>")
+    pages = _page_fill(html)
+    assert pages[0][0] < 0.1 and not pages[0][1]
+
+
+def test_round_off_is_shown_as_zero(zhu_report):
+    # Table I's modes are undamped: Re λ is round-off (~1e-14 against |λ| ~ 146 rad/s) and
+    # must read 0, as must the ~1e-18 deg attitude error of a run that never rotates
+    html = re.sub(r'data:image/[^"]+', "", (zhu_report / "report.html").read_text(encoding="utf-8"))
+    modes = html[html.index('id="modes"'):html.index('id="envelope"')]
+    assert not re.search(r"e−1[3-9]", modes), re.findall(r"[-−\d.]+e−1[3-9]", modes)
+    runs = html[html.index('id="closed_loop"'):]
+    assert not re.search(r"e−1[6-9] deg|e−1[6-9]</td><td[^>]*>deg", runs)
