@@ -9,6 +9,7 @@ COMMANDS = [
     "linearize",
     "modes",
     "design",
+    "export",
     "report",
     "verify",
     "check",
@@ -17,4 +18,5 @@ COMMANDS = [
     "robust",
     "init",
     "completion",
+    "schema",
 ]

@@ -174,13 +174,9 @@ def read_basin(t) -> BasinSettings:
     limit = t.number("time_limit_s", None, positive=True)
     controllers = None
     if t.has("controllers"):
-        raw = t.raw("controllers")
-        if not isinstance(raw, list) or not raw or not all(isinstance(c, str) for c in raw):
-            raise t.error("controllers", raw, "must be a non-empty list of names")
-        for c in raw:
-            if c not in BASIN_CONTROLLERS:
-                raise t.error("controllers", raw, f"names {c!r}, which is not one of "
-                                                  f"{', '.join(BASIN_CONTROLLERS)}")
+        raw = t.names("controllers", BASIN_CONTROLLERS)
+        if not raw:
+            raise t.error("controllers", list(raw), "must be a non-empty list of names")
         if len(set(raw)) != len(raw):
             raise t.error("controllers", raw, "names a controller twice")
         controllers = tuple(raw)
@@ -197,7 +193,7 @@ def read_basin(t) -> BasinSettings:
         if not (isinstance(raw, list) and len(raw) == 2 and all(
                 isinstance(v, int | float) and not isinstance(v, bool) for v in raw)):
             raise at.error(key, raw, "must be a range [low, high] of two numbers")
-        lo, hi = float(raw[0]), float(raw[1])
+        lo, hi = (float(v) for v in at.vector(key, 2))
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise at.error(key, raw, "must be finite")
         if lo == hi:

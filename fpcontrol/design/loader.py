@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import _checks
+from .._display import Display, displayed
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.twobody import TwoBody
 from ._toml import Table
 from .basin import BasinSettings, read_basin
+from .capture import CaptureSettings, check_sequence, read_capture
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 from .target import TargetSettings, read_orbit, read_target
@@ -32,6 +34,7 @@ __all__ = ["Design", "load_design", "loads_design", "design_from_data"]
 _AXES = ("x", "y", "z")
 
 
+@displayed
 @dataclass(frozen=True)
 class Design:
     """A validated design: the interface model plus what the later pipeline stages need.
@@ -68,6 +71,12 @@ class Design:
     model : Interface or TwoBody
         What the nonlinear runs integrate: the interface for a fixed target, the
         :class:`~fpcontrol.plant.twobody.TwoBody` (chaser, free target, orbit) otherwise.
+        Its superconductors are field-cooled at ``[field_cooling]``: the pinned plant the
+        controllers are designed on.
+    capture : CaptureSettings or None
+        ``[capture]`` and its ``[[sequence]]``: a capture from a distance, starting at
+        ``initial_state`` with the superconductors in ``capture.thermal_states``
+        (:mod:`fpcontrol.design.capture`); None without one.
     """
 
     name: str
@@ -82,6 +91,7 @@ class Design:
     source: Path | None = None
     target: TargetSettings | None = None
     model: Interface | TwoBody | None = None
+    capture: CaptureSettings | None = None
 
     def __post_init__(self):
         if self.model is None:
@@ -142,6 +152,22 @@ class Design:
                    sample_time=sample_time, sensors=sensors, control=control,
                    requirements=requirements, uncertainty=uncertainty, target=target, model=model)
 
+    def _display(self):
+        model = self.model
+        body = "free target" if self.target is not None else "fixed target"
+        req = self.requirements
+        return Display("Design", [repr(self.name), body,
+                                  f"{self.interface.n_magnets} magnet(s)",
+                                  f"{self.interface.n_superconductors} superconductor(s)",
+                                  f"{self.interface.n_inputs} input(s)"], [
+            ("name", self.name),
+            ("file", str(self.source) if self.source else "(in memory)"),
+            ("model", repr(model)),
+            ("sample time (s)", self.sample_time if self.sample_time is not None else "none"),
+            ("requirements", "none" if req is None else "declared"),
+            ("uncertainty (Monte Carlo)", "none" if self.uncertainty is None else "declared"),
+        ])
+
 
 # ---------------------------------------------------------------------------- sections
 _BODY_KEYS = ("mass_kg", "inertia_kg_m2")
@@ -160,7 +186,7 @@ _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
     "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "target",
-    "orbit", "basin",
+    "orbit", "basin", "capture", "sequence",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -397,6 +423,20 @@ def _read(data: dict, where: str) -> Design:
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
     basin_t = top.table("basin")
     basin = None if basin_t is None else read_basin(basin_t)
+    cap_t = top.table("capture")
+    seq_t = top.array_of_tables("sequence")
+    capture = None
+    if cap_t is not None or seq_t:
+        if not seq_t:
+            raise DesignError(f"{where}: [capture] needs a [[sequence]] of phases (approach, cool, "
+                              "capture, hold)")
+        capture = read_capture(cap_t, seq_t, len(scs))
+        declared = ["lqr", "dlqr"] + (["lqi", "dlqi"] if control.lqi is not None else []) \
+            + (["mpc"] if control.mpc is not None else []) + (["nmpc"] if control.nmpc is not None else [])
+        check_sequence(capture, declared, where=where)
+    if requirements is not None and requirements.capture is not None and capture is None:
+        raise DesignError(f"{where}: [requirements.capture] judges a capture sequence, but the design "
+                          "declares no [capture] / [[sequence]]")
     top.finish(_TOP_KEYS)
 
     if target is not None:
@@ -435,12 +475,21 @@ def _read(data: dict, where: str) -> Design:
             raise DesignError(f"{where}: {e}") from None
         # [initial] is the chaser relative to the target (target frame); [target] is inertial
         x0 = model.absolute_states(x0, target.initial_state)
+    if capture is not None:
+        from ..plant.thermal import CoolingGuard
+
+        cp = capture.cool_phase
+        pos = interface.fc_position if cp.cooling_position is None else cp.cooling_position
+        key = "cooling_position_m" if cp.cooling_position is not None else "([field_cooling] position_m)"
+        CoolingGuard(position=pos, quaternion=interface.fc_quaternion,
+                     where=f"{cp.where} {key}").check_against(interface)
     return Design(
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
         source=None if where == "<string>" else Path(where), target=target, model=model,
         basin=basin,
+        capture=capture,
     )
 
 

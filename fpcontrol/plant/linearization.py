@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..errors import ModelError
 from .backends import CASADI, NUMPY
 from .equilibrium import Equilibrium, find_equilibrium
@@ -297,6 +298,9 @@ def zhu2018_matrices(
             f"convention 'zhu2018' needs the magnet at the centre of mass; magnet {mag.name!r} "
             f"is at {mag.position.tolist()} m: use convention 'physical'"
         )
+    if not interface.all_field_cooled:
+        raise ModelError("convention 'zhu2018' is the paper's field-cooled model; this interface "
+                         f"has thermal states {list(interface.thermal_states)}: use 'physical'")
     eq = find_equilibrium(interface) if equilibrium is None else equilibrium
     _, arm, pos, mom, _ = magnet_geometry(interface, eq.position, eq.quaternion, eq.inputs)
     arm, pos, mom = arm[0], pos[0], mom[0]
@@ -346,6 +350,7 @@ def zhu2018_matrices(
 
 
 # ---------------------------------------------------------------------------- the plant
+@displayed
 @dataclass(frozen=True)
 class LinearPlant:
     """A linearized flux-pinned plant and where it came from.
@@ -446,6 +451,22 @@ class LinearPlant:
         if self.two_body_equilibrium is not None:
             out["two_body_equilibrium"] = self.two_body_equilibrium.to_dict()
         return out
+
+    def _display(self):
+        sys_ = self.continuous
+        dt = None if self.discrete is None else float(self.discrete.dt)
+        brief = [f"{sys_.nstates} states", f"{sys_.ninputs} inputs", f"{sys_.noutputs} outputs",
+                 self.frame, f"{self.method} Jacobians"]
+        if dt is not None:
+            brief.append(f"Ts {dt:g} s")
+        return Display("LinearPlant", brief, [
+            ("states", ", ".join(sys_.state_labels)),
+            ("inputs", ", ".join(sys_.input_labels) or "none"),
+            ("outputs", ", ".join(sys_.output_labels)),
+            ("frame", self.frame), ("convention", self.convention), ("Jacobians", self.method),
+            ("sample time (s)", dt if dt is not None else "continuous only"),
+            ("equilibrium residual", float(getattr(self.equilibrium, "residual", float("nan")))),
+        ])
 
 
 _UNSET = object()

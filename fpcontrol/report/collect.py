@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._progress import stage
 from ..controllers import synthesize
 from ..design import Design
 from ..errors import FPControlError
@@ -33,6 +34,7 @@ from ..plant import find_equilibrium, linearize, modal_analysis, validity_envelo
 from ..plant.twobody import find_two_body_equilibrium
 from ..verify.gate import requirements_of, uncertainty_of, verify_design
 from ..verify.target import target_motion
+from .c_export import c_export_rows
 
 __all__ = [
     "Unavailable",
@@ -310,6 +312,8 @@ class ReportData:
         Sections added by later stages (free-form, shown where a template reads them).
     two_body : TwoBodyData, Unavailable or None
         For a free target (:attr:`Design.free_target`); None otherwise.
+    capture : CaptureData, Unavailable or None
+        The flown ``[[sequence]]`` and its Monte Carlo; None without ``[capture]``.
     """
 
     design: Design
@@ -333,6 +337,7 @@ class ReportData:
     provenance: Provenance | None = None
     extra: dict = field(default_factory=dict)
     two_body: Any = None
+    capture: Any = None
 
     def sections(self) -> dict:
         """Section name -> data or :class:`Unavailable`, in report order (``maneuver`` only
@@ -347,6 +352,7 @@ class ReportData:
             "margins": self.margins,
             "closed_loop": self.closed_loop,
             **({} if self.maneuver is None else {"maneuver": self.maneuver}),
+            **({} if self.capture is None else {"capture": self.capture}),
             "monte_carlo": self.monte_carlo,
             "basin": self.basin,
             "robustness": self.robustness,
@@ -363,7 +369,8 @@ def _stage(what: str, fn, *args, **kwargs):
     from ..errors import CampaignError
 
     try:
-        return fn(*args, **kwargs)
+        with stage(what):
+            return fn(*args, **kwargs)
     except CampaignError:
         raise
     except FPControlError as e:
@@ -727,6 +734,25 @@ def _margins(design: Design, verdict) -> MarginsData:
                        thresholds=dict(requirements_of(design).margins))
 
 
+@dataclass(frozen=True)
+class CaptureData:
+    """The capture section: the flown sequence, its Monte Carlo and its judged results.
+
+    Attributes
+    ----------
+    run : CaptureRun
+    monte_carlo : CaptureMonteCarlo or None
+    results : list of RequirementResult
+        The ``capture.*`` results.
+    settings : CaptureSettings
+    """
+
+    run: Any
+    monte_carlo: Any
+    results: list
+    settings: Any
+
+
 def _downstream_of(verdict, design: Design) -> dict:
     """The report's verification sections from one :class:`~fpcontrol.verify.gate.Verdict`."""
     req = requirements_of(design)
@@ -758,12 +784,21 @@ def _downstream_of(verdict, design: Design) -> dict:
             results=[r for r in verdict.results if r.name.startswith("maneuver.")],
             envelope_fraction=(verdict.envelope_fractions(verdict.maneuver)
                                if verdict.linear_controller(maneuver=True) else None))
+    if design.capture is None:
+        out["capture"] = None
+    elif verdict.capture is None:
+        out["capture"] = Unavailable("the verification stage did not fly the capture [[sequence]]")
+    else:
+        out["capture"] = CaptureData(run=verdict.capture, monte_carlo=verdict.capture_monte_carlo,
+                                     results=[r for r in verdict.results if r.name.startswith("capture.")],
+                                     settings=design.capture)
     return out
 
 
 def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campaign=None) -> None:
     """Controllers, then the verification stage once (what ``fpcontrol verify`` runs)."""
     design = data.design
+    data.extra["c_export"] = c_export_rows(design.name)
     data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
                               data.plant)
     data.verification = _after((data.controllers,), "closed-loop verification", _verify,
@@ -772,6 +807,7 @@ def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campai
         for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
             setattr(data, key, data.verification)
         data.maneuver = None if design.control.maneuver is None else data.verification
+        data.capture = None if design.capture is None else data.verification
         return
     for key, value in _downstream_of(data.verification, design).items():
         setattr(data, key, value)

@@ -4,7 +4,8 @@ Every function takes results gathered by :mod:`fpcontrol.report.collect` and ret
 :class:`Figure`: an inline PNG (``data:`` URI, so the HTML is self-contained and WeasyPrint
 fetches nothing) with a title and a caption that says what to look at. Nothing here
 computes a result: unit conversions for the axes (m → mm, fractions → %) are the only
-arithmetic. Matplotlib runs on the Agg back end; user strings are drawn as plain text
+arithmetic. Figures are built without pyplot (the user's
+back end is never switched; saving renders with Agg); user strings are drawn as plain text
 (mathtext is switched off for them).
 """
 
@@ -12,20 +13,19 @@ from __future__ import annotations
 
 import base64
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import matplotlib
-
-matplotlib.use("Agg", force=False)
-import matplotlib.patches  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.artist
+import matplotlib.patches
+import matplotlib.ticker
+import numpy as np
+from matplotlib.figure import Figure as _MplFigure
+from matplotlib.lines import Line2D
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
-           "time_history_figure", "loop_figure", "monte_carlo_figure", "basin_figure",
-           "margin_histogram_figure", "OUTCOME_COLORS", "DPI", "WIDTH_IN"]
+           "time_history_figure", "loop_figure", "monte_carlo_figure", "capture_figure",
+           "basin_figure", "margin_histogram_figure", "OUTCOME_COLORS", "DPI", "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -61,13 +61,16 @@ class Figure:
     caption : str
         What the figure shows and what to look at. Plain text (escaped by the template).
     uri : str
-        ``data:image/png;base64,...``.
+        ``data:image/svg+xml;base64,...``: vector graphics, sharp at any zoom and in print.
+    figure : matplotlib.figure.Figure or None
+        The drawing itself (what :mod:`fpcontrol.plot` hands to a user).
     """
 
     key: str
     title: str
     caption: str
     uri: str
+    figure: object = field(default=None, repr=False, compare=False)
 
 
 def _plain(text: str) -> str:
@@ -76,10 +79,12 @@ def _plain(text: str) -> str:
 
 
 def _encode(fig) -> str:
+    """The figure as an SVG ``data:`` URI (text drawn as paths, so no font is needed to show
+    it; no date in the file, so the same figure gives the same bytes)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.04)
-    plt.close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "fpcontrol"}):
+        fig.savefig(buf, format="svg", bbox_inches="tight", pad_inches=0.04, metadata={"Date": None})
+    return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 # ---------------------------------------------------------------------------- configuration
@@ -132,8 +137,9 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(np.max(hi - lo), 1.0))
     arrow = 0.16 * span
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.75), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.75), layout="constrained")
+        axes = fig.subplots(1, 3)
         for ax, (an, bn, a, b) in zip(axes, _VIEWS, strict=True):
             top_view = (a, b) == (0, 1)
             half = 0.6 * span
@@ -223,7 +229,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
         "mobile images coincide when the equilibrium is the field-cooling pose, and separate "
         "by twice the sag under a load."
     )
-    return Figure("configuration", title, caption, uri)
+    return Figure("configuration", title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- envelope
@@ -249,8 +255,9 @@ def envelope_figure(envelope) -> Figure:
         The paper's Figs. 5–9 in one grid, with the 1 % and 5 % levels and their crossings.
     """
     levels = tuple(envelope.levels)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(2, 3, figsize=(WIDTH_IN, 4.6), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 4.6), layout="constrained")
+        axes = fig.subplots(2, 3)
         for ax, (name, axe) in zip(axes.ravel(), envelope.axes.items(), strict=True):
             rot = axe.unit == "rad"
             scale, unit = (1e3, "mrad") if rot else (1e3, "mm")
@@ -319,7 +326,7 @@ def envelope_figure(envelope) -> Figure:
         "beyond those perturbations the linear plant, and any controller designed on it, "
         "should not be trusted." + zb + ("." if zb else "")
     )
-    return Figure("envelope", "Validity envelope of the linear model", caption, uri)
+    return Figure("envelope", "Validity envelope of the linear model", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- poles
@@ -343,8 +350,9 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
     -------
     Figure
     """
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(WIDTH_IN, 3.3), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 3.3), layout="constrained")
+        ax = fig.subplots()
         ol = np.asarray(open_loop, dtype=complex)
         ax.plot(ol.real, ol.imag, "x", ms=8, mew=1.6, color="k", label="open loop (plant)",
                 zorder=6)
@@ -366,7 +374,7 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
         "without control), and no closed-loop pole so fast that the sample time cannot "
         "resolve it."
     )
-    return Figure("poles", "Closed-loop pole map", caption, uri)
+    return Figure("poles", "Closed-loop pole map", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- time histories
@@ -408,8 +416,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         n = min(len(r.t), len(r.linear_t))
         diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
     dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 5.5), layout="constrained", sharex=True)
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 5.5), layout="constrained")
+        axes = fig.subplots(3, 2, sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):
             col = _AXIS_COLORS[c]
@@ -472,7 +481,7 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         "linear envelope; inputs inside their limits; the gap staying above its required "
         f"minimum.{frame} Outcome: {r.message}."
     )
-    return Figure(key, title, caption, uri)
+    return Figure(key, title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- margins
@@ -505,8 +514,8 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
     ncol = 3 if m > 2 else m
     nrow = -(-m // ncol)
     w = np.asarray(omega, dtype=float)
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
         grid = fig.add_gridspec(2 * nrow, ncol, height_ratios=[1.0, 0.8] * nrow)
         for j, name in enumerate(names):
             r, c = divmod(j, ncol)
@@ -558,7 +567,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
             ax_m.set_ylabel("|ℓ| (dB)")
             ax_p.set_ylabel("∠ℓ (deg)")
             ax_p.set_xlabel("ω (rad/s)")
-            plt.setp(ax_m.get_xticklabels(), visible=False)
+            matplotlib.artist.setp(ax_m.get_xticklabels(), visible=False)
         handles = [
             Line2D([], [], color="#555555", ls="-", label="discrete (ZOH, delay z⁻ᵈ)"),
             Line2D([], [], color="#555555", ls="--", lw=0.9, label="continuous (Padé delay)"),
@@ -577,7 +586,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
         "scaled by before it goes unstable; sharp peaks at the pinning frequencies, where the "
         "loop is barely damped."
     )
-    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri)
+    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- Monte Carlo
@@ -603,8 +612,8 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
     b = bands
     t = np.asarray(b.t)
     lo_i, mid_i, hi_i = 0, len(b.percentiles) // 2, len(b.percentiles) - 1
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 6.0), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 6.0), layout="constrained")
         grid = fig.add_gridspec(3, 3, height_ratios=[1.0, 1.0, 0.9])
         panels = []
         for row, (arr, amin, amax, off, unit, sym) in enumerate((
@@ -663,7 +672,87 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
         "nominal run (dashed) — a wide or late band means the requirements hold only for part "
         "of the uncertainty; the worst gap staying above the required minimum; no run lost."
     )
-    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
+    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri, fig)
+
+
+# ---------------------------------------------------------------------------- capture
+_PHASE_COLORS = {"approach": "#dbe8f6", "cool": "#fde2c8", "capture": "#d7f0dd", "hold": "#eeeeee",
+                 "release": "#f6d7e4"}
+
+
+def capture_figure(run, *, axis_index: int = 2) -> Figure:
+    """The flown capture sequence: trajectory in the superconductors' frame, the distance to
+    the docked pose, and the well's energy, phases shaded.
+
+    Parameters
+    ----------
+    run : CaptureRun
+        From :func:`fpcontrol.verify.capture.fly_sequence`.
+    axis_index : int
+        The docking axis's coordinate in the superconductors' frame (z: 2).
+
+    Returns
+    -------
+    Figure
+    """
+    rel, t = run.rel, run.t
+    dock = run.docked_position
+    lat = [i for i in range(3) if i != axis_index]
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 4.6), layout="constrained")
+        axes = fig.subplots(2, 2)
+        (ax_tr, ax_d), (ax_v, ax_e) = axes
+        along = (rel[:, axis_index] - dock[axis_index]) * 1e3
+        for k, i in enumerate(lat):
+            ax_tr.plot(along, (rel[:, i] - dock[i]) * 1e3, color=_AXIS_COLORS[k],
+                       label=f"{'xyz'[i]} offset")
+        if run.cooling_position is not None:
+            cp = run.cooling_position
+            ax_tr.plot([(cp[axis_index] - dock[axis_index]) * 1e3], [(cp[lat[0]] - dock[lat[0]]) * 1e3],
+                       "k*", ms=8, label="cooling pose")
+        ax_tr.set_xscale("symlog", linthresh=1.0)
+        ax_tr.invert_xaxis()
+        ax_tr.set_xlabel(f"distance along the docking axis from the docked pose ({'xyz'[axis_index]}, mm)")
+        ax_tr.set_ylabel("lateral offset (mm)")
+        ax_tr.set_title("trajectory in the superconductors' frame")
+        dist = np.linalg.norm(rel[:, 0:3] - dock, axis=1) * 1e3
+        ax_d.semilogy(t, np.maximum(dist, 1e-4), color="k")
+        ax_d.set_ylabel("distance to the docked pose (mm)")
+        ax_d.set_title("approach, cooling, pull-in and hold")
+        ax_v.plot(t, np.linalg.norm(rel[:, 3:6], axis=1) * 1e3, color="k")
+        ax_v.set_ylabel("relative speed (mm/s)")
+        ax_v.set_yscale("symlog", linthresh=0.1)
+        ax_v.set_title("relative speed")
+        if run.t_cool is not None:
+            after = t >= run.t_cool
+            ax_e.plot(t[after], (run.energy[after] - run.energy[after][0]) * 1e6, color="#1f5fa8")
+            ax_e.set_title("well energy after cooling, from its value at cooling")
+        else:
+            ax_e.text(0.5, 0.5, "never cooled", transform=ax_e.transAxes, ha="center")
+            ax_e.set_title("well energy")
+        ax_e.set_ylabel("energy change (µJ)")
+        for ax in (ax_d, ax_v, ax_e):
+            for r in run.records:
+                ax.axvspan(r.t_start, max(r.t_end, r.t_start + 1e-9), color=_PHASE_COLORS.get(r.kind, "#eee"),
+                           lw=0, zorder=0)
+            if run.t_cool is not None:
+                ax.axvline(run.t_cool, color="#c0392b", ls=":", lw=0.9)
+            ax.set_xlabel("time (s)")
+        handles = [matplotlib.patches.Patch(color=_PHASE_COLORS.get(r.kind, "#eee"), label=r.name)
+                   for r in run.records]
+        ax_d.legend(handles=handles, loc="best", frameon=False, fontsize=6.5)
+        ax_tr.legend(loc="best", frameon=False, fontsize=6.5)
+        uri = _encode(fig)
+    caption = (
+        "The capture sequence flown on the nonlinear model: the chaser's trajectory relative to "
+        "the superconductors (the docking axis runs right to left, symmetric-log scale), its "
+        "distance to the docked pose and its speed (phases shaded; the dotted red line is the "
+        "cooling event), and the mechanical energy after cooling (thrusters still act: it "
+        "changes only by their work). Look for: a slow, centred arrival inside the approach "
+        "cone, the cooling star near the docked pose, and the distance settling in the well. "
+        f"Outcome: {_plain(run.outcome)} ({_plain(run.message)})."
+    )
+    return Figure("capture", "Capture sequence", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- capture basin
@@ -717,9 +806,9 @@ def basin_figure(atlas, pair=(0, 1)) -> Figure:
     cmap = ListedColormap(OUTCOME_COLORS)
     norm = BoundaryNorm(np.arange(-0.5, len(OUTCOME_COLORS) + 0.5), cmap.N)
     n = len(names)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, n, figsize=(WIDTH_IN, 3.0 if n > 1 else 3.6), layout="constrained",
-                                 squeeze=False)
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 3.0 if n > 1 else 3.6), layout="constrained")
+        axes = fig.subplots(1, n, squeeze=False)
         for k, name in enumerate(names):
             ax = axes[0, k]
             ca = atlas.controllers[name]
@@ -775,7 +864,7 @@ def basin_figure(atlas, pair=(0, 1)) -> Figure:
                "toward contact; held states outside the certificate are captured too, but without proof.")
     key = f"basin_{ax_i.key}_{ax_j.key}" if d >= 2 else f"basin_{ax_i.key}"
     return Figure(key, f"Capture basin over {ax_i.state} and {ax_j.state}" if d >= 2 else
-                  f"Capture basin along {ax_i.state}", caption, uri)
+                  f"Capture basin along {ax_i.state}", caption, uri, fig)
 
 
 def margin_histogram_figure(worst, thresholds=None) -> Figure:
@@ -796,8 +885,9 @@ def margin_histogram_figure(worst, thresholds=None) -> Figure:
               ("gain_margin_db", "gain margin (dB)", "min_worst_case_gain_margin_db", " dB"),
               ("phase_margin_deg", "phase margin (deg)", "min_worst_case_phase_margin_deg", " deg"))
     valid = worst.column("valid").astype(bool)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.5), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.5), layout="constrained")
+        axes = fig.subplots(1, 3)
         for ax, (col, label, key, _) in zip(axes, panels, strict=True):
             v = worst.column(col).astype(float)[valid]
             v = v[np.isfinite(v)]
@@ -821,4 +911,4 @@ def margin_histogram_figure(worst, thresholds=None) -> Figure:
                f"plants of the search ({worst.method}): discrete loop with {worst.delay_samples} sample(s) "
                "of delay, each plant with its own equilibrium and linearization. Look for: the spread "
                "against the nominal (dashed) and the worst case (red) against the requirement (dotted).")
-    return Figure("robustness", "Margins over the uncertainty box", caption, uri)
+    return Figure("robustness", "Margins over the uncertainty box", caption, uri, fig)

@@ -34,7 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._format import fmt, unit_text
+from .._progress import Steps, stage
 from ..design.requirements import BASIN_KEYS, ROBUST_KEYS, Requirements, Uncertainty
 from ..errors import DesignError
 from .closedloop import (
@@ -93,6 +95,8 @@ def requirement_group(name: str) -> str:
     """
     if name.startswith("maneuver."):
         return "manoeuvre"
+    if name.startswith("capture."):
+        return "capture"
     if name.startswith("closed_loop_stable"):
         return "stability"
     if name in ROBUST_KEYS:
@@ -120,6 +124,7 @@ def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
     return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
+@displayed
 @dataclass
 class Verdict:
     """Everything verified for one design.
@@ -152,6 +157,10 @@ class Verdict:
         The passive energy certificate, when a basin requirement is declared.
     basin : BasinAtlas or None
         The ``[basin]`` atlas of the verified controller, when ``min_basin_box_mm`` is declared.
+    capture : CaptureRun or None
+        The flown ``[[sequence]]`` (:func:`~fpcontrol.verify.capture.fly_sequence`).
+    capture_monte_carlo : CaptureMonteCarlo or None
+        Its Monte Carlo over the approach dispersions of ``[requirements.capture]``.
     """
 
     design: str
@@ -168,6 +177,8 @@ class Verdict:
     robustness: object = None
     certificate: object = None
     basin: object = None
+    capture: object = None
+    capture_monte_carlo: object = None
 
     @property
     def failures(self) -> list[RequirementResult]:
@@ -246,12 +257,28 @@ class Verdict:
             out["energy_certificate"] = self.certificate.to_dict()
         if self.basin is not None:
             out["basin"] = self.basin.summary()
+        if self.capture is not None:
+            out["capture"] = self.capture.to_dict()
+            if self.capture_monte_carlo is not None:
+                out["capture"]["monte_carlo"] = self.capture_monte_carlo.to_dict()
         return out
 
     def linear_controller(self, maneuver: bool = False) -> bool:
         """Whether the verified (or the manoeuvre's) controller is designed on the linear
         model: anything but the nonlinear MPC (a custom gain is linear)."""
         return (self.maneuver_controller if maneuver else self.controller) != "nmpc"
+
+    def _display(self):
+        failed = self.failures
+        brief = [repr(self.design), self.status_text, f"{len(self.results)} requirement(s)",
+                 f"controller {self.controller}"]
+        if failed:
+            brief.insert(2, "failed: " + ", ".join(r.name for r in failed[:3])
+                         + (" …" if len(failed) > 3 else ""))
+        return Display("Verdict", brief, [("design", self.design), ("status", self.status_text),
+                                          ("controller", self.controller)]
+                       + [(r.name, ("pass" if r.passed else "FAIL") + f": {r.text}")
+                          for r in self.results])
 
 
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,
@@ -277,8 +304,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         Monte Carlo LocalCluster workers.
     maneuver : bool
         Fly and judge the design's ``[control.maneuver]`` when it declares one
-        (:func:`fly_maneuver`, ``[requirements.maneuver]``); False skips it (and says so
-        in :attr:`Verdict.unjudged`).
+        (:func:`fly_maneuver`, ``[requirements.maneuver]``) and its capture ``[[sequence]]``
+        (:func:`~fpcontrol.verify.capture.fly_sequence`, ``[requirements.capture]``, with the
+        capture Monte Carlo when ``monte_carlo``); False skips them (and says so in
+        :attr:`Verdict.unjudged`).
     bands : int
         Keep the Monte Carlo envelopes over time on about this many samples
         (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
@@ -303,8 +332,13 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     man = design.control.maneuver
     fly = man is not None and maneuver
     wanted = {req.controller} | ({man.controller} if fly else set())
-    cs = controllers if controllers is not None else synthesize(
-        design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
+    if design.capture is not None:
+        wanted |= {p.controller for p in design.capture.phases}
+    if controllers is not None:
+        cs = controllers
+    else:
+        with stage("synthesize"):
+            cs = synthesize(design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
     plant = cs.plant
     reference = cs.reference if req.reference is None else req.reference
     if controller is None:
@@ -330,8 +364,9 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         scales = None
     # margins, both forms
     for disc in (True, False):
-        m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
-                         input_scale=limits, state_scale=scales)
+        with stage(f"margins ({'discrete' if disc else 'continuous'})"):
+            m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
+                             input_scale=limits, state_scale=scales)
         verdict.margins[m.form] = m
         verdict.results.append(RequirementResult(
             name=f"closed_loop_stable[{m.form}]", measured=m.spectral_abscissa,
@@ -345,21 +380,25 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     if req.robust:
         from .robust import judge_worst_case
 
-        verdict.robustness, found = judge_worst_case(design, ctrl, plant, req, controller_name=name,
-                                                     campaign=side, state_scale=scales)
+        with stage("worst-case margins"):
+            verdict.robustness, found = judge_worst_case(design, ctrl, plant, req, controller_name=name,
+                                                         campaign=side, state_scale=scales)
         verdict.results += found
     if req.basin:
         from .basin import judge_basin
 
-        verdict.certificate, verdict.basin, found = judge_basin(design, cs, req, campaign=side)
+        with stage("energy certificate and capture basin"):
+            verdict.certificate, verdict.basin, found = judge_basin(design, cs, req, campaign=side)
         verdict.results += found
     # nominal nonlinear run
     eq = loop_equilibrium(plant)  # for a free target: the chaser relative to the target
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
-    nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
-                                   settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
-                                   min_gap_required=req.min_gap)
+    with stage(f"nominal run ({name}, {req.duration:g} s)"):
+        nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
+                                       settling_band_pct=req.settling_band_pct,
+                                       settling_band=req.settling_band, min_gap_required=req.min_gap,
+                                       progress=Steps("nominal run"))
     verdict.nominal = nominal
     verdict.results += check_metrics(nominal.metrics, req)
     # Monte Carlo
@@ -367,9 +406,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         if unc is None:
             raise DesignError(f"{where}: [requirements] min_pass_rate_pct needs an [uncertainty] table")
         if monte_carlo:
-            mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                 reference=reference, progress=progress, workers=workers,
-                                 bands=bands, campaign=campaign)
+            with stage("Monte Carlo"):
+                mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
+                                     reference=reference, progress=progress, workers=workers,
+                                     bands=bands, campaign=campaign)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -379,16 +419,19 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             verdict.results.append(judge("min_pass_rate_pct", "min_pass_rate_pct", mc.pass_rate_pct,
                                          req.thresholds["min_pass_rate_pct"], detail))
     elif unc is not None and monte_carlo and runs:
-        verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                              reference=reference, progress=progress, workers=workers,
-                                              bands=bands, campaign=campaign)
+        with stage("Monte Carlo"):
+            verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
+                                                  reference=reference, progress=progress,
+                                                  workers=workers, bands=bands, campaign=campaign)
     # the manoeuvre
     if man is not None and not maneuver:
         verdict.unjudged.append("[control.maneuver] was not flown (maneuver=False)")
     elif man is not None:
         mreq = req.maneuver
         verdict.maneuver_controller = man.controller
-        verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples, requirements=mreq)
+        with stage(f"manoeuvre ({man.controller}, {man.duration:g} s)"):
+            verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples,
+                                            requirements=mreq, progress=Steps("manoeuvre"))
         if mreq is None or not mreq.thresholds:
             verdict.unjudged.append("[control.maneuver] is flown but no [requirements.maneuver] "
                                     "thresholds judge it")
@@ -400,11 +443,28 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                                   f"controller = {man.controller!r}")
             verdict.results += check_metrics(verdict.maneuver.metrics, mreq, prefix="maneuver.",
                                              envelope_bound=bound_m)
+    # the capture sequence
+    if design.capture is not None and not maneuver:
+        verdict.unjudged.append("the capture [[sequence]] was not flown (maneuver=False)")
+    elif design.capture is not None:
+        from .capture import capture_monte_carlo, check_capture, fly_sequence
+
+        verdict.capture = fly_sequence(design, cs)
+        creq = req.capture
+        if creq is None:
+            verdict.unjudged.append("the capture [[sequence]] is flown but no [requirements.capture] "
+                                    "judges it")
+        else:
+            n_mc = creq.runs if runs is None else min(int(runs), creq.runs)
+            if monte_carlo and n_mc:
+                verdict.capture_monte_carlo = capture_monte_carlo(design, cs, runs=n_mc, seed=seed,
+                                                                  requirements=creq)
+            verdict.results += check_capture(verdict.capture, creq, verdict.capture_monte_carlo)
     return verdict
 
 
 def fly_maneuver(design, controllers, *, delay_samples: int = 0,
-                 requirements=None) -> ClosedLoopResult | None:
+                 requirements=None, progress=None) -> ClosedLoopResult | None:
     """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
 
     The named controller starts at the manoeuvre's offset and rotation from the equilibrium
@@ -421,6 +481,8 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
     requirements : ManeuverRequirements, optional
         ``[requirements.maneuver]``: its reference band and required gap set the run's
         metrics (settling into the band, the gap violation); the defaults otherwise.
+    progress : callable, optional
+        ``progress(done_fraction)`` during the run (see :func:`simulate_closed_loop`).
 
     Returns
     -------
@@ -447,7 +509,7 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
         "settling_band_pct": requirements.settling_band_pct, "settling_band": requirements.settling_band,
         "min_gap_required": requirements.min_gap}
     return simulate_closed_loop(design.model, plant, controllers[man.controller], scen,
-                                integrator="dop853", **band)
+                                integrator="dop853", progress=progress, **band)
 
 
 def format_table(verdict: Verdict) -> str:
@@ -467,6 +529,8 @@ def format_table(verdict: Verdict) -> str:
         op = "<=" if r.comparison == "max" else ">="
         if r.name.endswith("pinning"):
             measured, threshold = ("held" if r.passed else "lost"), "held"
+        elif r.name == "capture.captured":
+            measured, threshold = ("captured" if r.passed else "not captured"), "captured"
         else:
             measured, threshold = fmt(r.measured), f"{op} {fmt(r.threshold)}"
         rows.append((r.name, measured, threshold, unit_text(r.unit), "PASS" if r.passed else "FAIL",

@@ -32,6 +32,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._json import jsonable
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
@@ -44,7 +45,7 @@ from .requirements import check_metrics
 __all__ = ["MonteCarloResult", "MonteCarloBands", "MonteCarloTask", "run_monte_carlo",
            "monte_carlo_campaign", "monte_carlo_chunk", "metrics_columns", "metrics_from_table",
            "perturbed_interface", "apply_perturbation", "sample_runs", "summarize", "PERCENTILES",
-           "bands_of", "CHUNK_RUNS"]
+           "bands_of", "CHUNK_RUNS", "wilson_interval"]
 
 #: Runs per chunk: a batched controller (LQR/LQI) amortizes the per-sample Python overhead
 #: over the batch (Table I, 2 s: 31 ms/run at 100 runs, 11 ms/run at 1000); a controller
@@ -518,6 +519,34 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
                     identity=identity, unit="run", cost_s=cost)
 
 
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion, in percent (scipy's ``binomtest``).
+
+    Unlike the normal approximation it stays inside [0, 100] and is not empty at 0 or
+    ``trials`` successes (100 of 100 passing runs give about [96.3, 100] %).
+
+    Parameters
+    ----------
+    successes, trials : int
+        Passing runs and all runs.
+    confidence : float
+        Two-sided confidence level (0.95: z = 1.96).
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound, %; ``(nan, nan)`` without trials.
+    """
+    from scipy.stats import binomtest
+
+    n, k = int(trials), int(successes)
+    if n <= 0:
+        return math.nan, math.nan
+    ci = binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return 100.0 * float(ci.low), 100.0 * float(ci.high)
+
+
+@displayed
 @dataclass(frozen=True)
 class MonteCarloResult:
     """Statistics of a Monte Carlo verification.
@@ -563,6 +592,11 @@ class MonteCarloResult:
     store: object = None
     inputs: tuple = field(repr=False, default=())
 
+    @property
+    def pass_interval_pct(self) -> tuple[float, float]:
+        """Wilson 95 % interval of the pass rate, % (:func:`wilson_interval`)."""
+        return wilson_interval(int(np.count_nonzero(self.passed)), self.runs)
+
     @cached_property
     def metrics(self) -> list:
         """One :class:`~fpcontrol.verify.metrics.Metrics` per run (built from :attr:`table`)."""
@@ -577,6 +611,17 @@ class MonteCarloResult:
             "campaign": None if self.campaign is None else self.campaign.to_dict(),
             "store": None if self.store is None else str(self.store),
         })
+
+    def _display(self):
+        return Display("MonteCarloResult", [f"{self.runs} runs", f"seed {self.seed}",
+                                            f"pass {self.pass_rate_pct:.4g} %",
+                                            f"{self.lost_pinning} lost pinning",
+                                            f"{self.wall_time_s:.3g} s"], [
+            ("runs", self.runs), ("seed", self.seed), ("pass rate (%)", float(self.pass_rate_pct)),
+            ("lost pinning", self.lost_pinning), ("integrator", self.integrator),
+            ("wall time (s)", float(self.wall_time_s)),
+        ] + [(f"{k} worst", f"{v.get('worst')} (threshold {v.get('threshold')} {v.get('unit', '')})")
+             for k, v in self.per_requirement.items()])
 
 
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
