@@ -2,18 +2,22 @@
 
 ``fpcontrol.plot.poles(plant, controllers)``, ``.envelope(env)``, ``.modes(modal)``,
 ``.loops(verdict.margins)``, ``.time_history(verdict.nominal, design)``,
-``.monte_carlo(verdict.monte_carlo)``, ``.configuration(design)``: see
+``.monte_carlo(verdict.monte_carlo)``, ``.configuration(design)``, ``.basin(atlas)``,
+``.robustness(worst_case)``: see
 :mod:`fpcontrol.report.plot`.
 """
 
 from .report.plot import (
+    basin,
     configuration,
     envelope,
     loops,
     modes,
     monte_carlo,
     poles,
+    robustness,
     time_history,
 )
 
-__all__ = ["configuration", "modes", "envelope", "poles", "loops", "time_history", "monte_carlo"]
+__all__ = ["configuration", "modes", "envelope", "poles", "loops", "time_history", "monte_carlo", "basin",
+           "robustness"]

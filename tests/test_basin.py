@@ -12,7 +12,7 @@ from conftest import ROOT
 
 from fpcontrol.cli import main
 from fpcontrol.design import loads_design
-from fpcontrol.errors import DesignError
+from fpcontrol.errors import DesignError, FPControlError
 from fpcontrol.plant.equilibrium import find_equilibrium
 from fpcontrol.verify.basin import OUTCOMES, run_basin_atlas
 from fpcontrol.verify.campaign import CampaignOptions
@@ -166,6 +166,15 @@ def test_atlas_outcomes_certificate_and_files(tmp_path):
     assert s["cells"]["seed"] == 1 and s["cells"]["axes"][0]["unit"] == "mm"
     assert s["controllers"]["passive"]["counts"]["escaped"] >= 1
     assert s["certificate"]["certified_offset_axis"] == "-z"
+    # the slice as a script's figure (fpcontrol.plot): one panel per controller, axes in file units
+    import fpcontrol.plot
+
+    fig = fpcontrol.plot.basin(atlas)
+    panels = [ax for ax in fig.axes if ax.get_title()]
+    assert [ax.get_title().split(" ")[0] for ax in panels] == ["passive", "dlqr"]
+    assert "mm" in panels[0].get_xlabel() and "mm/s" in panels[0].get_ylabel()
+    with pytest.raises(FPControlError, match=r"pair = \(0, 2\) must name two different axes"):
+        fpcontrol.plot.basin(atlas, pair=(0, 2))
 
 
 def test_invalid_starts_are_counted_not_dropped():
@@ -271,6 +280,11 @@ def test_worst_case_over_the_vertices_agrees_with_loop_margins(tmp_path):
     # a +-10 % moment changes the well's stiffness, so the worst disk margin is below the
     # nominal one from loop_margins (the nominal plant is not the worst corner)
     assert wc.worst["disk_margin"].value < nominal.requirement_value("min_disk_margin")[0]
+    import fpcontrol.plot
+
+    fig = fpcontrol.plot.robustness(wc, {"min_worst_case_disk_margin": 0.5})
+    assert [ax.get_xlabel() for ax in fig.axes] == ["disk margin α", "gain margin (dB)", "phase margin (deg)"]
+    assert sum(len(ax.patches) for ax in fig.axes) > 0  # the histogram bars are drawn
 
 
 def test_robust_command_prints_the_worst_case_with_its_parameters(tmp_path, capsys):

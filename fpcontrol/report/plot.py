@@ -16,7 +16,7 @@ from . import figures as _fig
 from .collect import _geometry
 
 __all__ = ["configuration", "modes", "envelope", "poles", "loops", "time_history",
-           "monte_carlo"]
+           "monte_carlo", "basin", "robustness"]
 
 
 def configuration(design, equilibrium=None):
@@ -193,3 +193,48 @@ def monte_carlo(mc, nominal=None, *, min_gap_mm: float | None = None):
                              "with bands=K (e.g. verify_design(design, bands=300))")
     gap = None if min_gap_mm is None else float(min_gap_mm) * 1e-3
     return _fig.monte_carlo_figure(mc.bands, nominal=nominal, min_gap_m=gap, runs=mc.runs).figure
+
+
+def basin(atlas, pair=(0, 1)):
+    """Outcome regions of a capture-basin atlas over two of its axes, per controller, with
+    the energy certificate's set, the LQR's sampled level set and the largest held box.
+
+    Parameters
+    ----------
+    atlas : BasinAtlas
+        From :func:`~fpcontrol.verify.basin.run_basin_atlas` (or ``verdict.basin``).
+    pair : (int, int)
+        The two axes (indices into the atlas's axes, file order of ``[basin.axes]``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Raises
+    ------
+    FPControlError
+        ``pair`` names an axis the atlas does not have.
+    """
+    d = len(atlas.cells.axes)
+    if d >= 2 and (len(pair) != 2 or not all(0 <= int(k) < d for k in pair) or pair[0] == pair[1]):
+        raise FPControlError(f"basin: pair = {tuple(pair)} must name two different axes of the atlas "
+                             f"(0 .. {d - 1}: {', '.join(a.key for a in atlas.cells.axes)})")
+    return _fig.basin_figure(atlas, tuple(int(k) for k in pair)).figure
+
+
+def robustness(worst, thresholds=None):
+    """Histograms of the disk, gain and phase margins of the fixed controller over the
+    perturbed plants of a worst-case search, with the nominal and the worst case.
+
+    Parameters
+    ----------
+    worst : WorstCaseMargins
+        From :func:`~fpcontrol.verify.robust.worst_case_margins` (or ``verdict.robustness``).
+    thresholds : dict, optional
+        ``min_worst_case_*`` requirements drawn as lines.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    return _fig.margin_histogram_figure(worst, thresholds).figure
