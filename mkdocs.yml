@@ -40,6 +40,7 @@ nav:
       - Linearization and Table II: linearization.md
       - A free target: free_target.md
   - Campaigns on Dask: campaigns.md
+  - "Where the design works: basin, certificate, worst case": basin.md
   - Examples:
       - Table I modes: examples/01_table1_modes.ipynb
       - Lab set-up, design and verification: examples/02_lab_gravity_design_and_verify.ipynb
