@@ -38,9 +38,13 @@ def table1():
 
 @pytest.fixture(scope="module")
 def short_design(tmp_path_factory):
-    """Table I with a 0.2 s verification scenario (same physics, less compute)."""
+    """Table I with a 0.2 s verification scenario (same physics, less compute) and without
+    the capture-basin requirements (their certificate and atlas run before the Monte Carlo
+    and are not what these tests are about)."""
     text = TABLE1.read_text().replace("duration_s = 2.0", "duration_s = 0.2")
     assert "duration_s = 0.2" in text
+    text = "\n".join(ln for ln in text.splitlines()
+                     if not ln.startswith(("min_certified_offset_mm", "min_basin_box_mm")))
     p = tmp_path_factory.mktemp("designs") / "table1_short.toml"
     p.write_text(text)
     return p
