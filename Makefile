@@ -39,11 +39,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/run.py
 
 # Design reports: reports/<design>/report.html and report.pdf for every design in designs/.
-# REPORT_RUNS sets the Monte Carlo runs per design.
+# REPORT_RUNS sets the Monte Carlo runs per design; every PDF must pass the layout check.
 REPORT_RUNS ?= 100
 report: $(STAMP)
 	@for d in designs/*.toml; do \
-		$(VENV)/bin/fpcontrol report "$$d" --runs $(REPORT_RUNS) || exit 1; \
+		$(VENV)/bin/fpcontrol report "$$d" --runs $(REPORT_RUNS) --strict-layout || exit 1; \
 	done
 
 # The documentation site in site/: getting started, physics and conventions, the example

@@ -77,6 +77,14 @@ class ReportError(FPControlError, RuntimeError):
     """A report could not be rendered or written."""
 
 
+class ReportLayoutError(ReportError):
+    """A rendered report failed its layout check (a page half empty inside a section).
+
+    Raised only when the check is asked to be strict; the CLI maps it to exit code 1 (a
+    check that failed), not to bad input.
+    """
+
+
 class SystemDependencyError(FPControlError, OSError):
     """The environment lacks a library or package that this step needs (not bad input).
 

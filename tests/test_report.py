@@ -503,54 +503,69 @@ def test_capture_section_shows_the_sequence(zhu_data):
 
 
 # ---------------------------------------------------------------------------- page layout
-#: The least a page may be filled unless it ends a section (issue 19: no half-empty pages).
-MIN_FILL = 0.60
-
-
-def _page_fill(html: str) -> list[tuple[float, bool]]:
-    """(filled fraction of the content area, ends a section) of every rendered page.
-
-    The fill is the lowest text line, table row or image on the page below the top of the
-    content area (running header and footer excluded); a page ends a section when the next
-    page opens with a section heading (an outline entry of level 2 at its top) or it is the
-    last page.
-    """
-    import weasyprint
-    from weasyprint.formatting_structure import boxes as B
-
-    doc = weasyprint.HTML(string=html, base_url="data:,").render()
-    out = []
-    for i, page in enumerate(doc.pages):
-        pb = page._page_box
-        top, height = pb.content_box_y(), pb.height
-        bottom = top
-        stack = [c for c in pb.children if not isinstance(c, B.MarginBox)]
-        while stack:
-            box = stack.pop()
-            if isinstance(box, B.LineBox | B.ReplacedBox) or getattr(box, "element_tag", "") == "tr":
-                bottom = max(bottom, box.position_y + box.margin_height())
-            stack.extend(getattr(box, "children", []))
-        nxt = doc.pages[i + 1] if i + 1 < len(doc.pages) else None
-        ends = nxt is None or any(level == 2 and y <= top + 40.0
-                                  for level, _label, (_x, y), _state in nxt.bookmarks)
-        out.append(((bottom - top) / height, ends))
-    return out
-
-
 def test_no_half_empty_page_inside_a_section(zhu_report):
+    # the layout check of the library (render.page_fill), on the report the CLI wrote
     html = (zhu_report / "report.html").read_text(encoding="utf-8")
-    pages = _page_fill(html)
-    assert len(pages) >= 8
-    thin = [(k + 1, round(f, 2)) for k, (f, ends) in enumerate(pages) if f < MIN_FILL and not ends]
-    assert not thin, f"pages under {MIN_FILL:.0%} filled inside a section: {thin}"
+    pages = render_mod.page_fill(html)
+    assert len(pages) >= 8 and [p.page for p in pages] == list(range(1, len(pages) + 1))
+    thin = [(p.page, round(p.fraction, 2)) for p in render_mod.thin_pages(pages)]
+    assert not thin, f"pages under {render_mod.MIN_PAGE_FILL:.0%} filled inside a section: {thin}"
+    assert pages[-1].ends_section
 
 
 def test_the_fill_measure_sees_an_empty_page():
     # the checker can fail: a forced break after one line leaves a page ~3 % full in a section
     html = ("<html><body><h2>1 A</h2><p>one line</p><p style='break-before: page'>next</p>"
             + "<p>filler</p>" * 80 + "</body></html>")
-    pages = _page_fill(html)
-    assert pages[0][0] < 0.1 and not pages[0][1]
+    pages = render_mod.page_fill(html)
+    assert pages[0].fraction < 0.1 and not pages[0].ends_section and pages[0].thin
+    assert render_mod.thin_pages(pages) == [pages[0]]
+
+
+def _forced_break(html):
+    # a report page broken after its first section heading's next paragraph: a layout defect
+    return html.replace("</h2>", "</h2><p>one line</p><div style='break-before: page'></div>", 1)
+
+
+def test_strict_layout_refuses_a_thin_page_and_writes_nothing(tmp_path, monkeypatch, design_file, zhu_data,
+                                                              drawn):
+    design = loads_design(design_file.read_text(encoding="utf-8"), where=str(design_file))
+    real = render_mod.render_html
+    monkeypatch.setattr(render_mod, "render_html", lambda data, **kw: _forced_break(real(data, **kw)))
+    out = tmp_path / "r"
+    thin = r"report pages under 60 % filled inside a section: \d+ \("
+    with pytest.raises(render_mod.ReportLayoutError, match=thin):
+        render_mod.write_report(design, out, data=zhu_data, strict_layout=True)
+    assert not out.exists()  # nothing half-written
+    # without strict_layout the report is written and the thin page is a warning on the log
+    import logging
+
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger("fpcontrol").addHandler(handler)
+    try:
+        render_mod.write_report(design, out, data=zhu_data)
+    finally:
+        logging.getLogger("fpcontrol").removeHandler(handler)
+    assert (out / "report.pdf").is_file()
+    assert any("report page" in r.getMessage() and "inside a section" in r.getMessage() for r in records)
+
+
+def test_report_command_strict_layout_exits_1(tmp_path, monkeypatch, capsys, design_file, zhu_data, drawn):
+    import fpcontrol.report as report_pkg
+    from fpcontrol.cli import main
+
+    monkeypatch.setattr(report_pkg, "collect_report", lambda design, **kw: zhu_data)
+    real = render_mod.render_html
+    monkeypatch.setattr(render_mod, "render_html", lambda data, **kw: _forced_break(real(data, **kw)))
+    rc = main(["report", "-q", str(design_file), "--out", str(tmp_path / "r"), "--strict-layout"])
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert rc == 1 and lines[-1].startswith("fpcontrol report: FAIL: ")  # a failed check, not bad input
+    assert "filled inside a section" in lines[-1] and "nothing written" in lines[-1]
+    assert any("report page" in line and "(layout check" in line for line in lines[:-1])  # -q keeps warnings
+    assert not (tmp_path / "r").exists()
 
 
 def test_round_off_is_shown_as_zero(zhu_report):

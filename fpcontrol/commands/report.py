@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 
 from ._campaign import add_campaign_arguments, campaign_options
@@ -27,10 +28,14 @@ def add_arguments(p):
                         "fpcontrol verify)")
     p.add_argument("--html-only", action="store_true",
                    help="write report.html only (no PDF, no WeasyPrint or Pango needed)")
+    p.add_argument("--strict-layout", action="store_true",
+                   help="exit 1 and write nothing when a PDF page is under 60 %% filled inside "
+                        "a section (the layout check; without it such pages are warnings)")
     add_campaign_arguments(p)
 
 
 def run(args) -> int:
+    from ..errors import ReportLayoutError
     from ..report import collect_report, write_report
     from ..report.collect import available
     from ..report.render import check_target, probe_pdf_renderer
@@ -43,7 +48,12 @@ def run(args) -> int:
         check_target(args.out)
     t0 = time.perf_counter()
     data = collect_report(design, runs=args.runs, seed=args.seed, campaign=campaign)
-    out = write_report(design, args.out, data=data, pdf=not args.html_only)
+    try:
+        out = write_report(design, args.out, data=data, pdf=not args.html_only,
+                           strict_layout=args.strict_layout)
+    except ReportLayoutError as e:
+        print(f"fpcontrol report: FAIL: {e}", file=sys.stderr)
+        return 1
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""
     files = f"{out / 'report.html'}" + ("" if args.html_only else f" and {out / 'report.pdf'}")

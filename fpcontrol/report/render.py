@@ -18,6 +18,7 @@ hears so — one line naming the library and its Debian package — before any c
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import math
 import re
@@ -28,14 +29,15 @@ from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescap
 
 from .._files import staged_directory
 from .._format import fmt
-from .._progress import stage
-from ..errors import ReportError, SystemDependencyError
+from .._progress import LOGGER, stage
+from ..errors import ReportError, ReportLayoutError, SystemDependencyError
 from ..plant.states import LINEAR_STATE_UNIT
 from . import figures as _fig
 from .collect import ReportData, Unavailable, available, collect_report
 
 __all__ = ["ReportError", "build_figures", "check_target", "render_html", "render_pdf", "write_report",
-           "REPORT_FILES", "default_report_dir", "probe_pdf_renderer", "SYSTEM_LIBRARIES"]
+           "REPORT_FILES", "default_report_dir", "probe_pdf_renderer", "SYSTEM_LIBRARIES", "PageFill",
+           "page_fill", "thin_pages", "MIN_PAGE_FILL"]
 
 #: The files a report consists of.
 REPORT_FILES = ("report.html", "report.pdf")
@@ -291,7 +293,88 @@ def _fetcher():
     return _DataOnly(allowed_protocols=("data",), fail_on_errors=True)
 
 
-def render_pdf(html: str, target) -> None:
+#: The least a page may be filled unless it ends a section (a design review reads no
+#: half-empty pages in the middle of a section).
+MIN_PAGE_FILL = 0.60
+
+
+@dataclasses.dataclass(frozen=True)
+class PageFill:
+    """How full one rendered PDF page is.
+
+    Attributes
+    ----------
+    page : int
+        Page number, from 1.
+    fraction : float
+        Lowest text line, table row or image below the top of the content area, as a share
+        of its height (running header and footer excluded).
+    ends_section : bool
+        The next page opens with a section heading (an outline entry of level 2 at its
+        top), or this is the last page: a short page there is the end of a section.
+    """
+
+    page: int
+    fraction: float
+    ends_section: bool
+
+    @property
+    def thin(self) -> bool:
+        """Under :data:`MIN_PAGE_FILL` inside a section."""
+        return self.fraction < MIN_PAGE_FILL and not self.ends_section
+
+
+def page_fill(document) -> list[PageFill]:
+    """The fill of every page of a rendered WeasyPrint document.
+
+    Parameters
+    ----------
+    document : weasyprint.document.Document or str
+        A rendered document, or the HTML of one (rendered here without any file access).
+
+    Returns
+    -------
+    list of PageFill
+    """
+    if isinstance(document, str):
+        probe_pdf_renderer()
+        import weasyprint
+
+        document = weasyprint.HTML(string=document, base_url="data:,", url_fetcher=_fetcher()).render()
+    from weasyprint.formatting_structure import boxes as B
+
+    out = []
+    pages = document.pages
+    for i, page in enumerate(pages):
+        pb = page._page_box  # WeasyPrint keeps the laid-out boxes of a page here
+        top, height = pb.content_box_y(), pb.height
+        bottom = top
+        stack = [c for c in pb.children if not isinstance(c, B.MarginBox)]
+        while stack:
+            box = stack.pop()
+            if isinstance(box, B.LineBox | B.ReplacedBox) or getattr(box, "element_tag", "") == "tr":
+                bottom = max(bottom, box.position_y + box.margin_height())
+            stack.extend(getattr(box, "children", []))
+        nxt = pages[i + 1] if i + 1 < len(pages) else None
+        # a level-2 heading within 40 px of the next page's top opens a new section there
+        ends = nxt is None or any(level == 2 and y <= top + 40.0
+                                  for level, _label, (_x, y), _state in nxt.bookmarks)
+        out.append(PageFill(i + 1, (bottom - top) / height, ends))
+    return out
+
+
+def thin_pages(fills) -> list[PageFill]:
+    """The pages under :data:`MIN_PAGE_FILL` inside a section.
+
+    Parameters
+    ----------
+    fills : list of PageFill
+        :func:`page_fill` of a document.
+    """
+    return [f for f in fills if f.thin]
+
+
+def render_pdf(html: str, target) -> list[PageFill]:
     """Render ``html`` to a PDF file with WeasyPrint, without any network or file access.
 
     Parameters
@@ -300,6 +383,11 @@ def render_pdf(html: str, target) -> None:
         A self-contained report page (:func:`render_html`).
     target : str or Path
         The PDF file to write.
+
+    Returns
+    -------
+    list of PageFill
+        The fill of every page written (:func:`page_fill`): the layout check.
 
     Raises
     ------
@@ -311,11 +399,12 @@ def render_pdf(html: str, target) -> None:
     from weasyprint.urls import FatalURLFetchingError
 
     try:
-        weasyprint.HTML(string=html, base_url="data:,", url_fetcher=_fetcher()).write_pdf(
-            str(target))
+        document = weasyprint.HTML(string=html, base_url="data:,", url_fetcher=_fetcher()).render()
+        document.write_pdf(str(target))
     except FatalURLFetchingError as e:
         cause = e.__cause__ or e
         raise ReportError(str(cause)) from e
+    return page_fill(document)
 
 
 # ---------------------------------------------------------------------------- writing
@@ -350,7 +439,8 @@ def check_target(out_dir) -> Path:
 
 
 def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
-                 data: ReportData | None = None, pdf: bool = True) -> Path:
+                 data: ReportData | None = None, pdf: bool = True,
+                 strict_layout: bool = False) -> Path:
     """Collect, draw, render and write ``report.html`` and ``report.pdf``.
 
     Parameters
@@ -367,6 +457,10 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
     pdf : bool
         Also write ``report.pdf`` (WeasyPrint, probed before anything is computed); False
         writes ``report.html`` alone.
+    strict_layout : bool
+        Refuse a PDF with a page under :data:`MIN_PAGE_FILL` filled inside a section
+        (:class:`~fpcontrol.errors.ReportLayoutError`, nothing written); otherwise each
+        such page is a warning on the ``fpcontrol`` log.
 
     Returns
     -------
@@ -378,8 +472,9 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
     SystemDependencyError
         ``pdf`` and WeasyPrint or one of its system libraries is missing (raised first).
     ReportError
-        The report could not be rendered or the target cannot be written; the previous
-        report in ``out_dir``, if any, is unchanged.
+        The report could not be rendered or the target cannot be written, or (with
+        ``strict_layout``) failed its layout check; the previous report in ``out_dir``, if
+        any, is unchanged.
     """
     if pdf:
         probe_pdf_renderer()
@@ -393,5 +488,13 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
             (tmp / "report.html").write_text(html, encoding="utf-8")
         if pdf:
             with stage("PDF"):
-                render_pdf(html, tmp / "report.pdf")
+                fills = render_pdf(html, tmp / "report.pdf")
+            for f in thin_pages(fills):
+                LOGGER.warning("%s: report page %d is %.0f %% filled inside a section (layout "
+                               "check: at least %.0f %%)", design.name, f.page, 100 * f.fraction,
+                               100 * MIN_PAGE_FILL)
+            if strict_layout and thin_pages(fills):
+                pages = ", ".join(f"{f.page} ({100 * f.fraction:.0f} %)" for f in thin_pages(fills))
+                raise ReportLayoutError(f"{design.name}: report pages under {100 * MIN_PAGE_FILL:.0f} % "
+                                        f"filled inside a section: {pages}; nothing written")
     return target
