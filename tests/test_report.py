@@ -576,3 +576,25 @@ def test_round_off_is_shown_as_zero(zhu_report):
     assert not re.search(r"e−1[3-9]", modes), re.findall(r"[-−\d.]+e−1[3-9]", modes)
     runs = html[html.index('id="closed_loop"'):]
     assert not re.search(r"e−1[6-9] deg|e−1[6-9]</td><td[^>]*>deg", runs)
+
+
+def test_requirement_ids_and_rationale_in_the_table_and_the_risks(zhu_data, drawn):
+    from fpcontrol.design.requirements import Trace
+
+    req = zhu_data.design.requirements
+    first = zhu_data.requirements[0].name  # a verdict row, suffix and all
+    trace = {first.split("[")[0]: Trace(id="TAB1-007", rationale="the paper's <b>stiffness</b> claim"),
+             "min_pass_rate_pct": Trace(rationale="most dispersed starts pass")}
+    design = dataclasses.replace(zhu_data.design, requirements=dataclasses.replace(req, trace=trace))
+    html = render_html(dataclasses.replace(zhu_data, design=design), figures={})
+    part = html[html.index('<section class="part newpage" id="requirements">'):]
+    assert "<th>ID</th>" in part and '<td class="mono">TAB1-007</td>' in part
+    assert "the paper&#39;s &lt;b&gt;stiffness&lt;/b&gt; claim" in part  # user text is escaped
+    assert "most dispersed starts pass" in part and "detail · rationale" in part
+    # every row of the traced requirement (both loop forms) shows its id; the others a dash
+    with_id = sum(q.name.split("[")[0] == first.split("[")[0] for q in zhu_data.requirements)
+    assert part.count('<td class="mono">TAB1-007</td>') == with_id
+    assert part.count('<td class="mono">—</td>') == len(zhu_data.requirements) - with_id
+    # without a trace the table has no ID column
+    plain = render_html(zhu_data, figures={})
+    assert "<th>ID</th>" not in plain[plain.index('id="requirements"'):]

@@ -95,3 +95,55 @@ def test_lost_pinning_fails_everything_it_declares():
 
 def test_designs_list_is_not_empty():
     assert len(DESIGNS) >= 3
+
+
+# ---------------------------------------------------------------------------- trace
+_TRACED = ("[requirements]\nmin_disk_margin = 0.5\nmin_gap_mm = 9.0\n[requirements.trace]\n"
+           'min_disk_margin = { id = "R-1", rationale = "gain and phase together" }\n'
+           'min_gap_mm = { rationale = "no contact" }\npinning = { id = "R-0" }\n')
+
+
+def test_trace_gives_ids_and_rationale_by_verdict_row():
+    req = _load(_TRACED).requirements
+    assert set(req.trace) == {"min_disk_margin", "min_gap_mm", "pinning"}
+    # a verdict row's loop-form suffix is not part of the requirement's name
+    assert req.trace_of("min_disk_margin[discrete]").id == "R-1"
+    assert req.trace_of("min_disk_margin[continuous]").rationale == "gain and phase together"
+    assert req.trace_of("min_gap_mm").id is None and req.trace_of("pinning").rationale is None
+    assert req.trace_of("max_overshoot_pct") is None
+    assert _load("[requirements]\nmin_gap_mm = 9.0\n").requirements.trace == {}
+
+
+def test_the_shipped_docking_design_traces_its_requirements():
+    from fpcontrol.design import load_design
+
+    req = load_design(ROOT / "designs" / "cubesat_docking.toml").requirements
+    assert req.trace_of("maneuver.max_overshoot_pct[discrete]").id == "DOCK-MAN-01"
+    assert all(name.split(".")[-1] in req.thresholds or name.startswith("maneuver.") for name in req.trace)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmin_gap = { id = "R" }\n',
+     "unknown key 'min_gap'; did you mean 'min_gap_mm'"),
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmax_overshoot_pct = { id = "R" }\n',
+     "unknown key 'max_overshoot_pct'"),  # a requirement the design does not declare
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmin_gap_mm = "R"\n',
+     "[requirements.trace.min_gap_mm] must be a table"),
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmin_gap_mm = {}\n',
+     "'min_gap_mm' needs an id or a rationale"),
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmin_gap_mm = { ref = "R" }\n',
+     "unknown key 'ref'"),
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmin_gap_mm = { id = "" }\n',
+     "must be printable text of 1 to 40 characters"),
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\nmin_gap_mm = { rationale = "' + "x" * 301
+     + '" }\n', "must be printable text of 1 to 300 characters"),
+    ('[requirements]\nmin_gap_mm = 9.0\nmin_disk_margin = 0.5\n[requirements.trace]\n'
+     'min_gap_mm = { id = "R" }\nmin_disk_margin = { id = "R" }\n', "requirement id 'R' is given to more"),
+    ('[requirements]\nmin_gap_mm = 9.0\n[requirements.trace]\n"maneuver.min_gap_mm" = { id = "R" }\n',
+     "unknown key 'maneuver.min_gap_mm'"),  # no [requirements.maneuver] declared
+])
+def test_bad_trace_gives_one_line_errors(extra, message):
+    with pytest.raises(DesignError) as e:
+        _load(extra)
+    text = str(e.value)
+    assert message in text and text.startswith("d.toml: [") and "\n" not in text

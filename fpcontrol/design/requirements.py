@@ -67,6 +67,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import DesignError
+
 __all__ = [
     "Requirements",
     "ManeuverRequirements",
@@ -83,6 +85,10 @@ __all__ = [
     "read_capture_requirements",
     "read_requirements",
     "read_uncertainty",
+    "Trace",
+    "read_trace",
+    "ALWAYS_JUDGED",
+    "TRACE_SCHEMA",
 ]
 
 #: Controllers that ``[requirements] controller`` may name (those of ``synthesize``).
@@ -121,7 +127,40 @@ RENAMED_KEYS = {"max_saturated_pct": "max_saturation_pct"}
 
 _SCENARIO_KEYS = ("controller", "duration_s", "initial_offset_mm", "initial_rotation_deg",
                   "delay_samples", "settling_band_pct", "settling_band_mm", "reference_offset_mm",
-                  "reference_rotation_deg", "maneuver", "capture")
+                  "reference_rotation_deg", "maneuver", "capture", "trace")
+
+#: Requirements the gate judges whatever the thresholds (a trace entry may name them too).
+ALWAYS_JUDGED = ("pinning", "closed_loop_stable")
+
+#: Keys of one ``[requirements.trace]`` entry and the longest text each may hold.
+_TRACE_KEYS = {"id": 40, "rationale": 300}
+
+
+#: JSON Schema of ``[requirements.trace]``: its keys are requirement names chosen by the
+#: design, so the recorded schema (fpcontrol.design.schema) takes this shape for it.
+TRACE_SCHEMA = {
+    "type": "object",
+    "additionalProperties": {
+        "type": "object", "minProperties": 1, "additionalProperties": False,
+        "properties": {k: {"type": "string", "minLength": 1, "maxLength": n} for k, n in _TRACE_KEYS.items()},
+    },
+}
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Where a requirement comes from: its identifier and rationale (``[requirements.trace]``).
+
+    Attributes
+    ----------
+    id : str or None
+        The requirement's identifier in the user's requirement set (``"DOCK-012"``).
+    rationale : str or None
+        Why the threshold is what it is, shown beside the verdict in the report.
+    """
+
+    id: str | None = None
+    rationale: str | None = None
 
 #: Thresholds of ``[requirements.capture]``, judged on the flown ``[[sequence]]``:
 #: name -> (comparison, unit, what is measured).
@@ -263,6 +302,10 @@ class Requirements:
         ``[requirements.maneuver]``; None when absent.
     capture : CaptureRequirements or None
         ``[requirements.capture]``; None when absent.
+    trace : dict of str to Trace
+        ``[requirements.trace]``: identifier and rationale by requirement name (the name of
+        its verdict row without the loop-form suffix, e.g. ``"min_disk_margin"``,
+        ``"maneuver.max_overshoot_pct"``); empty when absent.
     envelope_bound : (6,) array or None
         The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad) that
         ``max_envelope_fraction`` is judged against. Not read from the file: the
@@ -281,6 +324,17 @@ class Requirements:
     maneuver: ManeuverRequirements | None = None
     envelope_bound: np.ndarray | None = None
     capture: CaptureRequirements | None = None
+    trace: dict = field(default_factory=dict)
+
+    def trace_of(self, name: str) -> Trace | None:
+        """The trace entry of a verdict row (its loop-form suffix ``[...]`` ignored).
+
+        Parameters
+        ----------
+        name : str
+            A requirement result's name, e.g. ``"min_gain_margin_db[discrete]"``.
+        """
+        return self.trace.get(name.split("[", 1)[0])
 
     @property
     def declared(self) -> bool:
@@ -459,11 +513,57 @@ def read_requirements(t) -> Requirements:
     maneuver = None if mt is None else read_maneuver_requirements(mt)
     ct = t.table("capture")
     capture = None if ct is None else read_capture_requirements(ct)
+    tt = t.table("trace")
+    names = list(ALWAYS_JUDGED) + list(thresholds)
+    if maneuver is not None:
+        names += ["maneuver.pinning"] + [f"maneuver.{k}" for k in maneuver.thresholds]
+    if capture is not None:
+        names += ["capture.captured"] + [f"capture.{k}" for k in capture.thresholds]
+    trace = {} if tt is None else read_trace(tt, tuple(names))
     t.finish(allowed)
     return Requirements(controller=controller, duration=duration, initial_offset=offset,
                         initial_rotation=rotation, delay_samples=delay, settling_band_pct=band_pct,
                         settling_band=band, thresholds=thresholds, reference=reference,
-                        maneuver=maneuver, capture=capture)
+                        maneuver=maneuver, capture=capture, trace=trace)
+
+
+def read_trace(t, names: tuple[str, ...]) -> dict:
+    """Read ``[requirements.trace]``: ``NAME = {id = "...", rationale = "..."}`` per requirement.
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking ``[requirements.trace]`` table.
+    names : tuple of str
+        The requirements the design declares (an entry must name one of them).
+
+    Returns
+    -------
+    dict of str to Trace
+    """
+    out = {}
+    for name in list(t.data):
+        if name not in names:
+            t.check_keys(names)  # the one-line unknown-key error, with a near miss suggested
+        entry = t.table(name, label=f"{t.label[:-1]}.{name!r}]" if "." in name else None)
+        entry.check_keys(tuple(_TRACE_KEYS))
+        values = {}
+        for key, longest in _TRACE_KEYS.items():
+            v = entry.string(key)
+            if v is not None and not (0 < len(v.strip()) <= longest and v.isprintable()):
+                raise entry.error(key, v, f"must be printable text of 1 to {longest} characters")
+            values[key] = None if v is None else v.strip()
+        if values["id"] is None and values["rationale"] is None:
+            raise DesignError(f"{t.where}: {t.label} {name!r} needs an id or a rationale (or both)")
+        entry.finish(tuple(_TRACE_KEYS))
+        out[name] = Trace(**values)
+    ids = [tr.id for tr in out.values() if tr.id is not None]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise DesignError(f"{t.where}: {t.label} requirement id {dup[0]!r} is given to more than one "
+                          "requirement")
+    t.finish(names)
+    return out
 
 
 _UNCERTAINTY_KEYS = (

@@ -185,6 +185,11 @@ def design_schema(designs=None) -> dict:
             with contextlib.suppress(Exception):  # a test design may be refused on purpose later
                 load_design(path)
     schema = _node(rec, ())
+    req = schema["properties"].get("requirements")
+    if req is not None:  # keys chosen by the design: one shape for every entry
+        from .requirements import TRACE_SCHEMA
+
+        req.setdefault("properties", {})["trace"] = TRACE_SCHEMA
     schema = {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": SCHEMA_ID,
               "title": "fpcontrol design file",
               "description": "Recorded from the fpcontrol design loader (fpcontrol.design.schema); "

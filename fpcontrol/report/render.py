@@ -153,8 +153,9 @@ def _envelope_flags(data: ReportData) -> list[str]:
 RISK_FRACTION = 0.10
 
 
-def _open_risks(verdict) -> list[str]:
-    """Passing requirements within :data:`RISK_FRACTION` of their threshold, closest first."""
+def _open_risks(verdict, requirements=None) -> list[str]:
+    """Passing requirements within :data:`RISK_FRACTION` of their threshold, closest first
+    (each with its ``[requirements.trace]`` id where the design gives one)."""
     from .._format import quantity
 
     out = []
@@ -167,7 +168,9 @@ def _open_risks(verdict) -> list[str]:
         slack = (th - m) / abs(th) if r.comparison == "max" else (m - th) / abs(th)
         if 0.0 <= slack < RISK_FRACTION:
             need = "at most" if r.comparison == "max" else "at least"
-            out.append((slack, f"{r.name}: {quantity(m, r.unit)} against {need} {quantity(th, r.unit)}"))
+            tr = None if requirements is None else requirements.trace_of(r.name)
+            label = f"{tr.id} {r.name}" if tr is not None and tr.id else r.name
+            out.append((slack, f"{label}: {quantity(m, r.unit)} against {need} {quantity(th, r.unit)}"))
     return [text for _, text in sorted(out)]
 
 
