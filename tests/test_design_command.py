@@ -25,8 +25,9 @@ def test_design_command_writes_the_export_and_prints_poles(tmp_path, capsys):
     assert rc == 0
     assert "dlqr: discrete LQR" in text and "closed-loop poles" in text
     assert "wn_rad_s" in text and "damping" in text
+    # the versioned export directory (docs/export.md): the design's text and a .mat copy too
     assert sorted(p.name for p in out.iterdir()) == [
-        "controllers.json", "controllers.npz", "plant.json", "plant.npz"]
+        "controllers.json", "controllers.mat", "controllers.npz", "design.toml", "plant.json", "plant.npz"]
     doc = json.loads((out / "controllers.json").read_text())
     assert doc["design"] == "zhu2018_table1" and doc["sample_time_s"] == 0.001
     plant = np.load(out / "plant.npz")

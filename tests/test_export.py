@@ -145,11 +145,12 @@ def test_load_refuses_other_format_versions_and_changed_designs(tmp_path, design
 
 # ---------------------------------------------------------------------------- C == Python
 def _declares(path: Path, name: str) -> bool:
-    """Whether the design file declares the controller (a free target has no NMPC: the design
-    loader refuses [control.nmpc] there); read from the TOML, so collection builds no model."""
+    """Whether the design file declares the controller (the LQR family always; MPC and NMPC
+    where [control.mpc] / [control.nmpc] are: a free target has no NMPC, the capture design
+    no station-keeping MPC); read from the TOML, so collection builds no model."""
     import tomllib
 
-    return name != "nmpc" or "nmpc" in tomllib.loads(path.read_text()).get("control", {})
+    return name not in ("mpc", "nmpc") or name in tomllib.loads(path.read_text()).get("control", {})
 
 
 CASES = [(p, n) for p in DESIGNS for n in NAMES if _declares(p, n)]

@@ -274,6 +274,7 @@ class _StepPolicy(Policy):
         self.name = getattr(controller, "name", type(controller).__name__)
         self.sample_time = getattr(controller, "sample_time", None)
         self.statuses: list[SolveStatus] = []
+        self.unclipped = None  # the controller's law before saturation, where it reports one
 
     def reset(self, n: int = 1) -> None:
         if n != 1:
@@ -281,6 +282,7 @@ class _StepPolicy(Policy):
         if hasattr(self.c, "reset"):
             self.c.reset()
         self.statuses = []
+        self.unclipped = None
 
     def step(self, dx, x, reference):
         res = self.c.step(x[0] if self.full_state else dx[0], reference)
@@ -295,6 +297,8 @@ class _StepPolicy(Policy):
             raise SimulationError(
                 f"controller {self.name!r} returned a non-finite input {u.ravel().tolist()}")
         self.statuses.append(status)
+        law = getattr(self.c, "unclipped", None)  # e.g. a C LQR library's law before saturation
+        self.unclipped = None if law is None else np.asarray(law, dtype=float).reshape(1, -1)
         fb = bool(res.fallback)
         failed = not fb and not status.ok
         return u, np.array([fb]), np.array([failed])

@@ -230,6 +230,15 @@ class CController:
         self._px = self._x.ctypes.data_as(d)
         self._pr = self._r.ctypes.data_as(d)
         self._pu = self._u.ctypes.data_as(d)
+        # LQR/LQI libraries report their law before saturation; MPC/NMPC inputs obey the
+        # limits by construction (the QP's bounds), so their command is the law
+        self._last_law = getattr(self._lib, "fpcontrol_last_law", None)
+        self._law = np.zeros(self.n_u)
+        self._pl = self._law.ctypes.data_as(d)
+        if self._last_law is not None:
+            self._last_law.argtypes = [d]
+            self._last_law.restype = None
+        self.unclipped = None
         self.reset()
 
     def __getstate__(self):
@@ -243,6 +252,7 @@ class CController:
     def reset(self) -> None:
         """``fpcontrol_reset()``: integrators, warm starts and plans forgotten."""
         self._lib.fpcontrol_reset()
+        self.unclipped = None
 
     @property
     def last_step_ns(self) -> int:
@@ -302,6 +312,9 @@ class CController:
                     -3: "a solver flag that fpcontrol does not map"}.get(rc, f"code {rc}")
             raise ExportError(f"C controller {self.name}: fpcontrol_step refused the step ({what})")
         self._lib.fpcontrol_last_info(ctypes.byref(self._info))
+        if self._last_law is not None:  # the law before saturation: effort is judged on it
+            self._last_law(self._pl)
+            self.unclipped = self._law.copy()
         status = _STATUS[self._st.value]
         info = {"solver_flag": self._info.solver_flag, "saturated": bool(self._info.saturated),
                 "cold_start": bool(self._info.cold_start), "library": str(self.library)}

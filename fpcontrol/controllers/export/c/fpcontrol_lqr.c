@@ -11,6 +11,12 @@
 extern fpcontrol_info_t fpcontrol_info_;
 
 static fpc_real z_[NI > 0 ? NI : 1];
+static double u_law_[NU];  /* the last step's law before saturation (effort is judged on it) */
+
+void fpcontrol_last_law(double *u) {
+    int i;
+    for (i = 0; i < NU; ++i) u[i] = u_law_[i];
+}
 
 void fpcontrol_reset(void) {
     int i;
@@ -41,6 +47,7 @@ int fpcontrol_step_law(const double *x, const double *ref, double *u, status_t *
         for (j = 0; j < NX; ++j) fb += K[i * NX + j] * e[j];
         for (j = 0; j < NI; ++j) in += K_I[i * (NI > 0 ? NI : 1) + j] * z_[j];
         uu[i] = ff - fb - in;
+        u_law_[i] = (double)uu[i];
     }
     if (SATURATE) {
         for (i = 0; i < NU; ++i) {
