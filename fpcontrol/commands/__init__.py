@@ -14,6 +14,8 @@ COMMANDS = [
     "verify",
     "check",
     "sweep",
+    "basin",
+    "robust",
     "init",
     "completion",
     "schema",

@@ -23,6 +23,7 @@ from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody,
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.twobody import TwoBody
 from ._toml import Table
+from .basin import BasinSettings, read_basin
 from .capture import CaptureSettings, check_sequence, read_capture
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
@@ -61,6 +62,8 @@ class Design:
         the design declares none.
     uncertainty : Uncertainty or None
         Validated ``[uncertainty]`` (Monte Carlo); None when absent.
+    basin : BasinSettings or None
+        Validated ``[basin]``: the capture-basin atlas; None when absent.
     source : Path or None
         The file the design was read from.
     target : TargetSettings or None
@@ -103,6 +106,7 @@ class Design:
     def input_limits(self) -> np.ndarray:
         """Saturation limit of every input of the model, in its unit."""
         return self.model.input_limits
+    basin: BasinSettings | None = None
 
     @classmethod
     def from_interface(
@@ -182,7 +186,7 @@ _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
     "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "target",
-    "orbit", "capture", "sequence",
+    "orbit", "basin", "capture", "sequence",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -417,6 +421,8 @@ def _read(data: dict, where: str) -> Design:
                               f"[control.maneuver] duration_s = {control.maneuver.duration:g}")
     unc_t = top.table("uncertainty")
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
+    basin_t = top.table("basin")
+    basin = None if basin_t is None else read_basin(basin_t)
     cap_t = top.table("capture")
     seq_t = top.array_of_tables("sequence")
     capture = None
@@ -482,6 +488,7 @@ def _read(data: dict, where: str) -> Design:
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
         source=None if where == "<string>" else Path(where), target=target, model=model,
+        basin=basin,
         capture=capture,
     )
 
