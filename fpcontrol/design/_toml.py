@@ -8,14 +8,34 @@ key, refuses unknown keys (with a suggestion for a near miss) and delegates valu
 from __future__ import annotations
 
 import difflib
-import math
 
 import numpy as np
 
 from .. import _checks
+from .._limits import MAX_NAME_CHARS, range_of
 from ..errors import DesignError
 
-__all__ = ["Table", "show"]
+__all__ = ["Table", "show", "printable_problem"]
+
+#: Allowed keys listed in an "unknown key" message before it points to the README instead.
+_LISTED_KEYS = 12
+
+
+def printable_problem(text: str) -> str | None:
+    """What makes ``text`` unfit for a label shown in messages, HTML and XML, or None.
+
+    Control characters (C0 except tab and newline, DEL and C1), lone surrogates and the
+    non-characters U+FFFE, U+FFFF and U+FDD0..U+FDEF are refused: XML 1.0 forbids most
+    of them and none of them shows as text.
+
+    Parameters
+    ----------
+    text : str
+    """
+    for i, ch in enumerate(text):
+        if ch not in "\t\n" and _checks.unprintable(ch):
+            return f"contains the control or non-character U+{ord(ch):04X} at position {i + 1}"
+    return None
 
 
 class Table:
@@ -40,12 +60,22 @@ class Table:
         self.used.add(key)
         return self.data.get(key, default)
 
-    def string(self, key: str, default: str | None = None) -> str | None:
+    def string(self, key: str, default: str | None = None, *, max_chars: int | None = MAX_NAME_CHARS,
+               multiline: bool = False) -> str | None:
+        """A string of at most ``max_chars`` characters without control characters (a
+        newline and tab only when ``multiline``)."""
         if key not in self.data:
             return default
         v = self.raw(key)
         if not isinstance(v, str):
             raise self.error(key, v, "must be a string")
+        if max_chars is not None and len(v) > max_chars:
+            raise self.error(key, v, f"is too long: at most {max_chars} characters")
+        bad = printable_problem(v)
+        if bad is None and not multiline and ("\n" in v or "\t" in v):
+            bad = "contains a newline or tab"
+        if bad is not None:
+            raise self.error(key, v, f"{bad}: labels are shown in messages, reports and JUnit XML")
         return v
 
     def number(self, key: str, default: float | None = None, *, positive=False, nonneg=False):
@@ -53,13 +83,19 @@ class Table:
             return default
         v = self.raw(key)
         what = self.what(key)
-        if positive:
-            return _checks.positive(v, what)
-        if nonneg:
-            return _checks.nonnegative(v, what)
-        return _checks.finite_scalar(v, what)
+        r = range_of(key)
+        if positive:  # a key with its own range says it below, the others have the floor
+            out = _checks.positive(v, what, minimum=0.0 if r else _checks.MIN_POSITIVE)
+        elif nonneg:
+            out = _checks.nonnegative(v, what)
+        else:
+            out = _checks.finite_scalar(v, what)
+        if r is not None:
+            _checks.in_range(out, r[0], r[1], what, r[2])
+        return out
 
-    def integer(self, key: str, default: int | None = None, *, minimum: int | None = None):
+    def integer(self, key: str, default: int | None = None, *, minimum: int | None = None,
+                maximum: int | None = None):
         if key not in self.data:
             return default
         v = self.raw(key)
@@ -67,6 +103,8 @@ class Table:
             raise self.error(key, v, "must be an integer")
         if minimum is not None and v < minimum:
             raise self.error(key, v, f"must be >= {minimum}")
+        if maximum is not None and v > maximum:
+            raise self.error(key, v, f"must be <= {maximum} (the stated maximum, designs/README.md)")
         return v
 
     def boolean(self, key: str, default: bool | None = None):
@@ -80,7 +118,13 @@ class Table:
     def vector(self, key: str, n: int, default=None):
         if key not in self.data:
             return None if default is None else np.asarray(default, dtype=float)
-        return _checks.vector(self.raw(key), n, self.what(key))
+        out = _checks.vector(self.raw(key), n, self.what(key))
+        r = range_of(key)
+        if r is not None and out.size:
+            big = float(np.max(np.abs(out)))
+            if big > r[1]:
+                raise self.error(key, out, f"is out of range: entries within ±{r[1]:g} {r[2]}")
+        return out
 
     def direction(self, key: str, default=None):
         if key not in self.data:
@@ -93,9 +137,13 @@ class Table:
         v = self.raw(key)
         if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
             raise self.error(key, v, "must be a list of names")
+        seen = set()
         for s in v:
             if s not in allowed:
-                raise self.error(key, v, f"names {s!r}, which is not one of {', '.join(allowed)}")
+                raise self.error(key, v, f"names {show(s, 40)}, which is not one of {_listed(allowed)}")
+            if s in seen:
+                raise self.error(key, v, f"names {s!r} twice: each name at most once")
+            seen.add(s)
         return tuple(v)
 
     def table(self, key: str, label: str | None = None) -> Table | None:
@@ -116,7 +164,9 @@ class Table:
         out = []
         for i, t in enumerate(v):
             nm = t.get("name")
-            tag = f' "{nm}"' if isinstance(nm, str) else ""
+            ok = isinstance(nm, str) and len(nm) <= MAX_NAME_CHARS and printable_problem(nm) is None \
+                and "\n" not in nm
+            tag = f' "{nm}"' if ok else ""
             out.append(Table(t, f"[[{key}]] #{i + 1}{tag}", self.where))
         return out
 
@@ -124,29 +174,30 @@ class Table:
         """Refuse unknown keys up front, with a suggestion for a near miss."""
         for key in self.data:
             if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise DesignError(
-                    f"{self.where}: {self.label} unknown key {key!r}{hint} (allowed: {', '.join(allowed)})"
-                )
+                raise self._unknown(key, allowed)
+
+    def _unknown(self, key: str, known) -> DesignError:
+        close = difflib.get_close_matches(key[:200], known, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        return DesignError(f"{self.where}: {self.label} unknown key {show(key, 40)}{hint} "
+                           f"(allowed: {_listed(known) if known else 'none'})")
 
     def finish(self, allowed: tuple[str, ...] | None = None):
         """Refuse keys that were not read."""
         for key in self.data:
             if key not in self.used:
                 known = allowed if allowed is not None else tuple(sorted(self.used))
-                close = difflib.get_close_matches(key, known, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                allowed_txt = ", ".join(known) if known else "none"
-                raise DesignError(
-                    f"{self.where}: {self.label} unknown key {key!r}{hint} (allowed: {allowed_txt})"
-                )
+                raise self._unknown(key, known)
 
 
-def show(v) -> str:
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)
-    if isinstance(v, np.ndarray):
-        v = v.tolist()
-    text = repr(v)
-    return text if len(text) <= 80 else text[:77] + "..."
+def _listed(names) -> str:
+    """Names joined for a message: all of them, or the first few and where the rest are."""
+    names = list(names)
+    if len(names) <= _LISTED_KEYS:
+        return ", ".join(names)
+    return ", ".join(names[:_LISTED_KEYS - 2]) + f", ... ({len(names)} in all, designs/README.md)"
+
+
+def show(v, limit: int | None = None) -> str:
+    """A value for a one-line message (:func:`fpcontrol._checks.show`)."""
+    return _checks.show(v) if limit is None else _checks.show(v, limit)

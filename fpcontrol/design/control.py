@@ -62,6 +62,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _checks
+from .._limits import (
+    MAX_DURATION_S, MAX_MPC_HORIZON, MAX_MPC_ITERATIONS, MAX_NMPC_HORIZON, MAX_NMPC_INTEGRATOR_STEPS,
+    MAX_NMPC_ITERATIONS, MAX_RUN_SAMPLES, MAX_SAMPLE_TIME_S, MIN_SAMPLE_TIME_S,
+)
 from ..errors import DesignError
 from ..plant.states import LINEAR_STATE_NAMES, STATE_UNIT_SUFFIX
 
@@ -334,7 +338,7 @@ def _read_mpc(t) -> MPCSettings:
             "max_iterations", "corridor_half_angle_deg", "corridor_axis", "corridor_apex_m",
             "slack_quadratic_weight")
     t.check_keys(keys)
-    horizon = t.integer("horizon", 20, minimum=1)
+    horizon = t.integer("horizon", 20, minimum=1, maximum=MAX_MPC_HORIZON)
     solver = _choice(t, "solver", ("osqp", "daqp"), "osqp")
     gap = t.number("min_gap_mm", None, positive=True)
     angle = t.number("corridor_half_angle_deg", None, positive=True)
@@ -349,7 +353,7 @@ def _read_mpc(t) -> MPCSettings:
         hard_state_constraints=t.boolean("hard_state_constraints", False),
         slack_weight=t.number("slack_weight", 1e4, positive=True),
         envelope_bounds=t.boolean("envelope_bounds", False),
-        max_iterations=t.integer("max_iterations", 4000, minimum=1),
+        max_iterations=t.integer("max_iterations", 4000, minimum=1, maximum=MAX_MPC_ITERATIONS),
         corridor_half_angle=None if angle is None else np.deg2rad(angle),
         corridor_axis=(np.array([0.0, 0.0, 1.0]) if axis is None else axis) if angle is not None else None,
         corridor_apex=(np.zeros(3) if apex is None else apex) if angle is not None else None,
@@ -360,10 +364,10 @@ def _read_mpc(t) -> MPCSettings:
 def _read_nmpc(t) -> NMPCSettings:
     t.check_keys(("horizon", "solver", "integrator_steps", "max_iterations", "jit"))
     return NMPCSettings(
-        horizon=t.integer("horizon", 20, minimum=1),
+        horizon=t.integer("horizon", 20, minimum=1, maximum=MAX_NMPC_HORIZON),
         solver=_choice(t, "solver", ("rti", "ipopt"), "rti"),
-        integrator_steps=t.integer("integrator_steps", 1, minimum=1),
-        max_iterations=t.integer("max_iterations", 50, minimum=1),
+        integrator_steps=t.integer("integrator_steps", 1, minimum=1, maximum=MAX_NMPC_INTEGRATOR_STEPS),
+        max_iterations=t.integer("max_iterations", 50, minimum=1, maximum=MAX_NMPC_ITERATIONS),
         jit=t.boolean("jit", False),
     )
 
@@ -381,8 +385,47 @@ def _read_maneuver(t) -> ManeuverSettings:
         controller=_choice(t, "controller", ("lqr", "lqi", "mpc", "nmpc"), "lqr"),
         initial_offset=t.vector("initial_offset_mm", 3, default=np.zeros(3)) * 1e-3,
         initial_rotation=np.deg2rad(t.vector("initial_rotation_deg", 3, default=np.zeros(3))),
-        duration=t.number("duration_s", 1.0, positive=True),
+        duration=read_duration(t, "duration_s", 1.0),
     )
+
+
+def read_duration(t, key: str, default: float) -> float:
+    """A run length in s: > 0 and at most :data:`~fpcontrol._limits.MAX_DURATION_S`.
+
+    Parameters
+    ----------
+    t : Table
+        The key-tracking table holding ``key``.
+    key : str
+    default : float
+        s, when the key is absent.
+    """
+    v = t.number(key, default, positive=True)
+    if v > MAX_DURATION_S:
+        raise t.error(key, v, f"must be <= {MAX_DURATION_S:g} s (the stated maximum, designs/README.md)")
+    return v
+
+
+def check_run_samples(where: str, what: str, duration: float, sample_time: float | None) -> None:
+    """Refuse a run of more than :data:`~fpcontrol._limits.MAX_RUN_SAMPLES` controller samples.
+
+    Parameters
+    ----------
+    where : str
+        The file, for the message.
+    what : str
+        The duration's table and key.
+    duration : float
+        s.
+    sample_time : float or None
+        s; None skips the check (the closed loop checks again with the sample time it uses).
+    """
+    if sample_time is None:
+        return
+    n = duration / sample_time
+    if n > MAX_RUN_SAMPLES:
+        raise DesignError(f"{where}: {what} = {duration:g} s at [control] sample_time_s = {sample_time:g} s "
+                          f"is {n:.3g} samples: at most {MAX_RUN_SAMPLES} per run")
 
 
 _CONTROL_KEYS = ("sample_time_s", "weights", "lqi", "mpc", "nmpc", "reference", "maneuver")
@@ -406,6 +449,9 @@ def read_control(t, input_names, input_units) -> ControlSettings:
     """
     t.check_keys(_CONTROL_KEYS)
     sample_time = t.number("sample_time_s", None, positive=True)
+    if sample_time is not None and not (MIN_SAMPLE_TIME_S <= sample_time <= MAX_SAMPLE_TIME_S):
+        raise t.error("sample_time_s", sample_time,
+                      f"is out of range: must be in [{MIN_SAMPLE_TIME_S:g}, {MAX_SAMPLE_TIME_S:g}] s")
 
     def sub(key, reader, *args):
         tt = t.table(key)
@@ -424,6 +470,7 @@ def read_control(t, input_names, input_units) -> ControlSettings:
         maneuver=sub("maneuver", _read_maneuver),
     )
     if settings.maneuver is not None:
+        check_run_samples(t.where, "[control.maneuver] duration_s", settings.maneuver.duration, sample_time)
         needs = {"lqi": settings.lqi, "mpc": settings.mpc, "nmpc": settings.nmpc}
         c = settings.maneuver.controller
         if c in needs and needs[c] is None:

@@ -10,6 +10,7 @@ naming the file, the key, the value and what is allowed, for example::
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,16 +18,25 @@ from pathlib import Path
 import numpy as np
 
 from .. import _checks
+from .._limits import (
+    MAX_DESCRIPTION_CHARS, MAX_DESIGN_BYTES, MAX_MAGNETS, MAX_NAME_CHARS, MAX_NESTING,
+    MAX_SUPERCONDUCTORS, RANGES,
+)
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
 from ..plant.states import LINEAR_STATE_NAMES
 from ._toml import Table
-from .control import ControlSettings, read_control
+from .control import ControlSettings, check_run_samples, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 
-__all__ = ["Design", "load_design", "loads_design"]
+__all__ = ["Design", "load_design", "loads_design", "NAME_PATTERN"]
 
 _AXES = ("x", "y", "z")
+
+#: What a design ``name`` may be: letters, digits, ``_``, ``-`` and ``.``, not starting with
+#: a dot or a dash, at most 64 characters. The name is a label that also names the default
+#: report folder ``reports/<name>/``, so it can never be a path.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,%d}" % (MAX_NAME_CHARS - 1))
 
 
 @dataclass(frozen=True)
@@ -113,6 +123,21 @@ _TOP_KEYS = (
     "environment", "actuators", "sensors", "control", "requirements", "uncertainty",
 )
 
+def _read_inertia(t: Table, key: str = "inertia_kg_m2") -> np.ndarray:
+    """A physical inertia: symmetric positive definite, principal moments in range and
+    obeying the triangle inequality (no moment exceeds the sum of the other two)."""
+    inertia = _checks.spd_matrix(t.raw(key), t.what(key))
+    lo, hi, unit = RANGES[key]
+    eig = np.linalg.eigvalsh(inertia)
+    if eig.min() < lo or eig.max() > hi:
+        raise t.error(key, inertia, f"is out of range: principal moments "
+                                    f"{eig.min():.3g}..{eig.max():.3g} must be in [{lo:g}, {hi:g}] {unit}")
+    if eig[2] > (eig[0] + eig[1]) * (1.0 + 1e-9):  # 1e-9: round-off of the eigenvalues
+        raise t.error(key, inertia, f"is not a rigid body's inertia: the principal moment {eig[2]:.4g} "
+                                    f"exceeds the sum of the other two ({eig[0] + eig[1]:.4g})")
+    return inertia
+
+
 def _read_body(t: Table) -> RigidBody:
     t.check_keys(_BODY_KEYS)
     mass = t.number("mass_kg", positive=True)
@@ -120,9 +145,18 @@ def _read_body(t: Table) -> RigidBody:
         raise DesignError(f"{t.where}: [body] mass_kg is required (kg, > 0)")
     if not t.has("inertia_kg_m2"):
         raise DesignError(f"{t.where}: [body] inertia_kg_m2 is required (3 diagonal entries or 3x3, kg*m^2)")
-    inertia = _checks.spd_matrix(t.raw("inertia_kg_m2"), t.what("inertia_kg_m2"))
+    inertia = _read_inertia(t)
     t.finish(_BODY_KEYS)
     return RigidBody(mass, inertia)
+
+
+def _check_moment(t: Table, magnet: Magnet, keys: str) -> None:
+    """The moment a surface field or a coil gives must lie in the ``moment_Am2`` range."""
+    lo, hi, unit = RANGES["moment_Am2"]
+    mag = float(np.linalg.norm(magnet.moment))
+    if not (lo <= mag <= hi):
+        raise DesignError(f"{t.where}: {t.label} {keys} give a moment of {mag:.4g} {unit}, out of "
+                          f"range: it must be in [{lo:g}, {hi:g}] {unit}")
 
 
 def _read_magnet(t: Table, index: int) -> tuple[Magnet, float | None]:
@@ -151,8 +185,12 @@ def _read_magnet(t: Table, index: int) -> tuple[Magnet, float | None]:
         if d is None:
             raise DesignError(f"{t.where}: {t.label} surface_field_T needs center_to_surface_m (m, > 0)")
         magnet = Magnet.from_surface_field(pos, direction, b0, d, name=name)
+        _check_moment(t, magnet, "surface_field_T and center_to_surface_m")
     else:
         v = t.number("voltage_V")
+        lo, hi, unit = RANGES["voltage_V"]
+        if v != 0.0:
+            _checks.in_range(v, lo, hi, t.what("voltage_V"), unit)
         missing = [k for k in ("loop_area_m2", "turns", "resistance_ohm") if not t.has(k)]
         if missing:
             raise DesignError(f"{t.where}: {t.label} voltage_V needs {', '.join(missing)}")
@@ -162,6 +200,7 @@ def _read_magnet(t: Table, index: int) -> tuple[Magnet, float | None]:
             pos, direction, v, t.number("loop_area_m2", positive=True),
             t.number("turns", positive=True), t.number("resistance_ohm", positive=True), name=name,
         )
+        _check_moment(t, magnet, "voltage_V, loop_area_m2, turns and resistance_ohm")
         current_limit = t.number("current_limit_A", positive=True)
     t.finish(_MAGNET_KEYS)
     return magnet, current_limit
@@ -200,11 +239,39 @@ def _prefixed(t: Table, reader, *args):
         raise DesignError(f"{t.where}: {t.label}: {e}") from None
 
 
+def _nesting_problem(data) -> str | None:
+    """The dotted path of the first value nested deeper than :data:`MAX_NESTING`, or None
+    (walked without recursion, so any depth is safe)."""
+    stack = [(data, "", 0)]
+    while stack:
+        v, path, depth = stack.pop()
+        if depth > MAX_NESTING:
+            return path or "[top]"
+        if isinstance(v, dict):
+            stack.extend((x, f"{path}.{k}" if path else str(k), depth + 1) for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((x, f"{path}[{i}]", depth + 1) for i, x in enumerate(v))
+    return None
+
+
+def _default_name(where: str) -> str:
+    """The file stem when it is a valid design name, else ``"design"``."""
+    stem = Path(where).stem if where != "<string>" else "design"
+    return stem if NAME_PATTERN.fullmatch(stem) else "design"
+
+
 def _read(data: dict, where: str) -> Design:
+    deep = _nesting_problem(data)
+    if deep is not None:
+        raise DesignError(f"{where}: {_checks.show(deep, 60)} is nested more than {MAX_NESTING} levels "
+                          "deep (tables and arrays); no design key needs that")
     top = Table(data, "[top]", where)
     top.check_keys(_TOP_KEYS)
-    name = top.string("name", Path(where).stem if where != "<string>" else "design")
-    description = top.string("description", "")
+    name = top.string("name", _default_name(where))
+    if not NAME_PATTERN.fullmatch(name):
+        raise top.error("name", name, f"must be letters, digits, '_', '-' or '.' (not starting with '.' "
+                                      f"or '-', at most {MAX_NAME_CHARS}): it names reports/<name>/")
+    description = top.string("description", "", max_chars=MAX_DESCRIPTION_CHARS, multiline=True)
     body_t = top.table("body")
     if body_t is None:
         raise DesignError(f"{where}: [body] table is required (mass_kg, inertia_kg_m2)")
@@ -213,6 +280,9 @@ def _read(data: dict, where: str) -> Design:
     mag_tables = top.array_of_tables("magnets")
     if not mag_tables:
         raise DesignError(f"{where}: at least one [[magnets]] table is required")
+    if len(mag_tables) > MAX_MAGNETS:
+        raise DesignError(f"{where}: {len(mag_tables)} [[magnets]] tables: at most {MAX_MAGNETS} (the "
+                          "image model evaluates magnets^2 x superconductors pairs)")
     magnets, current_limits = [], []
     for i, t in enumerate(mag_tables):
         m, lim = _prefixed(t, _read_magnet, t, i)
@@ -221,6 +291,9 @@ def _read(data: dict, where: str) -> Design:
     sc_tables = top.array_of_tables("superconductors")
     if not sc_tables:
         raise DesignError(f"{where}: at least one [[superconductors]] table is required")
+    if len(sc_tables) > MAX_SUPERCONDUCTORS:
+        raise DesignError(f"{where}: {len(sc_tables)} [[superconductors]] tables: at most "
+                          f"{MAX_SUPERCONDUCTORS}")
     scs = [_prefixed(t, _read_superconductor, t, i) for i, t in enumerate(sc_tables)]
 
     init_t = top.table("initial")
@@ -298,6 +371,8 @@ def _read(data: dict, where: str) -> Design:
 
     req_t = top.table("requirements")
     requirements = None if req_t is None else read_requirements(req_t)
+    if requirements is not None:
+        check_run_samples(where, "[requirements] duration_s", requirements.duration, sample_time)
     if requirements is not None and requirements.maneuver is not None:
         if control.maneuver is None:
             raise DesignError(f"{where}: [requirements.maneuver] judges the [control.maneuver] run, "
@@ -361,10 +436,17 @@ def loads_design(text: str, *, where: str = "<string>") -> Design:
     DesignError
         One line naming the source, the key, the value and what is allowed.
     """
+    where = _checks.printable(str(where))
+    if len(text) > MAX_DESIGN_BYTES:
+        raise DesignError(f"{where}: {len(text)} characters: a design file is at most "
+                          f"{MAX_DESIGN_BYTES} bytes")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise DesignError(f"{where}: invalid TOML: {e}") from None
+        raise DesignError(f"{where}: invalid TOML: {_checks.show(str(e), 160)[1:-1]}") from None
+    except RecursionError:
+        raise DesignError(f"{where}: invalid design: arrays or tables nested too deeply to read "
+                          f"(at most {MAX_NESTING} levels)") from None
     return _read(data, where)
 
 
@@ -386,16 +468,20 @@ def load_design(path) -> Design:
         One line naming the file, the key, the value and what is allowed.
     """
     p = Path(path)
+    label = _checks.printable(str(p))
     try:
+        if p.is_file() and p.stat().st_size > MAX_DESIGN_BYTES:
+            raise DesignError(f"{label}: {p.stat().st_size} bytes: a design file is at most "
+                              f"{MAX_DESIGN_BYTES} bytes")
         raw = p.read_bytes()
     except FileNotFoundError:
-        raise DesignError(f"{p}: no such design file") from None
+        raise DesignError(f"{label}: no such design file") from None
     except IsADirectoryError:
-        raise DesignError(f"{p}: is a directory, not a design file") from None
+        raise DesignError(f"{label}: is a directory, not a design file") from None
     except OSError as e:
-        raise DesignError(f"{p}: cannot read design file ({e.strerror})") from None
+        raise DesignError(f"{label}: cannot read design file ({e.strerror})") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise DesignError(f"{p}: design file is not UTF-8 text") from None
+        raise DesignError(f"{label}: design file is not UTF-8 text") from None
     return loads_design(text, where=str(p))

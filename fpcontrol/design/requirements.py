@@ -67,6 +67,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._limits import MAX_DELAY_SAMPLES, MAX_RUNS, MAX_SEED
+from .control import read_duration
+
 __all__ = [
     "Requirements",
     "ManeuverRequirements",
@@ -308,12 +311,10 @@ def read_requirements(t) -> Requirements:
     if controller not in CONTROLLER_NAMES:
         raise t.error("controller", controller,
                       f"must be one of {', '.join(repr(c) for c in CONTROLLER_NAMES)}")
-    duration = t.number("duration_s", 2.0, positive=True)
+    duration = read_duration(t, "duration_s", 2.0)
     offset = _vec3(t, "initial_offset_mm", np.zeros(3)) * 1e-3
     rotation = np.deg2rad(_vec3(t, "initial_rotation_deg", np.zeros(3)))
-    delay = t.integer("delay_samples", 1, minimum=0)
-    if delay > 100:
-        raise t.error("delay_samples", delay, "must be <= 100")
+    delay = t.integer("delay_samples", 1, minimum=0, maximum=MAX_DELAY_SAMPLES)
     band_pct, band = _band(t, 0.002)
     reference = None
     if t.has("reference_offset_mm") or t.has("reference_rotation_deg"):
@@ -346,8 +347,8 @@ def read_uncertainty(t) -> Uncertainty:
     dist = t.string("distribution", "uniform")
     if dist not in ("uniform", "normal"):
         raise t.error("distribution", dist, "must be 'uniform' or 'normal'")
-    runs = t.integer("runs", 100, minimum=1)
-    seed = t.integer("seed", 1, minimum=0)
+    runs = t.integer("runs", 100, minimum=1, maximum=MAX_RUNS)
+    seed = t.integer("seed", 1, minimum=0, maximum=MAX_SEED)
 
     def pct(key, limit):
         v = t.number(key, 0.0, nonneg=True)

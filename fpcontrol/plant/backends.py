@@ -150,7 +150,9 @@ class _Casadi(Backend):
         index = [int(i) for i in np.asarray(index).ravel()]
         if isinstance(a, float | int):
             return self.ca.DM([a] * len(index))
-        return a[index]
+        # a column: index rows of column 0. Plain ``a[index]`` returns a *row* when ``a`` is
+        # 1x1 (one magnet), which then mismatches the column constants it meets.
+        return a[index, 0]
 
     def block_sum(self, a, n_targets, n_sources):
         # column-major reshape: element (s, i) is pair i * n_sources + s
