@@ -1,66 +1,298 @@
-"""Writing groups of output files so that a reader sees all of them or none of them.
+"""Writing outputs so that a reader sees a whole result or the previous one, never a part.
 
-Used by the controller export and the design report: files are built in a private sibling
-directory and published only when every one exists. A failure at any point leaves the
-target as it was (an older report or export stays intact) and removes the staging
-directory.
+Two writers share one staging convention:
+
+* :func:`staged_directory` (the design report, the controller export): the files are built
+  in a private sibling directory ``.<target>.tmp-<pid>-<token>`` and published as **one
+  unit**: a new target appears by one rename, an existing one is exchanged with the staging
+  directory by one atomic ``renameat2(RENAME_EXCHANGE)`` (Linux), so ``report.html`` and
+  ``report.pdf`` always come from the same run. Where the exchange is not available the
+  old target is first renamed aside (``.<target>.old-<pid>-<token>``) and the next writer
+  puts it back if a kill struck between the two renames.
+* :func:`atomic_file` (a CSV, a JUnit file): written to ``.<name>.tmp-<pid>-<token>`` beside
+  the target, then renamed over it.
+
+A failure at any point leaves the target as it was and removes the staging entry. A
+process killed outright (SIGKILL, power loss) cannot clean up after itself: every writer
+first removes the staging entries of its target whose owning process is gone
+(:func:`clean_stale`), so debris never outlives the next write.
+
+Every problem becomes one line of the caller's error type, naming the path.
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import os
+import secrets
 import shutil
-import tempfile
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
+from ._checks import printable
 from .errors import FPControlError
 
-__all__ = ["staged_directory"]
+__all__ = ["staged_directory", "atomic_file", "clean_stale", "check_output_path", "STALE_AFTER_S"]
+
+#: A staging entry whose name carries no process id (an older fpcontrol's) is removed once it
+#: is this old, s.
+STALE_AFTER_S = 3600.0
+
+_TMP, _OLD = "tmp", "old"
+
+
+def _staging_name(name: str, kind: str = _TMP) -> str:
+    return f".{name}.{kind}-{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process with this id exists (signal 0 probes without sending anything)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by another user
+        return True
+    except OSError:  # pragma: no cover - platform without kill(pid, 0)
+        return True
+    return True
+
+
+def _owner(entry: Path, prefix: str) -> int | None:
+    head = entry.name[len(prefix):].split("-", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        try:
+            path.unlink()
+        except OSError:
+            pass
+
+
+def clean_stale(parent, name: str) -> list[Path]:
+    """Remove the staging entries of ``parent/name`` that no live process owns.
+
+    A ``.<name>.old-*`` directory (the previous target, renamed aside by a writer that was
+    killed before its second rename) is moved back into place when ``name`` is missing.
+
+    Parameters
+    ----------
+    parent : str or Path
+        The directory holding the target.
+    name : str
+        The target's file or directory name.
+
+    Returns
+    -------
+    list of Path
+        What was removed or restored.
+    """
+    parent = Path(parent)
+    done = []
+    try:
+        entries = list(parent.iterdir())
+    except OSError:
+        return done
+    now = time.time()
+    for kind in (_OLD, _TMP):  # restore an old target before anything else is judged
+        prefix = f".{name}.{kind}-"
+        for entry in entries:
+            if not entry.name.startswith(prefix):
+                continue
+            pid = _owner(entry, prefix)
+            if pid is not None and _alive(pid):
+                continue
+            if pid is None:
+                try:
+                    if now - entry.lstat().st_mtime < STALE_AFTER_S:
+                        continue
+                except OSError:
+                    continue
+            target = parent / name
+            if kind == _OLD and not target.exists():
+                try:
+                    os.rename(entry, target)
+                    done.append(entry)
+                    continue
+                except OSError:
+                    pass
+            _remove(entry)
+            done.append(entry)
+    return done
+
+
+def check_output_path(path, error: type[FPControlError], *, directory: bool = False) -> Path:
+    """Refuse an output path that cannot be written, before any computation.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (or, with ``directory``, the directory) to be written.
+    error : FPControlError subclass
+        Raised with one line naming the path.
+    directory : bool
+        ``path`` is a directory to be created or replaced.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    if directory:
+        if path.exists() and not path.is_dir():
+            raise error(f"{path}: exists and is not a directory")
+    elif path.is_dir():
+        raise error(f"{path}: is a directory; give a file name")
+    ancestor = path.parent if str(path.parent) else Path(".")
+    while not ancestor.exists():
+        if ancestor.is_symlink():
+            raise error(f"{path}: cannot be created ({ancestor} is a broken link)")
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise error(f"{path}: cannot be created ({ancestor} is not a directory)")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise error(f"{path}: cannot be written ({ancestor} is not writable)")
+    return path
+
+
+def _mkdir_parent(parent: Path, error) -> None:
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise error(f"{parent}: cannot create the output directory ({e.strerror or e})") from None
+
+
+def _renameat2_exchange():
+    """libc's ``renameat2`` bound for RENAME_EXCHANGE, or None where it is missing."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+_AT_FDCWD, _RENAME_EXCHANGE = -100, 2
+_EXCHANGE = _renameat2_exchange() if os.name == "posix" else None
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two directories; False where the system cannot (then nothing moved)."""
+    if _EXCHANGE is None:
+        return False
+    rc = _EXCHANGE(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+    if rc == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _publish(tmp: Path, target: Path) -> None:
+    """Make ``tmp`` the target as one unit (see the module docstring)."""
+    if not target.exists():
+        try:
+            os.rename(tmp, target)
+            return
+        except OSError as e:
+            if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):  # else: appeared meanwhile
+                raise
+    if _exchange(tmp, target):
+        return  # tmp now holds the old target; the caller removes it
+    old = target.parent / _staging_name(target.name, _OLD)
+    os.rename(target, old)
+    try:
+        os.rename(tmp, target)
+    except OSError:
+        os.rename(old, target)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 @contextmanager
-def staged_directory(target, names: Sequence[str], error: type[FPControlError]) -> Iterator[Path]:
-    """Yield a staging directory; on normal exit publish ``names`` from it into ``target``.
+def staged_directory(target, names: Sequence[str], error: type[FPControlError], *,
+                     replaces: Sequence[str] | None = None) -> Iterator[Path]:
+    """Yield a staging directory; on normal exit publish it as ``target``, as one unit.
 
     Parameters
     ----------
     target : str or Path
-        Directory that receives the files; created when missing.
+        The directory that receives the files; created when missing. An existing one may
+        hold only files of ``names`` (a previous result): it is replaced as a whole, so
+        anything else in it would be lost and is refused up front.
     names : sequence of str
         The files the caller writes into the staging directory; all must exist at exit.
     error : FPControlError subclass
         Raised (one line) when the target cannot be created or written.
-
-    Notes
-    -----
-    A new target appears with one rename. An existing target receives each file by an
-    atomic replace, and only after all of them have been written.
+    replaces : sequence of str, optional
+        The files an existing target may hold (default ``names``): a previous result with
+        files this one does not write (a PDF beside an HTML-only report) goes with it.
     """
     target = Path(target)
+    owned = set(names if replaces is None else replaces) | set(names)
     if target.exists() and not target.is_dir():
         raise error(f"{target}: exists and is not a directory")
     parent = target.parent if str(target.parent) else Path(".")
+    _mkdir_parent(parent, error)
+    clean_stale(parent, target.name)
+    if target.is_dir():
+        foreign = sorted(p.name for p in target.iterdir() if p.name not in owned)
+        if foreign:
+            shown = ", ".join(printable(f) for f in foreign[:3])
+            shown += f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+            raise error(f"{target}: holds files other than {', '.join(sorted(owned))} ({shown}); it is "
+                        "replaced as a whole, so choose a new or empty directory")
+    tmp = parent / _staging_name(target.name)
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+        os.mkdir(tmp)  # mode 0o777 minus the umask, as a directory made by hand
     except OSError as e:
-        raise error(f"{parent}: cannot create the output directory ({e.strerror})") from None
+        raise error(f"{parent}: cannot create the output directory ({e.strerror or e})") from None
     try:
         yield tmp
         missing = [n for n in names if not (tmp / n).is_file()]
         if missing:  # pragma: no cover - a caller bug, not user input
             raise error(f"{target}: internal error, {', '.join(missing)} not written")
-        if not target.exists():
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; outputs are not
-            os.replace(tmp, target)
-        else:
-            for name in names:
-                os.replace(tmp / name, target / name)
+        _publish(tmp, target)
     except OSError as e:
         raise error(f"{target}: cannot write ({e.strerror or e})") from None
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextmanager
+def atomic_file(path, error: type[FPControlError]) -> Iterator[Path]:
+    """Yield a staging file path; on normal exit rename it over ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; its directory is created when missing.
+    error : FPControlError subclass
+        Raised (one line) when the file cannot be written.
+    """
+    path = check_output_path(path, error)
+    parent = path.parent if str(path.parent) else Path(".")
+    _mkdir_parent(parent, error)
+    clean_stale(parent, path.name)
+    tmp = parent / _staging_name(path.name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as e:
+        raise error(f"{path}: cannot write ({e.strerror or e})") from None
+    finally:
+        if tmp.exists() or tmp.is_symlink():
+            _remove(tmp)

@@ -8,11 +8,12 @@ else as plain JSON numbers, lists and objects.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
 
-__all__ = ["json_number", "jsonable"]
+__all__ = ["json_number", "jsonable", "dumps"]
 
 
 def json_number(v):
@@ -48,3 +49,17 @@ def jsonable(v):
     if v is None or isinstance(v, str | int):
         return v
     return repr(v)
+
+
+def dumps(v, **kwargs) -> str:
+    """Strict JSON text of ``v`` (through :func:`jsonable`): never a bare ``NaN`` or
+    ``Infinity`` token, which JSON parsers refuse.
+
+    Parameters
+    ----------
+    v : object
+        What :func:`jsonable` accepts.
+    **kwargs
+        Passed to :func:`json.dumps` (``indent``...).
+    """
+    return json.dumps(jsonable(v), allow_nan=False, **kwargs)

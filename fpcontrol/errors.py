@@ -21,6 +21,7 @@ __all__ = [
     "ExportError",
     "ReportError",
     "SystemDependencyError",
+    "OutputError",
 ]
 
 
@@ -83,3 +84,8 @@ class SystemDependencyError(FPControlError, OSError):
     provides it, e.g. the Debian package of a missing shared library. The CLI maps it to
     exit code 3.
     """
+
+
+class OutputError(FPControlError, OSError):
+    """An output file cannot be written (a CSV, a JUnit file): the path is a directory, its
+    directory cannot be created, the disk refuses. One line naming the path; the CLI exits 2."""

@@ -75,22 +75,48 @@ def test_verify_json_reports_margins_nominal_run_and_monte_carlo(tmp_path):
     assert (tmp_path / "v.xml").exists()
 
 
-def test_destabilizing_gains_fail_the_gate_on_the_nonlinear_model():
-    """A flipped-sign LQR and a 20x LQR with its one-sample delay: both fail verification,
-    and the nonlinear run (not only the linear margins) shows it."""
+def test_flipped_gain_fails_on_the_nonlinear_model_of_table1():
+    """A flipped-sign LQR: the linear loop is unstable and the nonlinear Table I run shows it."""
     from fpcontrol.controllers.synthesis import synthesize
     from fpcontrol.design import load_design
     from fpcontrol.verify.gate import verify_design
 
     d = load_design(TABLE1)
     cs = synthesize(d, mpc=False, nmpc=False)
-    for K in (-cs["dlqr"].K, 20.0 * cs["dlqr"].K):
-        v = verify_design(d, controller=K, controllers=cs, monte_carlo=False)
-        failed = {r.name for r in v.failures}
-        assert "closed_loop_stable[discrete]" in failed
-        nonlinear = failed & {"pinning", "settling_time_s", "max_steady_state_error_mm",
-                              "max_steady_state_attitude_error_deg"}
-        assert nonlinear, failed
+    v = verify_design(d, controller=-cs["dlqr"].K, controllers=cs, monte_carlo=False, maneuver=False)
+    failed = {r.name for r in v.failures}
+    assert "closed_loop_stable[discrete]" in failed
+    assert failed & {"settling_time_s", "max_steady_state_error_mm", "max_steady_state_attitude_error_deg"}
+
+
+def test_twenty_times_the_lqr_gain_fails_the_gate_on_every_design(design_path):
+    """Issue 20: 20x the LQR gain (with its one-sample delay) fails the gate on EVERY shipped
+    design, and the verdict says which checks caught it. The nonlinear run need not diverge:
+    saturating actuators can keep it pinned (the cubesat's nominal run holds pinning and fails
+    only on effort and saturation), so the linear loop is the check that must always catch it."""
+    from fpcontrol.controllers.synthesis import synthesize
+    from fpcontrol.design import load_design
+    from fpcontrol.verify.gate import FAIL, format_table, requirement_group, verify_design
+
+    d = load_design(design_path)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    v = verify_design(d, controller=20.0 * cs["dlqr"].K, controllers=cs, monte_carlo=False, maneuver=False)
+    assert v.status == FAIL
+    failed = [r.name for r in v.failures]
+    assert "closed_loop_stable[discrete]" in failed, failed
+    sentence = v.caught_by
+    assert sentence.startswith("caught by the linear loop (closed_loop_stable[discrete")
+    nominal = [n for n in failed if requirement_group(n) == "nominal run"]
+    for name in nominal:  # every failed nonlinear check is named in the sentence
+        assert name in sentence, (name, sentence)
+    if nominal:
+        assert "the nominal nonlinear run (" in sentence
+    else:
+        assert "the nominal nonlinear run met its requirements" in sentence
+    held = not v.nominal.metrics.lost_pinning
+    assert ("pinning held" if held else "pinning lost") in sentence
+    assert sentence in format_table(v).splitlines()[1]  # the CLI table says it under the status
+    assert v.to_dict()["caught_by"] == sentence
 
 
 def test_verify_flies_the_maneuver(tmp_path, capsys):

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
+from .._json import dumps
 from ..plant.linearization import CONVENTIONS, METHODS, linearize
 from ._common import add_design_argument, design_from_args
 
@@ -42,7 +41,7 @@ def run(args) -> int:
     plant = linearize(design, convention=args.convention, method=args.method)
     if args.json:
         out = {"design": design.name, **plant.to_dict()}
-        print(json.dumps(out, indent=1))
+        print(dumps(out, indent=1))
         return 0
     eq = plant.equilibrium
     lines = [

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import json
-
+from .._json import dumps
 from ..plant.linearization import CONVENTIONS, linearize
 from ..plant.modes import modal_analysis
 from ._common import add_design_argument, design_from_args
@@ -26,7 +25,7 @@ def run(args) -> int:
     plant = linearize(design, convention=args.convention)
     ma = modal_analysis(plant)
     if args.json:
-        print(json.dumps({"design": design.name,
+        print(dumps({"design": design.name,
                           "equilibrium": plant.equilibrium.to_dict(), **ma.to_dict()}, indent=1))
         return 0
     freqs = ", ".join(f"{f:.3f}" for f in ma.distinct_frequencies_rad_s())

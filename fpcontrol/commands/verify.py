@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import json
-
 from .._format import fmt, unit_text
+from .._json import dumps
 from ..errors import DesignError
 from ._common import add_design_argument, design_from_args
 
@@ -87,7 +86,7 @@ def run(args) -> int:
     if args.junit:
         write_junit([verdict], args.junit, allow_empty=args.allow_empty)
     if args.json:
-        print(json.dumps(verdict.to_dict(), indent=1))
+        print(dumps(verdict.to_dict(), indent=1))
     else:
         print(format_table(verdict))
         nom = verdict.nominal

@@ -19,8 +19,13 @@ import numpy as np
 
 from .. import _checks
 from .._limits import (
-    MAX_DESCRIPTION_CHARS, MAX_DESIGN_BYTES, MAX_MAGNETS, MAX_NAME_CHARS, MAX_NESTING,
-    MAX_SUPERCONDUCTORS, RANGES,
+    MAX_DESCRIPTION_CHARS,
+    MAX_DESIGN_BYTES,
+    MAX_MAGNETS,
+    MAX_NAME_CHARS,
+    MAX_NESTING,
+    MAX_SUPERCONDUCTORS,
+    RANGES,
 )
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
@@ -36,7 +41,7 @@ _AXES = ("x", "y", "z")
 #: What a design ``name`` may be: letters, digits, ``_``, ``-`` and ``.``, not starting with
 #: a dot or a dash, at most 64 characters. The name is a label that also names the default
 #: report folder ``reports/<name>/``, so it can never be a path.
-NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,%d}" % (MAX_NAME_CHARS - 1))
+NAME_PATTERN = re.compile(rf"[A-Za-z0-9_][A-Za-z0-9_.-]{{0,{MAX_NAME_CHARS - 1}}}")
 
 
 @dataclass(frozen=True)

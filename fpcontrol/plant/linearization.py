@@ -438,6 +438,21 @@ class LinearPlant:
 _UNSET = object()
 
 
+def _check_finite(interface, matrices: dict, what: str) -> None:
+    """The last line of defence: a matrix with inf or NaN is an error, never a result.
+
+    The design loader bounds every physical input to ranges where the model's numbers are
+    finite; this catches what the ranges cannot (an Interface built in code, a
+    combination of extreme values).
+    """
+    bad = [k for k, M in matrices.items() if not np.all(np.isfinite(np.asarray(M, dtype=complex)))]
+    if bad:
+        raise ModelError(
+            f"{what} is not finite ({', '.join(bad)} hold inf or NaN): the mass "
+            f"{interface.body.mass:.3g} kg, inertia, moments or gaps are out of the range where the "
+            "image model's numbers fit in double precision (see designs/README.md, Limits)")
+
+
 def linearize(
     model,
     *,
@@ -509,6 +524,7 @@ def linearize(
         names = ZHU2018_STATE_NAMES
         units = ZHU2018_STATE_UNITS
         sensors = None
+    _check_finite(interface, {"A": A, "B": B}, "the linear model")
     n = len(names)
     if sensors is None:
         C = np.eye(n)
@@ -518,6 +534,9 @@ def linearize(
         bad = [s for s in sensors if s not in names]
         if bad:
             raise ModelError(f"sensors {bad} are not linear state names; allowed: {list(names)}")
+        twice = sorted({s for s in sensors if sensors.count(s) > 1})
+        if twice:
+            raise ModelError(f"sensors {list(twice)} are listed more than once: each output at most once")
         C = np.eye(n)[[names.index(s) for s in sensors]]
         out_names = sensors
     D = np.zeros((C.shape[0], interface.n_inputs))
@@ -532,8 +551,11 @@ def linearize(
             isinstance(sample_time, int | float) and np.isfinite(sample_time) and sample_time > 0
         ):
             raise ModelError(f"sample_time = {sample_time!r} must be a positive number of seconds")
-        discrete = control.c2d(sys, float(sample_time), method="zoh",
-                               name=f"{prefix}fpcontrol_plant_zoh")
+        with np.errstate(all="ignore"):  # judged just below, not warned about
+            discrete = control.c2d(sys, float(sample_time), method="zoh",
+                                   name=f"{prefix}fpcontrol_plant_zoh")
+        _check_finite(interface, {"Ad": discrete.A, "Bd": discrete.B},
+                      f"the discrete model at {float(sample_time):g} s")
     return LinearPlant(continuous=sys, discrete=discrete, equilibrium=eq,
                        convention=convention, method=method, state_units=units)
 

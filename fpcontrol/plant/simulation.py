@@ -296,18 +296,25 @@ def write_csv(traj: Trajectory, path) -> Path:
     traj : Trajectory
         What :func:`simulate` returned.
     path : str or Path
-        CSV file to write (written to a ``.part`` file first, then renamed).
+        CSV file to write (staged beside it, then renamed over it: a failed or killed run
+        leaves the previous file and no partial one, :func:`fpcontrol._files.atomic_file`).
 
     Returns
     -------
     Path
+
+    Raises
+    ------
+    OutputError
+        The path is a directory or cannot be written (one line naming it).
     """
+    from .._files import atomic_file
+    from ..errors import OutputError
+
     path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("w", newline="") as fh:
+    with atomic_file(path, OutputError) as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(csv_header())
         for ti, xi in zip(traj.t, traj.x, strict=True):
             w.writerow([f"{ti:.9g}"] + [f"{v:.17g}" for v in xi])
-    tmp.replace(path)
     return path

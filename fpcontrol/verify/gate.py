@@ -80,6 +80,23 @@ def requirement_group(name: str) -> str:
     return "nominal run"
 
 
+def _names_by_form(names) -> str:
+    """Requirement names with the loop forms they failed in, shortly:
+    ``a[discrete], a[continuous], b`` -> ``a[discrete+continuous], b``."""
+    forms: dict = {}
+    for n in names:
+        base, _, form = n.partition("[")
+        forms.setdefault(base, []).append(form.rstrip("]"))
+    return ", ".join(base if not any(fs) else f"{base}[{'+'.join(f for f in fs if f)}]"
+                     for base, fs in forms.items())
+
+
+#: Where each requirement group is judged, for :attr:`Verdict.caught_by`.
+_CAUGHT_BY = {"stability": "the linear loop", "margins": "the linear loop",
+              "nominal run": "the nominal nonlinear run", "Monte Carlo": "the Monte Carlo runs",
+              "manoeuvre": "the manoeuvre"}
+
+
 def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
     """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
     :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached)."""
@@ -151,6 +168,37 @@ class Verdict:
         n = len(self.results)
         return f"{self.status}: {n - len(self.failures)} of {n} requirement(s) met"
 
+    @property
+    def caught_by(self) -> str:
+        """Which checks failed, by where they were judged; ``""`` when nothing failed.
+
+        For example ``"caught by the linear loop (closed_loop_stable[discrete],
+        min_gain_margin_db[discrete]); the nominal nonlinear run met its requirements (inputs
+        at their limits on 93 % of samples)"``: a gain that destabilizes the linear loop can
+        stay bounded on the nonlinear model when the actuators saturate, and the verdict
+        says which check held the line.
+        """
+        fails = self.failures
+        if not fails:
+            return ""
+        by: dict = {}
+        for r in fails:
+            by.setdefault(_CAUGHT_BY[requirement_group(r.name)], []).append(r.name)
+        parts = {where: _names_by_form(names) for where, names in by.items()}
+        tail = ""
+        nominal = _CAUGHT_BY["nominal run"]
+        if self.nominal is not None:
+            m = self.nominal.metrics
+            sat = getattr(m, "saturated_pct", None)
+            how = "pinning " + ("lost" if getattr(m, "lost_pinning", False) else "held")
+            if sat is not None:
+                how += f", inputs at their limits on {fmt(sat, 3)} % of samples"
+            if nominal in parts:
+                parts[nominal] += f"; {how}"
+            else:
+                tail = f"; {nominal} met its requirements ({how})"
+        return "caught by " + "; ".join(f"{where} ({what})" for where, what in parts.items()) + tail
+
     def groups(self) -> dict:
         """Requirement group -> ``(met, checked)`` in report order (:func:`requirement_group`)."""
         out: dict = {}
@@ -190,6 +238,7 @@ class Verdict:
         out = {
             "design": self.design, "source": self.source, "controller": self.controller,
             "status": self.status, "passed": self.passed, "unjudged": list(self.unjudged),
+            "caught_by": self.caught_by,
             "requirements": [r.to_dict() for r in self.results],
             "margins": {k: v.to_dict() for k, v in self.margins.items()}, "nominal_run": run(self.nominal),
             "monte_carlo": None if self.monte_carlo is None else self.monte_carlo.to_dict(),
@@ -403,6 +452,8 @@ def format_table(verdict: Verdict) -> str:
                      r.detail))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = [f"{verdict.design} ({verdict.source}), controller {verdict.controller}: {verdict.status_text}"]
+    if verdict.caught_by:
+        lines.append(f"  {verdict.caught_by}")
     for k, row in enumerate(rows):
         lines.append(("  " + "  ".join(c.ljust(w) for c, w in zip(row[:5], widths, strict=True))
                       + "  " + row[5]).rstrip())
@@ -508,7 +559,24 @@ def write_junit(verdicts, path, errors=(), *, allow_empty: bool = False) -> Path
         Designs that could not be verified: an errored ``load`` testcase each.
     allow_empty : bool
         Designs without requirements are skipped rather than failed (``check --allow-empty``).
+
+    Raises
+    ------
+    OutputError
+        ``path`` is a directory or cannot be written (one line; nothing partial is left).
     """
+    from .._checks import printable
+    from .._files import atomic_file
+    from ..errors import OutputError
+
+    def x(text) -> str:
+        # ElementTree escapes & < > and quotes, not the characters XML 1.0 forbids (NUL, ESC,
+        # BEL, U+FFFE...): those are written as visible escapes, so any name parses
+        return printable(str(text))
+
+    def sub(parent, tag, **attrs):
+        return ET.SubElement(parent, tag, {k: x(v) for k, v in attrs.items()})
+
     path = Path(path)
     root = ET.Element("testsuites", name="fpcontrol check")
     total = fails = skipped = 0
@@ -516,41 +584,39 @@ def write_junit(verdicts, path, errors=(), *, allow_empty: bool = False) -> Path
         n_fail = len(v.failures)
         extra = 1 if v.unjudged else 0
         unjudged_fails = extra if (extra and not allow_empty) else 0
-        suite = ET.SubElement(root, "testsuite", name=v.design, tests=str(len(v.results) + extra),
-                              failures=str(n_fail + unjudged_fails), errors="0",
-                              skipped=str(extra - unjudged_fails))
-        ET.SubElement(ET.SubElement(suite, "properties"), "property", name="source", value=v.source)
+        suite = sub(root, "testsuite", name=v.design, tests=str(len(v.results) + extra),
+                    failures=str(n_fail + unjudged_fails), errors="0", skipped=str(extra - unjudged_fails))
+        sub(sub(suite, "properties"), "property", name="source", value=v.source)
         for r in v.results:
-            case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{v.design}", name=r.name)
+            case = sub(suite, "testcase", classname=f"fpcontrol.check.{v.design}", name=r.name)
             if not r.passed:
-                f = ET.SubElement(case, "failure", message=r.sentence, type="requirement")
-                f.text = r.sentence
+                f = sub(case, "failure", message=r.sentence, type="requirement")
+                f.text = x(r.sentence)
             else:
-                ET.SubElement(case, "system-out").text = r.sentence
+                sub(case, "system-out").text = x(r.sentence)
         if extra:
-            case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{v.design}",
-                                 name="requirements_declared")
+            case = sub(suite, "testcase", classname=f"fpcontrol.check.{v.design}", name="requirements_declared")
             text = "Not judged: " + "; ".join(v.unjudged) + "."
             if allow_empty:
-                ET.SubElement(case, "skipped", message=text)
+                sub(case, "skipped", message=text)
             else:
-                f = ET.SubElement(case, "failure", message=text, type="not_judged")
-                f.text = text + " Declare thresholds in [requirements] (and [requirements.maneuver]) " \
-                                "or run fpcontrol check --allow-empty."
+                f = sub(case, "failure", message=text, type="not_judged")
+                f.text = x(text + " Declare thresholds in [requirements] (and [requirements.maneuver]) "
+                           "or run fpcontrol check --allow-empty.")
+        if v.caught_by:
+            sub(suite, "system-out").text = x(v.caught_by)
         total += len(v.results) + extra
         fails += n_fail + unjudged_fails
         skipped += extra - unjudged_fails
     for design, message in errors:
-        suite = ET.SubElement(root, "testsuite", name=str(design), tests="1", failures="0", errors="1")
-        case = ET.SubElement(suite, "testcase", classname=f"fpcontrol.check.{design}", name="load")
-        ET.SubElement(case, "error", message=message, type="bad_input")
+        suite = sub(root, "testsuite", name=str(design), tests="1", failures="0", errors="1")
+        case = sub(suite, "testcase", classname=f"fpcontrol.check.{design}", name="load")
+        sub(case, "error", message=message, type="bad_input")
         total += 1
     root.set("tests", str(total))
     root.set("failures", str(fails))
     root.set("errors", str(len(errors)))
     root.set("skipped", str(skipped))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
-    tmp.replace(path)
+    with atomic_file(path, OutputError) as tmp:
+        ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
     return path
