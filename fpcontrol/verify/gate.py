@@ -595,7 +595,8 @@ def write_junit(verdicts, path, errors=(), *, allow_empty: bool = False) -> Path
             else:
                 sub(case, "system-out").text = x(r.sentence)
         if extra:
-            case = sub(suite, "testcase", classname=f"fpcontrol.check.{v.design}", name="requirements_declared")
+            case = sub(suite, "testcase", classname=f"fpcontrol.check.{v.design}",
+                       name="requirements_declared")
             text = "Not judged: " + "; ".join(v.unjudged) + "."
             if allow_empty:
                 sub(case, "skipped", message=text)
