@@ -12,15 +12,13 @@ import argparse
 import importlib
 import sys
 
-import argcomplete
-
 from . import __version__
 from .commands import COMMANDS
 from .errors import FPControlError, SystemDependencyError
 
 __all__ = ["main", "build_parser"]
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_ENVIRONMENT = 0, 1, 2, 3
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,25 +50,30 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit code: 0 ok, 1 a check failed, 2 bad input.
+        Exit code: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library, 130
+        interrupted (Ctrl-C, at any moment: while the libraries import too).
     """
-    parser = build_parser()
-    argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
+    command = "fpcontrol"
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2
-        return int(e.code) if e.code is not None else EXIT_OK
-    try:
+        import argcomplete  # inside the guard: Ctrl-C during any import is an interrupt
+
+        parser = build_parser()
+        argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2
+            return int(e.code) if e.code is not None else EXIT_OK
+        command = f"fpcontrol {args.command}"
         return int(args._run(args))
     except SystemDependencyError as e:
-        print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {e}", file=sys.stderr)
         return EXIT_ENVIRONMENT
     except FPControlError as e:
-        print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print(f"fpcontrol {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"{command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

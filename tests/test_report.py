@@ -328,7 +328,7 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, monkeypatch, capsys):
 
     monkeypatch.chdir(tmp_path)
     assert main(["report", str(ZHU), "--runs", "0"]) == 2
-    assert "runs = 0 must be an integer >= 1" in capsys.readouterr().err
+    assert "--runs = 0 must be in [1, 100000000]" in capsys.readouterr().err
     (tmp_path / "afile").write_text("x")
     assert main(["report", str(ZHU), "--out", "afile", "--runs", str(RUNS)]) == 2
     assert "not a directory" in capsys.readouterr().err

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 
+from .._limits import MAX_RUNS
 from ._common import add_design_argument
 
 NAME = "check"
@@ -26,7 +27,8 @@ def add_arguments(p):
     p.add_argument("--junit", metavar="FILE", default=None,
                    help="write JUnit XML (a testcase per design and requirement) to FILE")
     p.add_argument("--runs", type=int, default=None, metavar="N",
-                   help="Monte Carlo runs per design (default: [uncertainty] runs)")
+                   help="Monte Carlo runs per design (default: [uncertainty] runs; 0 skips the Monte "
+                        f"Carlo like --no-monte-carlo; at most {MAX_RUNS})")
     p.add_argument("--seed", type=int, default=None, metavar="S", help="Monte Carlo seed")
     p.add_argument("--no-monte-carlo", action="store_true",
                    help="skip the Monte Carlo (min_pass_rate_pct is then not checked)")
@@ -48,7 +50,8 @@ def run(args) -> int:
         print(f"fpcontrol check: error: {message}", file=sys.stderr)
 
     gate = check_designs(args.designs, runs=args.runs, seed=args.seed,
-                         monte_carlo=not args.no_monte_carlo, on_verdict=show, on_error=bad,
+                         monte_carlo=not args.no_monte_carlo and args.runs != 0, on_verdict=show,
+                         on_error=bad,
                          allow_empty=args.allow_empty)
     wrote = ""
     if args.junit:

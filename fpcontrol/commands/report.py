@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from .._limits import MAX_RUNS
 from ._common import add_design_argument, design_from_args
 
 NAME = "report"
@@ -20,7 +21,7 @@ def add_arguments(p):
                    help="directory to write report.html and report.pdf into "
                         "(default reports/<design name>/)")
     p.add_argument("--runs", type=int, default=100, metavar="N",
-                   help="Monte Carlo runs (default 100)")
+                   help=f"Monte Carlo runs (default 100, at most {MAX_RUNS})")
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="Monte Carlo seed (default: the design's [uncertainty] seed, as for "
                         "fpcontrol verify)")
@@ -31,13 +32,14 @@ def add_arguments(p):
 def run(args) -> int:
     from ..report import collect_report, write_report
     from ..report.collect import available
-    from ..report.render import check_target, probe_pdf_renderer
+    from ..report.render import check_target, default_report_dir, probe_pdf_renderer
+    from .verify import check_counts
 
+    check_counts(args, minimum_runs=1)
     if not args.html_only:
         probe_pdf_renderer()  # a missing system library is said now, not after the computation
     design = design_from_args(args)
-    if args.out is not None:
-        check_target(args.out)
+    check_target(default_report_dir(design) if args.out is None else args.out)
     t0 = time.perf_counter()
     data = collect_report(design, runs=args.runs, seed=args.seed)
     out = write_report(design, args.out, data=data, pdf=not args.html_only)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from .._format import fmt, unit_text
 from .._json import dumps
+from .._limits import MAX_RUNS
 from ..errors import DesignError
 from ._common import add_design_argument, design_from_args
 
@@ -16,7 +17,8 @@ HELP = ("Closed-loop verification of one design on the nonlinear image model: ma
 def add_arguments(p):
     add_design_argument(p)
     p.add_argument("--runs", type=int, default=None, metavar="N",
-                   help="Monte Carlo runs (default: [uncertainty] runs; 0 skips the Monte Carlo)")
+                   help="Monte Carlo runs (default: [uncertainty] runs; 0 skips the Monte Carlo; at "
+                        f"most {MAX_RUNS})")
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="Monte Carlo seed (default: [uncertainty] seed); same seed, same runs")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
@@ -27,11 +29,28 @@ def add_arguments(p):
                    help="exit 0 when the design declares no requirements (not judged)")
 
 
-def check_counts(args) -> None:
-    if args.runs is not None and args.runs < 0:
-        raise DesignError(f"--runs = {args.runs} must be >= 0")
-    if args.seed is not None and args.seed < 0:
-        raise DesignError(f"--seed = {args.seed} must be >= 0")
+def check_counts(args, *, minimum_runs: int = 0) -> None:
+    """Refuse ``--runs`` and ``--seed`` outside their stated ranges, and an unwritable
+    ``--junit`` file, before anything is computed.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    minimum_runs : int
+        Smallest ``--runs`` (0 skips the Monte Carlo where a command allows it).
+    """
+    from .._files import check_output_path
+    from .._limits import MAX_RUNS, MAX_SEED
+    from ..errors import OutputError
+
+    if args.runs is not None and not minimum_runs <= args.runs <= MAX_RUNS:
+        raise DesignError(f"--runs = {args.runs} must be in [{minimum_runs}, {MAX_RUNS}]"
+                          + (" (0 skips the Monte Carlo)" if minimum_runs == 0 else ""))
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise DesignError(f"--seed = {args.seed} must be in [0, {MAX_SEED}]")
+    junit = getattr(args, "junit", None)
+    if junit:
+        check_output_path(junit, OutputError)
 
 
 def monte_carlo_text(mc) -> str:

@@ -6,8 +6,11 @@ Figures are ``data:`` URIs; the PDF renderer gets a URL fetcher that refuses eve
 URL, so building a report never touches the network or the file system beyond its output.
 
 Writes are atomic: both files are built in a temporary directory next to the target and
-moved into place only when everything succeeded. A failed run leaves the previous report
-untouched and no partial files behind.
+published as one unit (one rename, or one atomic exchange with a previous report) only when
+everything succeeded, so ``report.html`` and ``report.pdf`` always come from the same run. A
+failed or killed run leaves the previous report untouched; its staging directory is removed,
+or by the next run when the process was killed (:mod:`fpcontrol._files`). The default
+directory ``reports/<design name>/`` never lies outside ``reports/``.
 
 The PDF needs WeasyPrint and the system libraries it loads (Pango, HarfBuzz, fontconfig,
 GObject). :func:`probe_pdf_renderer` loads them up front, so that a machine without them
@@ -26,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
 
+from .. import _checks
 from .._files import staged_directory
 from .._format import fmt
 from ..errors import ReportError, SystemDependencyError
@@ -262,8 +266,25 @@ def render_pdf(html: str, target) -> None:
 
 # ---------------------------------------------------------------------------- writing
 def default_report_dir(design) -> Path:
-    """``reports/<design name>/`` relative to the working directory."""
-    return Path("reports") / design.name
+    """``reports/<design name>/`` relative to the working directory, never outside it.
+
+    Raises
+    ------
+    ReportError
+        The name is not a valid design name (a design built in code may carry any string:
+        ``"../x"``, ``"/abs"``) or ``reports/<name>`` resolves outside ``reports/`` (a link).
+    """
+    from ..design.loader import NAME_PATTERN
+
+    name = str(design.name)
+    root = Path("reports")
+    if not NAME_PATTERN.fullmatch(name):
+        raise ReportError(f"design name {_checks.show(name, 60)} cannot name a folder under reports/ "
+                          "(letters, digits, '_', '-', '.'; not starting with '.'): give --out DIR")
+    target = root / name
+    if target.resolve().parent != root.resolve():
+        raise ReportError(f"{target} resolves to {target.resolve()}, outside reports/: give --out DIR")
+    return target
 
 
 def check_target(out_dir) -> Path:
@@ -316,7 +337,7 @@ def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
         probe_pdf_renderer()
     target = check_target(default_report_dir(design) if out_dir is None else out_dir)
     files = REPORT_FILES if pdf else REPORT_FILES[:1]
-    with staged_directory(target, files, ReportError) as tmp:
+    with staged_directory(target, files, ReportError, replaces=REPORT_FILES) as tmp:
         if data is None:
             data = collect_report(design, runs=runs, seed=seed)
         html = render_html(data)

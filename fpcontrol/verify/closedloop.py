@@ -645,7 +645,7 @@ def simulate_closed_loop(
     policy = as_policy(controller)
     dt = _sample_time(sample_time, policy, plant)
     eq = plant.equilibrium
-    n_steps = int(round(scenario.duration / dt))
+    n_steps = _step_count(scenario.duration, dt)
     if n_steps < 1:
         raise SimulationError(f"duration {scenario.duration:g} s is shorter than the sample time {dt:g} s")
     cg, esc = loss_thresholds(interface, contact_gap=contact_gap, escape_distance=escape_distance)
@@ -700,6 +700,19 @@ def _sample_time(sample_time, policy, plant) -> float:
     if dt is None or not (np.isfinite(dt) and dt > 0):
         raise SimulationError("no sample time: give sample_time, or a controller/plant with one")
     return float(dt)
+
+
+def _step_count(duration, dt: float) -> int:
+    """Controller samples of a run, refused up front above the stated maximum."""
+    from .._limits import MAX_RUN_SAMPLES
+
+    if not (np.isfinite(duration) and duration > 0):
+        raise SimulationError(f"duration = {duration!r} must be finite and > 0 s")
+    n = duration / dt
+    if n > MAX_RUN_SAMPLES:
+        raise SimulationError(f"duration {duration:g} s at sample time {dt:g} s is {n:.3g} samples: at most "
+                              f"{MAX_RUN_SAMPLES} per run (designs/README.md, Limits)")
+    return int(round(n))
 
 
 def _linear_run(plant, policy, scenario: Scenario, dt, n_steps, limits, interface):
@@ -807,7 +820,7 @@ def simulate_batch(
     X0 = np.asarray(x0, dtype=float).reshape(n, 13)
     policy = as_policy(controller)
     dt = _sample_time(sample_time, policy, plant)
-    n_steps = int(round(duration / dt))
+    n_steps = _step_count(duration, dt)
     if n_steps < 1:
         raise SimulationError(f"duration {duration:g} s is shorter than the sample time {dt:g} s")
     ref = np.zeros(12) if reference is None else np.asarray(reference, dtype=float).reshape(12)

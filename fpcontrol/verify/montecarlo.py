@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._json import jsonable
+from .._limits import MAX_RUNS, MAX_SEED
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
+from ..errors import DesignError
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
 from .closedloop import simulate_batch, state_from_deviation
 from .requirements import check_metrics
@@ -266,6 +268,10 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     """
     n = int(uncertainty.runs if runs is None else runs)
     s = int(uncertainty.seed if seed is None else seed)
+    if not 1 <= n <= MAX_RUNS:
+        raise DesignError(f"Monte Carlo runs = {n} must be in [1, {MAX_RUNS}] (designs/README.md, Limits)")
+    if not 0 <= s <= MAX_SEED:
+        raise DesignError(f"Monte Carlo seed = {s} must be in [0, {MAX_SEED}]")
     eq = plant.equilibrium
     items, x0, fd, td, noise = sample_runs(design.interface, eq, uncertainty, requirements, n, s)
     bar = ProgressBar(f"{design.name}: Monte Carlo {n} runs", enabled=progress)
