@@ -66,6 +66,7 @@ RANGES = {
     "external_torque_N_m": (0.0, 1e6, "N*m"),
     "force_limit_N": (0.0, 1e6, "N"),
     "torque_limit_N_m": (0.0, 1e6, "N*m"),
+    "sample_time_s": (1e-6, 10.0, "s"),  # = MIN_SAMPLE_TIME_S, MAX_SAMPLE_TIME_S
 }
 
 # ---------------------------------------------------------------------------- time and size

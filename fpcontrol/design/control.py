@@ -70,8 +70,6 @@ from .._limits import (
     MAX_NMPC_INTEGRATOR_STEPS,
     MAX_NMPC_ITERATIONS,
     MAX_RUN_SAMPLES,
-    MAX_SAMPLE_TIME_S,
-    MIN_SAMPLE_TIME_S,
 )
 from ..errors import DesignError
 from ..plant.states import LINEAR_STATE_NAMES, STATE_UNIT_SUFFIX
@@ -455,10 +453,7 @@ def read_control(t, input_names, input_units) -> ControlSettings:
     ControlSettings
     """
     t.check_keys(_CONTROL_KEYS)
-    sample_time = t.number("sample_time_s", None, positive=True)
-    if sample_time is not None and not (MIN_SAMPLE_TIME_S <= sample_time <= MAX_SAMPLE_TIME_S):
-        raise t.error("sample_time_s", sample_time,
-                      f"is out of range: must be in [{MIN_SAMPLE_TIME_S:g}, {MAX_SAMPLE_TIME_S:g}] s")
+    sample_time = t.number("sample_time_s", None, positive=True)  # its range: _limits.RANGES
 
     def sub(key, reader, *args):
         tt = t.table(key)

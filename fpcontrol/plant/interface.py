@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _checks
+from .._limits import RANGES
 from ..errors import DesignError, ModelError
 from .backends import NUMPY, Backend
 from .dipole import (
@@ -235,8 +236,16 @@ class RigidBody:
     inertia: np.ndarray
 
     def __post_init__(self):
-        object.__setattr__(self, "mass", _checks.positive(self.mass, "RigidBody.mass"))
-        object.__setattr__(self, "inertia", _checks.spd_matrix(self.inertia, "RigidBody.inertia"))
+        mass = _checks.positive(self.mass, "RigidBody.mass")
+        _checks.in_range(mass, *RANGES["mass_kg"][:2], "RigidBody.mass", "kg")
+        inertia = _checks.spd_matrix(self.inertia, "RigidBody.inertia")
+        lo, hi, _ = RANGES["inertia_kg_m2"]
+        eig = np.linalg.eigvalsh(inertia)
+        if eig.min() < lo or eig.max() > hi:
+            raise DesignError(f"RigidBody.inertia principal moments {eig.min():.3g}..{eig.max():.3g} must be "
+                              f"in [{lo:g}, {hi:g}] kg*m^2")
+        object.__setattr__(self, "mass", mass)
+        object.__setattr__(self, "inertia", inertia)
 
 
 @dataclass(frozen=True)

@@ -293,12 +293,12 @@ def check_target(out_dir) -> Path:
     Raises
     ------
     ReportError
-        ``out_dir`` exists and is not a directory.
+        ``out_dir`` exists and is not a directory, or cannot be created (a file where its
+        parent should be, a directory that is not writable).
     """
-    target = Path(out_dir)
-    if target.exists() and not target.is_dir():
-        raise ReportError(f"{target}: exists and is not a directory")
-    return target
+    from .._files import check_output_path
+
+    return check_output_path(out_dir, ReportError, directory=True)
 
 
 def write_report(design, out_dir=None, *, runs: int = 100, seed: int = 0,
