@@ -39,6 +39,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+#: Longest error line printed; the messages are built shorter, this is the backstop.
+MAX_ERROR_CHARS = 1000
+
+
+def _one_line(e: BaseException) -> str:
+    """The message as one printable line of at most :data:`MAX_ERROR_CHARS` characters."""
+    from ._checks import printable
+
+    text = printable(" ".join(str(e).split()))
+    return text if len(text) <= MAX_ERROR_CHARS else text[: MAX_ERROR_CHARS - 3] + "..."
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``fpcontrol`` command line.
 
@@ -66,10 +78,10 @@ def main(argv: list[str] | None = None) -> int:
         command = f"fpcontrol {args.command}"
         return int(args._run(args))
     except SystemDependencyError as e:
-        print(f"{command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_ENVIRONMENT
     except FPControlError as e:
-        print(f"{command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"{command}: interrupted", file=sys.stderr)

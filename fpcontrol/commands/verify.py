@@ -39,15 +39,16 @@ def check_counts(args, *, minimum_runs: int = 0) -> None:
     minimum_runs : int
         Smallest ``--runs`` (0 skips the Monte Carlo where a command allows it).
     """
+    from .._checks import show
     from .._files import check_output_path
     from .._limits import MAX_RUNS, MAX_SEED
     from ..errors import OutputError
 
     if args.runs is not None and not minimum_runs <= args.runs <= MAX_RUNS:
-        raise DesignError(f"--runs = {args.runs} must be in [{minimum_runs}, {MAX_RUNS}]"
+        raise DesignError(f"--runs = {show(args.runs)} must be in [{minimum_runs}, {MAX_RUNS}]"
                           + (" (0 skips the Monte Carlo)" if minimum_runs == 0 else ""))
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
-        raise DesignError(f"--seed = {args.seed} must be in [0, {MAX_SEED}]")
+        raise DesignError(f"--seed = {show(args.seed)} must be in [0, {MAX_SEED}]")
     junit = getattr(args, "junit", None)
     if junit:
         check_output_path(junit, OutputError)

@@ -15,10 +15,11 @@ from .. import _checks
 from .._limits import MAX_NAME_CHARS, range_of
 from ..errors import DesignError
 
-__all__ = ["Table", "show", "printable_problem"]
+__all__ = ["Table", "show", "listed", "printable_problem"]
 
-#: Allowed keys listed in an "unknown key" message before it points to the README instead.
-_LISTED_KEYS = 12
+#: Characters of allowed names listed in an "unknown key" message before it points to the
+#: README for the rest.
+_LISTED_CHARS = 120
 
 
 def printable_problem(text: str) -> str | None:
@@ -140,7 +141,7 @@ class Table:
         seen = set()
         for s in v:
             if s not in allowed:
-                raise self.error(key, v, f"names {show(s, 40)}, which is not one of {_listed(allowed)}")
+                raise self.error(key, v, f"names {show(s, 40)}, which is not one of {listed(allowed)}")
             if s in seen:
                 raise self.error(key, v, f"names {s!r} twice: each name at most once")
             seen.add(s)
@@ -180,7 +181,7 @@ class Table:
         close = difflib.get_close_matches(key[:200], known, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         return DesignError(f"{self.where}: {self.label} unknown key {show(key, 40)}{hint} "
-                           f"(allowed: {_listed(known) if known else 'none'})")
+                           f"(allowed: {listed(known) if known else 'none'})")
 
     def finish(self, allowed: tuple[str, ...] | None = None):
         """Refuse keys that were not read."""
@@ -190,12 +191,19 @@ class Table:
                 raise self._unknown(key, known)
 
 
-def _listed(names) -> str:
-    """Names joined for a message: all of them, or the first few and where the rest are."""
+def listed(names) -> str:
+    """Names joined for a message: all of them, or the first ones and where the rest are."""
     names = list(names)
-    if len(names) <= _LISTED_KEYS:
-        return ", ".join(names)
-    return ", ".join(names[:_LISTED_KEYS - 2]) + f", ... ({len(names)} in all, designs/README.md)"
+    text = ", ".join(names)
+    if len(text) <= _LISTED_CHARS:
+        return text
+    shown, used = [], 0
+    for n in names:
+        if used + len(n) + 2 > _LISTED_CHARS - 40:
+            break
+        shown.append(n)
+        used += len(n) + 2
+    return ", ".join(shown) + f", ... ({len(names)} in all, designs/README.md)"
 
 
 def show(v, limit: int | None = None) -> str:

@@ -73,6 +73,7 @@ from .._limits import (
 )
 from ..errors import DesignError
 from ..plant.states import LINEAR_STATE_NAMES, STATE_UNIT_SUFFIX
+from ._toml import listed, show
 
 __all__ = [
     "ControlSettings",
@@ -274,7 +275,7 @@ def _name_map(t, key: str, allowed: tuple[str, ...], *, positive=True, nonneg=Fa
     for name, value in raw.items():
         if name not in allowed:
             raise DesignError(
-                f"{t.what(key)}: unknown name {name!r} (allowed: {', '.join(allowed)})"
+                f"{t.what(key)}: unknown name {show(name, 40)} (allowed: {listed(allowed)})"
             )
         what = f"{t.what(key)}.{name}"
         if positive:
