@@ -147,20 +147,30 @@ def check_output_path(path, error: type[FPControlError], *, directory: bool = Fa
     Path
     """
     path = Path(path)
-    if directory:
-        if path.exists() and not path.is_dir():
-            raise error(f"{path}: exists and is not a directory")
-    elif path.is_dir():
-        raise error(f"{path}: is a directory; give a file name")
-    ancestor = path.parent if str(path.parent) else Path(".")
-    while not ancestor.exists():
-        if ancestor.is_symlink():
-            raise error(f"{path}: cannot be created ({ancestor} is a broken link)")
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise error(f"{path}: cannot be created ({ancestor} is not a directory)")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise error(f"{path}: cannot be written ({ancestor} is not writable)")
+    label = printable(str(path))
+    if path.name in ("", ".", ".."):
+        raise error(f"{label!r} names no {'directory' if directory else 'file'} of its own: give a new name")
+    try:
+        if directory:
+            if path.exists() and not path.is_dir():
+                raise error(f"{label}: exists and is not a directory")
+        elif path.is_dir():
+            raise error(f"{label}: is a directory; give a file name")
+        ancestor = path.parent if str(path.parent) else Path(".")
+        while not ancestor.exists():
+            if ancestor.is_symlink():
+                raise error(f"{label}: cannot be created ({printable(str(ancestor))} is a broken link)")
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise error(f"{label}: cannot be created ({printable(str(ancestor))} is not a directory)")
+        if not os.access(ancestor, os.W_OK | os.X_OK):
+            raise error(f"{label}: cannot be written ({printable(str(ancestor))} is not writable)")
+        if len(path.name.encode()) > 200:  # the staging name adds 20 bytes; most systems allow 255
+            raise error(f"{label[:80]}...: the name is {len(path.name.encode())} bytes long, at most 200")
+    except OSError as e:  # a name too long for the system, a loop of links...
+        if isinstance(e, FPControlError):  # OutputError and ExportError are OSErrors: ours
+            raise
+        raise error(f"{label[:120]}: cannot be written ({e.strerror or e})") from None
     return path
 
 
@@ -240,10 +250,8 @@ def staged_directory(target, names: Sequence[str], error: type[FPControlError], 
         The files an existing target may hold (default ``names``): a previous result with
         files this one does not write (a PDF beside an HTML-only report) goes with it.
     """
-    target = Path(target)
+    target = check_output_path(target, error, directory=True)
     owned = set(names if replaces is None else replaces) | set(names)
-    if target.exists() and not target.is_dir():
-        raise error(f"{target}: exists and is not a directory")
     parent = target.parent if str(target.parent) else Path(".")
     _mkdir_parent(parent, error)
     clean_stale(parent, target.name)
@@ -266,6 +274,8 @@ def staged_directory(target, names: Sequence[str], error: type[FPControlError], 
             raise error(f"{target}: internal error, {', '.join(missing)} not written")
         _publish(tmp, target)
     except OSError as e:
+        if isinstance(e, FPControlError):
+            raise
         raise error(f"{target}: cannot write ({e.strerror or e})") from None
     finally:
         if tmp.exists():
@@ -292,6 +302,8 @@ def atomic_file(path, error: type[FPControlError]) -> Iterator[Path]:
         yield tmp
         os.replace(tmp, path)
     except OSError as e:
+        if isinstance(e, FPControlError):
+            raise
         raise error(f"{path}: cannot write ({e.strerror or e})") from None
     finally:
         if tmp.exists() or tmp.is_symlink():

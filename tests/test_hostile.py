@@ -78,6 +78,7 @@ def test_an_array_nested_beyond_the_schema_is_refused_where_it_is():
     ("horizon = 20\nsolver = \"osqp\"", "horizon = 1" + "0" * 400 + "\nsolver = \"osqp\"",
      f"must be <= {MAX_MPC_HORIZON}"),
     ("seed = 1", "seed = 1" + "0" * 400, "[uncertainty] seed"),
+    ("max_fallbacks = 0", "max_fallbacks = 1" + "0" * 400, "[requirements] max_fallbacks"),  # make fuzz
 ])
 def test_integers_beyond_float_range_are_design_errors(old, new, needle):
     # float(10**400) raised OverflowError in _checks (scalar and vector checks)
@@ -330,6 +331,24 @@ def test_unwritable_outputs_are_one_line_before_any_computation(tmp_path, capsys
         assert "is a directory" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]
     assert list((tmp_path / "adir").iterdir()) == []
+
+
+@pytest.mark.parametrize("name", ["n" * 300, "n" * 230])
+def test_an_output_name_too_long_for_the_system_is_one_line(name, tmp_path, capsys):
+    # found by make fuzz: OSError [Errno 36] File name too long, a traceback
+    for argv in (["simulate", str(TABLE1), "--duration", "0.01", "--out", str(tmp_path / name)],
+                 ["verify", str(TABLE1), "--junit", str(tmp_path / name)],
+                 ["report", str(TABLE1), "--html-only", "--out", str(tmp_path / name)]):
+        line = _one_line_error(capsys, 2, argv)
+        assert "cannot be written (File name too long)" in line or "bytes long, at most 200" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("out", [".", "..", "sub/.."])
+def test_a_report_directory_must_have_a_name_of_its_own(out, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    line = _one_line_error(capsys, 2, ["report", str(TABLE1), "--html-only", "--out", out])
+    assert "names no directory of its own" in line
 
 
 def test_an_unwritable_default_report_folder_is_one_line(tmp_path, capsys, monkeypatch):

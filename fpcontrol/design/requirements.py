@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._limits import MAX_DELAY_SAMPLES, MAX_RUNS, MAX_SEED
+from .._limits import MAX_DELAY_SAMPLES, MAX_RUN_SAMPLES, MAX_RUNS, MAX_SEED
 from .control import read_duration
 
 __all__ = [
@@ -265,7 +265,7 @@ def _threshold(t, key: str, duration: float | None):
     """One threshold of ``key`` in file units, checked against its range."""
     unit = REQUIREMENT_KEYS[key][1]
     if key == "max_fallbacks":
-        v = float(t.integer(key, minimum=0))
+        v = float(t.integer(key, minimum=0, maximum=MAX_RUN_SAMPLES))  # at most one per step
     elif key in ("min_gain_margin_db", "min_phase_margin_deg"):
         v = t.number(key)
     elif key == "max_envelope_fraction":
