@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench clean report
+.PHONY: install test lint bench clean report fuzz
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,15 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q
+
+# Hostile input (issue 20): 100 000 generated design files and 2 000 command lines with a fixed
+# seed; prints how many loaded, were refused in one line, and the defects (uncaught exceptions,
+# non-finite results, bad messages, hangs), and fails on any defect. About 30 min on one core.
+FUZZ_CASES ?= 100000
+FUZZ_CLI ?= 2000
+FUZZ_SEED ?= 20
+fuzz: $(STAMP)
+	$(PY) tests/fuzz_designs.py --cases $(FUZZ_CASES) --cli $(FUZZ_CLI) --seed $(FUZZ_SEED)
 
 # Peers (cvxpy, clarabel, daqp, do-mpc, magpylib) come from the bench extra, not the runtime
 # package. Writes benchmarks/results.json and benchmarks/RESULTS.md; no timing is asserted.

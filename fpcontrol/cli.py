@@ -25,7 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fpcontrol",
         description="Control design for docking across flux-pinned interfaces.",
-        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library.",
+        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library, 130 "
+               "interrupted. Every size, count, horizon, duration and run count has a stated maximum "
+               "(designs/README.md, Limits), checked before anything runs; each command's --help gives "
+               "its options' limits.",
     )
     parser.add_argument("--version", action="version", version=f"fpcontrol {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -301,6 +301,37 @@ def test_long_keys_strings_and_key_lists_give_short_messages():
     assert "(24 in all" in msg or "in all, designs/README.md" in msg
 
 
+# ---------------------------------------------------------------------------- limits, documented
+def test_the_limits_are_documented_as_the_code_has_them(capsys):
+    from fpcontrol import _limits as L
+
+    doc = (ROOT / "designs" / "README.md").read_text(encoding="utf-8")
+    rows = (f"| `[control.mpc] horizon` | {L.MAX_MPC_HORIZON} |",
+            f"| `[control.nmpc] horizon` | {L.MAX_NMPC_HORIZON} |",
+            f"| `[requirements] delay_samples` | {L.MAX_DELAY_SAMPLES} |",
+            f"| `[control.nmpc] integrator_steps` | {L.MAX_NMPC_INTEGRATOR_STEPS} |")
+    for row in rows:
+        assert row in doc, row
+    texts = (("1 000 000 bytes", L.MAX_DESIGN_BYTES), ("nested at most 8 levels", L.MAX_NESTING),
+             ("at most 32 `[[magnets]]`", L.MAX_MAGNETS),
+             ("and 8 `[[superconductors]]`", L.MAX_SUPERCONDUCTORS),
+             ("| 3600 s |", L.MAX_DURATION_S), ("| 1 000 000 |", L.MAX_RUN_SAMPLES),
+             ("| 100 000 000 |", L.MAX_RUNS), ("| 2 000 000 unless `--allow-large` |", L.MAX_CSV_ROWS))
+    for text, value in texts:
+        assert text in doc and str(int(value)) in text.replace(" ", "").replace("`", ""), (text, value)
+    for key in L.RANGES:
+        assert f"`{key}`" in doc or key.endswith("damping_N_s_m") or key.endswith("damping_N_m_s_rad"), key
+    for argv, needles in ((["simulate", "--help"], ("3600", "--allow-large", "2000000")),
+                          (["verify", "--help"], (str(L.MAX_RUNS), "designs/README.md")),
+                          (["check", "--help"], (str(L.MAX_RUNS),)),
+                          (["report", "--help"], (str(L.MAX_RUNS),)),
+                          (["--help"], ("Limits",))):
+        assert main(argv) == 0
+        out = " ".join(capsys.readouterr().out.split())
+        for n in needles:
+            assert n in out, (argv, n)
+
+
 # ---------------------------------------------------------------------------- command line
 def test_check_runs_0_skips_the_monte_carlo(capsys):
     # IndexError in closedloop.py: check passed 0 runs on, verify treated 0 as skip
