@@ -314,6 +314,20 @@ def test_failed_run_keeps_the_old_report_and_leaves_nothing(tmp_path, zhu_report
     assert [p.name for p in tmp_path.iterdir()] == ["rep"]
 
 
+def test_a_failed_verdict_says_which_check_caught_it(zhu_data):
+    """Issue 20: the report names the checks that caught a failure (the linear loop, the
+    nominal nonlinear run...), as the CLI table and JUnit do."""
+    from fpcontrol.verify.requirements import RequirementResult
+
+    bad = RequirementResult(name="closed_loop_stable[discrete]", measured=1.2, threshold=1.0, unit="1",
+                            comparison="max", passed=False, detail="spectral radius")
+    v = dataclasses.replace(zhu_data.verification, results=[bad, *zhu_data.verification.results[1:]])
+    data = dataclasses.replace(zhu_data, verification=v, requirements=v.results)
+    assert v.caught_by.startswith("caught by the linear loop (closed_loop_stable[discrete])")
+    html = render_html(data, figures={})
+    assert v.caught_by in html  # nothing in it needs HTML escaping
+
+
 def test_missing_stage_shows_a_labelled_box(zhu_data):
     data = dataclasses.replace(zhu_data, controllers=Unavailable("controllers <not> landed"),
                                margins=Unavailable("margins: no slycot"))
