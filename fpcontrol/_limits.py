@@ -64,8 +64,8 @@ RANGES = {
     "rotational_damping_N_m_s_rad": (0.0, 1e6, "N*m*s/rad"),
     "external_force_N": (0.0, 1e6, "N"),
     "external_torque_N_m": (0.0, 1e6, "N*m"),
-    "force_limit_N": (0.0, 1e6, "N"),
-    "torque_limit_N_m": (0.0, 1e6, "N*m"),
+    "force_limit_N": (1e-9, 1e6, "N"),  # or 0: no actuator on that axis
+    "torque_limit_N_m": (1e-9, 1e6, "N*m"),
     "sample_time_s": (1e-6, 10.0, "s"),  # = MIN_SAMPLE_TIME_S, MAX_SAMPLE_TIME_S
 }
 

@@ -888,9 +888,10 @@ def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(np.asarray(a, dtype=complex))) for a in arrays)
 
 
-def check_case(text: str, *, deadline_s: float = DEADLINE_S) -> Outcome:
+def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False) -> Outcome:
     """Load ``text``; when it loads, find the equilibrium and linearize (continuous and
-    discrete) and write the plant as strict JSON. Classify what happened."""
+    discrete) and write the plant as strict JSON; with ``deep``, also synthesize the LQR,
+    LQI and linear MPC controllers. Classify what happened."""
     from fpcontrol._json import dumps
     from fpcontrol.design import loads_design
     from fpcontrol.errors import DesignError, FPControlError
@@ -919,6 +920,14 @@ def check_case(text: str, *, deadline_s: float = DEADLINE_S) -> Outcome:
                 plant = linearize(design, equilibrium=eq)
                 stage = "json"
                 dumps(plant.to_dict())
+                if deep:
+                    from fpcontrol.controllers.synthesis import synthesize
+
+                    stage = "synthesis"
+                    cs = synthesize(design, mpc=True, nmpc=False)
+                    gains = [getattr(c, "K", 0.0) for c in cs.controllers.values()]
+                    if not _finite(*gains):
+                        return Outcome(NONFINITE, "a controller gain", time.perf_counter() - t0)
             except FPControlError as e:
                 bad = _message_problem(e, named=False)
                 return Outcome(
@@ -1168,11 +1177,20 @@ def prepare_workdir(workdir: Path) -> None:
 
 
 # ---------------------------------------------------------------------------- make fuzz
-def run(cases: int, seed: int, *, cli_cases: int = 0, report_every: int = 10_000, out=sys.stdout) -> Counter:
+def run(
+    cases: int,
+    seed: int,
+    *,
+    cli_cases: int = 0,
+    deep_every: int = 0,
+    report_every: int = 10_000,
+    out=sys.stdout,
+) -> Counter:
     """Generate and check ``cases`` designs (and ``cli_cases`` command lines); print counts.
 
     Case ``i`` draws from ``random.Random(f"{seed}:{i}")``: any case can be replayed alone
-    (``--replay I``).
+    (``--replay I``). Every ``deep_every``-th case (0: none) also synthesizes its
+    controllers when it loads.
     """
     import tempfile
 
@@ -1182,7 +1200,7 @@ def run(cases: int, seed: int, *, cli_cases: int = 0, report_every: int = 10_000
     t0 = time.perf_counter()
     for i in range(cases):
         text, how = generate(RandomSource(f"{seed}:{i}"))
-        o = check_case(text)
+        o = check_case(text, deep=bool(deep_every) and i % deep_every == 0)
         counts[o.kind] += 1
         slowest = max(slowest, (o.seconds, i))
         if not o.ok and len(examples.setdefault(o.kind, [])) < 5:
@@ -1234,6 +1252,13 @@ def main(argv=None) -> int:
     p.add_argument("--cli", type=int, default=2000, help="generated command lines (default 2000)")
     p.add_argument("--seed", type=int, default=20, help="seed (default 20)")
     p.add_argument(
+        "--deep-every",
+        type=int,
+        default=20,
+        metavar="N",
+        help="every N-th design that loads also synthesizes its controllers (default 20, 0: none)",
+    )
+    p.add_argument(
         "--replay",
         type=int,
         default=None,
@@ -1245,9 +1270,9 @@ def main(argv=None) -> int:
         text, how = generate(RandomSource(f"{args.seed}:{args.replay}"))
         print(f"# case {args.replay} of seed {args.seed}: {how}")
         print(text if len(text) < 20_000 else text[:20_000] + "\n# ... truncated")
-        print(f"# outcome: {check_case(text)}")
+        print(f"# outcome: {check_case(text, deep=True)}")
         return 0
-    counts = run(args.cases, args.seed, cli_cases=args.cli)
+    counts = run(args.cases, args.seed, cli_cases=args.cli, deep_every=args.deep_every)
     bad = sum(v for k, v in counts.items() if any(k.endswith(d) for d in DEFECTS))
     print(f"fuzz: {'FAIL' if bad else 'OK'}: {bad} defect(s)")
     return 1 if bad else 0

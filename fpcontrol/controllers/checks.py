@@ -292,13 +292,25 @@ def check_stabilizable(
     if not modes:
         return
     states = tuple(dict.fromkeys(s for m in modes for s in m.states))
-    what = "; ".join(m.describe(discrete) for m in modes)
+    what = _modes_text(modes, discrete)
     inputs = ", ".join(input_names) if len(input_names) else "no inputs"
     drop = ", ".join(f'"{s}"' for s in states)
     raise SynthesisError(
         f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not controllable with inputs "
         f"{inputs}: add {_actuator_hint(states)} or set [control.weights] drop_states = [{drop}]"
     )
+
+
+#: Modes named in one message; the rest are counted (the message stays one short line).
+_MODES_NAMED = 1
+
+
+def _modes_text(modes, discrete: bool) -> str:
+    """The first modes described, and how many more there are."""
+    text = "; ".join(m.describe(discrete) for m in modes[:_MODES_NAMED])
+    if len(modes) > _MODES_NAMED:
+        text += f" and {len(modes) - _MODES_NAMED} more"
+    return text
 
 
 def check_detectable(
@@ -328,7 +340,7 @@ def check_detectable(
                                output_scale=output_scale)
     if not modes:
         return
-    what = "; ".join(m.describe(discrete) for m in modes)
+    what = _modes_text(modes, discrete)
     raise SynthesisError(
         f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not detectable from {seen_by}: {fix}"
     )

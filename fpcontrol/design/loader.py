@@ -349,9 +349,11 @@ def _read(data: dict, where: str) -> Design:
             lim = act.vector(key, 3)
             if lim is None:
                 continue
+            lo, _, unit = RANGES[key]
             for c, value in enumerate(lim):
-                if value < 0:
-                    raise act.error(key, lim, "entries must be >= 0 (0 means no actuator on that axis)")
+                if value < 0 or 0 < value < lo:
+                    raise act.error(key, lim, f"entries must be 0 (no actuator on that axis) or >= "
+                                              f"{lo:g} {unit}")
                 if value > 0:
                     axis = np.zeros(3)
                     axis[c] = 1.0
