@@ -18,7 +18,8 @@ __all__ = [
     "MAX_SUPERCONDUCTORS", "MIN_POSITIVE", "RANGES", "MIN_SAMPLE_TIME_S", "MAX_SAMPLE_TIME_S",
     "MAX_DURATION_S", "MAX_RUN_SAMPLES", "MAX_MPC_HORIZON", "MAX_NMPC_HORIZON",
     "MAX_MPC_ITERATIONS", "MAX_NMPC_ITERATIONS", "MAX_NMPC_INTEGRATOR_STEPS", "MAX_DELAY_SAMPLES",
-    "MAX_RUNS", "MAX_SEED", "MAX_OFFSET_MM", "MAX_ROTATION_DEG", "MAX_CSV_ROWS", "MESSAGE_CHARS",
+    "MAX_RUNS", "MAX_SEED", "MAX_WORKERS", "MAX_CHUNK", "MAX_OFFSET_MM", "MAX_ROTATION_DEG",
+    "MAX_CSV_ROWS", "MESSAGE_CHARS",
     "range_of",
 ]
 
@@ -92,6 +93,10 @@ MAX_DELAY_SAMPLES = 100
 #: Most Monte Carlo runs (``[uncertainty] runs``, ``--runs``); campaigns with a store reach
 #: this, an in-process run keeps every run's metrics in memory.
 MAX_RUNS = 100_000_000
+#: Most campaign worker processes on this machine (``--workers``) and items per chunk
+#: (``--chunk``).
+MAX_WORKERS = 256
+MAX_CHUNK = 1_000_000
 #: Largest seed (numpy's SeedSequence takes any non-negative integer; 64 bits is plenty).
 MAX_SEED = 2**64 - 1
 #: Largest ``--initial-offset`` (mm, per axis) and ``--initial-rotation`` (deg, per axis)

@@ -113,7 +113,7 @@ BAD = [
           'direction = [1.0, 0.0, 0.0]\nmoment_Am2 = 0.5\n[[superconductors]]'),
      "are at the same point"),
     (_mut("force_limit_N = [0.05, 0.05, 0.05]", "force_limit_N = [0.05, -0.05, 0.05]"),
-     "entries must be >= 0"),
+     "entries must be 0 (no actuator on that axis) or >= 1e-09 N"),
     (_mut("[actuators]", "[actuator]"), "unknown key 'actuator'; did you mean 'actuators'?"),
     (_mut('name = "t"', 'name = 3'), "name = 3 must be a string"),
     (_mut("[field_cooling]\nposition_m = [0.0, 0.0, 0.01]", ""), "position_m is required"),

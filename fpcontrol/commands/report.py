@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from .._limits import MAX_RUNS
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument, design_from_args
 
 NAME = "report"
@@ -27,6 +28,7 @@ def add_arguments(p):
                         "fpcontrol verify)")
     p.add_argument("--html-only", action="store_true",
                    help="write report.html only (no PDF, no WeasyPrint or Pango needed)")
+    add_campaign_arguments(p)
 
 
 def run(args) -> int:
@@ -36,12 +38,13 @@ def run(args) -> int:
     from .verify import check_counts
 
     check_counts(args, minimum_runs=1)
+    campaign = campaign_options(args)
     if not args.html_only:
         probe_pdf_renderer()  # a missing system library is said now, not after the computation
     design = design_from_args(args)
     check_target(default_report_dir(design) if args.out is None else args.out)
     t0 = time.perf_counter()
-    data = collect_report(design, runs=args.runs, seed=args.seed)
+    data = collect_report(design, runs=args.runs, seed=args.seed, campaign=campaign)
     out = write_report(design, args.out, data=data, pdf=not args.html_only)
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""

@@ -6,6 +6,7 @@ from .._format import fmt, unit_text
 from .._json import dumps
 from .._limits import MAX_RUNS
 from ..errors import DesignError
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument, design_from_args
 
 NAME = "verify"
@@ -27,6 +28,7 @@ def add_arguments(p):
                    help="do not fly the design's [control.maneuver] (it is then not judged)")
     p.add_argument("--allow-empty", action="store_true",
                    help="exit 0 when the design declares no requirements (not judged)")
+    add_campaign_arguments(p)
 
 
 def check_counts(args, *, minimum_runs: int = 0) -> None:
@@ -57,6 +59,8 @@ def check_counts(args, *, minimum_runs: int = 0) -> None:
 def monte_carlo_text(mc) -> str:
     lines = [f"Monte Carlo: {mc.runs} runs, seed {mc.seed}, {mc.integrator}, {fmt(mc.wall_time_s, 3)} s: "
              f"pass rate {fmt(mc.pass_rate_pct)} %, {mc.lost_pinning} run(s) lost pinning"]
+    if mc.campaign is not None:
+        lines.append("  " + mc.campaign.summary() + (f"; store {mc.store}" if mc.store else ""))
     head = ("requirement", "pass %", "worst", "p5", "p50", "p95", "threshold", "unit", "worst run")
     rows = [head]
     for k, v in mc.per_requirement.items():
@@ -99,10 +103,11 @@ def run(args) -> int:
     from ..verify.gate import NOT_JUDGED, format_table, verify_design, write_junit
 
     check_counts(args)
+    campaign = campaign_options(args)
     design = design_from_args(args)
     runs = args.runs
     verdict = verify_design(design, runs=runs, seed=args.seed, monte_carlo=runs != 0,
-                            maneuver=not args.no_maneuver)
+                            maneuver=not args.no_maneuver, campaign=campaign)
     if args.junit:
         write_junit([verdict], args.junit, allow_empty=args.allow_empty)
     if args.json:

@@ -34,7 +34,8 @@ from ._toml import Table
 from .control import ControlSettings, check_run_samples, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 
-__all__ = ["Design", "load_design", "loads_design", "NAME_PATTERN"]
+__all__ = ["Design", "load_design", "loads_design", "design_from_data", "read_design_data",
+           "parse_design_text", "NAME_PATTERN"]
 
 _AXES = ("x", "y", "z")
 
@@ -265,7 +266,9 @@ def _default_name(where: str) -> str:
     return stem if NAME_PATTERN.fullmatch(stem) else "design"
 
 
-def _read(data: dict, where: str) -> Design:
+def _read(data: dict, where: str, source: Path | None = None) -> Design:
+    """Validate parsed design data; ``where`` labels messages (printable), ``source`` is the
+    file itself."""
     deep = _nesting_problem(data)
     if deep is not None:
         raise DesignError(f"{where}: {_checks.show(deep, 60)} is nested more than {MAX_NESTING} levels "
@@ -420,8 +423,82 @@ def _read(data: dict, where: str) -> Design:
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
-        source=None if where == "<string>" else Path(where),
+        source=source if source is not None else (None if where == "<string>" else Path(where)),
     )
+
+
+def parse_design_text(text: str, *, where: str = "<string>") -> dict:
+    """The TOML document of a design, checked for size and nesting (not yet validated).
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    where : str
+        Label of the source in error messages (a file name).
+
+    Returns
+    -------
+    dict
+        What :func:`tomllib.loads` returns.
+
+    Raises
+    ------
+    DesignError
+        Too long, not TOML, or nested too deeply (one line).
+    """
+    where = _checks.printable(str(where))
+    if len(text) > MAX_DESIGN_BYTES:
+        raise DesignError(f"{where}: {len(text)} characters: a design file is at most "
+                          f"{MAX_DESIGN_BYTES} bytes")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise DesignError(f"{where}: invalid TOML: {_checks.show(str(e), 160)[1:-1]}") from None
+    except RecursionError:
+        raise DesignError(f"{where}: invalid design: arrays or tables nested too deeply to read "
+                          f"(at most {MAX_NESTING} levels)") from None
+    deep = _nesting_problem(data)
+    if deep is not None:
+        raise DesignError(f"{where}: {_checks.show(deep, 60)} is nested more than {MAX_NESTING} levels "
+                          "deep (tables and arrays); no design key needs that")
+    return data
+
+
+def read_design_data(path) -> dict:
+    """The TOML document of a design file: read, size, UTF-8, TOML and nesting checked.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    DesignError
+        One line naming the file.
+    """
+    p = Path(path)
+    label = _checks.printable(str(p))
+    try:
+        if p.is_file() and p.stat().st_size > MAX_DESIGN_BYTES:
+            raise DesignError(f"{label}: {p.stat().st_size} bytes: a design file is at most "
+                              f"{MAX_DESIGN_BYTES} bytes")
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise DesignError(f"{label}: no such design file") from None
+    except IsADirectoryError:
+        raise DesignError(f"{label}: is a directory, not a design file") from None
+    except OSError as e:
+        raise DesignError(f"{label}: cannot read design file ({e.strerror or e})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DesignError(f"{label}: design file is not UTF-8 text") from None
+    return parse_design_text(text, where=str(p))
 
 
 def loads_design(text: str, *, where: str = "<string>") -> Design:
@@ -443,18 +520,7 @@ def loads_design(text: str, *, where: str = "<string>") -> Design:
     DesignError
         One line naming the source, the key, the value and what is allowed.
     """
-    where = _checks.printable(str(where))
-    if len(text) > MAX_DESIGN_BYTES:
-        raise DesignError(f"{where}: {len(text)} characters: a design file is at most "
-                          f"{MAX_DESIGN_BYTES} bytes")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise DesignError(f"{where}: invalid TOML: {_checks.show(str(e), 160)[1:-1]}") from None
-    except RecursionError:
-        raise DesignError(f"{where}: invalid design: arrays or tables nested too deeply to read "
-                          f"(at most {MAX_NESTING} levels)") from None
-    return _read(data, where)
+    return _read(parse_design_text(text, where=where), _checks.printable(str(where)))
 
 
 def load_design(path) -> Design:
@@ -474,21 +540,28 @@ def load_design(path) -> Design:
     DesignError
         One line naming the file, the key, the value and what is allowed.
     """
-    p = Path(path)
-    label = _checks.printable(str(p))
-    try:
-        if p.is_file() and p.stat().st_size > MAX_DESIGN_BYTES:
-            raise DesignError(f"{label}: {p.stat().st_size} bytes: a design file is at most "
-                              f"{MAX_DESIGN_BYTES} bytes")
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise DesignError(f"{label}: no such design file") from None
-    except IsADirectoryError:
-        raise DesignError(f"{label}: is a directory, not a design file") from None
-    except OSError as e:
-        raise DesignError(f"{label}: cannot read design file ({e.strerror})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise DesignError(f"{label}: design file is not UTF-8 text") from None
-    return loads_design(text, where=str(p))
+    return _read(read_design_data(path), _checks.printable(str(Path(path))), source=Path(path))
+
+
+def design_from_data(data: dict, *, where: str = "<string>") -> Design:
+    """Read a design from already-parsed TOML data (a dict, e.g. a sweep's modified file).
+
+    Parameters
+    ----------
+    data : dict
+        What :func:`tomllib.loads` returns for a design file.
+    where : str
+        Labels error messages (the file it came from).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+    """
+    where = _checks.printable(str(where))
+    if not isinstance(data, dict):
+        raise DesignError(f"{where}: design data must be a table, got {type(data).__name__}")
+    return _read(data, where)

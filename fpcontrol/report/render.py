@@ -176,7 +176,13 @@ def _environment() -> Environment:
 
 # ---------------------------------------------------------------------------- figures
 def build_figures(data: ReportData) -> dict:
-    """Draw every figure whose data is available: key -> :class:`~.figures.Figure`."""
+    """Draw every figure whose data is available: key -> :class:`~.figures.Figure`.
+
+    Parameters
+    ----------
+    data : ReportData
+        What :func:`~fpcontrol.report.collect.collect_report` gathered.
+    """
     out = {}
     if available(data.geometry):
         out["configuration"] = _fig.configuration_figure(data.geometry)
@@ -247,6 +253,13 @@ def _fetcher():
 def render_pdf(html: str, target) -> None:
     """Render ``html`` to a PDF file with WeasyPrint, without any network or file access.
 
+    Parameters
+    ----------
+    html : str
+        A self-contained report page (:func:`render_html`).
+    target : str or Path
+        The PDF file to write.
+
     Raises
     ------
     ReportError
@@ -267,6 +280,11 @@ def render_pdf(html: str, target) -> None:
 # ---------------------------------------------------------------------------- writing
 def default_report_dir(design) -> Path:
     """``reports/<design name>/`` relative to the working directory, never outside it.
+
+    Parameters
+    ----------
+    design : Design
+        The design reported on (its name names the folder).
 
     Raises
     ------
@@ -289,6 +307,11 @@ def default_report_dir(design) -> Path:
 
 def check_target(out_dir) -> Path:
     """The report directory, refused early when it cannot be one.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The directory the report goes to.
 
     Raises
     ------

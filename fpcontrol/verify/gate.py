@@ -55,17 +55,32 @@ ENVELOPE_LEVEL = 0.05
 
 
 def requirements_of(design) -> Requirements:
-    """The design's ``[requirements]`` (defaults when the table is absent)."""
+    """The design's ``[requirements]`` (defaults when the table is absent).
+
+    Parameters
+    ----------
+    design : Design
+    """
     return design.requirements or Requirements()
 
 
 def uncertainty_of(design) -> Uncertainty | None:
-    """The design's ``[uncertainty]``, or None."""
+    """The design's ``[uncertainty]``, or None.
+
+    Parameters
+    ----------
+    design : Design
+    """
     return design.uncertainty
 
 
 def requirement_group(name: str) -> str:
     """The group a requirement result belongs to (the report's summary rows).
+
+    Parameters
+    ----------
+    name : str
+        A requirement result's name (``min_gain_margin_db[discrete]``, ``maneuver.min_gap_mm``).
 
     ``"stability"``, ``"margins"``, ``"nominal run"``, ``"Monte Carlo"`` or ``"manoeuvre"``.
     """
@@ -99,7 +114,15 @@ _CAUGHT_BY = {"stability": "the linear loop", "margins": "the linear loop",
 
 def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
     """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
-    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached)."""
+    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached).
+
+    Parameters
+    ----------
+    envelope : Envelope
+        The validity envelope of the linear plant.
+    level : float
+        Relative error level of the crossing (0.05 = 5 %).
+    """
     return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
@@ -257,7 +280,7 @@ class Verdict:
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, controller=None, controllers=None,
                   progress: bool | None = None, workers: int | None = None,
-                  maneuver: bool = True, bands: int = 0) -> Verdict:
+                  maneuver: bool = True, bands: int = 0, campaign=None) -> Verdict:
     """Verify one design against its requirements.
 
     Parameters
@@ -274,7 +297,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     progress : bool, optional
         Monte Carlo progress bar (default: when stderr is a terminal).
     workers : int, optional
-        Monte Carlo processes.
+        Monte Carlo LocalCluster workers.
     maneuver : bool
         Fly and judge the design's ``[control.maneuver]`` when it declares one
         (:func:`fly_maneuver`, ``[requirements.maneuver]``); False skips it (and says so
@@ -282,6 +305,8 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     bands : int
         Keep the Monte Carlo envelopes over time on about this many samples
         (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs and its store (:mod:`fpcontrol.verify.campaign`).
 
     Returns
     -------
@@ -353,7 +378,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         if monte_carlo:
             mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                  reference=reference, progress=progress, workers=workers,
-                                 bands=bands)
+                                 bands=bands, campaign=campaign)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -365,7 +390,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     elif unc is not None and monte_carlo and runs:
         verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                               reference=reference, progress=progress, workers=workers,
-                                              bands=bands)
+                                              bands=bands, campaign=campaign)
     # the manoeuvre
     if man is not None and not maneuver:
         verdict.unjudged.append("[control.maneuver] was not flown (maneuver=False)")
@@ -437,6 +462,11 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
 def format_table(verdict: Verdict) -> str:
     """A plain-text table: requirement, measured, threshold, unit, verdict, detail.
 
+    Parameters
+    ----------
+    verdict : Verdict
+        One design's verdict.
+
     The first line is the design's status (:attr:`Verdict.status_text`); numbers come from
     the one formatter of CLI, JUnit and report (:func:`fpcontrol._format.fmt`), and a
     dimensionless value shows no unit.
@@ -501,7 +531,7 @@ class GateResult:
 
 def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, on_verdict=None, on_error=None,
-                  allow_empty: bool = False) -> GateResult:
+                  allow_empty: bool = False, campaign=None) -> GateResult:
     """The CI gate: verify every design; a bad design is recorded and the others go on.
 
     Parameters
@@ -518,6 +548,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         Called with ``(design file, message)`` for each design that is bad input.
     allow_empty : bool
         Let designs that are not judged (no requirements declared) pass the gate.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs; a store gets one sub-directory per design name.
 
     Returns
     -------
@@ -531,7 +563,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         where = str(getattr(item, "source", None) or getattr(item, "name", item))
         try:
             design = item if isinstance(item, Design) else load_design(item)
-            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo)
+            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo,
+                              campaign=None if campaign is None else campaign.for_design(design.name))
         except FPControlError as e:
             out.errors.append((where, str(e)))
             if on_error is not None:
