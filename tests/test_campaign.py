@@ -168,7 +168,7 @@ def test_bad_input_exit_2_one_line(short_design, tmp_path, capsys):
     assert rc == 2 and "--fresh needs --store" in err
     rc, _, err = _cli(["check", str(short_design), "--chunk", "0", "--junit", str(tmp_path / "j.xml")],
                       capsys)
-    assert rc == 2 and "--chunk = 0 must be >= 1" in err
+    assert rc == 2 and "--chunk = 0 must be in [1, 1000000]" in err
 
 
 def _wait_for(pred, timeout_s, what):
