@@ -53,7 +53,8 @@ DEADLINE_S = 20.0  # a case taking longer is a hang (typical cases take 5-50 ms)
 #: Outcome classes. The first three are fine; the others are defects.
 LOADED, REFUSED, REFUSED_LATER = "loaded ok", "refused (DesignError)", "refused later (FPControlError)"
 UNCAUGHT, NONFINITE, BAD_MESSAGE, TIMEOUT = "uncaught", "non-finite", "bad message", "timeout"
-DEFECTS = (UNCAUGHT, NONFINITE, BAD_MESSAGE, TIMEOUT)
+ESCAPED = "wrote outside its directory"
+DEFECTS = (UNCAUGHT, NONFINITE, BAD_MESSAGE, TIMEOUT, ESCAPED)
 CLASSES = (LOADED, REFUSED, REFUSED_LATER, *DEFECTS)
 
 
@@ -960,7 +961,8 @@ class Reached(BaseException):
     up-front check with these arguments (which the stand-in has just checked)."""
 
 
-COMMANDS = ("simulate", "linearize", "modes", "design", "report", "verify", "check", "init", "completion")
+COMMANDS = ("simulate", "linearize", "modes", "design", "report", "verify", "check", "sweep", "init",
+            "completion")
 NUMBERS = (
     "0",
     "-1",
@@ -1018,9 +1020,62 @@ OPTIONS = {
         ("--no-monte-carlo", 0),
         ("--allow-empty", 0),
     ),
+    "sweep": (
+        ("--param", "param"),
+        ("--param", "param"),
+        ("--runs", 1),
+        ("--seed", 1),
+        ("--out", "path"),
+    ),
     "init": (("--list", 0),),
     "completion": (),
 }
+#: Options a command needs (argparse refuses the command line without them).
+REQUIRED = {
+    "simulate": (("--duration", 1), ("--out", "path")),
+    "sweep": (("--param", "param"),),
+}
+#: The campaign options of verify, check, report and sweep (issue 15); the addresses are
+#: ones that answer or fail at once (no address that would wait for a network timeout).
+CAMPAIGN_OPTIONS = (
+    ("--scheduler", ("in-process", "local", "tcp://127.0.0.1:1", "tcp://", "tcp://127.0.0.1:99999",
+                     "bogus", "")),
+    ("--workers", 1),
+    ("--store", "path"),
+    ("--fresh", 0),
+    ("--chunk", 1),
+)
+for _cmd in ("verify", "check", "report", "sweep"):
+    OPTIONS[_cmd] = OPTIONS[_cmd] + CAMPAIGN_OPTIONS
+#: --param KEY=START:STOP:N of a sweep: valid, out of range, malformed, unknown keys.
+SWEEP_PARAMS = (
+    "body.mass_kg=0.5:2:3",
+    "magnets[0].moment_Am2=0.6:1.0:2",
+    "field_cooling.position_m[2]=0.005:0.02:2",
+    "body.mass_kg=0:1:2",
+    "body.mass_kg=-1:1:2",
+    "body.mass_kg=nan:1:2",
+    "body.mass_kg=1:inf:2",
+    "body.mass_kg=1e308:1e309:2",
+    "body.mass_kg=1:2:0",
+    "body.mass_kg=1:2:-1",
+    "body.mass_kg=1:2:1e9",
+    "body.mass_kg=1:2:100001",
+    "body.mass_kg=1:2:" + "9" * 400,
+    "body.mass_kg=1:2",
+    "body.mass_kg",
+    "body=1:2:2",
+    "magnets[99].moment_Am2=1:2:2",
+    "magnets[-1].moment_Am2=1:2:2",
+    "magnets[x].moment_Am2=1:2:2",
+    "magnets[0].position_m[7]=0:1:2",
+    "name=1:2:2",
+    "nope.key=1:2:2",
+    "=::",
+    "",
+    "body.mass_kg=1:2:2\x1b[31m",
+    "a" * 400 + "=1:2:2",
+)
 
 
 def generate_argv(src: Source, workdir: Path) -> list[str]:
@@ -1054,19 +1109,27 @@ def generate_argv(src: Source, workdir: Path) -> list[str]:
             "",
         ]
         argv += [src.choice(designs) for _ in range(src.weighted([(1, 0), (8, 1), (1, 2)]))]
+
+    def option(name, kind):
+        argv.append(name)
+        if kind == "path":
+            argv.append(path())
+        elif kind == "param":
+            argv.append(src.choice(SWEEP_PARAMS))
+        elif isinstance(kind, tuple):
+            argv.append(src.choice(kind))
+        else:
+            argv.extend(src.choice(NUMBERS) for _ in range(kind))
+
+    for name, kind in REQUIRED.get(cmd, ()):  # mostly given, so that the rest gets checked
+        if src.chance(0.85):
+            option(name, kind)
     for _ in range(src.integer(0, 4)):
         opts = OPTIONS[cmd]
         if not opts or src.chance(0.05):
             argv.append(src.choice(("--bogus", "-x", "--runs", "--", "--help" if src.chance(0.1) else "-v")))
             continue
-        name, kind = src.choice(opts)
-        argv.append(name)
-        if kind == "path":
-            argv.append(path())
-        elif isinstance(kind, tuple):
-            argv.append(src.choice(kind))
-        else:
-            argv += [src.choice(NUMBERS) for _ in range(kind)]
+        option(*src.choice(opts))
     return argv
 
 
@@ -1079,6 +1142,7 @@ def stand_ins():
     import fpcontrol.report as report_pkg
     from fpcontrol._limits import MAX_CSV_ROWS, MAX_DURATION_S, MAX_RUNS, MAX_SEED
     from fpcontrol.verify import gate
+    from fpcontrol.verify import sweep as sweep_mod
 
     def sim(interface, x0, duration, *, sample_time, **k):
         assert np.all(np.isfinite(x0)) and 0 < duration <= MAX_DURATION_S, (x0, duration)
@@ -1090,12 +1154,18 @@ def stand_ins():
         assert seed is None or 0 <= seed <= MAX_SEED, seed
         raise Reached("verify")
 
-    def collect(design, *, runs, seed):
+    def collect(design, *, runs, seed, **k):
         assert 1 <= runs <= MAX_RUNS and (seed is None or 0 <= seed <= MAX_SEED), (runs, seed)
         raise Reached("report")
 
     def synth(design, **k):
         raise Reached("design")
+
+    def sweep(camp, opts=None):
+        from fpcontrol.verify.sweep import MAX_POINTS
+
+        assert 1 <= camp.size <= MAX_POINTS, camp.size
+        raise Reached("sweep")
 
     saved = [
         (simulate_cmd, "simulate", simulate_cmd.simulate),
@@ -1103,12 +1173,14 @@ def stand_ins():
         (gate, "check_designs", gate.check_designs),
         (report_pkg, "collect_report", report_pkg.collect_report),
         (design_cmd, "synthesize", design_cmd.synthesize),
+        (sweep_mod, "run_campaign", sweep_mod.run_campaign),
     ]
     simulate_cmd.simulate = sim
     gate.verify_design = lambda design, **k: counts(**k)
     gate.check_designs = lambda designs, **k: counts(**k)
     report_pkg.collect_report = collect
     design_cmd.synthesize = synth
+    sweep_mod.run_campaign = sweep
     _ = MAX_CSV_ROWS
     try:
         yield
@@ -1120,15 +1192,24 @@ def stand_ins():
 def check_argv(argv: list[str], workdir: Path, *, deadline_s: float = DEADLINE_S) -> Outcome:
     """Run ``fpcontrol`` on ``argv`` (inside :func:`stand_ins`): it must return an exit code,
     say what was wrong in one line (argparse's usage message aside), print no traceback and
-    leave no staging debris in ``workdir``."""
+    leave no staging debris in ``workdir``.
+
+    The command runs in ``workdir/cwd`` (made by :func:`prepare_workdir`), so what it writes to
+    a relative path (``init``'s DIR, ``../x``, a default ``reports/``) stays inside
+    ``workdir``; a new entry in the caller's working directory is a defect (:data:`ESCAPED`).
+    """
     import io
+    import os
 
     from fpcontrol.cli import main
 
     err, out = io.StringIO(), io.StringIO()
+    here = Path.cwd()
+    before = set(os.listdir(here))
     t0 = time.perf_counter()
     try:
         with (
+            contextlib.chdir(workdir / "cwd"),
             time_limit(deadline_s),
             contextlib.redirect_stderr(err),
             contextlib.redirect_stdout(out),
@@ -1145,6 +1226,9 @@ def check_argv(argv: list[str], workdir: Path, *, deadline_s: float = DEADLINE_S
     except Exception as e:  # noqa: BLE001
         return Outcome(UNCAUGHT, f"{type(e).__name__}: {str(e)[:200]}", time.perf_counter() - t0)
     dt = time.perf_counter() - t0
+    new = sorted(set(os.listdir(here)) - before)
+    if new:
+        return Outcome(ESCAPED, f"created {new} in {here}", dt)
     lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
     debris = [
         p.name
@@ -1172,6 +1256,7 @@ def prepare_workdir(workdir: Path) -> None:
     """The files the command lines point at: a directory, a file where a directory would be
     needed, a hostile design."""
     (workdir / "adir").mkdir(exist_ok=True)
+    (workdir / "cwd").mkdir(exist_ok=True)
     (workdir / "afile").write_text("a file")
     (workdir / "hostile.toml").write_text(generate(RandomSource(1))[0], encoding="utf-8")
 

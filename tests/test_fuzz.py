@@ -113,3 +113,29 @@ def test_make_fuzz_prints_the_class_counts():
     assert sum(v for k, v in counts.items() if not k.startswith("cli ")) == 60
     assert sum(v for k, v in counts.items() if k.startswith("cli ")) == 20
     assert not any(k.endswith(d) for k in counts for d in fz.DEFECTS), counts
+
+
+def test_command_lines_write_inside_the_work_directory(tmp_path, monkeypatch):
+    """``init`` (DIR ``.``, ``""`` or ``../x``) writes relative to the working directory: the fuzz runs
+    it in ``workdir/cwd``, so nothing lands where the suite was started (the repository), and
+    a command that writes to the caller's directory anyway is a defect."""
+    caller, work = tmp_path / "caller", tmp_path / "work"
+    caller.mkdir()
+    work.mkdir()
+    fz.prepare_workdir(work)
+    monkeypatch.chdir(caller)
+    for argv in (["init", "zhu2018_table1", ""], ["init", "../x"]):
+        outcome = fz.check_argv(argv, work)
+        assert outcome.ok, (argv, outcome)
+    assert (work / "cwd" / "zhu2018_table1.toml").is_file()
+    assert (work / "x" / "zhu2018_table1.toml").is_file()
+    assert list(caller.iterdir()) == []
+
+    import fpcontrol.cli
+
+    def stray(argv):
+        (caller / "stray.toml").write_text("")
+        return 0
+
+    monkeypatch.setattr(fpcontrol.cli, "main", stray)
+    assert fz.check_argv(["init", "--list"], work).kind == fz.ESCAPED
