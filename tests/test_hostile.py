@@ -575,3 +575,40 @@ def test_check_and_verify_write_well_formed_junit_for_hostile_file_names(tmp_pat
 
 def test_fpcontrol_errors_are_what_the_fuzz_test_accepts():
     assert issubclass(OutputError, FPControlError) and issubclass(ReportError, FPControlError)
+
+
+def _count_chunk(payload, start, stop, progress=None):
+    return {"item": np.arange(start, stop)}
+
+
+@pytest.mark.parametrize(
+    "manifest, needle",
+    [
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+        (b"\xff\xfe not utf-8", "unreadable"),
+        (b'{"format": "fpcontrol-campaign/1", "identity": 5, "created": "x"}', "no valid identity"),
+        (b'{"format": "fpcontrol-campaign/1", "identity": {}}', "no valid created"),
+        (b'{"format": "fpcontrol-campaign/1", "identity": [], "created": 1}', "identity, created"),
+        (b'{"format": "fpcontrol-campaign/1", "identity": {}, "created": "x", "chunk_size": 1e999}',
+         "holds another campaign"),
+        (b" " * 1_000_001, "larger than"),
+        (b"null", "is not an fpcontrol-campaign/1 manifest"),
+    ],
+)
+def test_a_hostile_store_manifest_is_one_line(manifest, needle, tmp_path):
+    """A damaged or foreign --store manifest: deep nesting (RecursionError), wrong types
+    (TypeError, KeyError) and size are refused with one CampaignError line, not a traceback."""
+    from fpcontrol.errors import CampaignError
+    from fpcontrol.verify.campaign import Campaign, CampaignStore
+    from fpcontrol.verify.montecarlo import _stored_chunk_size
+
+    store = tmp_path / "s"
+    store.mkdir()
+    (store / "manifest.json").write_bytes(manifest)
+    assert _stored_chunk_size(store) is None  # and it does not raise either
+    camp = Campaign(kind="count", label="count", chunk_fn=_count_chunk, payload=None, size=3,
+                    chunk_size=3, identity={})
+    with pytest.raises(CampaignError) as exc:
+        CampaignStore(store, camp)
+    msg = str(exc.value)
+    assert needle in msg and "\n" not in msg and len(msg) < MESSAGE_LIMIT, msg

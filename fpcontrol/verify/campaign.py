@@ -65,6 +65,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _checks
 from ..errors import CampaignError
 
 __all__ = ["Campaign", "CampaignOptions", "CampaignResult", "CampaignStats", "CampaignStore",
@@ -85,6 +86,8 @@ CONNECT_TIMEOUT_S = 5.0
 WORKER_WAIT_S = 30.0
 #: ``format`` of the store's manifest.
 STORE_FORMAT = "fpcontrol-campaign/1"
+#: A larger ``manifest.json`` is not one this module wrote (its own are about 1 kB).
+MAX_MANIFEST_BYTES = 1_000_000
 _IN_PROCESS = ("in-process", "inprocess", "none", "serial")
 _LOCAL = ("local", "localcluster")
 
@@ -549,12 +552,19 @@ class CampaignStore:
         if not self.manifest_path.is_file():
             return None
         try:
-            m = json.loads(self.manifest_path.read_text())
-        except (OSError, ValueError) as e:
-            raise CampaignError(f"--store {self.path}: manifest.json is unreadable ({e}); use --fresh "
-                                "to discard the store") from None
+            if self.manifest_path.stat().st_size > MAX_MANIFEST_BYTES:
+                raise ValueError(f"larger than {MAX_MANIFEST_BYTES} bytes")
+            m = json.loads(self.manifest_path.read_bytes())
+        except (OSError, ValueError, RecursionError) as e:  # RecursionError: nested too deeply
+            why = "nested too deeply" if isinstance(e, RecursionError) else _checks.printable(str(e))[:100]
+            raise CampaignError(f"--store {self.path}: manifest.json is unreadable ({why}); use "
+                                "--fresh to discard the store") from None
         if not isinstance(m, dict) or m.get("format") != STORE_FORMAT:
             raise CampaignError(f"--store {self.path}: manifest.json is not an {STORE_FORMAT} manifest")
+        bad = [k for k, t in (("identity", dict), ("created", str)) if not isinstance(m.get(k), t)]
+        if bad:
+            raise CampaignError(f"--store {self.path}: manifest.json has no valid {', '.join(bad)}; use "
+                                "--fresh to discard the store")
         return m
 
     def _check(self, old: dict) -> None:

@@ -593,12 +593,17 @@ def _stored_chunk_size(store) -> int | None:
     import json
     from pathlib import Path
 
+    from .._limits import MAX_CHUNK
+    from .campaign import MAX_MANIFEST_BYTES
+
     p = Path(store) / "manifest.json"
-    try:
-        v = json.loads(p.read_text()).get("chunk_size")
-    except (OSError, ValueError, AttributeError):
+    try:  # a damaged or foreign manifest is refused, in one line, by the store itself
+        if p.stat().st_size > MAX_MANIFEST_BYTES:
+            return None
+        v = json.loads(p.read_bytes()).get("chunk_size")
+    except (OSError, ValueError, AttributeError, RecursionError):
         return None
-    return int(v) if isinstance(v, int) and v >= 1 else None
+    return int(v) if isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_CHUNK else None
 
 
 def summarize(res, requirements: Requirements, uncertainty: Uncertainty, design, plant, controller, *,
