@@ -1321,10 +1321,14 @@ def run(
             print(f"  {label:32s} {cli_counts.get(k, 0):8d}", file=out)
     for kind, items in examples.items():
         print(f"first cases of class {kind!r}:", file=out)
-        for i, how, detail in items:
-            print(f"  case {i} ({how}): {detail}", file=out)
+        for i, how, detail in items:  # shortened: a case may carry a 100 000-entry array
+            print(f"  case {i} ({_clip(how)}): {_clip(detail)}", file=out)
     counts.update({f"cli {k}": v for k, v in cli_counts.items()})
     return counts
+
+
+def _clip(text: str, limit: int = 300) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 def _summary(counts: Counter) -> str:

@@ -304,6 +304,7 @@ def test_long_keys_strings_and_key_lists_give_short_messages():
 # ---------------------------------------------------------------------------- limits, documented
 def test_the_limits_are_documented_as_the_code_has_them(capsys):
     from fpcontrol import _limits as L
+    from fpcontrol.verify import sweep
 
     doc = (ROOT / "designs" / "README.md").read_text(encoding="utf-8")
     rows = (f"| `[control.mpc] horizon` | {L.MAX_MPC_HORIZON} |",
@@ -316,7 +317,11 @@ def test_the_limits_are_documented_as_the_code_has_them(capsys):
              ("at most 32 `[[magnets]]`", L.MAX_MAGNETS),
              ("and 8 `[[superconductors]]`", L.MAX_SUPERCONDUCTORS),
              ("| 3600 s |", L.MAX_DURATION_S), ("| 1 000 000 |", L.MAX_RUN_SAMPLES),
-             ("| 100 000 000 |", L.MAX_RUNS), ("| 2 000 000 unless `--allow-large` |", L.MAX_CSV_ROWS))
+             ("| 100 000 000 |", L.MAX_RUNS), ("| 2 000 000 unless `--allow-large` |", L.MAX_CSV_ROWS),
+             ("`--workers` (verify, check, report, sweep) | 256 |", L.MAX_WORKERS),
+             ("`--chunk` | 1 000 000 |", L.MAX_CHUNK),
+             ("every `--param` N) | 100 000 |", sweep.MAX_POINTS),
+             ("`sweep --param` | 200 characters |", sweep.MAX_PARAM_CHARS))
     for text, value in texts:
         assert text in doc and str(int(value)) in text.replace(" ", "").replace("`", ""), (text, value)
     for key in L.RANGES:
@@ -325,6 +330,8 @@ def test_the_limits_are_documented_as_the_code_has_them(capsys):
                           (["verify", "--help"], (str(L.MAX_RUNS), "designs/README.md")),
                           (["check", "--help"], (str(L.MAX_RUNS),)),
                           (["report", "--help"], (str(L.MAX_RUNS),)),
+                          (["sweep", "--help"], (str(sweep.MAX_POINTS), str(sweep.MAX_PARAM_CHARS),
+                                                 str(L.MAX_WORKERS), str(L.MAX_CHUNK))),
                           (["--help"], ("Limits",))):
         assert main(argv) == 0
         out = " ".join(capsys.readouterr().out.split())
@@ -612,3 +619,23 @@ def test_a_hostile_store_manifest_is_one_line(manifest, needle, tmp_path):
         CampaignStore(store, camp)
     msg = str(exc.value)
     assert needle in msg and "\n" not in msg and len(msg) < MESSAGE_LIMIT, msg
+
+
+@pytest.mark.parametrize(
+    "spec, needle",
+    [
+        ("a" * 400 + "=1:2:2", "at most 200 printable characters"),  # found by make fuzz: a 900-char line
+        ("body.mass_kg=1:2:2\x1b[31m", "at most 200 printable characters"),
+        ("description=1:2:2", "characters)), not a number"),  # a 3411-character string, shortened
+        ("many.k=1:2:2", "... (300 keys)"),
+        ("body.mass_kg=0.5:2:1", "N = 1 needs START = STOP"),
+    ],
+)
+def test_sweep_parameter_messages_are_one_short_line(spec, needle, tmp_path, capsys):
+    many = "\n[many]\n" + "".join(f"key_number_{i:04d} = 1.0\n" for i in range(300))
+    text = GOOD.replace('description = "', 'description = "' + "long words " * 300, 1) + many
+    assert "long words" in text
+    design = tmp_path / "d.toml"
+    design.write_text(text, encoding="utf-8")
+    msg = _one_line_error(capsys, 2, ["sweep", str(design), "--param", spec, "--out", str(tmp_path / "o")])
+    assert needle in msg, msg

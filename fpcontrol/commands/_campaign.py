@@ -22,7 +22,7 @@ def add_campaign_arguments(parser: argparse.ArgumentParser, *, what: str = "Mont
                         "on this machine's cores) or 'in-process' (default: $FPCONTROL_SCHEDULER, else "
                         "in-process for small campaigns and a LocalCluster for big ones)")
     g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="LocalCluster worker processes (default: the usable cores)")
+                   help="LocalCluster worker processes (default: the usable cores; at most 256)")
     g.add_argument("--store", metavar="DIR", default=None,
                    help="campaign directory (one Parquet file per chunk and a manifest); re-running "
                         "the same command resumes from it")
@@ -30,7 +30,7 @@ def add_campaign_arguments(parser: argparse.ArgumentParser, *, what: str = "Mont
                    help="discard what --store holds and start again")
     g.add_argument("--chunk", type=int, default=None, metavar="N",
                    help="items per chunk (default: 1000 Monte Carlo runs with LQR, 10 with MPC/NMPC; "
-                        "a resumed store keeps its own)")
+                        "a resumed store keeps its own; at most 1000000)")
 
 
 def campaign_options(args, *, progress: bool | None = None):

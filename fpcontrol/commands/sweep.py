@@ -24,7 +24,9 @@ def add_arguments(p):
     p.add_argument("design", metavar="DESIGN", help="design file (TOML)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=START:STOP:N", required=True,
                    help="swept key by its TOML path, e.g. field_cooling.position_m[2]=0.005:0.02:16 or "
-                        "magnets[0].moment_Am2=0.6:1.0:5 (file units); repeat for a grid")
+                        "magnets[0].moment_Am2=0.6:1.0:5 (file units); repeat for a grid. Limits: "
+                        "at most 100000 grid points and 200 characters per --param "
+                        "(designs/README.md)")
     p.add_argument("--runs", type=int, default=0, metavar="N",
                    help="Monte Carlo runs per point (default 0: none)")
     p.add_argument("--seed", type=int, default=None, metavar="S", help="Monte Carlo seed")

@@ -36,12 +36,14 @@ from ..errors import CampaignError, DesignError, FPControlError
 from .campaign import Campaign, CampaignOptions, CampaignResult, content_hash, run_campaign
 
 __all__ = ["SweepParameter", "parse_parameter", "sweep_campaign", "run_sweep", "sweep_chunk",
-           "CHUNK_POINTS", "MAX_POINTS"]
+           "CHUNK_POINTS", "MAX_POINTS", "MAX_PARAM_CHARS"]
 
 #: Points per chunk: one point costs about 2-3 s (linearization, synthesis, margins).
 CHUNK_POINTS = 1
 #: Largest grid accepted.
 MAX_POINTS = 100_000
+#: Longest ``--param`` accepted (the longest key of a design is about 40 characters).
+MAX_PARAM_CHARS = 200
 _SEG = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
 
 
@@ -104,6 +106,8 @@ def _lookup(data, path, key: str, where: str):
                                     "does not exist")
             if p not in node:
                 keys = ", ".join(sorted(node)) or "none"
+                if len(keys) > 120:  # a raw design file may hold any number of keys
+                    keys = _checks.printable(keys[:100]) + f"... ({len(node)} keys)"
                 raise CampaignError(f"--param {key}: {where} has no key {_show(path[:depth + 1])} "
                                     f"(keys of {here}: {keys})")
             node = node[p]
@@ -130,6 +134,9 @@ def parse_parameter(spec: str, data: dict, where: str = "<design>") -> SweepPara
     CampaignError
         Malformed, a key that does not exist or is not a number, an empty range.
     """
+    if len(spec) > MAX_PARAM_CHARS or any(_checks.unprintable(ch) for ch in spec):
+        raise CampaignError(f"--param {_checks.show(spec, 60)}: a KEY=START:STOP:N is at most "
+                            f"{MAX_PARAM_CHARS} printable characters")
     if "=" not in spec:
         raise CampaignError(f"--param {spec!r}: expected KEY=START:STOP:N, e.g. "
                             "field_cooling.position_m[2]=0.005:0.02:16")
@@ -138,7 +145,7 @@ def parse_parameter(spec: str, data: dict, where: str = "<design>") -> SweepPara
     value = _lookup(data, path, key, where)
     if isinstance(value, bool) or not isinstance(value, int | float):
         what = {list: f"an array of {len(value) if isinstance(value, list) else 0}; pick one element, "
-                      f"e.g. {key}[0]", dict: "a table", str: f"a string ({value!r})",
+                      f"e.g. {key}[0]", dict: "a table", str: f"a string ({_checks.show(value, 60)})",
                 bool: f"a boolean ({value})"}.get(type(value), type(value).__name__)
         raise CampaignError(f"--param {key}: {where}: {key} is {what}, not a number; only numeric keys "
                             "can be swept")
@@ -166,7 +173,8 @@ def parse_parameter(spec: str, data: dict, where: str = "<design>") -> SweepPara
     if integer:
         if not np.all(values == np.round(values)):
             raise CampaignError(f"--param {key}={rng}: {key} is an integer ({value}) but the range "
-                                f"gives {values.tolist()}; choose START, STOP and N that give whole numbers")
+                                f"gives {_checks.show(values)}; choose START, STOP and N that give "
+                                "whole numbers")
         values = np.round(values)
     return SweepParameter(key=key, path=path, values=values, integer=integer)
 
