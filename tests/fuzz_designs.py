@@ -890,8 +890,9 @@ def _finite(*arrays) -> bool:
 
 
 def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False) -> Outcome:
-    """Load ``text``; when it loads, find the equilibrium and linearize (continuous and
-    discrete) and write the plant as strict JSON; with ``deep``, also synthesize the LQR,
+    """Load ``text``; when it loads, find the equilibrium (the relative one, both bodies at
+    rest, for a free target) and linearize (continuous and discrete) and write the plant as
+    strict JSON; with ``deep``, also synthesize the LQR,
     LQI and linear MPC controllers. Classify what happened."""
     from fpcontrol._json import dumps
     from fpcontrol.design import loads_design
@@ -911,14 +912,28 @@ def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False)
                 return Outcome(BAD_MESSAGE if bad else REFUSED, bad or str(e), time.perf_counter() - t0)
             stage = "model"
             x0 = design.initial_state
-            F, T = design.interface.wrench(x0[:3], x0[6:10])
-            if not _finite(x0, F, T):
+            if design.free_target:  # 26 states: the chaser's and the target's, inertial
+                wrench = design.model.wrench(x0)
+            else:
+                wrench = design.interface.wrench(x0[:3], x0[6:10])
+            if not _finite(x0, *wrench):
                 return Outcome(NONFINITE, "initial state or wrench", time.perf_counter() - t0)
             try:
                 stage = "equilibrium"
-                eq = find_equilibrium(design.interface)
-                stage = "linearize"
-                plant = linearize(design, equilibrium=eq)
+                extra = []
+                if design.free_target:  # the relative equilibrium, both bodies at rest
+                    from fpcontrol.plant.twobody import find_two_body_equilibrium
+
+                    t = design.target.initial_state
+                    eq2 = find_two_body_equilibrium(design.model, target_pose=(t[0:3], t[6:10]))
+                    eq = eq2.relative
+                    extra = [eq2.state, eq2.target_state]
+                    stage = "linearize"
+                    plant = linearize(design, equilibrium=eq2)
+                else:
+                    eq = find_equilibrium(design.interface)
+                    stage = "linearize"
+                    plant = linearize(design, equilibrium=eq)
                 stage = "json"
                 dumps(plant.to_dict())
                 if deep:
@@ -934,7 +949,7 @@ def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False)
                 return Outcome(
                     BAD_MESSAGE if bad else REFUSED_LATER, bad or f"{stage}: {e}", time.perf_counter() - t0
                 )
-            arrays = [
+            arrays = extra + [
                 eq.position,
                 eq.quaternion,
                 eq.stiffness,
