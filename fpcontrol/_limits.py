@@ -46,7 +46,7 @@ MIN_POSITIVE = 1e-12
 #: applies to every entry's magnitude (positions, loads) or to the norm where stated in
 #: ``designs/README.md``; for the inertia, to its principal moments.
 RANGES = {
-    "mass_kg": (1e-6, 1e6, "kg"),
+    "mass_kg": (1e-6, 1e9, "kg"),  # 1e9: a target heavy enough to stand for a fixed plane
     "inertia_kg_m2": (1e-15, 1e9, "kg*m^2"),
     "moment_Am2": (1e-9, 1e6, "A*m^2"),
     "surface_field_T": (1e-6, 10.0, "T"),

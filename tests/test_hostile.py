@@ -174,7 +174,7 @@ def test_nmpc_builds_on_one_magnet_over_two_superconductors():
 # ---------------------------------------------------------------------------- silent nonsense
 @pytest.mark.parametrize(("old", "new", "needle"), [
     ("mass_kg = 0.0272", "mass_kg = 1e-300", "[body] mass_kg = 1e-300 is out of range"),
-    ("mass_kg = 0.0272", "mass_kg = 5e-324", "in [1e-06, 1e+06] kg"),
+    ("mass_kg = 0.0272", "mass_kg = 5e-324", "in [1e-06, 1e+09] kg"),
     ("inertia_kg_m2 = [3.948e-6, 3.948e-6, 3.948e-6]", "inertia_kg_m2 = [1e-300, 1e-300, 1e-300]",
      "principal moments"),
     ("inertia_kg_m2 = [3.948e-6, 3.948e-6, 3.948e-6]", "inertia_kg_m2 = [1e-6, 1e-6, 3e-6]",
