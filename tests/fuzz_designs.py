@@ -1016,8 +1016,13 @@ OPTIONS = {
         ("--json", 0),
         ("--method", ("closed_form", "casadi", "finite_difference", "x")),
         ("--convention", ("physical", "zhu2018", "bogus")),
+        ("--frame", ("relative", "absolute", "inertial", "")),
     ),
-    "modes": (("--json", 0), ("--convention", ("physical", "zhu2018", ""))),
+    "modes": (
+        ("--json", 0),
+        ("--convention", ("physical", "zhu2018", "")),
+        ("--frame", ("relative", "absolute", "x")),
+    ),
     "design": (("--out", "path"), ("--riccati", ("auto", "scipy", "slycot", "x")), ("--no-mpc", 0)),
     "report": (("--out", "path"), ("--runs", 1), ("--seed", 1), ("--html-only", 0)),
     "verify": (
