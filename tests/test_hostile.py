@@ -639,3 +639,16 @@ def test_sweep_parameter_messages_are_one_short_line(spec, needle, tmp_path, cap
     design.write_text(text, encoding="utf-8")
     msg = _one_line_error(capsys, 2, ["sweep", str(design), "--param", spec, "--out", str(tmp_path / "o")])
     assert needle in msg, msg
+
+
+def test_a_free_target_off_its_orbit_is_refused_in_one_short_line(tmp_path, capsys):
+    """Found by make fuzz (case 4612 of seed 20): the target 1 km off the reference orbit
+    has no rest state; the explanation was 326 characters."""
+    text = (ROOT / "designs" / "cubesat_free_target.toml").read_text(encoding="utf-8")
+    hostile = text.replace("position_m = [0.0, 0.0, 0.0]\nquaternion_xyzw", "position_m = [1_000, 0.0, 0.0]\n"
+                           "quaternion_xyzw", 1)
+    assert hostile != text
+    design = tmp_path / "off_orbit.toml"
+    design.write_text(hostile, encoding="utf-8")
+    msg = _one_line_error(capsys, 2, ["linearize", str(design)])
+    assert "no rest state of the pair" in msg, msg

@@ -822,9 +822,8 @@ def find_two_body_equilibrium(model: TwoBody, *, target_pose=None, inputs=None,
         raise EquilibriumError(
             f"no rest state of the pair in this orbit: at the relative equilibrium the bodies "
             f"still accelerate ({np.max(np.abs(acc)):.3g} m/s^2, {np.max(np.abs(ang)):.3g} "
-            "rad/s^2): the tidal force across a docking axis that is not radial, along-track "
-            "or orbit-normal torques the pair, or the pair's centre of mass is off the "
-            "reference orbit; align the docking axis with an LVLH axis"
+            "rad/s^2): the tidal force torques a docking axis off the LVLH axes, or the pair's "
+            "centre of mass is off the orbit; align the docking axis with an LVLH axis"
         )
     return TwoBodyEquilibrium(relative=rel, target_state=x_t, state=x,
                               residual_acceleration=float(max(np.max(np.abs(acc)),
