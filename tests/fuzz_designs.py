@@ -14,7 +14,10 @@ The oracle (:func:`check_case`): within :data:`DEADLINE_S` each input either loa
 gives finite results (the equilibrium, the linear model and its discrete form, strict JSON
 of it), or raises one of the project's own errors (:class:`~fpcontrol.errors.FPControlError`)
 with a one-line message under 300 characters naming the file. Anything else is a defect:
-an uncaught exception, a non-finite result, a bad message, a hang.
+an uncaught exception, a non-finite result, a bad message, a hang. A design that loads must
+also validate against the shipped JSON Schema (``fpcontrol schema``: an editor must not
+underline a file the loader accepts) and show itself in one short printable line
+(``repr`` of the design and its plant, :mod:`fpcontrol._display`).
 
 The draws go through a :class:`Source`: :class:`RandomSource` (a seeded
 :class:`random.Random`, for ``make fuzz``) or :class:`HypothesisSource` (``st.data()``, for
@@ -31,8 +34,10 @@ import argparse
 import contextlib
 import copy
 import datetime
+import functools
 import math
 import random
+import re
 import signal
 import sys
 import time
@@ -54,7 +59,8 @@ DEADLINE_S = 20.0  # a case taking longer is a hang (typical cases take 5-50 ms)
 LOADED, REFUSED, REFUSED_LATER = "loaded ok", "refused (DesignError)", "refused later (FPControlError)"
 UNCAUGHT, NONFINITE, BAD_MESSAGE, TIMEOUT = "uncaught", "non-finite", "bad message", "timeout"
 ESCAPED = "wrote outside its directory"
-DEFECTS = (UNCAUGHT, NONFINITE, BAD_MESSAGE, TIMEOUT, ESCAPED)
+SCHEMA_LIE = "schema refuses a loaded design"
+DEFECTS = (UNCAUGHT, NONFINITE, BAD_MESSAGE, TIMEOUT, ESCAPED, SCHEMA_LIE)
 CLASSES = (LOADED, REFUSED, REFUSED_LATER, *DEFECTS)
 
 
@@ -885,6 +891,31 @@ def _message_problem(e: BaseException, *, named: bool) -> str | None:
     return None
 
 
+@functools.cache
+def _schema_validator():
+    import jsonschema
+
+    from fpcontrol.design.schema import shipped_schema
+
+    return jsonschema.Draft202012Validator(shipped_schema())
+
+
+def _repr_problem(obj) -> str | None:
+    """Why ``obj``'s notebook display is unfit, or None: the ``repr`` must be one printable
+    line of at most ``MAX_REPR_CHARS``, the HTML table one escaped ``<table>``."""
+    from fpcontrol._checks import unprintable
+    from fpcontrol._display import MAX_REPR_CHARS
+
+    text = repr(obj)
+    if len(text) > MAX_REPR_CHARS or "\n" in text or any(unprintable(ch) for ch in text):
+        return f"repr of {type(obj).__name__}: {text[:200]!r}"
+    html = getattr(obj, "_repr_html_", lambda: "<table></table>")()
+    if not html.startswith("<table") or html.count("<table") != 1 or html.count("<script") \
+            or any(unprintable(ch) for ch in html):
+        return f"HTML of {type(obj).__name__}: {html[:200]!r}"
+    return None
+
+
 def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(np.asarray(a, dtype=complex))) for a in arrays)
 
@@ -910,6 +941,12 @@ def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False)
             except DesignError as e:
                 bad = _message_problem(e, named=True)
                 return Outcome(BAD_MESSAGE if bad else REFUSED, bad or str(e), time.perf_counter() - t0)
+            stage = "schema"
+            errors = list(_schema_validator().iter_errors(tomllib.loads(text)))
+            if errors:
+                e = errors[0]
+                where = "/".join(map(str, e.absolute_path))
+                return Outcome(SCHEMA_LIE, f"{where}: {e.message[:200]}", time.perf_counter() - t0)
             stage = "model"
             x0 = design.initial_state
             if design.free_target:  # 26 states: the chaser's and the target's, inertial
@@ -936,6 +973,11 @@ def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False)
                     plant = linearize(design, equilibrium=eq)
                 stage = "json"
                 dumps(plant.to_dict())
+                stage = "repr"
+                for obj in (design, plant):
+                    bad = _repr_problem(obj)
+                    if bad:
+                        return Outcome(BAD_MESSAGE, bad, time.perf_counter() - t0)
                 if deep:
                     from fpcontrol.controllers.synthesis import synthesize
 
@@ -944,6 +986,12 @@ def check_case(text: str, *, deadline_s: float = DEADLINE_S, deep: bool = False)
                     gains = [getattr(c, "K", 0.0) for c in cs.controllers.values()]
                     if not _finite(*gains):
                         return Outcome(NONFINITE, "a controller gain", time.perf_counter() - t0)
+                    from fpcontrol import plot
+                    from fpcontrol.plant import modal_analysis
+
+                    stage = "plot"  # the report's figures, built on what a script holds
+                    plot.configuration(design)
+                    plot.modes(modal_analysis(plant))
             except FPControlError as e:
                 bad = _message_problem(e, named=False)
                 return Outcome(
@@ -977,7 +1025,7 @@ class Reached(BaseException):
 
 
 COMMANDS = ("simulate", "linearize", "modes", "design", "report", "verify", "check", "sweep", "init",
-            "completion")
+            "completion", "schema")
 NUMBERS = (
     "0",
     "-1",
@@ -1049,7 +1097,10 @@ OPTIONS = {
     ),
     "init": (("--list", 0),),
     "completion": (),
+    "schema": (("--fresh", 0),),
 }
+for _cmd in COMMANDS:  # the stage log's switches, on every command (mutually exclusive)
+    OPTIONS[_cmd] = OPTIONS[_cmd] + (("-q", 0), ("--quiet", 0), ("-v", 0), ("--verbose", 0))
 #: Options a command needs (argparse refuses the command line without them).
 REQUIRED = {
     "simulate": (("--duration", 1), ("--out", "path")),
@@ -1121,6 +1172,8 @@ def generate_argv(src: Source, workdir: Path) -> list[str]:
         argv += [src.choice(("zhu2018_table1", "nope", "../x", "")) for _ in range(src.integer(0, 2))]
     elif cmd == "completion":
         argv += [src.choice(("bash", "zsh", "fish", "powershell", "cmd", ""))][: src.integer(0, 1)]
+    elif cmd == "schema":
+        argv += [str(BASE_FILES[0])][: src.weighted([(9, 0), (1, 1)])]  # takes none
     else:
         designs = [str(p) for p in BASE_FILES] + [
             str(workdir / "hostile.toml"),
@@ -1209,10 +1262,26 @@ def stand_ins():
             setattr(mod, name, value)
 
 
+#: A line of the stage log the command line prints on stderr when it is no terminal
+#: (:mod:`fpcontrol._progress`): ``2026-12-22T03:44:02Z fpcontrol: synthesize 0.4 s``. Only
+#: this exact form is progress, not part of an error; an error line starts with
+#: ``fpcontrol <command>: error:``.
+LOG_LINE = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ fpcontrol: \S")
+
+
+def split_stderr(text: str) -> tuple[list[str], list[str]]:
+    """The non-blank lines of stderr as (stage log lines, the others)."""
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    log = [ln for ln in lines if LOG_LINE.match(ln)]
+    return log, [ln for ln in lines if not LOG_LINE.match(ln)]
+
+
 def check_argv(argv: list[str], workdir: Path, *, deadline_s: float = DEADLINE_S) -> Outcome:
     """Run ``fpcontrol`` on ``argv`` (inside :func:`stand_ins`): it must return an exit code,
     say what was wrong in one line (argparse's usage message aside), print no traceback and
-    leave no staging debris in ``workdir``.
+    leave no staging debris in ``workdir``. Stage log lines (:data:`LOG_LINE`) may come
+    before the error line; each is one printable line under 300 characters, and with
+    ``-q``/``--quiet`` there is none.
 
     The command runs in ``workdir/cwd`` (made by :func:`prepare_workdir`), so what it writes to
     a relative path (``init``'s DIR, ``../x``, a default ``reports/``) stays inside
@@ -1221,6 +1290,7 @@ def check_argv(argv: list[str], workdir: Path, *, deadline_s: float = DEADLINE_S
     import io
     import os
 
+    from fpcontrol._checks import unprintable
     from fpcontrol.cli import main
 
     err, out = io.StringIO(), io.StringIO()
@@ -1249,7 +1319,7 @@ def check_argv(argv: list[str], workdir: Path, *, deadline_s: float = DEADLINE_S
     new = sorted(set(os.listdir(here)) - before)
     if new:
         return Outcome(ESCAPED, f"created {new} in {here}", dt)
-    lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+    log, lines = split_stderr(err.getvalue())
     debris = [
         p.name
         for p in workdir.rglob("*")
@@ -1263,6 +1333,11 @@ def check_argv(argv: list[str], workdir: Path, *, deadline_s: float = DEADLINE_S
         return Outcome(UNCAUGHT, f"exit code {code}", dt)
     if "Traceback" in err.getvalue():
         return Outcome(UNCAUGHT, "traceback on stderr", dt)
+    if log and ({"-q", "--quiet"} & set(argv[1:])):
+        return Outcome(BAD_MESSAGE, f"stage log despite --quiet: {log[:2]!r}", dt)
+    for ln in log:
+        if len(ln) >= MESSAGE_LIMIT + 30 or any(unprintable(ch) for ch in ln):  # + the timestamp
+            return Outcome(BAD_MESSAGE, f"stage log line: {ln[:200]!r}", dt)
     if code == 2 and lines and lines[0].startswith("usage:"):
         return Outcome(REFUSED, lines[-1], dt)  # argparse: usage, then one error line
     if code != 0 and code != 1:

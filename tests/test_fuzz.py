@@ -139,3 +139,86 @@ def test_command_lines_write_inside_the_work_directory(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fpcontrol.cli, "main", stray)
     assert fz.check_argv(["init", "--list"], work).kind == fz.ESCAPED
+
+
+def test_the_command_line_oracle_reads_past_the_stage_log_only(tmp_path, monkeypatch):
+    """The stage log (timestamped lines on stderr, :mod:`fpcontrol._progress`) is progress,
+    not part of an error: the oracle passes a one-line refusal behind it, but still catches
+    a traceback or a second error line behind it, a log line under ``-q`` and a log line
+    carrying a control character."""
+    import contextlib
+    import sys
+
+    import fpcontrol.cli
+    from fpcontrol._progress import NORMAL, configure, stage
+    from fpcontrol.errors import DesignError
+
+    fz.prepare_workdir(tmp_path)
+
+    def fake(*lines, note="synthesize"):
+        def main(argv):
+            configure(NORMAL)  # the command line's own log set-up and format
+            with contextlib.suppress(DesignError), stage(note):
+                raise DesignError("refused in the middle")
+            for ln in lines:
+                print(ln, file=sys.stderr)
+            return 2
+
+        return main
+
+    refusal = ("fpcontrol verify: error: a.toml: [body] mass_kg must be > 0",)
+    traceback = ("Traceback (most recent call last):", '  File "x.py", line 1, in <module>',
+                 "ValueError: deep")
+    cases = [
+        (["verify", "a.toml"], fake(*refusal), fz.REFUSED),
+        (["verify", "a.toml"], fake(*traceback), fz.UNCAUGHT),
+        (["verify", "a.toml"], fake(*refusal, "  and a second line"), fz.BAD_MESSAGE),
+        (["verify", "a.toml", "-q"], fake(*refusal), fz.BAD_MESSAGE),
+        (["verify", "a.toml"], fake(*refusal, note="synth\x1b[31mesize"), fz.BAD_MESSAGE),
+    ]
+    for argv, main, kind in cases:
+        monkeypatch.setattr(fpcontrol.cli, "main", main)
+        outcome = fz.check_argv(argv, tmp_path)
+        assert outcome.kind == kind, (argv, outcome)
+    # the real format is what the oracle recognises: one log line, then the error line
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        fake(*refusal)([])
+    log, rest = fz.split_stderr(err.getvalue())
+    assert len(log) == 1 and "synthesize stopped after" in log[0] and rest == list(refusal), err.getvalue()
+
+
+def test_real_command_lines_under_the_stage_log(tmp_path):
+    """Real commands behind the stage log: ``-q`` prints nothing but results, a refusal is one
+    line with or without the log, ``schema`` prints JSON and refuses a stray argument."""
+    fz.prepare_workdir(tmp_path)
+    design = str(fz.BASE_FILES[0])
+    for argv, kind in (
+        (["linearize", design, "-q"], fz.LOADED),
+        (["modes", design, "-v", "--frame", "x"], fz.REFUSED),
+        (["simulate", design, "--duration", "1e7", "--out", str(tmp_path / "o.csv")], fz.REFUSED),
+        (["simulate", design, "-q", "--duration", "1e7", "--out", str(tmp_path / "o.csv")], fz.REFUSED),
+        (["schema", "-q"], fz.LOADED),
+        (["schema", design], fz.REFUSED),
+    ):
+        outcome = fz.check_argv(argv, tmp_path)
+        assert outcome.kind == kind, (argv, outcome)
+
+
+def test_the_command_line_fuzz_covers_every_command_and_option():
+    """A command or option added to the command line is fuzzed too: each subcommand is in
+    ``fz.COMMANDS`` and each of its options (one spelling of it) in ``fz.OPTIONS`` or
+    ``fz.REQUIRED``; this fails until the generator learns a new one."""
+    import argparse
+
+    from fpcontrol.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(fz.COMMANDS)
+    for name, parser in sub.choices.items():
+        fuzzed = {o for o, _ in fz.OPTIONS[name] + fz.REQUIRED.get(name, ())}
+        missing = [a.option_strings for a in parser._actions
+                   if a.option_strings and a.dest != "help" and not set(a.option_strings) & fuzzed]
+        assert not missing, (name, missing)
