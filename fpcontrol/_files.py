@@ -167,11 +167,26 @@ def check_output_path(path, error: type[FPControlError], *, directory: bool = Fa
             raise error(f"{label}: cannot be written ({printable(str(ancestor))} is not writable)")
         if len(path.name.encode()) > 200:  # the staging name adds 20 bytes; most systems allow 255
             raise error(f"{label[:80]}...: the name is {len(path.name.encode())} bytes long, at most 200")
+        # os.access answers from the permission bits, and for root always yes: /proc, a FUSE
+        # mount or a quota still refuse. Create (and at once remove) a staging entry where
+        # the output will be staged, so the refusal comes before the computation.
+        below = path.relative_to(ancestor).parts[0] if ancestor != path.parent else path.name
+        _probe(ancestor, below)
     except OSError as e:  # a name too long for the system, a loop of links...
         if isinstance(e, FPControlError):  # OutputError and ExportError are OSErrors: ours
             raise
         raise error(f"{label[:120]}: cannot be written ({e.strerror or e})") from None
     return path
+
+
+def _probe(directory: Path, name: str) -> None:
+    """Create and remove an empty staging file for ``name`` in ``directory`` (OSError when
+    the directory cannot take a new entry). Named like a staging entry of this process, so
+    a kill between the two calls leaves what the next writer cleans."""
+    probe = directory / _staging_name(name)
+    fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    os.close(fd)
+    os.unlink(probe)
 
 
 def _mkdir_parent(parent: Path, error) -> None:

@@ -8,12 +8,10 @@ or package (:class:`~fpcontrol.errors.SystemDependencyError`). Errors raised on 
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 
 from . import __version__
-from ._progress import NORMAL, QUIET, VERBOSE, configure
 from .commands import COMMANDS
 from .errors import FPControlError, SystemDependencyError
 
@@ -22,7 +20,11 @@ __all__ = ["main", "build_parser"]
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:  # noqa: F821 - argparse imports inside
+    import argparse  # not at module level: see main
+
+    from ._progress import NORMAL, QUIET, VERBOSE
+
     parser = argparse.ArgumentParser(
         prog="fpcontrol",
         description="Control design for docking across flux-pinned interfaces.",
@@ -77,7 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     """
     command = "fpcontrol"
     try:
-        import argcomplete  # inside the guard: Ctrl-C during any import is an interrupt
+        # every import inside the guard (this module imports only importlib and sys): Ctrl-C
+        # while the libraries import is an interrupt, not a traceback
+        import argcomplete
+
+        from ._progress import configure
 
         parser = build_parser()
         argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op

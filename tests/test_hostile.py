@@ -371,6 +371,42 @@ def test_unwritable_outputs_are_one_line_before_any_computation(tmp_path, capsys
     assert list((tmp_path / "adir").iterdir()) == []
 
 
+def test_a_directory_that_refuses_new_files_is_refused_before_any_computation(tmp_path, capsys,
+                                                                             monkeypatch):
+    """os.access answers from the permission bits, and for root always yes: /proc, a FUSE
+    mount or a quota still refuse a new file. ``check --junit /proc/j.xml`` ran the whole gate
+    (207 s under load) before its one-line error. The output path is now probed by creating
+    (and removing) a staging entry before anything runs; nothing is left."""
+    import errno
+
+    from fpcontrol.commands import simulate as cmd
+    from fpcontrol.verify import gate
+
+    monkeypatch.setattr(cmd, "simulate", lambda *a, **k: pytest.fail("integrated before refusing"))
+    monkeypatch.setattr(gate, "verify_design", lambda *a, **k: pytest.fail("verified before refusing"))
+    monkeypatch.setattr(gate, "check_designs", lambda *a, **k: pytest.fail("checked before refusing"))
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real_open = os.open
+
+    def refusing_open(path, *a, **k):
+        if Path(path).parent == locked:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(os, "open", refusing_open)
+    targets = [locked / "o.x", locked / "new" / "deep" / "o.x"]
+    if Path("/proc/self").is_dir():  # the real thing on Linux: root may "write" /proc by its bits
+        targets.append(Path("/proc/fpcontrol-probe.x"))
+    for target in targets:
+        for argv in (["simulate", str(TABLE1), "--duration", "0.01", "--out", str(target)],
+                     ["verify", str(TABLE1), "--junit", str(target)],
+                     ["check", str(TABLE1), "--junit", str(target)]):
+            line = _one_line_error(capsys, 2, argv)
+            assert f"{target}: cannot be written (" in line, line
+    assert list(locked.iterdir()) == []
+
+
 @pytest.mark.parametrize("name", ["n" * 300, "n" * 230])
 def test_an_output_name_too_long_for_the_system_is_one_line(name, tmp_path, capsys):
     # found by make fuzz: OSError [Errno 36] File name too long, a traceback
@@ -417,6 +453,20 @@ def test_write_errors_at_the_end_are_one_line_and_leave_nothing(tmp_path):
 def _fpcontrol_command() -> list[str]:
     script = Path(sys.executable).with_name("fpcontrol")
     return [str(script)] if script.exists() else [sys.executable, "-m", "fpcontrol.cli"]
+
+
+def test_the_command_line_module_imports_nothing_outside_its_interrupt_guard():
+    """Ctrl-C lands wherever the interpreter is: the entry point imports ``fpcontrol.cli``
+    before ``main`` can catch anything, so that import must be near-instant. After the stage
+    log came, ``logging`` imported there and a SIGINT 0.15 s in printed a traceback from
+    ``tokenize``; now argparse, logging and the numerical stack import inside ``main``."""
+    code = ("import sys; before = set(sys.modules); import fpcontrol.cli; "
+            "print(' '.join(sorted(set(sys.modules) - before)))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    loaded = set(r.stdout.split())
+    heavy = {"argparse", "logging", "numpy", "argcomplete", "tokenize", "re", "fpcontrol._progress"}
+    assert not loaded & heavy, sorted(loaded & heavy)
 
 
 def test_ctrl_c_during_the_imports_prints_no_traceback():
