@@ -865,6 +865,19 @@ def time_limit(seconds: float):
         signal.signal(signal.SIGALRM, old)
 
 
+def warm_up() -> None:
+    """Import what the cases reach, outside any time limit: every base design through the
+    oracle (one of them deep) and the command line's parser. The first case to linearize
+    imports python-control; under load that took past the deadline, the alarm struck inside
+    the import, and every later case met a half-initialized ``control`` module (make fuzz,
+    seed 20: 1 039 false "uncaught"). The deadline is for a case, not for the imports."""
+    from fpcontrol.cli import build_parser
+
+    build_parser()  # imports every command module
+    for i, base in enumerate(BASES):
+        check_case(base.text, deadline_s=1e6, deep=i == 0)
+
+
 @dataclass
 class Outcome:
     """What one case did: its class and, for a defect, what went wrong."""
@@ -1374,6 +1387,7 @@ def run(
     """
     import tempfile
 
+    warm_up()
     counts: Counter = Counter()
     examples: dict = {}
     slowest = (0.0, -1)

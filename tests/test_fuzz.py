@@ -23,6 +23,12 @@ CLI_CASES = 300
 _SETTINGS = dict(deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _imported():
+    """The libraries imported before any case is timed (see ``fz.warm_up``)."""
+    fz.warm_up()
+
+
 @settings(max_examples=DESIGN_CASES, **_SETTINGS)
 @given(st.data())
 def test_generated_designs_load_finitely_or_are_refused_in_one_line(data):
