@@ -57,8 +57,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _checks
-from .._limits import RANGES
 from .._display import Display, displayed
+from .._limits import RANGES
 from ..errors import DesignError, ModelError
 from .backends import NUMPY, Backend
 from .dipole import (
