@@ -429,6 +429,28 @@ def test_html_only_writes_the_report_without_weasyprint(tmp_path, monkeypatch, c
     assert "report.pdf" not in capsys.readouterr().out
 
 
+def test_controller_section_states_the_exported_c_figures(zhu_report, tmp_path):
+    """The report shows bench_export's measured C figures for the design, or says where to get them."""
+    import json
+
+    from fpcontrol.report.c_export import RESULTS, c_export_rows
+
+    html = (zhu_report / "report.html").read_text(encoding="utf-8")
+    assert "Exported C controllers" in html
+    rows = c_export_rows("zhu2018_table1")["rows"]
+    expected = [r for r in json.loads(RESULTS.read_text())["rows"]
+                if r["name"].startswith("export.step.zhu2018_table1.")]
+    assert rows == expected and rows  # the checkout's results.json holds the design's rows
+    for r in rows:  # each controller's line: its worst iterations and stack, as measured
+        line = (rf"<td>{r['controller']}</td>(<td[^>]*>[^<]*</td>){{5}}<td class=\"n\">"
+                rf"{r['worst_iterations']}</td><td class=\"n\">{r['stack_bytes']}</td>")
+        assert re.search(line, html), r["name"]
+    missing = c_export_rows("zhu2018_table1", tmp_path / "none.json")
+    assert missing["rows"] == [] and "make bench" in missing["source"]
+    other = c_export_rows("no_such_design")
+    assert other["rows"] == [] and "no bench_export rows" in other["source"]
+
+
 def test_free_target_section_shows_both_bodies(zhu_data):
     """A free target's §3.1: relative-plant modes beside the fixed target's, both bodies at
     rest, the target's recoil and attitude (the data of one short two-body run)."""
@@ -463,6 +485,35 @@ def test_free_target_section_shows_both_bodies(zhu_data):
     # the target's rows of the parameter table
     assert any(g == "target" and q == "mass" for g, q, _, _ in data.parameters)
     assert any(g.startswith("coil ") for g, _, _, _ in data.parameters)
+
+
+def test_capture_section_shows_the_sequence(zhu_data):
+    """§7.3: the phase timeline, the capture results, the figure and the Monte Carlo line,
+    from one short ballistic capture (1 cm out, 5 mm/s) and a two-run Monte Carlo."""
+    from test_capture import _ballistic
+
+    from fpcontrol.design.loader import loads_design
+    from fpcontrol.report.collect import CaptureData
+    from fpcontrol.report.figures import capture_figure
+    from fpcontrol.verify.capture import CaptureMonteCarlo, check_capture, fly_sequence
+
+    d = loads_design(_ballistic(0.005), where="capture.toml")
+    run = fly_sequence(d)
+    mc = CaptureMonteCarlo(runs=2, seed=1, outcomes=("captured", "contact"), captured=1,
+                           probability=0.5, wilson_low=0.0945, wilson_high=0.9055,
+                           failure_modes={"contact": 1})
+    results = check_capture(run, d.requirements.capture, mc)
+    data = dataclasses.replace(zhu_data, capture=CaptureData(run=run, monte_carlo=mc, results=results,
+                                                             settings=d.capture))
+    fig = capture_figure(run)
+    assert fig.uri.startswith("data:image/svg+xml;base64,") and "captured" in fig.caption
+    html = render_html(data, figures={"capture": fig})
+    assert '<h3 id="capture">7.3 Capture sequence</h3>' in html and "Phase timeline" in html
+    for p in run.records:
+        assert f"<td>{p.name}</td><td>{p.kind}</td>" in html
+    assert "capture.min_capture_probability_pct" in html and "failure modes" in html.lower()
+    assert "contact 1" in html and "Wilson 95 % interval" in html
+    assert "capture" in data.sections()
 
 
 # ---------------------------------------------------------------------------- page layout
