@@ -1038,7 +1038,7 @@ class Reached(BaseException):
 
 
 COMMANDS = ("simulate", "linearize", "modes", "design", "report", "verify", "check", "sweep", "init",
-            "completion", "schema")
+            "completion", "schema", "export")
 NUMBERS = (
     "0",
     "-1",
@@ -1100,6 +1100,8 @@ OPTIONS = {
         ("--junit", "path"),
         ("--no-monte-carlo", 0),
         ("--allow-empty", 0),
+        ("--exported", "path"),
+        ("--c-precision", ("double", "float", "half", "")),
     ),
     "sweep": (
         ("--param", "param"),
@@ -1111,6 +1113,13 @@ OPTIONS = {
     "init": (("--list", 0),),
     "completion": (),
     "schema": (("--fresh", 0),),
+    "export": (
+        ("--out", "path"),
+        ("--c", "path"),
+        ("--controller", ("lqr", "dlqr", "lqi", "dlqi", "mpc", "nmpc", "nope", "", "../x")),
+        ("--daqp-source", "path"),
+        ("--no-build", 0),
+    ),
 }
 for _cmd in COMMANDS:  # the stage log's switches, on every command (mutually exclusive)
     OPTIONS[_cmd] = OPTIONS[_cmd] + (("-q", 0), ("--quiet", 0), ("-v", 0), ("--verbose", 0))
@@ -1225,6 +1234,7 @@ def stand_ins():
     that raise :class:`Reached`: the fuzz looks at what gets through, not at a computation."""
     import fpcontrol.commands.design as design_cmd
     import fpcontrol.commands.simulate as simulate_cmd
+    import fpcontrol.controllers.synthesis as synthesis_mod
     import fpcontrol.report as report_pkg
     from fpcontrol._limits import MAX_CSV_ROWS, MAX_DURATION_S, MAX_RUNS, MAX_SEED
     from fpcontrol.verify import gate
@@ -1259,6 +1269,7 @@ def stand_ins():
         (gate, "check_designs", gate.check_designs),
         (report_pkg, "collect_report", report_pkg.collect_report),
         (design_cmd, "synthesize", design_cmd.synthesize),
+        (synthesis_mod, "synthesize", synthesis_mod.synthesize),  # export's
         (sweep_mod, "run_campaign", sweep_mod.run_campaign),
     ]
     simulate_cmd.simulate = sim
@@ -1266,6 +1277,7 @@ def stand_ins():
     gate.check_designs = lambda designs, **k: counts(**k)
     report_pkg.collect_report = collect
     design_cmd.synthesize = synth
+    synthesis_mod.synthesize = synth
     sweep_mod.run_campaign = sweep
     _ = MAX_CSV_ROWS
     try:
