@@ -179,6 +179,22 @@ def test_check_stabilizable_message_suggests_actuator_and_drop():
         check_stabilizable(A, np.zeros((2, 1)), ["theta_z", "omega_z"], ["fx"], where="f.toml")
 
 
+def test_check_stabilizable_message_stays_short_with_many_inputs_and_modes():
+    """make fuzz (seed 20, case 540): a free target with four coils listed ten inputs and
+    the message reached 300 characters. Twelve free states, twelve long input names: one
+    line under 300 characters that still names the first inputs and states to drop."""
+    names = ["x", "y", "z", "vx", "vy", "vz", "theta_x", "theta_y", "theta_z",
+             "omega_x", "omega_y", "omega_z"]
+    A = np.zeros((12, 12))
+    A[:3, 3:6] = A[6:9, 9:12] = np.eye(3)
+    inputs = ["fx", "fy", "fz"] + [f"i_coil_{'c' * 40}{k}" for k in range(9)]
+    with pytest.raises(SynthesisError) as e:
+        check_stabilizable(A, np.zeros((12, 12)), names, inputs, where="f.toml")
+    msg = str(e.value)
+    assert len(msg) < 300 and "\n" not in msg, (len(msg), msg)
+    assert "inputs fx, fy, fz, i_coil_" in msg and " more: add " in msg and "drop_states = [" in msg
+
+
 _NO_TZ = TABLE1.read_text().replace("torque_limit_N_m = [2e-4, 2e-4, 2e-4]",
                                     "torque_limit_N_m = [2e-4, 2e-4, 0.0]")
 

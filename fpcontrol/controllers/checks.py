@@ -293,12 +293,28 @@ def check_stabilizable(
         return
     states = tuple(dict.fromkeys(s for m in modes for s in m.states))
     what = _modes_text(modes, discrete)
-    inputs = ", ".join(input_names) if len(input_names) else "no inputs"
-    drop = ", ".join(f'"{s}"' for s in states)
+    inputs = _some(list(input_names), 6) if len(input_names) else "no inputs"
+    drop = _some([f'"{s}"' for s in states], 4, more=", ...")
+    hints = _actuator_hint(states).split(" or ")
+    hint = hints[0] + (f" (or {len(hints) - 1} more actuators)" if len(hints) > 1 else "")
     raise SynthesisError(
         f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not controllable with inputs "
-        f"{inputs}: add {_actuator_hint(states)} or set [control.weights] drop_states = [{drop}]"
+        f"{inputs}: add {hint} or set [control.weights] drop_states = [{drop}]"
     )
+
+
+def _some(items: list, n: int, more: str | None = None, budget: int = 80) -> str:
+    """At most the first ``n`` items joined, within ``budget`` characters, and how many more
+    there are (a message stays one short line however many inputs or states a design has:
+    make fuzz found 300 characters for ten inputs)."""
+    shown = []
+    for item in items[:n]:
+        if shown and len(", ".join([*shown, item])) > budget:
+            break
+        shown.append(item if len(item) <= budget else item[: budget - 3] + "...")
+    if len(shown) == len(items):
+        return ", ".join(shown)
+    return ", ".join(shown) + (more if more is not None else f" and {len(items) - len(shown)} more")
 
 
 #: Modes named in one message; the rest are counted (the message stays one short line).
