@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 
 from .._limits import MAX_RUNS
@@ -28,10 +29,14 @@ def add_arguments(p):
                         "fpcontrol verify)")
     p.add_argument("--html-only", action="store_true",
                    help="write report.html only (no PDF, no WeasyPrint or Pango needed)")
+    p.add_argument("--strict-layout", action="store_true",
+                   help="exit 1 and write nothing when a PDF page is under 60 %% filled inside "
+                        "a section (the layout check; without it such pages are warnings)")
     add_campaign_arguments(p)
 
 
 def run(args) -> int:
+    from ..errors import ReportLayoutError
     from ..report import collect_report, write_report
     from ..report.collect import available
     from ..report.render import check_target, default_report_dir, probe_pdf_renderer
@@ -45,7 +50,12 @@ def run(args) -> int:
     check_target(default_report_dir(design) if args.out is None else args.out)
     t0 = time.perf_counter()
     data = collect_report(design, runs=args.runs, seed=args.seed, campaign=campaign)
-    out = write_report(design, args.out, data=data, pdf=not args.html_only)
+    try:
+        out = write_report(design, args.out, data=data, pdf=not args.html_only,
+                           strict_layout=args.strict_layout)
+    except ReportLayoutError as e:
+        print(f"fpcontrol report: FAIL: {e}", file=sys.stderr)
+        return 1
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""
     files = f"{out / 'report.html'}" + ("" if args.html_only else f" and {out / 'report.pdf'}")
