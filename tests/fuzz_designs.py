@@ -1085,7 +1085,7 @@ OPTIONS = {
         ("--frame", ("relative", "absolute", "x")),
     ),
     "design": (("--out", "path"), ("--riccati", ("auto", "scipy", "slycot", "x")), ("--no-mpc", 0)),
-    "report": (("--out", "path"), ("--runs", 1), ("--seed", 1), ("--html-only", 0)),
+    "report": (("--out", "path"), ("--runs", 1), ("--seed", 1), ("--html-only", 0), ("--strict-layout", 0)),
     "verify": (
         ("--runs", 1),
         ("--seed", 1),
