@@ -8,27 +8,30 @@ or package (:class:`~fpcontrol.errors.SystemDependencyError`). Errors raised on 
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 
-import argcomplete
-
 from . import __version__
-from ._progress import NORMAL, QUIET, VERBOSE, configure
 from .commands import COMMANDS
 from .errors import FPControlError, SystemDependencyError
 
 __all__ = ["main", "build_parser"]
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_ENVIRONMENT = 0, 1, 2, 3
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:  # noqa: F821 - argparse imports inside
+    import argparse  # not at module level: see main
+
+    from ._progress import NORMAL, QUIET, VERBOSE
+
     parser = argparse.ArgumentParser(
         prog="fpcontrol",
         description="Control design for docking across flux-pinned interfaces.",
-        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library.",
+        epilog="Exit codes: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library, 130 "
+               "interrupted. Every size, count, horizon, duration and run count has a stated maximum "
+               "(designs/README.md, Limits), checked before anything runs; each command's --help gives "
+               "its options' limits.",
     )
     parser.add_argument("--version", action="version", version=f"fpcontrol {__version__}")
     talk = argparse.ArgumentParser(add_help=False)
@@ -48,6 +51,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+#: Longest error line printed; the messages are built shorter, this is the backstop.
+MAX_ERROR_CHARS = 1000
+
+
+def _one_line(e: BaseException) -> str:
+    """The message as one printable line of at most :data:`MAX_ERROR_CHARS` characters."""
+    from ._checks import printable
+
+    text = printable(" ".join(str(e).split()))
+    return text if len(text) <= MAX_ERROR_CHARS else text[: MAX_ERROR_CHARS - 3] + "..."
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``fpcontrol`` command line.
 
@@ -59,26 +74,35 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit code: 0 ok, 1 a check failed, 2 bad input.
+        Exit code: 0 ok, 1 a check failed, 2 bad input, 3 a missing system library, 130
+        interrupted (Ctrl-C, at any moment: while the libraries import too).
     """
-    parser = build_parser()
-    argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
+    command = "fpcontrol"
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2
-        return int(e.code) if e.code is not None else EXIT_OK
-    configure(args.verbosity)  # the stage log on stderr: bars on a terminal, timestamped lines otherwise
-    try:
+        # every import inside the guard (this module imports only importlib and sys): Ctrl-C
+        # while the libraries import is an interrupt, not a traceback
+        import argcomplete
+
+        from ._progress import configure
+
+        parser = build_parser()
+        argcomplete.autocomplete(parser)  # answers a shell's tab key and exits; else a no-op
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # argparse: --help exits 0, usage errors exit 2
+            return int(e.code) if e.code is not None else EXIT_OK
+        configure(args.verbosity)  # the stage log on stderr: bars on a terminal, timestamped lines otherwise
+        command = f"fpcontrol {args.command}"
         return int(args._run(args))
     except SystemDependencyError as e:
-        print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_ENVIRONMENT
     except FPControlError as e:
-        print(f"fpcontrol {args.command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print(f"fpcontrol {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"{command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

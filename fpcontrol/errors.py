@@ -22,6 +22,7 @@ __all__ = [
     "ReportError",
     "SystemDependencyError",
     "CampaignError",
+    "OutputError",
 ]
 
 
@@ -97,3 +98,8 @@ class SystemDependencyError(FPControlError, OSError):
 class CampaignError(FPControlError, RuntimeError):
     """A campaign cannot run: an unreachable scheduler, a store directory of another
     campaign, a bad sweep parameter, a chunk that kept killing its workers."""
+
+
+class OutputError(FPControlError, OSError):
+    """An output file cannot be written (a CSV, a JUnit file): the path is a directory, its
+    directory cannot be created, the disk refuses. One line naming the path; the CLI exits 2."""

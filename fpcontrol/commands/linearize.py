@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
+from .._json import dumps
 from ..errors import DesignError
 from ..plant.linearization import CONVENTIONS, METHODS, linearize
 from ..plant.relative_plant import FRAMES
@@ -50,7 +49,7 @@ def run(args) -> int:
     plant = linearize(design, convention=args.convention, method=args.method, frame=args.frame)
     if args.json:
         out = {"design": design.name, **plant.to_dict()}
-        print(json.dumps(out, indent=1))
+        print(dumps(out, indent=1))
         return 0
     eq = plant.equilibrium
     where = {"inertial": "", "relative": " (chaser relative to the free target, target frame)",

@@ -24,7 +24,9 @@ def add_arguments(p):
     p.add_argument("design", metavar="DESIGN", help="design file (TOML)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=START:STOP:N", required=True,
                    help="swept key by its TOML path, e.g. field_cooling.position_m[2]=0.005:0.02:16 or "
-                        "magnets[0].moment_Am2=0.6:1.0:5 (file units); repeat for a grid")
+                        "magnets[0].moment_Am2=0.6:1.0:5 (file units); repeat for a grid. Limits: "
+                        "at most 100000 grid points and 200 characters per --param "
+                        "(designs/README.md)")
     p.add_argument("--runs", type=int, default=0, metavar="N",
                    help="Monte Carlo runs per point (default 0: none)")
     p.add_argument("--seed", type=int, default=None, metavar="S", help="Monte Carlo seed")
@@ -40,18 +42,23 @@ def run(args) -> int:
 
     import pyarrow.parquet as pq
 
-    from .._files import staged_directory
+    from .._files import check_output_path, staged_directory
     from ..errors import CampaignError
     from ..report.sweep import plot_name, plot_sweep
     from ..verify.sweep import run_sweep
+    from .verify import check_counts
 
+    check_counts(args)
     opts = campaign_options(args)
-    res, params = run_sweep(args.design, args.param, runs=args.runs, seed=args.seed, options=opts)
-    cols = {k: res.column(k).tolist() for k in res.table.column_names}
     stem = Path(args.design).stem
     out = Path(args.out) if args.out else Path("reports") / f"{stem}-sweep"
+    check_output_path(out, CampaignError, directory=True)  # before the sweep runs
+    res, params = run_sweep(args.design, args.param, runs=args.runs, seed=args.seed, options=opts)
+    cols = {k: res.column(k).tolist() for k in res.table.column_names}
     names = ["sweep.csv", "sweep.parquet"] + [plot_name(q.key) for q in params]
-    with staged_directory(out, names, CampaignError) as tmp:
+    # an earlier sweep of other keys left other plots: the new sweep replaces them all
+    earlier = [p.name for p in out.iterdir() if p.name.startswith("sweep")] if out.is_dir() else []
+    with staged_directory(out, names, CampaignError, replaces=names + earlier) as tmp:
         pq.write_table(res.table, os.fspath(tmp / "sweep.parquet"))
         with open(tmp / "sweep.csv", "w", newline="") as f:
             w = csv.writer(f)

@@ -193,10 +193,9 @@ class _Casadi(Backend):
         index = [int(i) for i in np.asarray(index).ravel()]
         if isinstance(a, float | int):
             return self.ca.DM([a] * len(index))
-        if a.shape == (1, 1):
-            # indexing a 1x1 with a list gives a row: repeat it as a column instead
-            return self.ca.repmat(a, len(index), 1)
-        return a[index]
+        # a column: index rows of column 0. Plain ``a[index]`` returns a *row* when ``a`` is
+        # 1x1 (one magnet), which then mismatches the column constants it meets.
+        return a[index, 0]
 
     def select(self, values, index):
         ca = self.ca

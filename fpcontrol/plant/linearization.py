@@ -472,6 +472,21 @@ class LinearPlant:
 _UNSET = object()
 
 
+def _check_finite(mass: str, matrices: dict, what: str) -> None:
+    """The last line of defence: a matrix with inf or NaN is an error, never a result.
+
+    The design loader bounds every physical input to ranges where the model's numbers are
+    finite; this catches what the ranges cannot (an Interface built in code, a
+    combination of extreme values). ``mass`` names the body masses for the message.
+    """
+    bad = [k for k, M in matrices.items() if not np.all(np.isfinite(np.asarray(M, dtype=complex)))]
+    if bad:
+        raise ModelError(
+            f"{what} is not finite ({', '.join(bad)} hold inf or NaN): {mass}, inertia, moments or "
+            "gaps are out of the range where the image model's numbers fit in double precision "
+            "(see designs/README.md, Limits)")
+
+
 def linearize(
     model,
     *,
@@ -558,13 +573,16 @@ def linearize(
         units = ZHU2018_STATE_UNITS
         sensors = None
     return _assemble(A, B, names, units, sensors, interface.input_names, sample_time, prefix,
+                     mass=f"the mass {interface.body.mass:.3g} kg",
                      equilibrium=eq, convention=convention, method=method)
 
 
-def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, **fields):
-    """The named StateSpace (and its ZOH twin) of A, B with outputs = the sensed states."""
+def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, *, mass: str, **fields):
+    """The named StateSpace (and its ZOH twin) of A, B with outputs = the sensed states; a
+    non-finite matrix is a :class:`ModelError` (``mass`` names the masses in its message)."""
     import control
 
+    _check_finite(mass, {"A": A, "B": B}, "the linear model")
     n = len(names)
     if sensors is None:
         C = np.eye(n)
@@ -574,6 +592,9 @@ def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, **f
         bad = [s for s in sensors if s not in names]
         if bad:
             raise ModelError(f"sensors {bad} are not linear state names; allowed: {list(names)}")
+        twice = sorted({s for s in sensors if sensors.count(s) > 1})
+        if twice:
+            raise ModelError(f"sensors {list(twice)} are listed more than once: each output at most once")
         C = np.eye(n)[[names.index(s) for s in sensors]]
         out_names = sensors
     D = np.zeros((C.shape[0], len(input_names)))
@@ -588,8 +609,11 @@ def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, **f
             isinstance(sample_time, int | float) and np.isfinite(sample_time) and sample_time > 0
         ):
             raise ModelError(f"sample_time = {sample_time!r} must be a positive number of seconds")
-        discrete = control.c2d(sys, float(sample_time), method="zoh",
-                               name=f"{prefix}fpcontrol_plant_zoh")
+        with np.errstate(all="ignore"):  # judged just below, not warned about
+            discrete = control.c2d(sys, float(sample_time), method="zoh",
+                                   name=f"{prefix}fpcontrol_plant_zoh")
+        _check_finite(mass, {"Ad": discrete.A, "Bd": discrete.B},
+                      f"the discrete model at {float(sample_time):g} s")
     return LinearPlant(continuous=sys, discrete=discrete, state_units=tuple(units), **fields)
 
 
@@ -626,6 +650,8 @@ def _linearize_two_body(source, model, *, equilibrium, method, convention, senso
     else:
         names, units, sensors = ABSOLUTE_LINEAR_STATE_NAMES, ABSOLUTE_LINEAR_STATE_UNITS, None
     return _assemble(A, B, names, units, sensors, model.input_names, sample_time, prefix,
+                     mass=f"the masses {model.interface.body.mass:.3g} kg (chaser) and "
+                          f"{model.target.mass:.3g} kg (target)",
                      equilibrium=equilibrium.relative, convention=convention, method=method,
                      frame=frame, two_body_equilibrium=equilibrium)
 

@@ -34,7 +34,9 @@ import numpy as np
 
 from .._display import Display, displayed
 from .._json import jsonable
+from .._limits import MAX_RUNS, MAX_SEED
 from ..design.requirements import REQUIREMENT_KEYS, Requirements, Uncertainty
+from ..errors import DesignError
 from ..plant.interface import Interface, Magnet, RigidBody, Superconductor
 from ..plant.twobody import TwoBody
 from .campaign import Campaign, CampaignOptions, CampaignStats, content_hash, design_hash, run_campaign
@@ -662,6 +664,10 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     """
     n = int(uncertainty.runs if runs is None else runs)
     s = int(uncertainty.seed if seed is None else seed)
+    if not 1 <= n <= MAX_RUNS:
+        raise DesignError(f"Monte Carlo runs = {n} must be in [1, {MAX_RUNS}] (designs/README.md, Limits)")
+    if not 0 <= s <= MAX_SEED:
+        raise DesignError(f"Monte Carlo seed = {s} must be in [0, {MAX_SEED}]")
     opts = campaign or CampaignOptions()
     if progress is not None:
         opts = dataclasses.replace(opts, progress=progress)
@@ -682,12 +688,17 @@ def _stored_chunk_size(store) -> int | None:
     import json
     from pathlib import Path
 
+    from .._limits import MAX_CHUNK
+    from .campaign import MAX_MANIFEST_BYTES
+
     p = Path(store) / "manifest.json"
-    try:
-        v = json.loads(p.read_text()).get("chunk_size")
-    except (OSError, ValueError, AttributeError):
+    try:  # a damaged or foreign manifest is refused, in one line, by the store itself
+        if p.stat().st_size > MAX_MANIFEST_BYTES:
+            return None
+        v = json.loads(p.read_bytes()).get("chunk_size")
+    except (OSError, ValueError, AttributeError, RecursionError):
         return None
-    return int(v) if isinstance(v, int) and v >= 1 else None
+    return int(v) if isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_CHUNK else None
 
 
 def summarize(res, requirements: Requirements, uncertainty: Uncertainty, design, plant, controller, *,
