@@ -3,7 +3,7 @@
 Every import statement of every module (top level and inside functions) is resolved to the
 fpcontrol module it names and checked against the stage order::
 
-    base (errors, _checks, _files, _json, _format) < plant < design < controllers < verify < report
+    base (errors, _checks, _files, _json, _format, _cache) < plant < design < controllers < verify < report
     < commands < cli
 
 so the physics never imports a controller, controllers never import verification or
@@ -23,7 +23,7 @@ import fpcontrol
 
 ROOT = Path(fpcontrol.__file__).parent
 LAYERS = {
-    "errors": 0, "_checks": 0, "_files": 0, "_json": 0, "_format": 0,
+    "errors": 0, "_checks": 0, "_files": 0, "_json": 0, "_format": 0, "_cache": 0,
     "plant": 1, "design": 2, "controllers": 3, "verify": 4, "report": 5, "commands": 6,
     "cli": 7, "__main__": 8,
 }

@@ -100,7 +100,11 @@ def dipole_field(b, rho, be: Backend = NUMPY):
     """
     _, inv_r3, inv_r5 = _inverse_powers(rho, be)
     s = 3.0 * dot3(b, rho) * inv_r5
-    return tuple(K_MU * (s * rho[c] - b[c] * inv_r3) for c in range(3))
+    # explicit components (no generator): numba compiles this same source for the fused
+    # closed-loop kernel (fpcontrol.plant.compiled)
+    return (K_MU * (s * rho[0] - b[0] * inv_r3),
+            K_MU * (s * rho[1] - b[1] * inv_r3),
+            K_MU * (s * rho[2] - b[2] * inv_r3))
 
 
 def dipole_force(a, b, rho, be: Backend = NUMPY):
@@ -125,7 +129,9 @@ def dipole_force(a, b, rho, be: Backend = NUMPY):
     ab = dot3(a, b)
     k = 3.0 * K_MU * inv_r5
     s = ab - 5.0 * ar * br * inv_r2
-    return tuple(k * (ar * b[c] + br * a[c] + s * rho[c]) for c in range(3))
+    return (k * (ar * b[0] + br * a[0] + s * rho[0]),
+            k * (ar * b[1] + br * a[1] + s * rho[1]),
+            k * (ar * b[2] + br * a[2] + s * rho[2]))
 
 
 def dipole_torque(a, b, rho, be: Backend = NUMPY):

@@ -411,6 +411,8 @@ class BatchResult:
         With ``trace_every``: ``"t"`` (K,) sample times (s), ``"dx"`` (n, K, 12) deviations
         from the equilibrium (SI) and ``"gap"`` (n, K) smallest gaps (m) every
         ``trace_every`` samples; NaN after a run lost pinning.
+    kernel : str
+        ``"compiled"`` (the fused numba kernel) or ``"numpy"`` (the reference loop).
     """
 
     metrics: list
@@ -418,6 +420,7 @@ class BatchResult:
     integrator: str
     wall_time_s: float
     trace: dict | None = None
+    kernel: str = "numpy"
 
 
 # ---------------------------------------------------------------------------- steppers
@@ -788,6 +791,7 @@ def simulate_batch(
     min_gap_required: float | None = None,
     progress=None,
     trace_every: int = 0,
+    kernel: str = "auto",
 ) -> BatchResult:
     """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
 
@@ -820,6 +824,14 @@ def simulate_batch(
     trace_every : int
         Keep the deviations and gaps of every run every ``trace_every`` samples
         (:attr:`BatchResult.trace`); 0 keeps none.
+    kernel : {"auto", "compiled", "numpy"}
+        ``"numpy"``: the reference loop (vectorized numpy over runs). ``"compiled"``: the
+        fused compiled kernel (:mod:`fpcontrol.verify._fused`: law, delay, saturation, RK4
+        on the compiled image model, metrics, one run per thread), equal to the reference
+        to round-off; an error where it cannot run. ``"auto"`` (default): compiled for a
+        batched gain law (LQR/LQI, gain matrix) on a one-body model where numba imports,
+        numpy otherwise; :attr:`BatchResult.integrator` says which ran, and why not the
+        compiled one.
 
     Returns
     -------
@@ -829,6 +841,7 @@ def simulate_batch(
     -----
     One process, one batch: spreading runs over processes or machines is the campaign
     engine's job (:mod:`fpcontrol.verify.campaign`), which calls this on chunks of runs.
+    The compiled kernel uses the process's threads (numba's, one per core by default).
     """
     t_start = time.perf_counter()
     items = list(interfaces)
@@ -846,10 +859,12 @@ def simulate_batch(
     Fd = np.zeros((n, 3)) if disturbance_force is None else np.asarray(disturbance_force, float)
     Td = np.zeros((n, 3)) if disturbance_torque is None else np.asarray(disturbance_torque, float)
     Fd, Td = Fd.reshape(n, 3), Td.reshape(n, 3)
+    use_kernel, why_not = _kernel_choice(kernel, policy, items)
     job = dict(items=items, plant=plant, policy=policy, X0=X0, dt=dt, n_steps=n_steps, ref=ref, cg=cg,
                esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
-               band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)))
+               band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)),
+               compiled=use_kernel)
     if policy.batched:
         groups = [np.arange(n)]
     else:
@@ -870,13 +885,42 @@ def simulate_batch(
         if trace is not None:
             trace["dx"][g], trace["gap"][g] = tr
     how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
+    how += ", compiled kernel (numba)" if use_kernel else f", numpy ({why_not})"
     return BatchResult(metrics=metrics, final_state=final, integrator=how,
-                       wall_time_s=time.perf_counter() - t_start, trace=trace)
+                       wall_time_s=time.perf_counter() - t_start, trace=trace,
+                       kernel="compiled" if use_kernel else "numpy")
+
+
+#: Values of ``simulate_batch(kernel=...)``.
+KERNELS = ("auto", "compiled", "numpy")
+
+
+def _kernel_choice(kernel: str, policy, items) -> tuple[bool, str]:
+    """(run the compiled kernel?, why not) for :func:`simulate_batch`."""
+    if kernel not in KERNELS:
+        raise SimulationError(f"kernel = {kernel!r} must be one of {', '.join(KERNELS)}")
+    if kernel == "numpy":
+        return False, "reference path asked for"
+    why = ""
+    if not isinstance(policy, _GainPolicy):
+        why = f"controller {policy.name!r} is stepped one run at a time"
+    elif any(type(i) is not Interface for i in items):
+        why = f"no compiled kernel for a {type(items[0]).__name__} model yet"
+    else:
+        from ..plant import compiled
+
+        if not compiled.available():
+            why = f"compiled kernel unavailable: {compiled.unavailable_reason()}"
+    if why and kernel == "compiled":
+        raise SimulationError(f"kernel = 'compiled' cannot run: {why}")
+    return not why, why
 
 
 def _run_group(job, g, progress=None):
     sub = [job["items"][i] for i in g]
     dt, n_steps, eq = job["dt"], job["n_steps"], job["plant"].equilibrium
+    if job.get("compiled"):
+        return _run_group_compiled(job, g, sub, progress)
     stacked = stack_interfaces(sub)
     rk = _RK4(stacked, stacked.body.mass, stacked.body.inertia, job["Fd"][g], job["Td"][g], dt,
               job["substeps"])
@@ -904,6 +948,26 @@ def _run_group(job, g, progress=None):
                        noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"])
     fin, reason, messages, _ = _loop(setup, job["X0"][g], rngs, acc, history=False, progress=progress,
                                      trace=trace)
+    msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
+    return fin, acc.finish(reason, msgs), kept
+
+
+def _run_group_compiled(job, g, sub, progress=None):
+    """:func:`_run_group` on the fused compiled kernel (same results to round-off)."""
+    from . import _fused
+
+    dt, n_steps, eq = job["dt"], job["n_steps"], job["plant"].equilibrium
+    r_ref, q_ref = _reference_pose(eq, job["ref"])
+    limits = _limits_of(sub[0])
+    acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
+                            job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
+                            job["band"], job["min_gap"], equilibrium=(eq.position, eq.quaternion))
+    rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
+    fin, reason, messages, kept = _fused.run_group(
+        sub, job["policy"], job["X0"][g], eq=eq, dt=dt, n_steps=n_steps, ref=job["ref"], limits=limits,
+        saturate=job["saturate"], delay=job["delay"], substeps=job["substeps"], Fd=job["Fd"][g],
+        Td=job["Td"][g], cg=job["cg"], esc=job["esc"], noise_std=job["nstd"], rngs=rngs, acc=acc,
+        every=job.get("trace_every", 0), progress=progress)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
     return fin, acc.finish(reason, msgs), kept
 
