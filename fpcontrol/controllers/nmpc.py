@@ -409,9 +409,10 @@ class NonlinearMPC:
         SQP iterations of the cold start (RTI) or IPOPT iterations per sample.
     qp_solver : {"daqp", "qrqp"}, keyword-only
         Dense QP solver of the real-time iteration.
-    jit : bool, keyword-only
-        Compile the RTI stage function to C at the first step (needs a C compiler; falls
-        back visibly to the interpreted function).
+    jit : bool or None, keyword-only
+        Compile the RTI stage function to C at the first step (cached on disk per design,
+        see :mod:`fpcontrol.controllers._jit`; falls back visibly to the interpreted
+        function). None (default): compile where a C compiler is on PATH.
     name : str, keyword-only
         Controller name.
 
@@ -422,7 +423,7 @@ class NonlinearMPC:
     """
 
     def __init__(self, problem: NMPCProblem, solver: str = "rti", *, max_iterations: int = 50,
-                 qp_solver: str = "daqp", jit: bool = False, name: str = "nmpc"):
+                 qp_solver: str = "daqp", jit: bool | None = None, name: str = "nmpc"):
         if not isinstance(problem, NMPCProblem):
             raise DesignError(f"NonlinearMPC needs an NMPCProblem, not {type(problem).__name__}")
         if solver not in SOLVERS:
@@ -433,6 +434,10 @@ class NonlinearMPC:
         self.solver = solver
         self.max_iterations = _count(max_iterations, "NMPC max_iterations")
         self.qp_solver = qp_solver
+        if jit is None:
+            from ._jit import c_compiler
+
+            jit = c_compiler(_JIT_COMPILER) is not None
         self.jit = bool(jit)
         self.name = name
         nu = problem.interface.n_inputs
@@ -605,6 +610,7 @@ class NonlinearMPC:
         self._stage = stage.map(N)
         self._stage_def = stage_def  # kept for the optional JIT build (compiled at first use)
         self._stage_jit_state = "pending" if self.jit else "off"
+        self._stage_c = None
         self._stage_jit_note = ""
         self._Lq, self._Lp = Lq, Lp
         self._Lru = Lr * us[None, :]  # input residual Jacobian in scaled inputs
@@ -615,28 +621,63 @@ class NonlinearMPC:
         self._qp_dense = _DenseQP(self.qp_solver, N * nu + ns, N * npath)
 
     def _compile_stage(self, N: int) -> None:
-        """Replace the mapped stage function by a JIT-compiled one (``[control.nmpc] jit``).
+        """Replace the mapped stage function by a compiled one (``[control.nmpc] jit``).
 
-        Compiling takes seconds, so it happens at the first step, not at synthesis. Without a
-        working C compiler the interpreted function stays, and the reason is recorded in
-        :attr:`jit_status` and every step's ``info["jit"]`` instead of failing the step.
+        The stage Function is generated to C and compiled once per content (design, horizon
+        settings, CasADi and fpcontrol versions) into the on-disk cache
+        (:mod:`fpcontrol.controllers._jit`): the first run of a design pays the compiler,
+        later runs and other processes load the library. It happens at the first step, not
+        at synthesis. Without a working C compiler the interpreted function stays, and the
+        reason is recorded in :attr:`jit_status` and every step's ``info["jit"]`` instead of
+        failing the step.
         """
         import casadi as ca
 
+        from ._jit import CFunction, JITError, compile_function
+
+        L = self._layout
         try:
-            fast = ca.Function(
-                "fpcontrol_nmpc_stage_jit", *self._stage_def,
-                {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                 "jit_options": {"compiler": _JIT_COMPILER, "flags": ["-O1"], "verbose": False}},
-            ).map(N)
-            probe = [np.zeros(fast.size_in(i)) for i in range(fast.n_in())]
-            fast(*probe)
-        except Exception as e:  # casadi raises RuntimeError for a missing or failing compiler
+            stage = ca.Function("fpcontrol_nmpc_stage", *self._stage_def)
+            # the horizon's stages in one generated function (serial: OpenMP threads over
+            # the stages were 10-20 times slower on this shared, loaded 2-core machine)
+            built = compile_function(stage.map(N), compiler=_JIT_COMPILER)
+            fast = CFunction(built)
+            nx, nu, npath = _N_X, L.nu, L.npath
+            ins = (np.zeros((N, nx)), np.zeros((N, nu)), np.zeros((N, nx)), np.zeros((N, nx + nu)))
+            outs = (np.zeros((N, nx, nx)), np.zeros((N, nu, nx)), np.zeros((N, nx)), np.zeros((N, _N_E)),
+                    np.zeros((N, nx, _N_E)), np.zeros((N, npath)), np.zeros((N, nx, npath)))
+            fast.bind(ins, outs)
+            fast()
+        except (JITError, RuntimeError, OSError) as e:  # casadi raises RuntimeError for a bad library
             self._stage_jit_state = "fallback"
             self._stage_jit_note = f"JIT compilation failed, interpreted stage function kept: {e}"[:300]
             return
-        self._stage = fast
+        self._stage_c = (fast, ins, outs)
         self._stage_jit_state = "compiled"
+        self._stage_jit_note = ("loaded from the compiled-code cache" if built.cached else
+                                f"compiled in {built.compile_s:.1f} s and cached")
+
+    def _eval_stage(self, Xw, Uw, pval):
+        """Stage linearizations about the plan: ``A (N, 13, 13)``, ``B (N, 13, m)``, defects
+        ``d (13, N)``, deviations ``e (12, N)``, their Jacobians ``E (N, 12, 13)``, path
+        values ``pv (npath, N)`` and Jacobians ``C (N, npath, 13)``."""
+        N = self._layout.N
+        if self._stage_c is not None:  # compiled: column-major outputs in bound arrays
+            fast, ins, outs = self._stage_c
+            ins[0][:] = Xw[:N]
+            ins[1][:] = Uw
+            ins[2][:] = Xw[1:]
+            ins[3][:] = pval
+            fast()
+            A, B, d, e, E, pv, C = outs
+            return (A.transpose(0, 2, 1), B.transpose(0, 2, 1), d.T, e.T, E.transpose(0, 2, 1), pv.T,
+                    C.transpose(0, 2, 1))
+        out = self._stage(Xw[:N].T, Uw.T, Xw[1:].T, pval)
+        A, B, d, e, E, pv, C = (np.asarray(o, dtype=float) for o in out)
+        nu, npath = self._nu, self._layout.npath
+        return (A.reshape(_N_X, N, _N_X).transpose(1, 0, 2), B.reshape(_N_X, N, nu).transpose(1, 0, 2), d, e,
+                E.reshape(_N_E, N, _N_X).transpose(1, 0, 2), pv,
+                C.reshape(npath, N, _N_X).transpose(1, 0, 2) if npath else np.zeros((N, 0, _N_X)))
 
     @property
     def jit_status(self) -> str:
@@ -759,11 +800,7 @@ class NonlinearMPC:
             Uw = blk[:, _N_X:_N_X + nu]
             if self._stage_jit_state == "pending":
                 self._compile_stage(N)
-            out = self._stage(Xw[:N].T, Uw.T, Xw[1:].T, pval)
-            A, B, d, e, E, pv, C = (np.asarray(o, dtype=float) for o in out)
-            A = A.reshape(_N_X, N, _N_X).transpose(1, 0, 2)  # per stage (13, 13)
-            B = B.reshape(_N_X, N, nu).transpose(1, 0, 2)
-            E = E.reshape(_N_E, N, _N_X).transpose(1, 0, 2)
+            A, B, d, e, E, pv, C = self._eval_stage(Xw, Uw, pval)
             # ---- condense: Δx_{k+1} = A_k Δx_k + B_k Δu_k + d_k with Δx_0 fixed
             G = np.zeros((N, _N_X, nU))
             t = np.zeros((N, _N_X))
@@ -799,7 +836,6 @@ class NonlinearMPC:
             else:
                 H, g = Hc, gc
             if npath:
-                C = C.reshape(npath, N, _N_X).transpose(1, 0, 2)
                 Cu = np.matmul(C, G).reshape(N * npath, nU)
                 lba = -(pv.T + np.matmul(C, t[:, :, None])[:, :, 0]).ravel()
                 if ns:

@@ -43,7 +43,7 @@ Schema (all sub-tables optional)::
     solver = "rti"                   # "rti" (real-time iteration SQP) or "ipopt"
     integrator_steps = 1             # RK4 steps per sample
     max_iterations = 50
-    jit = false                      # compile the RTI stage function to C at the first step
+    jit = true                       # compile the RTI stage function to C (cached; default: where a C compiler exists)
 
     [control.reference]
     offset_mm = [0.0, 0.0, 1.0]      # commanded offset of the centre of mass from equilibrium
@@ -180,15 +180,16 @@ class NMPCSettings:
         RK4 steps per sample in the prediction.
     max_iterations : int
         Iteration limit per step.
-    jit : bool
-        Compile the RTI stage function to C at the first step (needs a C compiler).
+    jit : bool or None
+        Compile the RTI stage function to C at the first step (cached on disk per design);
+        None (the key omitted): where a C compiler exists.
     """
 
     horizon: int = 20
     solver: str = "rti"
     integrator_steps: int = 1
     max_iterations: int = 50
-    jit: bool = False  # compile the RTI stage linearization to C (needs a C compiler)
+    jit: bool | None = None  # compile the RTI stage linearization to C; None: where a C compiler exists
 
 
 @dataclass(frozen=True)
@@ -364,7 +365,7 @@ def _read_nmpc(t) -> NMPCSettings:
         solver=_choice(t, "solver", ("rti", "ipopt"), "rti"),
         integrator_steps=t.integer("integrator_steps", 1, minimum=1),
         max_iterations=t.integer("max_iterations", 50, minimum=1),
-        jit=t.boolean("jit", False),
+        jit=t.boolean("jit", None),
     )
 
 
