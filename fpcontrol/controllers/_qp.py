@@ -144,6 +144,246 @@ class DAQPSolver:
         return SolverResult(status, message, iters, z if status.ok else None)
 
 
+class DAQPLowLevel:
+    """DAQP's C interface on one persistent workspace, through ctypes (the linear MPC's path).
+
+    The Python ``daqp.Model.update`` re-forms the whole LDP (bound checks, normalization,
+    the unconstrained candidate) at every call: about twice the solve itself on the Table I
+    MPC. When only the cost vector and the bounds change, the LDP needs exactly
+    ``v = R⁻ᵀ f`` and ``d = b + M v``, which are DAQP's own ``daqp_update_v`` and
+    ``daqp_update_d``: this class calls those two and ``daqp_solve`` on arrays bound once,
+    so a step allocates nothing and the working set of the last solve is the hot start.
+
+    The structs are those of DAQP 0.11 (``types.h``, ``api.h``); :func:`low_level_available`
+    accepts only that series, and :meth:`setup` checks the layout it reads back (dimensions
+    and settings where the struct puts them) before the first use; any mismatch raises
+    :class:`LowLevelUnavailable` and the caller keeps the ``daqp.Model`` path.
+
+    Parameters
+    ----------
+    H : (n, n) array
+        Positive definite cost matrix (copied).
+    f : (n,) array
+        Cost vector, bound: the caller rewrites it in place before :meth:`resolve`.
+    A : (r, n) array
+        General constraint rows (copied).
+    bupper, blower : (n + r,) arrays
+        Bounds, bound like ``f`` (DAQP's ``±1e30`` for none).
+    max_iterations : int or None
+        DAQP ``iter_limit``; its default (1000) when None.
+    """
+
+    #: Offsets in DAQPWorkspace of DAQP 0.11 on x86-64 (``offsetof`` against its types.h):
+    #: n, m, ms (int), dupper, dlower, v (pointers), reuse_ind (int), settings (pointer).
+    _OFF_N, _OFF_M, _OFF_MS, _OFF_DU, _OFF_DL, _OFF_V, _OFF_REUSE, _OFF_SETTINGS = 8, 12, 16, 32, 40, 56, 168, 224
+    _WORKSPACE_BYTES = 4096  # sizeof(DAQPWorkspace) is 328 in 0.11; zeroed spare room
+
+    def __init__(self, H, f, A, bupper, blower, max_iterations=None):
+        import ctypes as C
+
+        import daqp
+
+        self._C = C
+        lib = C.CDLL(daqp.__file__)
+        self._lib = lib
+        dp = C.POINTER(C.c_double)
+
+        class Problem(C.Structure):
+            _fields_ = [("n", C.c_int), ("m", C.c_int), ("ms", C.c_int), ("H", dp), ("f", dp), ("A", dp),
+                        ("bupper", dp), ("blower", dp), ("sense", C.POINTER(C.c_int)),
+                        ("break_points", C.POINTER(C.c_int)), ("nh", C.c_int), ("problem_type", C.c_int)]
+
+        class Settings(C.Structure):
+            _fields_ = [("primal_tol", C.c_double), ("dual_tol", C.c_double), ("zero_tol", C.c_double),
+                        ("pivot_tol", C.c_double), ("progress_tol", C.c_double), ("cycle_tol", C.c_int),
+                        ("iter_limit", C.c_int), ("fval_bound", C.c_double), ("eps_prox", C.c_double),
+                        ("eta_prox", C.c_double), ("rho_soft", C.c_double), ("rel_subopt", C.c_double),
+                        ("abs_subopt", C.c_double), ("sing_tol", C.c_double), ("refactor_tol", C.c_double),
+                        ("time_limit", C.c_double), ("w_soft", C.c_double), ("eq_reduction", C.c_int),
+                        ("presolve", C.c_int)]
+
+        class Result(C.Structure):
+            _fields_ = [("x", dp), ("lam", dp), ("fval", C.c_double), ("soft_slack", C.c_double),
+                        ("exitflag", C.c_int), ("iter", C.c_int), ("nodes", C.c_int),
+                        ("solve_time", C.c_double), ("setup_time", C.c_double)]
+
+        n = int(np.shape(H)[0])
+        r = int(np.shape(A)[0])
+        m = int(np.size(bupper))
+        self.n, self.m = n, m
+        self._H = np.ascontiguousarray(H, dtype=float).copy()
+        self._A = np.ascontiguousarray(A, dtype=float).reshape(r, n).copy()
+        for name, a, size in (("f", f, n), ("bupper", bupper, m), ("blower", blower, m)):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+                    and a.size == size):
+                raise LowLevelUnavailable(f"{name} must be a contiguous float64 array of {size}")
+        self._f, self._bu, self._bl = f, bupper, blower
+        self._sense = np.zeros(m, dtype=np.intc)
+        self.x = np.zeros(n)
+        self._lam = np.zeros(max(m, 1))
+
+        def ptr(a, t=C.c_double):
+            return a.ctypes.data_as(C.POINTER(t))
+
+        self._qp = Problem(n, m, m - r, ptr(self._H), ptr(f), ptr(self._A) if r else None, ptr(bupper),
+                           ptr(blower), ptr(self._sense, C.c_int), None, 0, 0)
+        self._settings = Settings()
+        lib.daqp_default_settings(C.byref(self._settings))
+        if max_iterations is not None:
+            self._settings.iter_limit = int(max_iterations)
+        self._work = C.create_string_buffer(self._WORKSPACE_BYTES)
+        waddr = C.addressof(self._work)
+        C.c_void_p.from_address(waddr + self._OFF_SETTINGS).value = C.addressof(self._settings)
+        self._res = Result(ptr(self.x), ptr(self._lam), 0.0, 0.0, 0, 0, 0, 0.0, 0.0)
+        t = C.c_double(0.0)
+        lib.setup_daqp.restype = C.c_int
+        flag = lib.setup_daqp(C.byref(self._qp), self._work, C.byref(t))
+        self._live = flag >= 0
+        dims = tuple(C.c_int.from_address(waddr + o).value for o in (self._OFF_N, self._OFF_M, self._OFF_MS))
+        own = C.c_void_p.from_address(waddr + self._OFF_SETTINGS).value
+        if flag < 0 or dims != (n, m, m - r) or own != C.addressof(self._settings):
+            self.close()
+            raise LowLevelUnavailable(f"DAQP workspace layout not as expected (setup flag {flag}, "
+                                      f"dimensions {dims} for {(n, m, m - r)})")
+        self._update_v = lib.daqp_update_v
+        self._update_v.restype = None
+        self._update_v.argtypes = [C.c_void_p, C.c_void_p]
+        self._update_d = lib.daqp_update_d
+        self._update_d.restype = C.c_int
+        self._update_d.argtypes = [C.c_void_p, C.c_void_p, C.c_void_p]
+        self._solve = lib.daqp_solve
+        self._solve.restype = None
+        self._solve.argtypes = [C.c_void_p, C.c_void_p]
+        self._args_v = (f.ctypes.data, waddr)
+        self._args_d = (waddr, bupper.ctypes.data, blower.ctypes.data)
+        self._args_s = (C.addressof(self._res), waddr)
+
+        def view(off, size):
+            addr = C.c_void_p.from_address(waddr + off).value
+            if not addr:
+                raise LowLevelUnavailable("DAQP workspace without LDP arrays")
+            return np.ctypeslib.as_array((C.c_double * size).from_address(addr))
+
+        self._v, self._du, self._dl = view(self._OFF_V, n), view(self._OFF_DU, m), view(self._OFF_DL, m)
+        self._reuse = C.c_int.from_address(waddr + self._OFF_REUSE)
+        self._affine = None
+
+    # ---- the LDP's right-hand side as an affine function of a parameter p
+    def set_affine(self, f_lin, bu_lin, bl_lin) -> None:
+        """Declare ``f``, ``bupper``, ``blower`` affine in a parameter ``p``: their bound
+        arrays hold the values at ``p = 0`` (see :meth:`set_base`) and ``f_lin (n, k)``,
+        ``bu_lin``, ``bl_lin (m, k)`` the derivatives. DAQP's ``v`` and ``d`` are then affine
+        in ``p`` too; their derivatives are taken from DAQP's own update functions, one
+        column at a time, so that :meth:`resolve_affine` forms them with three small
+        matrix-vector products instead of DAQP's O(n²) updates.
+
+        Parameters
+        ----------
+        f_lin : (n, k) array
+        bu_lin, bl_lin : (m, k) arrays
+            Finite.
+        """
+        k = f_lin.shape[1]
+        f0, bu0, bl0 = self._f.copy(), self._bu.copy(), self._bl.copy()
+        V = np.zeros((self.n, k + 1))
+        DU = np.zeros((self.m, k + 1))
+        DL = np.zeros((self.m, k + 1))
+        for j in range(k):  # v and d of the j-th derivative alone (linear parts)
+            self._f[:] = f_lin[:, j]
+            self._bu[:] = bu_lin[:, j]
+            self._bl[:] = bl_lin[:, j]
+            self._update_v(*self._args_v)
+            self._update_d(*self._args_d)
+            V[:, j], DU[:, j], DL[:, j] = self._v, self._du, self._dl
+        self._f[:], self._bu[:], self._bl[:] = f0, bu0, bl0
+        self._affine = (V, DU, DL, np.zeros(k + 1))
+        self.set_base()
+
+    def set_base(self) -> None:
+        """Take ``v`` and ``d`` at ``p = 0`` from the bound arrays (after a target change)."""
+        V, DU, DL, _ = self._affine
+        self._update_v(*self._args_v)
+        self._update_d(*self._args_d)
+        V[:, -1], DU[:, -1], DL[:, -1] = self._v, self._du, self._dl
+
+    def resolve_affine(self, p):
+        """Solve at parameter ``p`` (``(k,)``) from the affine ``v`` and ``d``; as :meth:`resolve`."""
+        V, DU, DL, pa = self._affine
+        pa[:-1] = p
+        pa[-1] = 1.0
+        np.dot(V, pa, out=self._v)
+        np.dot(DU, pa, out=self._du)  # ±inf bounds stay ±inf (inf·1 + finite)
+        np.dot(DL, pa, out=self._dl)
+        self._reuse.value = 0  # the right-hand side changed: no reuse of the last factor solves
+        self._solve(*self._args_s)
+        res = self._res
+        return self.x, res.exitflag, res.iter
+
+    def check_affine(self, p) -> float:
+        """Largest difference (relative to each array's largest finite entry) between the
+        affine ``v``, ``d`` at ``p`` and DAQP's own update of the bound arrays (which must
+        hold the data at ``p``)."""
+        V, DU, DL, pa = self._affine
+        pa[:-1] = p
+        pa[-1] = 1.0
+        mine = [V @ pa, DU @ pa, DL @ pa]
+        self._update_v(*self._args_v)
+        self._update_d(*self._args_d)
+        worst = 0.0
+        for a, b in zip(mine, (self._v, self._du, self._dl), strict=True):
+            fin = np.isfinite(b)
+            if not np.array_equal(fin, np.isfinite(a)):
+                return np.inf
+            scale = max(1.0, float(np.abs(b[fin]).max())) if fin.any() else 1.0
+            worst = max(worst, float(np.abs(a[fin] - b[fin]).max()) / scale if fin.any() else 0.0)
+        return worst
+
+    def resolve(self):
+        """Form ``v`` and ``d`` from the bound ``f`` and bounds, solve; ``(x, flag, iterations)``
+        (``x`` is the bound solution array: copy it to keep it)."""
+        self._update_v(*self._args_v)
+        self._update_d(*self._args_d)
+        self._solve(*self._args_s)
+        res = self._res
+        return self.x, res.exitflag, res.iter
+
+    def close(self) -> None:
+        """Free DAQP's allocations (the settings are ours: detached first)."""
+        if getattr(self, "_work", None) is None:
+            return
+        C = self._C
+        waddr = C.addressof(self._work)
+        C.c_void_p.from_address(waddr + self._OFF_SETTINGS).value = None
+        if getattr(self, "_live", False):
+            self._lib.free_daqp_workspace(self._work)
+            self._lib.free_daqp_ldp(self._work)
+        self._live = False
+        self._work = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+class LowLevelUnavailable(RuntimeError):
+    """DAQP's C interface cannot be used here (another DAQP series, or a layout check failed)."""
+
+
+def low_level_available() -> tuple[bool, str]:
+    """Whether :class:`DAQPLowLevel` may be used: DAQP 0.11.x (the struct layout it knows)."""
+    try:
+        from importlib.metadata import version
+
+        v = version("daqp")
+    except Exception as e:  # noqa: BLE001
+        return False, f"daqp version unknown ({e})"
+    if not v.startswith("0.11."):
+        return False, f"daqp {v}: the C structs are those of 0.11.x"
+    return True, ""
+
+
 class _ScaledProblem:
     """Condensed and sparse data of the scaled MPC QP (built once)."""
 
@@ -234,6 +474,13 @@ class DAQPBackend:
         self.nv = nv
         self._H = H
         self.qp = DAQPSolver(max_iterations)
+        self._f_u = self.f[:nu]  # a view: F ξ₀ is written into f in place
+        self._shift = np.zeros(prob.GP.shape[0])
+        self._low = None
+        #: How DAQP is called: ``"C interface"`` (DAQPLowLevel) or ``"daqp.Model"``.
+        self.path = "unset"
+        #: Why not the C interface ('' when it is used).
+        self.path_note = ""
 
     def _bounds(self, nu_lo, nu_hi, row_lo, row_hi):
         nu, nv = self.nu, self.nv
@@ -250,18 +497,51 @@ class DAQPBackend:
     def solve(self, xi0, nu_lo, nu_hi, row_lo, row_hi, K=None) -> SolverResult:
         """Solve from ``xi0``; the solution is the scaled inputs ν (N·m) followed by the
         slacks. ``K`` (the warm-start tail of OSQP) is not used: DAQP hot-starts from its
-        previous active set."""
-        self.f[:self.nu] = self.p.F @ xi0
+        previous active set.
+
+        Only what depends on ``xi0`` is recomputed, in place: ``f_u = F ξ₀`` and the shift
+        ``GP ξ₀`` of the soft rows' bounds (the input bounds change with the target only).
+        The solve goes through :class:`DAQPLowLevel` where it is available, else through
+        ``daqp.Model`` (:attr:`path` says which, :attr:`path_note` why).
+        """
+        nu = self.nu
+        np.dot(self.p.F, xi0, out=self._f_u)
         if self.n_general:
-            shift = self.p.GP @ xi0
-            row_lo = row_lo - shift
-            row_hi = row_hi - shift
+            np.dot(self.p.GP, xi0, out=self._shift)
+            row_lo = row_lo - self._shift
+            row_hi = row_hi - self._shift
         self._bounds(nu_lo, nu_hi, row_lo, row_hi)
-        if not self.qp.is_setup:
-            self.qp.setup(self._H, self.f, self.Arows, self.bu, self.bl)
-        else:
-            self.qp.update(self.f, self.bu, self.bl)
+        if self._low is None and not self.qp.is_setup:
+            self._first_setup()
+            return self._first_result
+        if self._low is not None:
+            x, flag, iters = self._low.resolve()
+            return DAQPSolver._result(x.copy(), flag, {"iterations": iters}, check_finite=False)
+        self.qp.update(self.f, self.bu, self.bl)
         return self.qp.resolve()
+
+    def _first_setup(self) -> None:
+        """Set up DAQP; use the C interface when it gives the Model's solution of this QP."""
+        self.qp.setup(self._H, self.f, self.Arows, self.bu, self.bl)
+        ref = self.qp.resolve()
+        self._first_result = ref
+        ok, why = low_level_available()
+        if not ok:
+            self.path, self.path_note = "daqp.Model", why
+            return
+        try:
+            low = DAQPLowLevel(self._H, self.f, self.Arows, self.bu, self.bl, self.qp.max_iterations)
+            x, flag, iters = low.resolve()
+        except (LowLevelUnavailable, OSError, AttributeError) as e:
+            self.path, self.path_note = "daqp.Model", str(e)
+            return
+        same = ref.status.ok and flag == 1 and np.allclose(x, ref.solution, rtol=1e-9, atol=1e-9)
+        if not same:
+            low.close()
+            self.path, self.path_note = "daqp.Model", "the C interface disagreed with daqp.Model on the first QP"
+            return
+        self._low = low
+        self.path, self.path_note = "C interface", ""
 
     def forget(self):
         """Nothing to drop: the active set stays a valid hot start for a new target."""
@@ -269,6 +549,9 @@ class DAQPBackend:
     def reset(self):
         """Forget the model and its active set (set up again at the next solve)."""
         self.qp.reset()
+        if self._low is not None:
+            self._low.close()
+        self._low = None
 
 
 class OSQPBackend:
