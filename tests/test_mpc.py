@@ -316,3 +316,56 @@ def test_build_from_settings_with_corridor_and_envelope(table1):
     assert out.status is SolveStatus.SOLVED and out.u.shape == (6,)
     d = mpc.to_dict()
     assert d["horizon"] == 10 and d["state_constraints"]["names"] == list(names)
+
+
+# ---------------------------------------------------------------------------- DAQP's C interface
+@pytest.mark.parametrize("hard", [False, True])
+def test_daqp_c_interface_gives_the_models_inputs(table1, monkeypatch, hard):
+    """The affine update on DAQP's C interface (issue 18) flies the same closed loop as
+    ``daqp.Model``: gap rows active (soft: slacks; hard: at 9.0 mm, reachable), saturated
+    forces, and a target change mid-run (new bounds at ξ₀ = 0). Hard rows make some QPs
+    infeasible on the way: both paths must say so at the same steps."""
+    from fpcontrol.controllers import _qp
+
+    t = table1
+    gap = 9.0e-3 if hard else MIN_GAP
+    ref = np.zeros(12)
+    ref[0] = 4e-5  # m: a held offset from sample 60 on
+    runs = {}
+    for mode in ("c", "model"):
+        if mode == "model":
+            monkeypatch.setattr(_qp, "low_level_available", lambda: (False, "forced in the test"))
+        mpc = _mpc(t, "daqp", min_gap=gap, hard_state_constraints=hard)
+        x, us, status = _x0(), [], []
+        for k in range(120):
+            res = mpc.step(x, ref if k >= 60 else None)
+            status.append(res.status)
+            us.append(res.u)
+            x = t.A @ x + t.B @ res.u
+        runs[mode] = (np.array(us), mpc._backend.path, status)
+    assert runs["c"][1] == "C interface, affine update" and runs["model"][1] == "daqp.Model"
+    assert runs["c"][2] == runs["model"][2]
+    assert sum(s.ok for s in runs["c"][2]) >= 60
+    # the same active sets; v and d formed in another order of summation: round-off of
+    # the solution relative to the input range
+    err = np.abs(runs["c"][0] - runs["model"][0]).max(axis=0) / (2 * t.limits)
+    assert err.max() < 1e-9, err
+
+
+def test_daqp_affine_refuses_bounds_that_move_apart():
+    from fpcontrol.controllers._qp import DAQPLowLevel, LowLevelUnavailable
+
+    H = np.eye(2)
+    f = np.zeros(2)
+    bu, bl = np.array([1.0, 1.0, 1.0]), np.array([-1.0, -1.0, -1.0])
+    low = DAQPLowLevel(H, f, np.array([[1.0, 1.0]]), bu, bl)
+    ok = np.ones((3, 1))
+    low.set_affine(np.ones((2, 1)), ok, ok)  # bounds shift together: allowed
+    with pytest.raises(LowLevelUnavailable, match="move apart"):
+        low.set_affine(np.ones((2, 1)), ok, 2 * ok)
+    x, flag, _ = low.resolve_affine(np.array([0.5]))
+    # at p = 0.5: min ½|x|² + 0.5·(x1 + x2) with x1 + x2 ≥ −1 + 0.5 and each x in [−0.5, 1.5]:
+    # the unconstrained (−0.5, −0.5) breaks the row, so it is active: x = (−0.25, −0.25)
+    assert flag == 1
+    np.testing.assert_allclose(x, [-0.25, -0.25], rtol=0, atol=1e-12)  # exact active-set solve
+    low.close()

@@ -270,34 +270,52 @@ class DAQPLowLevel:
 
     # ---- the LDP's right-hand side as an affine function of a parameter p
     def set_affine(self, f_lin, bu_lin, bl_lin) -> None:
-        """Declare ``f``, ``bupper``, ``blower`` affine in a parameter ``p``: their bound
-        arrays hold the values at ``p = 0`` (see :meth:`set_base`) and ``f_lin (n, k)``,
-        ``bu_lin``, ``bl_lin (m, k)`` the derivatives. DAQP's ``v`` and ``d`` are then affine
-        in ``p`` too; their derivatives are taken from DAQP's own update functions, one
-        column at a time, so that :meth:`resolve_affine` forms them with three small
-        matrix-vector products instead of DAQP's O(n²) updates.
+        """Declare ``f``, ``bupper``, ``blower`` affine in a parameter ``p``: the bound arrays
+        hold the values at ``p = 0`` and ``f_lin (n, k)``, ``bu_lin``, ``bl_lin (m, k)`` the
+        derivatives. DAQP's ``v`` and ``d`` are then affine in ``p`` too, and
+        :meth:`resolve_affine` forms them with three small matrix-vector products instead
+        of DAQP's O(n·m) updates.
+
+        The derivatives of ``v`` and ``d`` are taken as differences of DAQP's own updates
+        at ``p = 0`` and ``p = e_j``: both are real data points (never a derivative fed in
+        as if it were a bound, which DAQP's ``update_d`` would judge as infeasible or as an
+        equality), so ``bu_lin`` and ``bl_lin`` must be equal wherever both bounds of a
+        row are finite (the gap ``bupper − blower`` does not depend on ``p``). Entries
+        whose value at ``p = 0`` is infinite stay infinite.
 
         Parameters
         ----------
         f_lin : (n, k) array
+            Derivative of the cost vector.
         bu_lin, bl_lin : (m, k) arrays
-            Finite.
+            Derivatives of the bounds (finite).
         """
         k = f_lin.shape[1]
+        both = np.isfinite(self._bu) & np.isfinite(self._bl)
+        if not np.array_equal(bu_lin[both], bl_lin[both]):
+            raise LowLevelUnavailable("set_affine: a two-sided row's bounds move apart with p")
         f0, bu0, bl0 = self._f.copy(), self._bu.copy(), self._bl.copy()
         V = np.zeros((self.n, k + 1))
         DU = np.zeros((self.m, k + 1))
         DL = np.zeros((self.m, k + 1))
-        for j in range(k):  # v and d of the j-th derivative alone (linear parts)
-            self._f[:] = f_lin[:, j]
-            self._bu[:] = bu_lin[:, j]
-            self._bl[:] = bl_lin[:, j]
-            self._update_v(*self._args_v)
-            self._update_d(*self._args_d)
-            V[:, j], DU[:, j], DL[:, j] = self._v, self._du, self._dl
-        self._f[:], self._bu[:], self._bl[:] = f0, bu0, bl0
         self._affine = (V, DU, DL, np.zeros(k + 1))
         self.set_base()
+        v0, du0, dl0 = V[:, -1].copy(), DU[:, -1].copy(), DL[:, -1].copy()
+        fin_u, fin_l = np.isfinite(du0), np.isfinite(dl0)
+        try:
+            for j in range(k):
+                self._f[:] = f0 + f_lin[:, j]
+                self._bu[:] = bu0 + bu_lin[:, j]
+                self._bl[:] = bl0 + bl_lin[:, j]
+                self._update_v(*self._args_v)
+                self._update_d(*self._args_d)
+                V[:, j] = self._v - v0
+                DU[fin_u, j] = self._du[fin_u] - du0[fin_u]
+                DL[fin_l, j] = self._dl[fin_l] - dl0[fin_l]
+        finally:
+            self._f[:], self._bu[:], self._bl[:] = f0, bu0, bl0
+        self._update_v(*self._args_v)
+        self._update_d(*self._args_d)
 
     def set_base(self) -> None:
         """Take ``v`` and ``d`` at ``p = 0`` from the bound arrays (after a target change)."""
@@ -307,12 +325,18 @@ class DAQPLowLevel:
         V[:, -1], DU[:, -1], DL[:, -1] = self._v, self._du, self._dl
 
     def resolve_affine(self, p):
-        """Solve at parameter ``p`` (``(k,)``) from the affine ``v`` and ``d``; as :meth:`resolve`."""
+        """Solve at parameter ``p`` (``(k,)``) from the affine ``v`` and ``d``; as :meth:`resolve`.
+
+        Parameters
+        ----------
+        p : (k,) array
+            The parameter (the MPC's scaled initial state).
+        """
         V, DU, DL, pa = self._affine
         pa[:-1] = p
         pa[-1] = 1.0
         np.dot(V, pa, out=self._v)
-        np.dot(DU, pa, out=self._du)  # ±inf bounds stay ±inf (inf·1 + finite)
+        np.dot(DU, pa, out=self._du)  # infinite bounds stay infinite (inf·1 + 0·p)
         np.dot(DL, pa, out=self._dl)
         self._reuse.value = 0  # the right-hand side changed: no reuse of the last factor solves
         self._solve(*self._args_s)
@@ -321,8 +345,14 @@ class DAQPLowLevel:
 
     def check_affine(self, p) -> float:
         """Largest difference (relative to each array's largest finite entry) between the
-        affine ``v``, ``d`` at ``p`` and DAQP's own update of the bound arrays (which must
-        hold the data at ``p``)."""
+        affine ``v``, ``d`` at ``p`` and DAQP's own update of the bound arrays, which must
+        hold the data at ``p``; ``inf`` when their infinite entries differ.
+
+        Parameters
+        ----------
+        p : (k,) array
+            The parameter the bound arrays were written for.
+        """
         V, DU, DL, pa = self._affine
         pa[:-1] = p
         pa[-1] = 1.0
@@ -334,8 +364,9 @@ class DAQPLowLevel:
             fin = np.isfinite(b)
             if not np.array_equal(fin, np.isfinite(a)):
                 return np.inf
-            scale = max(1.0, float(np.abs(b[fin]).max())) if fin.any() else 1.0
-            worst = max(worst, float(np.abs(a[fin] - b[fin]).max()) / scale if fin.any() else 0.0)
+            if fin.any():
+                scale = max(1.0, float(np.abs(b[fin]).max()))
+                worst = max(worst, float(np.abs(a[fin] - b[fin]).max()) / scale)
         return worst
 
     def resolve(self):
@@ -477,7 +508,10 @@ class DAQPBackend:
         self._f_u = self.f[:nu]  # a view: F ξ₀ is written into f in place
         self._shift = np.zeros(prob.GP.shape[0])
         self._low = None
-        #: How DAQP is called: ``"C interface"`` (DAQPLowLevel) or ``"daqp.Model"``.
+        self._affine_ok = False
+        self._base = (None, None, None, None)
+        #: How DAQP is called: ``"C interface, affine update"``, ``"C interface"``
+        #: (DAQPLowLevel) or ``"daqp.Model"``.
         self.path = "unset"
         #: Why not the C interface ('' when it is used).
         self.path_note = ""
@@ -499,32 +533,79 @@ class DAQPBackend:
         slacks. ``K`` (the warm-start tail of OSQP) is not used: DAQP hot-starts from its
         previous active set.
 
-        Only what depends on ``xi0`` is recomputed, in place: ``f_u = F ξ₀`` and the shift
-        ``GP ξ₀`` of the soft rows' bounds (the input bounds change with the target only).
-        The solve goes through :class:`DAQPLowLevel` where it is available, else through
-        ``daqp.Model`` (:attr:`path` says which, :attr:`path_note` why).
+        Only what depends on ``xi0`` is recomputed. On the C interface the LDP's ``v`` and
+        ``d`` are affine in ``xi0`` (through ``f_u = F ξ₀`` and the shift ``GP ξ₀`` of the
+        soft rows' bounds): they are formed by :meth:`DAQPLowLevel.resolve_affine`, and
+        their part at ``ξ₀ = 0`` is recomputed only when the target's bounds change. On
+        ``daqp.Model`` (:attr:`path` says which is used, :attr:`path_note` why) ``f`` and
+        the bounds are written in place and the Model updated.
+
+        Parameters
+        ----------
+        xi0 : (n,) array
+            Scaled initial state relative to the target.
+        nu_lo, nu_hi : (N·m,) arrays
+            Bounds of the scaled inputs.
+        row_lo, row_hi : (N·r,) arrays
+            Bounds of the state rows at ``ξ₀ = 0``.
+        K : array, optional
+            Unused (OSQP's warm-start tail).
         """
-        nu = self.nu
+        if self._low is None and not self.qp.is_setup:
+            self._data_at(xi0, nu_lo, nu_hi, row_lo, row_hi)
+            self._first_setup(xi0, (nu_lo, nu_hi, row_lo, row_hi))
+            return self._first_result
+        if self._low is not None:
+            if self._affine_ok:
+                base = self._base
+                if not (nu_lo is base[0] and nu_hi is base[1] and row_lo is base[2] and row_hi is base[3]):
+                    self._set_base(nu_lo, nu_hi, row_lo, row_hi)
+                x, flag, iters = self._low.resolve_affine(xi0)
+            else:
+                self._data_at(xi0, nu_lo, nu_hi, row_lo, row_hi)
+                x, flag, iters = self._low.resolve()
+            return DAQPSolver._result(x.copy(), flag, {"iterations": iters}, check_finite=False)
+        self._data_at(xi0, nu_lo, nu_hi, row_lo, row_hi)
+        self.qp.update(self.f, self.bu, self.bl)
+        return self.qp.resolve()
+
+    def _data_at(self, xi0, nu_lo, nu_hi, row_lo, row_hi) -> None:
+        """Write ``f`` and the bounds of the QP at ``xi0`` into the bound arrays."""
         np.dot(self.p.F, xi0, out=self._f_u)
         if self.n_general:
             np.dot(self.p.GP, xi0, out=self._shift)
             row_lo = row_lo - self._shift
             row_hi = row_hi - self._shift
         self._bounds(nu_lo, nu_hi, row_lo, row_hi)
-        if self._low is None and not self.qp.is_setup:
-            self._first_setup()
-            return self._first_result
-        if self._low is not None:
-            x, flag, iters = self._low.resolve()
-            return DAQPSolver._result(x.copy(), flag, {"iterations": iters}, check_finite=False)
-        self.qp.update(self.f, self.bu, self.bl)
-        return self.qp.resolve()
 
-    def _first_setup(self) -> None:
-        """Set up DAQP; use the C interface when it gives the Model's solution of this QP."""
+    def _set_base(self, nu_lo, nu_hi, row_lo, row_hi) -> None:
+        """The affine part at ``ξ₀ = 0`` for new target bounds."""
+        self._f_u[:] = 0.0
+        self._bounds(nu_lo, nu_hi, row_lo, row_hi)
+        self._low.set_base()
+        self._base = (nu_lo, nu_hi, row_lo, row_hi)
+
+    def _affine_derivatives(self):
+        """d f / d ξ₀ and d bounds / d ξ₀ of the QP (constant)."""
+        n = self.p.F.shape[1]
+        f_lin = np.zeros((self.nv, n))
+        f_lin[:self.nu] = self.p.F
+        b_lin = np.zeros((self.nv + self.n_general, n))
+        if self.n_general:
+            GP = self.p.GP
+            if self.soft:
+                b_lin[self.nv:] = -np.vstack([GP[self.sel_lo], GP[self.sel_hi]])
+            else:
+                b_lin[self.nv:] = -GP[self.sel]
+        return f_lin, b_lin
+
+    def _first_setup(self, xi0, bounds) -> None:
+        """Set up DAQP; use the C interface when it gives the Model's solution of this QP,
+        and its affine form when that reproduces DAQP's own update at ``xi0``."""
         self.qp.setup(self._H, self.f, self.Arows, self.bu, self.bl)
         ref = self.qp.resolve()
         self._first_result = ref
+        self._affine_ok = False
         ok, why = low_level_available()
         if not ok:
             self.path, self.path_note = "daqp.Model", why
@@ -535,13 +616,38 @@ class DAQPBackend:
         except (LowLevelUnavailable, OSError, AttributeError) as e:
             self.path, self.path_note = "daqp.Model", str(e)
             return
-        same = ref.status.ok and flag == 1 and np.allclose(x, ref.solution, rtol=1e-9, atol=1e-9)
+        mine = DAQPSolver._result(x, flag, {}, check_finite=True)
+        # the same status, and where solved the same solution: both run DAQP's one solver
+        # on the same data (round-off of the LDP's forming only)
+        same = mine.status is ref.status and (
+            not ref.status.ok or np.allclose(x, ref.solution, rtol=1e-9, atol=1e-9))
         if not same:
             low.close()
-            self.path, self.path_note = "daqp.Model", "the C interface disagreed with daqp.Model on the first QP"
+            self.path, self.path_note = "daqp.Model", (
+                f"the C interface disagreed with daqp.Model on the first QP ({mine.status.value} "
+                f"against {ref.status.value})")
             return
         self._low = low
         self.path, self.path_note = "C interface", ""
+        try:
+            f_lin, b_lin = self._affine_derivatives()
+            self._set_base_arrays(bounds)
+            low.set_affine(f_lin, b_lin, b_lin)
+            self._base = bounds
+            self._data_at(xi0, *bounds)
+            # v and d are linear in the data: round-off of O(n) sums, relative to their size
+            err = low.check_affine(xi0)
+        except LowLevelUnavailable as e:
+            err, self.path_note = np.inf, str(e)
+        self._affine_ok = bool(err <= 1e-10)
+        if self._affine_ok:
+            self.path = "C interface, affine update"
+        elif not self.path_note:
+            self.path_note = f"affine update differs from DAQP's own by {err:.3g}: full update each step"
+
+    def _set_base_arrays(self, bounds) -> None:
+        self._f_u[:] = 0.0
+        self._bounds(*bounds)
 
     def forget(self):
         """Nothing to drop: the active set stays a valid hot start for a new target."""
@@ -552,6 +658,8 @@ class DAQPBackend:
         if self._low is not None:
             self._low.close()
         self._low = None
+        self._affine_ok = False
+        self._base = (None, None, None, None)
 
 
 class OSQPBackend:

@@ -46,7 +46,7 @@ from .rotations import rotation_matrix_components
 numba_prange = range
 
 __all__ = ["available", "unavailable_reason", "Tables", "tables_of", "jit", "compile_kernel", "wrench_batch",
-           "SCALAR"]
+           "dynamics_batch", "SCALAR"]
 
 _STATE: dict = {}
 
@@ -201,6 +201,7 @@ def jit() -> types.SimpleNamespace:
     out.image_terms = ns["run_image_terms"]
     out.magnet_geometry = ns["run_geometry"]
     out.wrench = numba.njit(cache=True, parallel=True)(_rebind(_wrench_batch, ns))
+    out.dynamics = numba.njit(cache=True, parallel=True)(_rebind(_dynamics_batch, ns))
     out.namespace = ns
     _STATE["jit"] = out
     return out
@@ -440,6 +441,50 @@ def _wrench_batch(r, q, tb, be, F, T):
         for c in range(3):
             F[k, c] = Fk[c]
             T[k, c] = Tk[c]
+
+
+def _dynamics_batch(X, U, tb, be, out):
+    """``out[k] = Interface.rhs(X[k], U[k])`` (n, 13); table row ``k`` or 0."""
+    n = X.shape[0]
+    M = tb.b.shape[1]
+    S = tb.src_magnet.shape[0]
+    stride = 0 if tb.b.shape[0] == 1 else 1
+    for k in numba_prange(n):
+        p = np.empty((M, 3))
+        m = np.empty((M, 3))
+        arm = np.empty((M, 3))
+        mpos = np.empty((S, 3))
+        mmom = np.empty((S, 3))
+        dacc = np.zeros(13)
+        res = np.empty(13)
+        run_rhs(X[k], U[k], tb, np.int64(k) * stride, be, p, m, arm, mpos, mmom, dacc, res)
+        for c in range(13):
+            out[k, c] = res[c]
+
+
+def dynamics_batch(interface, states, inputs):
+    """Compiled :meth:`Interface.dynamics` of a batch of states (one interface).
+
+    Parameters
+    ----------
+    interface : Interface
+        The model (one body).
+    states : (n, 13) array
+        ``[r (m), v (m/s), q (scalar last), omega (rad/s, body)]``.
+    inputs : (n, n_inputs) array
+        Actuator inputs in their units (N, N·m, A).
+
+    Returns
+    -------
+    (n, 13) array
+        Time derivatives of the states.
+    """
+    J = jit()
+    X = np.ascontiguousarray(states, dtype=float).reshape(-1, 13)
+    U = np.ascontiguousarray(inputs, dtype=float).reshape(X.shape[0], -1)
+    out = np.empty_like(X)
+    J.dynamics(X, U, tables_of([interface]), SCALAR, out)
+    return out
 
 
 def wrench_batch(interface, position, quaternion):
