@@ -42,7 +42,8 @@ RTOL = 1e-12
 
 def _poses(iface, rng, n):
     r = iface.fc_position + rng.normal(0, 1.5e-3, (n, 3))
-    q = (Rotation.from_rotvec(rng.normal(0, 0.05, (n, 3))) * Rotation.from_quat(iface.fc_quaternion)).as_quat()
+    turn = Rotation.from_rotvec(rng.normal(0, 0.05, (n, 3)))
+    q = (turn * Rotation.from_quat(iface.fc_quaternion)).as_quat()
     return r, q
 
 
@@ -123,7 +124,8 @@ def test_kernel_choice_is_visible_and_a_refused_kernel_names_why():
     with pytest.raises(SimulationError, match=r"kernel = 'fast' must be one of auto, compiled, numpy"):
         simulate_batch([d.interface], cs.plant, cs["dlqr"], x0, duration=0.01, kernel="fast")
     stepped = _StepOnly(cs["dlqr"])
-    with pytest.raises(SimulationError, match=r"kernel = 'compiled' cannot run: controller .* one run at a time"):
+    refused = r"kernel = 'compiled' cannot run: controller .* one run at a time"
+    with pytest.raises(SimulationError, match=refused):
         simulate_batch([d.interface], cs.plant, stepped, x0, duration=0.01, kernel="compiled")
     b = simulate_batch([d.interface], cs.plant, stepped, x0, duration=0.01)  # auto: numpy, and says why
     assert b.kernel == "numpy" and "one run at a time" in b.integrator

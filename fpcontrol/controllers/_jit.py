@@ -222,7 +222,8 @@ class CFunction:
         import numpy as np
 
         if len(inputs) != len(self.nnz_in) or len(outputs) != len(self.nnz_out):
-            raise JITError(f"{self.name}: bind needs {len(self.nnz_in)} inputs and {len(self.nnz_out)} outputs")
+            raise JITError(f"{self.name}: bind needs {len(self.nnz_in)} inputs and "
+                           f"{len(self.nnz_out)} outputs")
         for what, arrs, sizes, table in (("input", inputs, self.nnz_in, self._arg),
                                          ("output", outputs, self.nnz_out, self._res)):
             for i, (a, n) in enumerate(zip(arrs, sizes, strict=True)):

@@ -175,7 +175,8 @@ class DAQPLowLevel:
 
     #: Offsets in DAQPWorkspace of DAQP 0.11 on x86-64 (``offsetof`` against its types.h):
     #: n, m, ms (int), dupper, dlower, v (pointers), reuse_ind (int), settings (pointer).
-    _OFF_N, _OFF_M, _OFF_MS, _OFF_DU, _OFF_DL, _OFF_V, _OFF_REUSE, _OFF_SETTINGS = 8, 12, 16, 32, 40, 56, 168, 224
+    _OFF_N, _OFF_M, _OFF_MS, _OFF_DU, _OFF_DL = 8, 12, 16, 32, 40
+    _OFF_V, _OFF_REUSE, _OFF_SETTINGS = 56, 168, 224
     _WORKSPACE_BYTES = 4096  # sizeof(DAQPWorkspace) is 328 in 0.11; zeroed spare room
 
     def __init__(self, H, f, A, bupper, blower, max_iterations=None):

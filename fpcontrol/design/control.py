@@ -43,7 +43,7 @@ Schema (all sub-tables optional)::
     solver = "rti"                   # "rti" (real-time iteration SQP) or "ipopt"
     integrator_steps = 1             # RK4 steps per sample
     max_iterations = 50
-    jit = true                       # compile the RTI stage function to C (cached; default: where a C compiler exists)
+    jit = true                       # RTI stage function compiled to C (cached; default: with a C compiler)
 
     [control.reference]
     offset_mm = [0.0, 0.0, 1.0]      # commanded offset of the centre of mass from equilibrium
