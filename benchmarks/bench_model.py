@@ -393,6 +393,72 @@ def _bench_design(label: str, iface: Interface, quick: bool, magpy, casadi_ok) -
     return rows
 
 
+def _per(t: dict, n: int) -> dict:
+    """A :func:`measure` result per unit of work (``n`` units per call)."""
+    return {**t, "median": t["median"] / n, "spread": t["spread"] / n}
+
+
+def _cpu_seconds(fn, repeats: int) -> float:
+    """Least process CPU time of ``repeats`` calls of ``fn`` (all threads), s."""
+    import time
+
+    best = np.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - c0)
+    return best
+
+
+def _bench_compiled_wrench(quick: bool) -> list[dict]:
+    """Issue 18: the compiled batched wrench (numba, threads over poses) on the 16x4 design
+    at 10⁴ poses, against the numpy batch (the baseline it replaces) in the same run.
+
+    The numpy batch is fed in chunks of 64 poses, its best size here: one call on 10⁴ poses
+    builds (10⁴, 2048, 3) temporaries and took 114 s on this machine (memory bound). It is
+    timed on 2048 poses; the row is per pose. Besides the wall-clock medians, the row keeps
+    the CPU time per pose of each side (``*_cpu_s_per_pose``, least of a few calls, every
+    thread counted): on the shared, loaded machine the wall clock of a 2-thread kernel
+    mostly measures the other users, the CPU time the work."""
+    from fpcontrol.plant import compiled
+
+    iface = array16x4_interface()
+    N = 8 if quick else 10_000
+    n_np = 8 if quick else 2048
+    X = _states(iface, N, seed=4)
+    Rb, Qb = np.ascontiguousarray(X[:, 0:3]), np.ascontiguousarray(X[:, 6:10])
+    pairs = _pairs_per_state(iface)
+    m = min(N, 50)
+    F_ref = _force_reference(LoopModel(iface, dtype=np.longdouble), X[:m])
+    common = {"design": "16x4", "magnets": iface.n_magnets, "superconductors": iface.n_superconductors,
+              "batch": N, "numpy_poses_timed": n_np, "numpy_chunk": 64,
+              "error_kind": "max |difference| / max |reference|",
+              "error_reference": "closed-form image model, plain loop in numpy.longdouble, first 50 poses"}
+    compiled.wrench_batch(iface, Rb[:2], Qb[:2])  # load the cached machine code, untimed
+    threads = int(compiled.jit().numba.get_num_threads())
+
+    def numpy_chunks():
+        for k in range(0, n_np, 64):
+            iface.wrench(Rb[k:k + 64], Qb[k:k + 64])
+
+    fns = {"compiled": lambda: compiled.wrench_batch(iface, Rb, Qb), "numpy": numpy_chunks}
+    t = measure_interleaved(fns, {"compiled": 3 if quick else 9, "numpy": 3}, {"compiled": 1, "numpy": 0},
+                            min_sample_s=0.002 if quick else 0.05)
+    cpu_c = _cpu_seconds(fns["compiled"], 3) / N
+    cpu_n = _cpu_seconds(numpy_chunks, 1 if not quick else 2) / n_np
+    err_c = relative_error(compiled.wrench_batch(iface, Rb[:m], Qb[:m])[0], F_ref)
+    err_n = relative_error(iface.wrench(Rb[:m], Qb[:m])[0], F_ref)
+    r = row("model.wrench.batch10k.16x4.compiled.vs_numpy", "s/pose", _per(t["compiled"], N),
+            "fpcontrol Interface.wrench, numpy batches of 64 (baseline before issue 18)",
+            _per(t["numpy"], n_np),
+            ours_label=f"compiled (numba, {threads} threads over poses)", ours_error=err_c, peer_error=err_n,
+            work=pairs, work_unit="pair interactions", threads=threads,
+            ours_cpu_s_per_pose=cpu_c, peer_cpu_s_per_pose=cpu_n,
+            ours_pairs_per_cpu_second=pairs / cpu_c, peer_pairs_per_cpu_second=pairs / cpu_n, **common)
+    r["ours_throughput_per_core"] = r["ours_throughput"] / threads
+    return [r]
+
+
 def run(quick: bool) -> list[dict]:
     """Rows for the image model; ``quick`` uses tiny batches and few repeats."""
     magpy = optional_import("magpylib")
@@ -400,6 +466,7 @@ def run(quick: bool) -> list[dict]:
     rows = []
     for label, build in (("1x1", table1_interface), ("16x4", array16x4_interface)):
         rows += _bench_design(label, build(), quick, magpy, bool(casadi))
+    rows += _bench_compiled_wrench(quick)
     return rows
 
 

@@ -7,11 +7,19 @@ Problem
     ``[uncertainty]``: per-run perturbed magnet moment, field-cooling height, mass, inertia,
     superconductor tilt, initial offset, disturbances and sensor noise.
 Ours
-    ``fpcontrol.verify.simulate_batch``: every run's perturbed interface stacked into one
-    batched evaluation of the image model (``stack_interfaces``), fixed-step RK4 (one step
-    per 1 ms sample) vectorized over runs, the LQR law batched, metrics accumulated on the
-    fly, split over the machine's two cores (fork). Timed once for the whole batch (a run of
-    1000 takes seconds); the row is seconds per run.
+    ``fpcontrol.verify.simulate_batch`` with ``kernel="compiled"`` (issue 18): one fused
+    numba kernel per sample block (measurement, LQR law, delay, saturation, fixed-step RK4
+    on the compiled image model, metrics), one run per thread on the machine's two cores;
+    the machine code comes from the on-disk cache (loaded untimed on a 2-run batch first).
+    Besides the wall clock, ``ours_cpu_s`` / ``baseline_cpu_s`` keep the process CPU time
+    of each batch (all threads): on the shared machine the wall clock includes the waits
+    for the cores other users hold.
+Baseline (the code before issue 18)
+    The same call with ``kernel="numpy"``: every run's perturbed interface stacked into one
+    batched numpy evaluation (``stack_interfaces``), RK4 vectorized over runs. Row
+    ``...compiled.vs_numpy_kernel``; its ``max_state_difference`` is the largest difference
+    of the two kernels' final states over all runs and states (the issue's 1e-12; the test
+    ``tests/test_compiled.py`` holds it on every shipped design).
 Peer
     The straightforward loop: one run at a time, for each sample the LQR law in numpy and
     ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8, atol 1e-12) over the ZOH interval on
@@ -59,6 +67,12 @@ def _peer_run(itf, plant, K, x0, dist_f, n_steps, dt, limits):
     return x
 
 
+def _peak_rss_mib() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
 def run(quick: bool) -> list[dict]:
     design = load_design(DESIGN)
     cs = synthesize(design, mpc=False, nmpc=False)
@@ -72,9 +86,15 @@ def run(quick: bool) -> list[dict]:
     items, x0, fd, td, noise = sample_runs(design.interface, plant.equilibrium, unc, req, n_runs, seed=1)
     # disturbance torque and noise off on both sides so that the peer computes the same runs
     kw = dict(duration=duration, delay_samples=1, disturbance_force=fd, reference=None)
-    t0 = time.perf_counter()
-    batch = simulate_batch(items, plant, ctrl, x0, **kw)
-    ours_s = time.perf_counter() - t0
+    simulate_batch(items[:2], plant, ctrl, x0[:2], **{**kw, "disturbance_force": fd[:2]}, kernel="compiled")
+    t0, c0 = time.perf_counter(), time.process_time()
+    batch = simulate_batch(items, plant, ctrl, x0, **kw, kernel="compiled")
+    ours_s, ours_cpu = time.perf_counter() - t0, time.process_time() - c0
+    rss_compiled = _peak_rss_mib()
+    t0, c0 = time.perf_counter(), time.process_time()
+    base = simulate_batch(items, plant, ctrl, x0, **kw, kernel="numpy")
+    base_s, base_cpu = time.perf_counter() - t0, time.process_time() - c0
+    same = float(np.abs(batch.final_state - base.final_state).max())
     limits = design.interface.input_limits
     peer_final, peer_times = [], []
     for i in range(n_peer):
@@ -91,14 +111,26 @@ def run(quick: bool) -> list[dict]:
     ours = {"median": ours_s / n_runs, "spread": 0.0, "repeats": 1, "spread_kind": "iqr"}
     peer = {"median": float(np.median(peer_times)), "spread": float(np.ptp(peer_times)),
             "repeats": n_peer}
-    return [row(
+    common = dict(runs=n_runs, duration_s=duration, sample_time_s=dt, max_state_difference=same,
+                  peak_rss_mib=rss_compiled,
+                  peak_rss_note="peak RSS of the benchmark process after the compiled batch (ru_maxrss)")
+    base_row = row(
+        f"montecarlo.lqr.table1.{n_runs}x{duration:g}s.compiled.vs_numpy_kernel", "s/run",
+        {"median": ours_s / n_runs, "spread": 0.0, "repeats": 1, "spread_kind": "iqr"},
+        "fpcontrol simulate_batch(kernel='numpy'), the batched numpy RK4 (baseline before issue 18)",
+        {"median": base_s / n_runs, "spread": 0.0, "repeats": 1},
+        ours_label=f"simulate_batch ({batch.integrator})", work=n_steps, work_unit="samples",
+        ours_total_s=ours_s, baseline_total_s=base_s, ours_cpu_s=ours_cpu, baseline_cpu_s=base_cpu,
+        **common,
+        note="one timed batch each, same process; equality: max |final state compiled - numpy|")
+    return [base_row, row(
         f"montecarlo.lqr.table1.{n_runs}x{duration:g}s.batched.vs_solve_ivp_loop", "s/run", ours, PEER,
         peer, ours_label=f"simulate_batch ({batch.integrator})", ours_error=ours_err,
         peer_error=peer_err, work=n_steps, work_unit="samples",
         error_reference="DOP853 per ZOH interval, rtol 1e-10 (simulate_closed_loop); final position, "
                         "max over the peer's runs, relative to the initial offset",
         error_kind="relative",
-        runs=n_runs, duration_s=duration, sample_time_s=dt, ours_total_s=ours_s,
+        ours_total_s=ours_s, **common,
         peer_runs_timed=n_peer, lost_pinning_runs=int(sum(m.lost_pinning for m in batch.metrics)),
         note="peer spread is the range of its few runs; ours is one timed batch",
     )]
