@@ -172,6 +172,10 @@ def _bench(dt, quick):
     ours = {s: build_mpc(plant, MPCSettings(horizon=HORIZON, solver=s, min_gap=MIN_GAP_M), weights,
                          interface=design.interface)
             for s in ("osqp", "daqp")}
+    # the DAQP step before issue 18: daqp.Model updated with the whole f and bounds each step
+    baseline = build_mpc(plant, MPCSettings(horizon=HORIZON, solver="daqp", min_gap=MIN_GAP_M), weights,
+                         interface=design.interface)
+    baseline._backend.use_c_interface = False
     cp = optional_import("cvxpy")
     clar = optional_import("clarabel")
     osqp = optional_import("osqp")
@@ -198,6 +202,10 @@ def _bench(dt, quick):
     if "clarabel" in peers:
         errors["clarabel"] = 0.0
     sides = {f"ours_{s}": (m.reset, m.step) for s, m in ours.items()}
+    if "daqp" in ours:
+        sides["baseline_daqp"] = (baseline.reset, baseline.step)
+        errors["baseline_daqp"] = err(lambda x: baseline.step(x).u)
+        baseline.reset()
     for k, (reset, f) in peers.items():
         sides[k] = (reset, f)
     t = _time_passes(sides, xs, 1 if quick else 5)
@@ -217,7 +225,68 @@ def _bench(dt, quick):
                 error_kind="max over the run of |u - u_ref| / (2 limit)",
                 sample_time_s=dt, horizon=HORIZON, steps=steps,
             ))
+    if "daqp" in ours:
+        m = ours["daqp"]
+        split = _split(m, xs, 1 if quick else 5)
+        rows.append(row(
+            f"mpc.step.{label}.daqp.vs_daqp_model", "s/call", t["ours_daqp"],
+            "fpcontrol LinearMPC.step, daqp.Model updated each step (baseline before issue 18)",
+            t["baseline_daqp"], ours_label=f"LinearMPC.step, solver='daqp' ({m._backend.path})",
+            ours_error=errors.get("ours_daqp"), peer_error=errors.get("baseline_daqp"),
+            error_reference="cvxpy+Clarabel first input (tol 1e-10)",
+            error_kind="max over the run of |u - u_ref| / (2 limit)",
+            sample_time_s=dt, horizon=HORIZON, steps=steps, **split,
+            split_note="medians over the run's steps: DAQP's solve (the C call), the update of v "
+                       "and d (rest of the backend's solve), the rest of LinearMPC.step (reduce, "
+                       "target, result)",
+        ))
     return rows
+
+
+def _split(mpc, xs, passes):
+    """Median step, update and solve times of ``mpc`` (DAQP on its C interface) over ``xs``:
+    the backend's solve and DAQP's C call are wrapped in timers; the first step of a pass
+    (set-up) is left out."""
+    import time
+
+    be = mpc._backend
+    inner = be.solve
+    clock = {}
+
+    def timed_backend(*a, **k):
+        t0 = time.perf_counter()
+        out = inner(*a, **k)
+        clock["backend"] = time.perf_counter() - t0
+        return out
+
+    def wrap(raw):
+        def timed_solve(*a):
+            t0 = time.perf_counter()
+            raw(*a)
+            clock["solve"] = time.perf_counter() - t0
+        return timed_solve
+
+    rows = []
+    be.solve = timed_backend
+    try:
+        for _ in range(passes):
+            mpc.reset()
+            for x in xs:
+                clock.clear()
+                t0 = time.perf_counter()
+                mpc.step(x)
+                step = time.perf_counter() - t0
+                if "solve" in clock:
+                    rows.append((step, clock["backend"], clock["solve"]))
+                elif be._low is not None:
+                    be._low._solve = wrap(be._low._solve)
+    finally:
+        be.solve = inner
+    if not rows:
+        return {"split_note_missing": "DAQP's C interface not used: no split"}
+    st, bk, so = (np.asarray(c) for c in zip(*rows, strict=True))
+    return {"split_step_s": float(np.median(st)), "split_solve_s": float(np.median(so)),
+            "split_update_s": float(np.median(bk - so)), "split_rest_s": float(np.median(st - bk))}
 
 
 def run(quick: bool) -> list[dict]:

@@ -511,6 +511,9 @@ class DAQPBackend:
         self._low = None
         self._affine_ok = False
         self._base = (None, None, None, None)
+        #: Whether to call DAQP through :class:`DAQPLowLevel` where it may be used (False:
+        #: always ``daqp.Model``, the path before issue 18, kept for the benchmarks).
+        self.use_c_interface = True
         #: How DAQP is called: ``"C interface, affine update"``, ``"C interface"``
         #: (DAQPLowLevel) or ``"daqp.Model"``.
         self.path = "unset"
@@ -608,6 +611,8 @@ class DAQPBackend:
         self._first_result = ref
         self._affine_ok = False
         ok, why = low_level_available()
+        if ok and not self.use_c_interface:
+            ok, why = False, "use_c_interface is False"
         if not ok:
             self.path, self.path_note = "daqp.Model", why
             return
