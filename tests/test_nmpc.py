@@ -251,7 +251,7 @@ def test_gap_constraint_holds_a_reference_that_violates_it(table1):
 
 
 def _jit_pair(table1, dx):
-    plain = build_nmpc(table1, NMPCSettings(horizon=20), None)
+    plain = build_nmpc(table1, NMPCSettings(horizon=20, jit=False), None)
     fast = build_nmpc(table1, NMPCSettings(horizon=20, jit=True), None)
     assert fast.jit_status == "pending"  # compiled at the first step, not at synthesis
     return plain.step(dx), fast.step(dx), fast
@@ -265,6 +265,37 @@ def test_jit_stage_function_gives_the_same_input(table1):
     span = 2 * fast.input_limits
     # the same expressions compiled to C: agreement to round-off of the converged SQP
     np.testing.assert_allclose(b.u / span, a.u / span, atol=1e-9)
+    # compiled once per content: a second controller of the same design loads the library
+    again = build_nmpc(table1, NMPCSettings(horizon=20, jit=True), None)
+    c = again.step(dx)
+    assert again.jit_status == "compiled" and "loaded from the compiled-code cache" in c.info["jit_note"]
+    np.testing.assert_array_equal(c.u, b.u)  # the same library on the same data
+
+
+def test_jit_is_the_default_with_a_compiler_and_flies_the_same_loop(table1):
+    """``jit`` omitted: compiled where a C compiler exists (issue 18); ten RTI steps of a
+    closed loop on the linear prediction give the interpreted controller's inputs."""
+    from fpcontrol.controllers._jit import c_compiler
+    from fpcontrol.controllers.nmpc import _JIT_COMPILER
+
+    fast = build_nmpc(table1, NMPCSettings(horizon=20), None)
+    plain = build_nmpc(table1, NMPCSettings(horizon=20, jit=False), None)
+    assert fast.jit == (c_compiler(_JIT_COMPILER) is not None)
+    dx = np.zeros(12)
+    dx[[0, 2, 6]] = [3e-4, 5e-4, 2e-3]
+    span = 2 * fast.input_limits
+    A, B = np.asarray(table1_plant_discrete(table1).A), np.asarray(table1_plant_discrete(table1).B)
+    for _ in range(10):
+        a, b = plain.step(dx), fast.step(dx)
+        # same expressions in C: round-off of the SQP's linearization, relative to the range
+        np.testing.assert_allclose(b.u / span, a.u / span, atol=1e-9)
+        dx = A @ dx + B @ a.u
+
+
+def table1_plant_discrete(design):
+    import fpcontrol as fp
+
+    return fp.linearize(design, sample_time=design.sample_time).discrete
 
 
 def test_jit_without_a_compiler_falls_back_visibly(table1, monkeypatch):
@@ -274,6 +305,7 @@ def test_jit_without_a_compiler_falls_back_visibly(table1, monkeypatch):
     dx = np.zeros(12)
     dx[2] = 2e-4
     a, b, fast = _jit_pair(table1, dx)
+    assert build_nmpc(table1, NMPCSettings(horizon=20), None).jit is False  # no compiler: not the default
     assert fast.jit_status == "fallback" and b.info["jit"] == "fallback"
     assert "JIT compilation failed" in b.info["jit_note"]
     assert b.status is SolveStatus.SOLVED and not b.fallback
