@@ -163,7 +163,56 @@ def run(quick: bool) -> list[dict]:
             peer_formulation="discrete-time do-mpc model = fpcontrol RK4 Function; multiple "
                              "shooting; IPOPT",
         ))
-    return rows
+    return rows + _jit_rows(quick)
+
+
+CUBESAT = DESIGN.parent / "cubesat_docking.toml"
+
+
+def _jit_rows(quick: bool) -> list[dict]:
+    """Issue 18: the RTI step with the stage function compiled to C (loaded from the
+    on-disk cache; the first controller of a design in a fresh cache compiles it) against
+    the interpreted CasADi stage function (the default before issue 18), Table I and
+    cubesat, horizon 20, each design's own ``[control.mpc]`` constraints; both controllers
+    step through the same closed-loop states, interleaved."""
+    from dataclasses import replace
+
+    out = []
+    # quick (the test suite): Table I only; the cubesat stage function takes minutes to
+    # compile on the loaded 2-core machine when the cache is cold
+    for label, path in (("table1", DESIGN),) + (() if quick else (("cubesat", CUBESAT),)):
+        design = load_design(path)
+        base = design.control.nmpc or NMPCSettings()
+        horizon = 5 if quick else 20
+        n_steps = 6 if quick else 60
+        mk = {jit: build_nmpc(design, replace(base, horizon=horizon, solver="rti", jit=jit), None)
+              for jit in (True, False)}
+        t0 = time.perf_counter()
+        states = _trajectory(design, mk[True], n_steps)
+        first_s = time.perf_counter() - t0
+        span = 2.0 * design.interface.input_limits
+        times = {True: [], False: []}
+        err = 0.0
+        for c in mk.values():
+            c.reset()
+        for x in states:
+            us = {}
+            for jit, c in mk.items():
+                t0 = time.perf_counter()
+                us[jit] = c.step(x).u
+                times[jit].append(time.perf_counter() - t0)
+            err = max(err, float(np.max(np.abs(us[True] - us[False]) / span)))
+        out.append(row(
+            f"nmpc.step.{label}.h{horizon}.rti_jit.vs_interpreted", "s/step", _summary(times[True][1:]),
+            "fpcontrol RTI with the interpreted CasADi stage function (baseline before issue 18)",
+            _summary(times[False][1:]),
+            ours_label=f"fpcontrol RTI, stage function in C ({mk[True].jit_status})",
+            ours_error=err, peer_error=0.0, error_reference="the interpreted controller's input, same state",
+            error_kind="max |u - u_ref| / input range over the steps", horizon=horizon,
+            steps=len(states) - 1, sample_time_s=design.sample_time, jit_note=mk[True]._stage_jit_note,
+            trajectory_with_first_step_s=first_s,
+        ))
+    return out
 
 
 def _tight_ipopt(ctrl):
