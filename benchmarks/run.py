@@ -36,10 +36,12 @@ PACKAGES = ("fpcontrol", "numpy", "scipy", "control", "slycot", "casadi", "osqp"
 
 
 def discover(only: str | None = None) -> list[Path]:
-    """``bench_*.py`` files beside this script, sorted; ``only`` filters by substring."""
+    """``bench_*.py`` files beside this script, sorted; ``only`` filters by substring (several
+    substrings separated by commas: a module matching any of them)."""
     files = sorted(HERE.glob("bench_*.py"))
     if only:
-        files = [f for f in files if only in f.stem]
+        keys = [k.strip() for k in only.split(",") if k.strip()]
+        files = [f for f in files if any(k in f.stem for k in keys)]
     return files
 
 
@@ -218,6 +220,7 @@ def render_markdown(doc: dict) -> str:
         lines += ["", "## Failures", ""]
         for f in doc["failures"]:
             lines.append(f"- `{f['module']}`: {f['error']}")
+    lines += _targets(doc)
     for mod in doc["modules"]:
         mod_rows = [r for r in doc["rows"] if r.get("module") == mod["module"]]
         lines += ["", f"## `{mod['module']}` — {mod['doc']}", "",
@@ -253,6 +256,56 @@ def render_markdown(doc: dict) -> str:
     return "\n".join(lines)
 
 
+#: Issue 18's targets: (workload, row name, key of our figure, its unit, target, key of the
+#: baseline figure). Figures are read from the rows of this run; absent rows are skipped.
+TARGETS = (
+    ("1000-run nonlinear LQR Monte Carlo, Table I, 2 s at 1 kHz (wall, s)",
+     "montecarlo.lqr.table1.1000x2s.compiled.vs_numpy_kernel", "ours_total_s", "baseline_total_s", 1.0, "<="),
+    ("same, process CPU time (s, both cores)",
+     "montecarlo.lqr.table1.1000x2s.compiled.vs_numpy_kernel", "ours_cpu_s", "baseline_cpu_s", 2.0, "<="),
+    ("batched wrench 16x4, 1e4 poses (pairs per CPU-second)",
+     "model.wrench.batch10k.16x4.compiled.vs_numpy", "ours_pairs_per_cpu_second",
+     "peer_pairs_per_cpu_second", 5e7, ">="),
+    ("batched wrench 16x4, 1e4 poses (pairs/s per thread, wall)",
+     "model.wrench.batch10k.16x4.compiled.vs_numpy", "ours_throughput_per_core", "peer_throughput", 5e7,
+     ">="),
+    ("linear MPC step, DAQP, Table I, N 20, Ts 5 ms (s)",
+     "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<="),
+    ("linear MPC step, DAQP, Table I, N 20, Ts 1 ms (s)",
+     "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<="),
+    ("NMPC RTI step, Table I, N 20 (s)",
+     "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 2e-3, "<="),
+    ("NMPC RTI step, cubesat, N 20 (s)",
+     "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 5e-3, "<="),
+)
+
+
+def _targets(doc: dict) -> list[str]:
+    """The issue-18 target table of the rows present in this run."""
+    by_name = {r["name"]: r for r in doc["rows"]}
+    out = []
+    for what, name, key, base_key, target, sense in TARGETS:
+        r = by_name.get(name)
+        if r is None or r.get(key) is None:
+            continue
+        v, b = float(r[key]), r.get(base_key)
+        met = v <= target if sense == "<=" else v >= target
+        by = v / target if sense == "<=" else target / v
+        verdict = "met" if met else f"missed by {by:.2g}x"
+        base = "—" if b is None else f"{float(b):.3g}"
+        out.append(f"| {what} | {base} | {v:.3g} | {sense} {target:.3g} | {verdict} | `{name}` |")
+    if not out:
+        return []
+    m = doc["machine"]
+    return ["", "## Targets of issue 18", "",
+            f"Load average at start / end of this run: {m.get('load_average_start')} / "
+            f"{m.get('load_average_end')} on {m['cpu_count']} cores (a shared machine: wall-clock "
+            "figures include waiting for cores other users hold).", "",
+            "| workload | baseline (code before) | now | target | verdict | row |",
+            "|---|---|---|---|---|---|",
+            *out]
+
+
 def write(doc: dict, out: Path) -> tuple[Path, Path]:
     out.mkdir(parents=True, exist_ok=True)
     js, md = out / "results.json", out / "RESULTS.md"
@@ -264,7 +317,8 @@ def write(doc: dict, out: Path) -> tuple[Path, Path]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smallest sizes and few repeats")
-    ap.add_argument("--only", help="run only bench_*.py modules whose name contains this")
+    ap.add_argument("--only", help="run only bench_*.py modules whose name contains this "
+                                   "(comma-separated: any of these)")
     ap.add_argument("--out", type=Path, default=HERE,
                     help="folder for results.json and RESULTS.md (default: benchmarks/)")
     args = ap.parse_args(argv)
