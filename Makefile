@@ -27,12 +27,12 @@ bench: $(STAMP)
 	$(PY) benchmarks/run.py
 
 # Design reports: reports/<design>/report.html and report.pdf for every design in designs/.
-# REPORT_RUNS sets the Monte Carlo runs per design.
+# REPORT_RUNS sets the Monte Carlo runs per design; REPORT_JOBS how many designs run at once
+# (default: one per core). Fails when any report fails.
 REPORT_RUNS ?= 100
+REPORT_JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 report: $(STAMP)
-	@for d in designs/*.toml; do \
-		$(VENV)/bin/fpcontrol report "$$d" --runs $(REPORT_RUNS) || exit 1; \
-	done
+	@ls designs/*.toml | xargs -P $(REPORT_JOBS) -I{} $(VENV)/bin/fpcontrol report {} --runs $(REPORT_RUNS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
