@@ -81,9 +81,20 @@ def _flown(design_path, controller, kernel, n=4, duration=0.25):
                           min_gap_required=req.min_gap, trace_every=7, kernel=kernel)
 
 
+#: Shipped designs the compiled kernel does not fly yet, and the reason it must give.
+NOT_COMPILED = {"cubesat_free_target": "coils fixed in the superconductors' frame"}
+
+
 @pytest.mark.parametrize("controller", ["dlqr", "dlqi"])
 @pytest.mark.parametrize("design_path", DESIGNS, ids=[p.stem for p in DESIGNS])
 def test_fused_kernel_equals_the_numpy_loop(design_path, controller):
+    if design_path.stem in NOT_COMPILED:
+        why = NOT_COMPILED[design_path.stem]
+        with pytest.raises(SimulationError, match=f"kernel = 'compiled' cannot run: .*{why}"):
+            _flown(design_path, controller, "compiled", n=1, duration=0.02)
+        auto = _flown(design_path, controller, "auto", n=1, duration=0.02)
+        assert auto.kernel == "numpy" and why in auto.integrator  # visible, never silent
+        return
     ref = _flown(design_path, controller, "numpy")
     got = _flown(design_path, controller, "compiled")
     assert ref.kernel == "numpy" and got.kernel == "compiled"
