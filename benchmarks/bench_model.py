@@ -466,7 +466,6 @@ def run(quick: bool) -> list[dict]:
     rows = []
     for label, build in (("1x1", table1_interface), ("16x4", array16x4_interface)):
         rows += _bench_design(label, build(), quick, magpy, bool(casadi))
-    rows += _bench_compiled_wrench(quick)
     return rows
 
 
