@@ -758,7 +758,9 @@ class LinearMPC:
         if ok:
             nu = res.solution
             u = (nu[:p.n_inputs] + uh_ss) * p.input_scale
-            u = np.clip(u, -p.input_limits, p.input_limits)  # round-off at an active bound
+            lim = p.input_limits
+            # round-off at an active bound (np.clip's dispatch costs more than the QP's update)
+            u = np.minimum(np.maximum(u, -lim, out=u), lim, out=u)
             self.last_solution = {"nu": nu, "xi0": xi0, "target": ss}
         else:
             u = np.clip(ss.u - p.K @ (x - ss.x), -p.input_limits, p.input_limits)
