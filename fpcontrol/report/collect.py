@@ -34,6 +34,7 @@ from ..plant import find_equilibrium, linearize, modal_analysis, validity_envelo
 from ..plant.twobody import find_two_body_equilibrium
 from ..verify.gate import requirements_of, uncertainty_of, verify_design
 from ..verify.target import target_motion
+from .c_export import c_export_rows
 
 __all__ = [
     "Unavailable",
@@ -753,6 +754,7 @@ def _downstream_of(verdict, design: Design) -> dict:
 def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campaign=None) -> None:
     """Controllers, then the verification stage once (what ``fpcontrol verify`` runs)."""
     design = data.design
+    data.extra["c_export"] = c_export_rows(design.name)
     data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
                               data.plant)
     data.verification = _after((data.controllers,), "closed-loop verification", _verify,
