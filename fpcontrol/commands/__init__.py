@@ -9,10 +9,12 @@ COMMANDS = [
     "linearize",
     "modes",
     "design",
+    "export",
     "report",
     "verify",
     "check",
     "sweep",
     "init",
     "completion",
+    "schema",
 ]

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..design.control import MPCSettings, NMPCSettings
 from ..errors import DesignError, ModelError
 from ..plant.backends import CASADI
@@ -391,6 +392,7 @@ def _from_problem(attr: str, doc: str) -> property:
     return property(lambda self: getattr(self.problem, attr), doc=doc)
 
 
+@displayed
 class NonlinearMPC:
     """Nonlinear MPC of a flux-pinned body on the full image model: an :class:`NMPCProblem`
     solved each sample by the real-time iteration or IPOPT.
@@ -960,13 +962,8 @@ class NonlinearMPC:
         key = x_ref.tobytes()
         if self._ref_key == key:
             return self._u_ref
-        import casadi as ca
-
         if not hasattr(self, "_acc_fun"):
-            xs = ca.SX.sym("x", _N_X)
-            us = ca.SX.sym("u", self._nu)
-            acc = dynamics_function(self.interface)(xs, us)[[3, 4, 5, 10, 11, 12]]
-            self._acc_fun = ca.Function("fpcontrol_nmpc_hold", [xs, us], [acc, ca.jacobian(acc, us)])
+            self._acc_fun = self.hold_function()
         xr = x_ref.copy()
         xr[3:6] = 0.0
         xr[10:13] = 0.0
@@ -980,9 +977,27 @@ class NonlinearMPC:
         self._ref_key, self._u_ref = key, u
         return u
 
-    def __repr__(self) -> str:
-        return (f"NonlinearMPC(horizon {self.horizon}, sample time {self.sample_time:g} s, "
-                f"solver {self.solver!r}, {self._nu} input(s))")
+    def hold_function(self):
+        """``casadi.Function('fpcontrol_nmpc_hold', [x (13), u], [acc (6), J (6, m)])``.
+
+        The translational and angular accelerations of the image model at ``(x, u)`` and
+        their Jacobian in ``u``: the Gauss–Newton step of the reference input (the inputs
+        that hold the body at rest at the reference pose). Also what the C export
+        generates for the same step.
+        """
+        import casadi as ca
+
+        xs = ca.SX.sym("x", _N_X)
+        us = ca.SX.sym("u", self._nu)
+        acc = dynamics_function(self.interface)(xs, us)[[3, 4, 5, 10, 11, 12]]
+        return ca.Function("fpcontrol_nmpc_hold", [xs, us], [acc, ca.jacobian(acc, us)])
+
+    def _display(self):
+        return Display("NonlinearMPC", [f"horizon {self.horizon}", f"Ts {self.sample_time:g} s",
+                                        f"solver {self.solver}", f"{self._nu} input(s)"], [
+            ("horizon", self.horizon), ("sample time (s)", self.sample_time),
+            ("solver", self.solver), ("inputs", self._nu),
+        ])
 
 
 # ---------------------------------------------------------------------------- builder
