@@ -149,18 +149,22 @@ def _time_passes(sides, xs, passes):
     import time
 
     samples = {k: [] for k in sides}
+    cpu = {k: [] for k in sides}
     for _ in range(passes):
         for k, (reset, fn) in sides.items():
             reset()
             for x in xs:
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 fn(x)
                 samples[k].append(time.perf_counter() - t0)
+                cpu[k].append(time.thread_time() - c0)
     out = {}
     for k, v in samples.items():
         q = statistics.quantiles(v, n=4, method="inclusive")
         out[k] = {"median": statistics.median(v), "spread": q[2] - q[0], "spread_kind": "iqr",
-                  "min": min(v), "max": max(v), "repeats": len(v), "number": 1}
+                  "min": min(v), "max": max(v), "repeats": len(v), "number": 1,
+                  "cpu_median": statistics.median(cpu[k])}
     return out
 
 
@@ -236,6 +240,10 @@ def _bench(dt, quick):
             error_reference="cvxpy+Clarabel first input (tol 1e-10)",
             error_kind="max over the run of |u - u_ref| / (2 limit)",
             sample_time_s=dt, horizon=HORIZON, steps=steps, **split,
+            # CPU time of the stepping thread (time.thread_time): the work of a step without
+            # the waits for a core that the wall clock of a loaded machine includes
+            ours_cpu_median_s=t["ours_daqp"]["cpu_median"],
+            peer_cpu_median_s=t["baseline_daqp"]["cpu_median"],
             split_note="medians over the run's steps: DAQP's solve (the C call), the update of v "
                        "and d (rest of the backend's solve), the rest of LinearMPC.step (reduce, "
                        "target, result)",

@@ -192,15 +192,18 @@ def _jit_rows(quick: bool) -> list[dict]:
         first_s = time.perf_counter() - t0
         span = 2.0 * design.interface.input_limits
         times = {True: [], False: []}
+        cpu = {True: [], False: []}  # CPU time of this thread (time.thread_time): no waits
         err = 0.0
         for c in mk.values():
             c.reset()
         for x in states:
             us = {}
             for jit, c in mk.items():
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 us[jit] = c.step(x).u
                 times[jit].append(time.perf_counter() - t0)
+                cpu[jit].append(time.thread_time() - c0)
             err = max(err, float(np.max(np.abs(us[True] - us[False]) / span)))
         out.append(row(
             f"nmpc.step.{label}.h{horizon}.rti_jit.vs_interpreted", "s/step", _summary(times[True][1:]),
@@ -211,6 +214,10 @@ def _jit_rows(quick: bool) -> list[dict]:
             error_kind="max |u - u_ref| / input range over the steps", horizon=horizon,
             steps=len(states) - 1, sample_time_s=design.sample_time, jit_note=mk[True]._stage_jit_note,
             trajectory_with_first_step_s=first_s,
+            # the stepping thread's CPU time per warm step: the work without the waits for a
+            # core that the wall clock of a loaded machine includes
+            ours_cpu_median_s=_summary(cpu[True][1:])["median"],
+            peer_cpu_median_s=_summary(cpu[False][1:])["median"],
         ))
     return out
 

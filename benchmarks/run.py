@@ -283,10 +283,20 @@ TARGETS = (
      "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<="),
     ("linear MPC step, DAQP, Table I, N 20, Ts 1 ms (s)",
      "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<="),
+    ("same, Ts 5 ms, CPU time of the stepping thread (s)",
+     "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model", "ours_cpu_median_s", "peer_cpu_median_s", 30e-6,
+     "<="),
+    ("same, Ts 1 ms, CPU time of the stepping thread (s)",
+     "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_cpu_median_s", "peer_cpu_median_s", 30e-6,
+     "<="),
     ("NMPC RTI step, Table I, N 20 (s)",
      "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 2e-3, "<="),
+    ("same, CPU time of the stepping thread (s)",
+     "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_cpu_median_s", "peer_cpu_median_s", 2e-3, "<="),
     ("NMPC RTI step, cubesat, N 20 (s)",
      "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 5e-3, "<="),
+    ("same, CPU time of the stepping thread (s)",
+     "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_cpu_median_s", "peer_cpu_median_s", 5e-3, "<="),
 )
 
 
