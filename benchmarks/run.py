@@ -303,11 +303,14 @@ TARGETS = (
 def _targets(doc: dict) -> list[str]:
     """The issue-18 target table of the rows present in this run."""
     by_name = {r["name"]: r for r in doc["rows"]}
-    out = []
+    out, runs = [], set()
     for what, name, key, base_key, target, sense in TARGETS:
         r = by_name.get(name)
         if r is None or r.get(key) is None:
             continue
+        if "run_generated_utc" in r:  # merged from a separate --only run: its own load
+            runs.add((r["run_generated_utc"], r.get("run_commit"), str(r.get("run_load_average_start")),
+                      str(r.get("run_load_average_end"))))
         v, b = float(r[key]), r.get(base_key)
         met = v <= target if sense == "<=" else v >= target
         by = v / target if sense == "<=" else target / v
@@ -317,10 +320,16 @@ def _targets(doc: dict) -> list[str]:
     if not out:
         return []
     m = doc["machine"]
+    if runs:
+        where = "; ".join(f"run {t} (commit {c}): load average {a} / {b} at start / end"
+                          for t, c, a, b in sorted(runs))
+        load = f"Rows of a separate `--only` run: {where}, on {m['cpu_count']} cores"
+    else:
+        load = (f"Load average at start / end of this run: {m.get('load_average_start')} / "
+                f"{m.get('load_average_end')} on {m['cpu_count']} cores")
     return ["", "## Targets of issue 18", "",
-            f"Load average at start / end of this run: {m.get('load_average_start')} / "
-            f"{m.get('load_average_end')} on {m['cpu_count']} cores (a shared machine: wall-clock "
-            "figures include waiting for cores other users hold).", "",
+            f"{load} (a shared machine: wall-clock figures include waiting for cores other users "
+            "hold).", "",
             "| workload | baseline (code before) | now | target | verdict | row |",
             "|---|---|---|---|---|---|",
             *out]
@@ -353,7 +362,11 @@ def merge(old: dict, new: dict, only: str) -> dict:
             f"{m.get('load_average_end')}; the machine record above is the main run's.)")
     names = {mod["module"] for mod in new["modules"]}
     out = dict(old)
-    out["rows"] = [r for r in old["rows"] if r.get("module") not in names] + new["rows"]
+    run = {"run_generated_utc": new["generated_utc"], "run_commit": m.get("git_commit"),
+           "run_load_average_start": m.get("load_average_start"),
+           "run_load_average_end": m.get("load_average_end")}
+    out["rows"] = [r for r in old["rows"] if r.get("module") not in names] + \
+        [dict(r, **run) for r in new["rows"]]
     mods = [mod for mod in old["modules"] if mod["module"] not in names]
     mods += [dict(mod, doc=mod["doc"] + note) for mod in new["modules"]]
     out["modules"] = mods

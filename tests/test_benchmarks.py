@@ -202,3 +202,26 @@ def test_merge_replaces_the_rows_of_the_modules_run_again():
     mods = {m["module"]: m["doc"] for m in out["modules"]}
     assert mods["bench_model"] == "bench_model"
     assert "separate `run.py --only export` run at T1, commit bbb" in mods["bench_export"]
+
+
+def test_target_table_of_merged_rows_states_their_own_run_load():
+    """Issue-18 rows merged from a separate --only run carry that run's load average into the
+    target table, not the main run's machine record (whose load may be a quiet machine's)."""
+    name = "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model"
+
+    def doc(stamp, load, rows):
+        return {"generated_utc": stamp, "quick": False, "failures": [],
+                "machine": {"git_commit": "c", "load_average_start": load, "load_average_end": load,
+                            "cpu_count": 2},
+                "modules": [{"module": "bench_mpc", "rows": len(rows), "wall_s": 1.0, "doc": "mpc"}],
+                "rows": rows}
+
+    row = {"name": name, "module": "bench_mpc", "ours_median": 4e-5, "peer_median": 6e-5}
+    old = doc("T0", [0.5, 0.5, 0.5], [])
+    new = doc("T1", [8.5, 8.0, 7.0], [row])
+    table = "\n".join(bench_run._targets(bench_run.merge(old, new, "_mpc")))
+    assert "run T1" in table and "[8.5, 8.0, 7.0]" in table
+    assert "[0.5, 0.5, 0.5]" not in table
+    assert "missed by 1.3x" in table  # 40 µs against the 30 µs target
+    # an unmerged run states its own machine record
+    assert "[8.5, 8.0, 7.0]" in "\n".join(bench_run._targets(new))
