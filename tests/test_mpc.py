@@ -297,6 +297,28 @@ def test_bad_arguments_raise_one_line_errors(table1):
         assert isinstance(e, fp.FPControlError)
 
 
+def test_state_check_of_the_step_is_exact_at_its_edges(table1):
+    """The step's finite check sums the state (one reduction): a single inf or NaN entry is
+    refused, a finite state whose sum overflows (two entries of 1e308) is not, and lists,
+    integers and a strided view give the same state as a float array."""
+    p = _mpc(table1, "daqp").problem
+    for bad in (np.inf, -np.inf, np.nan):
+        x = np.zeros(12)
+        x[7] = bad
+        with pytest.raises(MPCError, match="non-finite"):
+            p.reduce(x)
+    huge = np.zeros(12)
+    huge[:2] = 1e308  # the sum overflows to inf, every entry finite
+    with np.errstate(over="ignore"):
+        assert p.reduce(huge)[0] == 1e308
+    x = _x0()
+    np.testing.assert_array_equal(p.reduce(list(x)), x)
+    np.testing.assert_array_equal(p.reduce(np.zeros(12, dtype=int)), np.zeros(12))
+    np.testing.assert_array_equal(p.reduce(np.repeat(x, 2)[::2]), x)
+    with pytest.raises(MPCError, match="12 states"):
+        p.reduce(np.zeros((2, 12)))
+
+
 def test_build_from_settings_with_corridor_and_envelope(table1):
     t = table1
     env = fp.validity_envelope(t.design.interface)

@@ -588,12 +588,16 @@ class MPCProblem:
         MPCError
             Wrong length or non-finite entries.
         """
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.size == len(self._full_states) and x.size != self.n_states:
+        if type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 1:
+            x = np.asarray(x, dtype=float).reshape(-1)
+        n, size = self.A.shape[0], x.shape[0]
+        if size == len(self._full_states) and size != n:
             x = x[self._keep]
-        if x.size != self.n_states:
-            raise MPCError(f"x_dev has {x.size} entries; the plant has {self.n_states} states")
-        if not np.all(np.isfinite(x)):
+        elif size != n:
+            raise MPCError(f"x_dev has {size} entries; the plant has {n} states")
+        # the sum is finite exactly when every entry is, unless it overflows (|x| ~ 1e308):
+        # then the entry-wise check decides (one reduction instead of two ufunc dispatches)
+        if not math.isfinite(x.sum()) and not np.isfinite(x).all():
             raise MPCError(f"x_dev contains non-finite values: {x.tolist()}")
         return x
 
