@@ -366,7 +366,7 @@ def merge(old: dict, new: dict, only: str) -> dict:
            "run_load_average_start": m.get("load_average_start"),
            "run_load_average_end": m.get("load_average_end")}
     out["rows"] = [r for r in old["rows"] if r.get("module") not in names] + \
-        [dict(r, **run) for r in new["rows"]]
+        [{**run, **r} for r in new["rows"]]  # rows merged before keep their own run
     mods = [mod for mod in old["modules"] if mod["module"] not in names]
     mods += [dict(mod, doc=mod["doc"] + note) for mod in new["modules"]]
     out["modules"] = mods
