@@ -23,6 +23,7 @@ from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody,
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.twobody import TwoBody
 from ._toml import Table
+from .capture import CaptureSettings, check_sequence, read_capture
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
 from .target import TargetSettings, read_orbit, read_target
@@ -67,6 +68,12 @@ class Design:
     model : Interface or TwoBody
         What the nonlinear runs integrate: the interface for a fixed target, the
         :class:`~fpcontrol.plant.twobody.TwoBody` (chaser, free target, orbit) otherwise.
+        Its superconductors are field-cooled at ``[field_cooling]``: the pinned plant the
+        controllers are designed on.
+    capture : CaptureSettings or None
+        ``[capture]`` and its ``[[sequence]]``: a capture from a distance, starting at
+        ``initial_state`` with the superconductors in ``capture.thermal_states``
+        (:mod:`fpcontrol.design.capture`); None without one.
     """
 
     name: str
@@ -81,6 +88,7 @@ class Design:
     source: Path | None = None
     target: TargetSettings | None = None
     model: Interface | TwoBody | None = None
+    capture: CaptureSettings | None = None
 
     def __post_init__(self):
         if self.model is None:
@@ -174,7 +182,7 @@ _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
     "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "target",
-    "orbit",
+    "orbit", "capture", "sequence",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -409,6 +417,20 @@ def _read(data: dict, where: str) -> Design:
                               f"[control.maneuver] duration_s = {control.maneuver.duration:g}")
     unc_t = top.table("uncertainty")
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
+    cap_t = top.table("capture")
+    seq_t = top.array_of_tables("sequence")
+    capture = None
+    if cap_t is not None or seq_t:
+        if not seq_t:
+            raise DesignError(f"{where}: [capture] needs a [[sequence]] of phases (approach, cool, "
+                              "capture, hold)")
+        capture = read_capture(cap_t, seq_t, len(scs))
+        declared = ["lqr", "dlqr"] + (["lqi", "dlqi"] if control.lqi is not None else []) \
+            + (["mpc"] if control.mpc is not None else []) + (["nmpc"] if control.nmpc is not None else [])
+        check_sequence(capture, declared, where=where)
+    if requirements is not None and requirements.capture is not None and capture is None:
+        raise DesignError(f"{where}: [requirements.capture] judges a capture sequence, but the design "
+                          "declares no [capture] / [[sequence]]")
     top.finish(_TOP_KEYS)
 
     if target is not None:
@@ -447,11 +469,20 @@ def _read(data: dict, where: str) -> Design:
             raise DesignError(f"{where}: {e}") from None
         # [initial] is the chaser relative to the target (target frame); [target] is inertial
         x0 = model.absolute_states(x0, target.initial_state)
+    if capture is not None:
+        from ..plant.thermal import CoolingGuard
+
+        cp = capture.cool_phase
+        pos = interface.fc_position if cp.cooling_position is None else cp.cooling_position
+        key = "cooling_position_m" if cp.cooling_position is not None else "([field_cooling] position_m)"
+        CoolingGuard(position=pos, quaternion=interface.fc_quaternion,
+                     where=f"{cp.where} {key}").check_against(interface)
     return Design(
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
         source=None if where == "<string>" else Path(where), target=target, model=model,
+        capture=capture,
     )
 
 
