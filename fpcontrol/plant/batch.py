@@ -62,8 +62,8 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
     Interface
         A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis.
         Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench`,
-        :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs` and
-        :meth:`~Interface.terms` are meaningful, and only with a batch of exactly
+        :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs`,
+        :meth:`~Interface.terms` and :meth:`~Interface.field_sources` are meaningful, and only with a batch of exactly
         ``len(interfaces)`` states (one per run, in order; components of shape
         ``(n_runs,)`` for the component-tuple methods). Its ``superconductors`` and
         :meth:`~Interface.gaps` are those of ``interfaces[0]``: measure a batch's gaps with
@@ -85,7 +85,8 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         return np.array([float(v) for v in values])
 
     out = copy.copy(first)
-    for attr in ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"):
+    for attr in ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom",
+                 "_frozen_src_pos", "_frozen_src_mom"):
         setattr(out, attr, comps(attr))
     out.body = _StackedBody(per_run(i.body.mass for i in items),
                             np.stack([i.body.inertia for i in items]))

@@ -84,12 +84,16 @@ class Magnet:
     moment_per_ampere : (3,) array, A·m²/A, optional
         For an electromagnet: moment added per ampere of current deviation (turns × loop
         area along the coil axis). Zero for a permanent magnet.
+    radius : float, m, optional
+        Size of the magnet body around the dipole (the centre-to-surface distance of eq. 2,
+        or the coil radius): a field sensor must sit outside it. Zero when unknown.
     """
 
     position: np.ndarray
     moment: np.ndarray
     name: str = "magnet"
     moment_per_ampere: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    radius: float = 0.0
 
     def __post_init__(self):
         what = f"Magnet {self.name!r}"
@@ -103,6 +107,7 @@ class Magnet:
             "moment_per_ampere",
             _checks.vector(self.moment_per_ampere, 3, f"{what} moment_per_ampere"),
         )
+        object.__setattr__(self, "radius", _checks.nonnegative(self.radius, f"{what} radius"))
 
     @property
     def is_electromagnet(self) -> bool:
@@ -150,7 +155,9 @@ class Magnet:
         """
         b0 = _checks.positive(surface_field_T, f"Magnet {name!r} surface_field_T")
         d = _checks.positive(center_to_surface_m, f"Magnet {name!r} center_to_surface_m")
-        return cls.from_moment(position, direction, moment_from_surface_field(b0, d), name=name)
+        mag = cls.from_moment(position, direction, moment_from_surface_field(b0, d), name=name)
+        object.__setattr__(mag, "radius", float(d))
+        return mag
 
     @classmethod
     def from_electromagnet(
@@ -187,7 +194,7 @@ class Magnet:
         if moment == 0.0:
             raise DesignError(f"Magnet {name!r} voltage_V = 0 gives no moment at field cooling")
         return cls(position=position, moment=moment * d, name=name,
-                   moment_per_ampere=area * n * d)
+                   moment_per_ampere=area * n * d, radius=float(np.sqrt(area / np.pi)))
 
 
 @dataclass(frozen=True)
@@ -426,6 +433,8 @@ class Interface:
         fmom = -(mj - 2.0 * np.sum(mj * nn, axis=1, keepdims=True) * nn)
         self._frozen_positions = fpos  # (S, 3)
         self._frozen_moments = fmom
+        self._frozen_src_pos = tuple(fpos[:, c].copy() for c in range(3))  # field sources
+        self._frozen_src_mom = tuple(fmom[:, c].copy() for c in range(3))
         g = self._pair_source
         self._frozen_pair_pos = tuple(fpos[g, c].copy() for c in range(3))
         self._frozen_pair_mom = tuple(fmom[g, c].copy() for c in range(3))
@@ -609,6 +618,51 @@ class Interface:
 
     def _currents(self, u):
         return [(j, u[ia], per_amp) for ia, j, per_amp in self._current_inputs]
+
+    def field_sources(self, r, q, u=None, backend: Backend = NUMPY):
+        """Every dipole whose field fills the space in front of the superconductors.
+
+        The field a magnetometer or Hall probe reads (in front of every surface) is that of
+        the magnets, their frozen images and their mobile images (eqs. 4–9): the same
+        sources the interaction of :meth:`terms` sums, on component tuples.
+
+        Parameters
+        ----------
+        r : 3-tuple, m
+            Centre-of-mass position components.
+        q : 4-tuple
+            Attitude components, scalar last.
+        u : tuple of ``n_inputs`` components, optional
+            Inputs; only electromagnet currents (A) change the moments.
+        backend : Backend
+            :data:`~fpcontrol.plant.backends.NUMPY` or
+            :data:`~fpcontrol.plant.backends.CASADI`.
+
+        Returns
+        -------
+        list of (positions, moments)
+            Three groups of 3-tuples, inertial frame (m, A·m²): the ``M`` magnets (per pose),
+            the ``K·M`` frozen images (constants) and the ``K·M`` mobile images (per pose),
+            images ordered ``(k, j)``.
+        """
+        be = backend
+        R = rotation_matrix_components(q)
+        C = be.const
+        arm = _rotate(R, tuple(C(c) for c in self._b), be, lift=True)
+        mu = [C(c) for c in self._mu]
+        currents = self._currents(u) if u is not None and len(u) else None
+        if currents:
+            for j, cur, per_amp in currents:
+                e = np.zeros(self._M)
+                e[j] = 1.0
+                for c in range(3):
+                    mu[c] = mu[c] + be.lift(cur) * C(e * per_amp[c])
+        m = _rotate(R, tuple(mu), be, lift=True)
+        p = tuple(be.lift(r[c]) + arm[c] for c in range(3))
+        mob_pos, mob_mom = self._mobile(p, m, be)
+        fpos = tuple(C(c) for c in self._frozen_src_pos)
+        fmom = tuple(C(c) for c in self._frozen_src_mom)
+        return [(p, m), (fpos, fmom), (mob_pos, mob_mom)]
 
     def rhs(self, x, u=(), backend: Backend = NUMPY):
         """Time derivative of the 13 states on component tuples (numpy or CasADi).
