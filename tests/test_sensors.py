@@ -74,7 +74,8 @@ def _ad_jacobian(itf, eq, points, mount):
     dx = ca.SX.sym("dx", 12)
     r = tuple(float(eq.position[c]) + dx[c] for c in range(3))
     qe = tuple(float(c) for c in eq.quaternion)
-    q = quaternion_multiply_components(qe, small_rotation_quaternion_components(tuple(dx[6 + i] for i in range(3))))
+    q = quaternion_multiply_components(
+        qe, small_rotation_quaternion_components(tuple(dx[6 + i] for i in range(3))))
     B = field_at(itf, points, r, q, None, CASADI, mount=mount)
     f = ca.Function("f", [dx], [ca.jacobian(ca.vertcat(*[ca.vertcat(*[B[c][i] for c in range(3)])
                                                          for i in range(len(points))]), dx)])

@@ -255,7 +255,8 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
     weights = weight_matrices(plant.states, plant.inputs, limits, settings.weights,
                               where=f"{where}: [control.weights]")
     keep = np.array([s not in weights.dropped for s in plant.states])
-    if design.sensors is not None:
+    legacy = design.sensors.state_selection if design.sensors is not None else None
+    if legacy is not None:
         C = plant.C[:, keep]
         A = plant.A[np.ix_(keep, keep)]
         kept = [s for s, k in zip(plant.states, keep, strict=True) if k]
@@ -263,7 +264,7 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
             C = C[np.abs(C).sum(axis=1) > 0]
         check_detectable(
             A, C, kept, state_scale=weights.state_scale, where=where,
-            seen_by=f"[sensors] outputs {list(design.sensors)}",
+            seen_by=f"[sensors] outputs {list(legacy)}",
             fix="measure one of them, or drop a decoupled mode with [control.weights] drop_states",
         )
     emulated = LQRSettings(discrete=False, method=method, sample_time=dt, input_limits=limits)

@@ -19,10 +19,12 @@ import numpy as np
 from .. import _checks
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
+from ..plant.sensors import Sensor, SensorSuite, check_placement
 from ..plant.states import LINEAR_STATE_NAMES
 from ._toml import Table
 from .control import ControlSettings, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
+from .sensors import EstimatorSettings, read_estimator, read_sensors
 
 __all__ = ["Design", "load_design", "loads_design"]
 
@@ -45,8 +47,12 @@ class Design:
         Initial state ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``.
     sample_time : float or None
         Controller sample time, s (``[control] sample_time_s``).
-    sensors : tuple of str or None
-        Measured linear states; ``None`` means all 12 states.
+    sensors : SensorSuite or None
+        The ``[[sensors]]`` models (or, from the legacy ``[sensors] outputs``, one ideal
+        selection of linear states); ``None``: no sensors declared (all 12 states are the
+        linear plant's outputs).
+    estimator : EstimatorSettings
+        ``[estimator]``: the tuning of the estimator flown with output feedback.
     control : ControlSettings
         Validated ``[control]`` settings (weights, LQI, MPC, NMPC, reference, manoeuvre).
     requirements : Requirements or None
@@ -63,35 +69,55 @@ class Design:
     initial_state: np.ndarray
     description: str = ""
     sample_time: float | None = None
-    sensors: tuple[str, ...] | None = None
+    sensors: SensorSuite | None = None
     control: ControlSettings = field(default_factory=ControlSettings)
     requirements: Requirements | None = None
     uncertainty: Uncertainty | None = None
     source: Path | None = None
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+
+    @property
+    def feedback(self) -> str:
+        """``"output"`` when ``[requirements] feedback = "output"``, else ``"state"``."""
+        return self.requirements.feedback if self.requirements is not None else "state"
 
     @classmethod
     def from_interface(
         cls, interface: Interface, *, name: str = "design", initial_state=None,
         sample_time: float | None = None, description: str = "",
-        sensors: tuple[str, ...] | None = None, control: ControlSettings | None = None,
+        sensors=None, control: ControlSettings | None = None,
         requirements: Requirements | None = None, uncertainty: Uncertainty | None = None,
+        estimator: EstimatorSettings | None = None,
     ) -> Design:
-        """A design built in code. ``initial_state`` defaults to rest at field cooling."""
+        """A design built in code. ``initial_state`` defaults to rest at field cooling.
+
+        ``sensors`` is a :class:`~fpcontrol.plant.sensors.SensorSuite`, a sequence of
+        :class:`~fpcontrol.plant.sensors.Sensor`, or (legacy) a sequence of linear state
+        names measured ideally.
+        """
         x0 = interface.field_cooled_state() if initial_state is None else initial_state
         x0 = _checks.vector(np.asarray(x0, dtype=float).tolist(), 13, "initial_state")
         if sample_time is not None:
             sample_time = _checks.positive(sample_time, "sample_time")
+        if sensors is not None and not isinstance(sensors, SensorSuite):
+            items = list(sensors)
+            if all(isinstance(x, Sensor) for x in items):
+                sensors = SensorSuite(tuple(items))
+            else:
+                for x in items:
+                    if x not in LINEAR_STATE_NAMES:
+                        raise DesignError(f"sensor {x!r} must be one of {', '.join(LINEAR_STATE_NAMES)}")
+                sensors = SensorSuite((Sensor("states", "states", states=tuple(items)),), legacy=True)
         if sensors is not None:
-            for s in sensors:
-                if s not in LINEAR_STATE_NAMES:
-                    raise DesignError(f"sensor {s!r} must be one of {', '.join(LINEAR_STATE_NAMES)}")
-            sensors = tuple(sensors)
+            for x in sensors:
+                check_placement(x, interface, where=f"design {name!r}: sensor {x.name!r}")
         control = ControlSettings(sample_time=sample_time) if control is None else control
         if sample_time is None:
             sample_time = control.sample_time
         return cls(name=name, interface=interface, initial_state=x0, description=description,
                    sample_time=sample_time, sensors=sensors, control=control,
-                   requirements=requirements, uncertainty=uncertainty)
+                   requirements=requirements, uncertainty=uncertainty,
+                   estimator=estimator if estimator is not None else EstimatorSettings())
 
 
 # ---------------------------------------------------------------------------- sections
@@ -110,7 +136,7 @@ _ENV_KEYS = (
 _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
-    "environment", "actuators", "sensors", "control", "requirements", "uncertainty",
+    "environment", "actuators", "sensors", "estimator", "control", "requirements", "uncertainty",
 )
 
 def _read_body(t: Table) -> RigidBody:
@@ -283,18 +309,13 @@ def _read(data: dict, where: str) -> Design:
         if lim is not None:
             actuators.append(Actuator(f"i_{m.name}", "current", lim, magnet=j))
 
-    sensors = None
-    sens = top.table("sensors")
-    if sens is not None:
-        sens.check_keys(("outputs",))
-        sensors = sens.names("outputs", LINEAR_STATE_NAMES)
-        sens.finish(("outputs",))
-
     ctrl = top.table("control")
     control = ControlSettings()
     if ctrl is not None:
         control = read_control(ctrl, [a.name for a in actuators], [a.unit for a in actuators])
     sample_time = control.sample_time
+    estimator = read_estimator(top.table("estimator"))
+    sensors = read_sensors(top, sample_time, estimator.buffer)
 
     req_t = top.table("requirements")
     requirements = None if req_t is None else read_requirements(req_t)
@@ -309,6 +330,21 @@ def _read(data: dict, where: str) -> Design:
     unc_t = top.table("uncertainty")
     uncertainty = None if unc_t is None else read_uncertainty(unc_t)
     top.finish(_TOP_KEYS)
+    if requirements is not None and requirements.feedback == "output":
+        if sensors is None or sensors.legacy:
+            raise DesignError(f"{where}: [requirements] feedback = 'output' needs [[sensors]] models "
+                              "(kind, rate, noise): the legacy [sensors] outputs is an ideal state "
+                              "selection" if sensors is not None else
+                              f"{where}: [requirements] feedback = 'output' needs [[sensors]] tables")
+        if uncertainty is not None:
+            for key, v in (("position_noise_mm", uncertainty.position_noise),
+                           ("velocity_noise_mm_s", uncertainty.velocity_noise),
+                           ("attitude_noise_deg", uncertainty.attitude_noise),
+                           ("rate_noise_deg_s", uncertainty.rate_noise)):
+                if v > 0:
+                    raise DesignError(
+                        f"{where}: [uncertainty] {key} is the noise of state feedback; with "
+                        "[requirements] feedback = 'output' the [[sensors]] noise is flown: remove it")
 
     try:
         interface = Interface(
@@ -326,6 +362,9 @@ def _read(data: dict, where: str) -> Design:
                     f"{where}: [initial] pose puts magnet {m.name!r} {gaps[i, k] * 1e3:.3g} mm from "
                     f"superconductor {s.name!r}: it must be in front of the surface"
                 )
+    if sensors is not None:
+        for i, x in enumerate(sensors):
+            check_placement(x, interface, where=f'{where}: [[sensors]] #{i + 1} "{x.name}"')
     x0 = np.concatenate([ipos, ivel, iq, irate])
     with np.errstate(all="ignore"):
         F, T = interface.wrench(ipos, iq)
@@ -338,7 +377,7 @@ def _read(data: dict, where: str) -> Design:
         name=name, description=description, interface=interface, initial_state=x0,
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
-        source=None if where == "<string>" else Path(where),
+        source=None if where == "<string>" else Path(where), estimator=estimator,
     )
 
 

@@ -77,6 +77,8 @@ __all__ = [
     "REQUIREMENT_KEYS",
     "TIME_DOMAIN_KEYS",
     "MARGIN_KEYS",
+    "ESTIMATION_KEYS",
+    "FEEDBACK_KINDS",
     "CONTROLLER_NAMES",
     "read_requirements",
     "read_uncertainty",
@@ -104,11 +106,21 @@ REQUIREMENT_KEYS = {
     "min_damping_ratio": ("min", "1", "smallest damping ratio of the closed-loop poles (linear loop "
                                       "with the delay)"),
     "min_pass_rate_pct": ("min", "%", "Monte Carlo runs meeting every time-domain requirement"),
+    "max_estimation_error_mm": ("max", "mm", "largest position estimation error once every sensor "
+                                             "has delivered (output feedback)"),
+    "max_estimation_error_deg": ("max", "deg", "largest attitude estimation error once every sensor "
+                                               "has delivered (output feedback)"),
 }
 #: Requirements checked on closed-loop runs (nominal, each Monte Carlo run, the manoeuvre).
 TIME_DOMAIN_KEYS = ("settling_time_s", "max_overshoot_pct", "max_steady_state_error_mm",
                     "max_steady_state_attitude_error_deg", "min_gap_mm", "max_effort_pct",
-                    "max_saturation_pct", "max_fallbacks", "max_envelope_fraction")
+                    "max_saturation_pct", "max_fallbacks", "max_envelope_fraction",
+                    "max_estimation_error_mm", "max_estimation_error_deg")
+#: Requirements on the estimator (``[requirements] feedback = "output"`` only).
+ESTIMATION_KEYS = ("max_estimation_error_mm", "max_estimation_error_deg")
+#: ``[requirements] feedback``: the controller is handed the true state plus white noise
+#: (``"state"``), or flies on the estimator fed by the ``[[sensors]]`` (``"output"``).
+FEEDBACK_KINDS = ("state", "output")
 #: Requirements checked on the linear loop (both forms).
 MARGIN_KEYS = ("min_gain_margin_db", "min_phase_margin_deg", "min_disk_margin", "min_damping_ratio")
 #: Keys of ``[requirements.maneuver]``: the band of the manoeuvre and its time-domain thresholds.
@@ -118,7 +130,7 @@ RENAMED_KEYS = {"max_saturated_pct": "max_saturation_pct"}
 
 _SCENARIO_KEYS = ("controller", "duration_s", "initial_offset_mm", "initial_rotation_deg",
                   "delay_samples", "settling_band_pct", "settling_band_mm", "reference_offset_mm",
-                  "reference_rotation_deg", "maneuver")
+                  "reference_rotation_deg", "maneuver", "feedback")
 
 
 @dataclass(frozen=True)
@@ -178,6 +190,10 @@ class Requirements:
         The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad) that
         ``max_envelope_fraction`` is judged against. Not read from the file: the
         verification stage sets it from the plant (:func:`dataclasses.replace`).
+    feedback : {"state", "output"}
+        What the verified controller is handed: the true state plus white noise, or the
+        estimate of the ``[estimator]`` fed by the ``[[sensors]]`` (then margins are taken
+        on the loop with the estimator, and the estimation requirements apply).
     """
 
     controller: str = "dlqr"
@@ -191,6 +207,7 @@ class Requirements:
     reference: np.ndarray | None = None
     maneuver: ManeuverRequirements | None = None
     envelope_bound: np.ndarray | None = None
+    feedback: str = "state"
 
     @property
     def declared(self) -> bool:
@@ -319,17 +336,28 @@ def read_requirements(t) -> Requirements:
     if t.has("reference_offset_mm") or t.has("reference_rotation_deg"):
         reference = np.r_[_vec3(t, "reference_offset_mm", np.zeros(3)) * 1e-3, np.zeros(3),
                           np.deg2rad(_vec3(t, "reference_rotation_deg", np.zeros(3))), np.zeros(3)]
+    feedback = t.string("feedback", "state")
+    if feedback not in FEEDBACK_KINDS:
+        raise t.error("feedback", feedback, f"must be one of {', '.join(repr(k) for k in FEEDBACK_KINDS)}")
     thresholds = {key: _threshold(t, key, duration) for key in REQUIREMENT_KEYS if t.has(key)}
+    for key in ESTIMATION_KEYS:
+        if key in thresholds and feedback != "output":
+            raise t.error(key, thresholds[key], "judges an estimator: it needs feedback = 'output'")
     if "max_envelope_fraction" in thresholds and controller == "nmpc":
         raise t.error("max_envelope_fraction", thresholds["max_envelope_fraction"],
                       "applies to controllers designed on the linear model, not controller = 'nmpc'")
     mt = t.table("maneuver")
     maneuver = None if mt is None else read_maneuver_requirements(mt)
+    if maneuver is not None and feedback != "output":
+        for key in ESTIMATION_KEYS:
+            if key in maneuver.thresholds:
+                raise mt.error(key, maneuver.thresholds[key], "judges an estimator: it needs "
+                               "[requirements] feedback = 'output'")
     t.finish(allowed)
     return Requirements(controller=controller, duration=duration, initial_offset=offset,
                         initial_rotation=rotation, delay_samples=delay, settling_band_pct=band_pct,
                         settling_band=band, thresholds=thresholds, reference=reference,
-                        maneuver=maneuver)
+                        maneuver=maneuver, feedback=feedback)
 
 
 _UNCERTAINTY_KEYS = (

@@ -63,8 +63,8 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis.
         Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench`,
         :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs`,
-        :meth:`~Interface.terms` and :meth:`~Interface.field_sources` are meaningful, and only with a batch of exactly
-        ``len(interfaces)`` states (one per run, in order; components of shape
+        :meth:`~Interface.terms` and :meth:`~Interface.field_sources` are meaningful, and
+        only with a batch of exactly ``len(interfaces)`` states (one per run, in order; components of shape
         ``(n_runs,)`` for the component-tuple methods). Its ``superconductors`` and
         :meth:`~Interface.gaps` are those of ``interfaces[0]``: measure a batch's gaps with
         :class:`BatchGeometry`.

@@ -54,6 +54,7 @@ from .rotations import (
     rotation_matrix,
     small_rotation_quaternion_components,
 )
+from .sensors import SensorSuite, linear_outputs
 from .states import LINEAR_STATE_NAMES, LINEAR_STATE_UNITS, ZHU2018_STATE_NAMES, ZHU2018_STATE_UNITS
 
 __all__ = [
@@ -364,6 +365,8 @@ class LinearPlant:
         How the Jacobians were computed.
     state_units : tuple of str
         Unit of each state.
+    output_units : tuple of str
+        Unit of each output (the sensors' channels: m, rad, rad/s, m/s^2, T).
     """
 
     continuous: object
@@ -372,6 +375,7 @@ class LinearPlant:
     convention: str
     method: str
     state_units: tuple[str, ...] = field(default=())
+    output_units: tuple[str, ...] = field(default=())
 
     @property
     def A(self) -> np.ndarray:
@@ -465,9 +469,11 @@ def linearize(
         ``"physical"``: 12 states, body-axis rotation vector (default). ``"zhu2018"``: the
         paper authors' 13-state convention that reproduces Table II (one magnet only;
         ``method`` is then always closed form).
-    sensors : sequence of str or None, optional
-        Linear state names measured; outputs are all states when None. Defaults to the
-        design's ``sensors``. Ignored under ``"zhu2018"`` (outputs are its 13 states).
+    sensors : SensorSuite, sequence of str or None, optional
+        The sensors (:mod:`fpcontrol.plant.sensors`: outputs ``<sensor>_<channel>`` with
+        their measurement Jacobians as ``C``, ``D`` rows), or linear state names measured;
+        outputs are all states when None. Defaults to the design's ``sensors``. Ignored
+        under ``"zhu2018"`` (outputs are its 13 states).
     sample_time : float or None, optional
         ZOH sample time, s. Defaults to the design's ``sample_time``; no discrete model when
         None.
@@ -510,9 +516,20 @@ def linearize(
         units = ZHU2018_STATE_UNITS
         sensors = None
     n = len(names)
-    if sensors is None:
+    suite = None
+    if isinstance(sensors, SensorSuite):
+        if sensors.legacy:
+            sensors = sensors.state_selection
+        else:
+            suite, sensors = sensors, None
+    D = None
+    out_units = ()
+    if suite is not None:
+        C, D, out_names, out_units = linear_outputs(suite, interface, eq)
+    elif sensors is None:
         C = np.eye(n)
         out_names = names
+        out_units = units
     else:
         sensors = tuple(sensors)
         bad = [s for s in sensors if s not in names]
@@ -520,7 +537,9 @@ def linearize(
             raise ModelError(f"sensors {bad} are not linear state names; allowed: {list(names)}")
         C = np.eye(n)[[names.index(s) for s in sensors]]
         out_names = sensors
-    D = np.zeros((C.shape[0], interface.n_inputs))
+        out_units = tuple(units[names.index(s)] for s in sensors)
+    if D is None:
+        D = np.zeros((C.shape[0], interface.n_inputs))
     states = [prefix + s for s in names]
     outputs = [prefix + s for s in out_names]
     inputs = list(interface.input_names)
@@ -535,5 +554,6 @@ def linearize(
         discrete = control.c2d(sys, float(sample_time), method="zoh",
                                name=f"{prefix}fpcontrol_plant_zoh")
     return LinearPlant(continuous=sys, discrete=discrete, equilibrium=eq,
-                       convention=convention, method=method, state_units=units)
+                       convention=convention, method=method, state_units=units,
+                       output_units=tuple(out_units))
 

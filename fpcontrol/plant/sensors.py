@@ -696,12 +696,14 @@ class SensorSimulator:
                 continue
             if np.any(s.bias_walk > 0) and k > 0:
                 step = s.bias_walk * math.sqrt(s.period_samples * self.dt)
-                self.bias[i] = self.bias[i] + np.stack([g.standard_normal(s.n_channels) for g in self.rngs]) * step
+                walk = np.stack([g.standard_normal(s.n_channels) for g in self.rngs])
+                self.bias[i] = self.bias[i] + walk * step
             if not s.available(k, self.dt):
                 continue
             true = measure(s, interface, X, U_prev)
             noise = np.stack([g.standard_normal(s.n_channels) for g in self.rngs]) * s.noise_std
-            lost = np.array([g.random() < s.dropout for g in self.rngs]) if s.dropout > 0 else np.zeros(n, bool)
+            lost = (np.array([g.random() < s.dropout for g in self.rngs]) if s.dropout > 0
+                    else np.zeros(n, bool))
             e = self.bias[i] + noise
             if s.kind == "pose":
                 r = _quantize(true[:, 0:3] + e[:, 0:3], s.quantization[0:3])

@@ -331,7 +331,7 @@ def _parameters(design: Design) -> list:
     rows.append(("control", "sample time", "none" if design.sample_time is None
                  else design.sample_time, "s"))
     rows.append(("sensors", "outputs", "all 12 states" if design.sensors is None
-                 else ", ".join(design.sensors), "—"))
+                 else ", ".join(design.sensors.output_names), "—"))
     return rows
 
 
