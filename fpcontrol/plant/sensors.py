@@ -60,6 +60,7 @@ __all__ = [
     "field_at",
     "field_jacobian",
     "measure",
+    "measure_many",
     "residual",
     "measurement_jacobian",
     "linear_outputs",
@@ -475,6 +476,47 @@ def measure(sensor: Sensor, interface, X, U=None) -> np.ndarray:
     return f / mass
 
 
+def measure_many(sensors, interface, X, U=None) -> list:
+    """:func:`measure` of several sensors at once; field sensors of one mount share one
+    evaluation of the field (one pass over the sources for all their points).
+
+    Parameters
+    ----------
+    sensors : sequence of Sensor
+    interface : Interface
+    X : (n, 13) array
+    U : (n, n_inputs) array, optional
+
+    Returns
+    -------
+    list of (n, raw_size) arrays, in the order of ``sensors``
+    """
+    X = np.asarray(X, dtype=float)
+    out: list = [None] * len(sensors)
+    groups: dict = {}
+    for j, s in enumerate(sensors):
+        if s.kind in ("hall", "magnetometer"):
+            groups.setdefault(s.mount, []).append(j)
+        else:
+            out[j] = measure(s, interface, X, U)
+    if groups:
+        n = X.shape[0]
+        nu = interface.n_inputs
+        uc = None
+        if nu:
+            Uu = np.zeros((n, nu)) if U is None else np.asarray(U, dtype=float).reshape(n, nu)
+            uc = _components(Uu, nu)
+        r, q = _components(X[:, 0:3], 3), _components(X[:, 6:10], 4)
+        for mount, idx in groups.items():
+            pts = np.array([sensors[j].position for j in idx])
+            B = np.stack(np.broadcast_arrays(*field_at(interface, pts, r, q, uc, NUMPY, mount=mount)),
+                         axis=-1)  # (n, P, 3)
+            for col, j in enumerate(idx):
+                s = sensors[j]
+                out[j] = (B[:, col] @ s.axis)[:, None] if s.kind == "hall" else B[:, col]
+    return out
+
+
 def residual(sensor: Sensor, y, predicted) -> np.ndarray:
     """Innovation ``y ⊖ ŷ`` in channel space ``(n, p)``: a difference, except the pose
     attitude, the body-axis rotation vector from the predicted to the measured quaternion.
@@ -631,6 +673,13 @@ class Delivery:
     valid: np.ndarray
 
 
+def _uniform(z):
+    """Standard normal draws mapped to uniform ones on (0, 1) (the normal CDF)."""
+    from scipy.special import ndtr
+
+    return ndtr(z)
+
+
 def _quantize(v, q):
     return np.where(q > 0, np.round(v / np.where(q > 0, q, 1.0)) * q, v)
 
@@ -691,20 +740,26 @@ class SensorSimulator:
             The true (stacked) model of the runs.
         """
         n = X.shape[0]
-        for i, s in enumerate(self.suite):
-            if k % s.period_samples:
-                continue
+        due = [i for i, s in enumerate(self.suite) if not k % s.period_samples]
+        due_now = [i for i in due if self.suite[i].available(k, self.dt)]
+        truth = dict(zip(due_now, measure_many([self.suite[i] for i in due_now], interface, X, U_prev),
+                         strict=True))
+        widths = [self.suite[i].n_channels for i in due]
+        z = np.stack([g.standard_normal(2 * sum(widths) + len(due)) for g in self.rngs]) if due else None
+        off = 0
+        for j, i in enumerate(due):
+            s = self.suite[i]
+            p = s.n_channels
+            walk, noise = z[:, off:off + p], z[:, off + p:off + 2 * p]
+            off += 2 * p
             if np.any(s.bias_walk > 0) and k > 0:
-                step = s.bias_walk * math.sqrt(s.period_samples * self.dt)
-                walk = np.stack([g.standard_normal(s.n_channels) for g in self.rngs])
-                self.bias[i] = self.bias[i] + walk * step
+                self.bias[i] = self.bias[i] + walk * (s.bias_walk * math.sqrt(s.period_samples * self.dt))
             if not s.available(k, self.dt):
                 continue
-            true = measure(s, interface, X, U_prev)
-            noise = np.stack([g.standard_normal(s.n_channels) for g in self.rngs]) * s.noise_std
-            lost = (np.array([g.random() < s.dropout for g in self.rngs]) if s.dropout > 0
-                    else np.zeros(n, bool))
-            e = self.bias[i] + noise
+            true = truth[i]
+            # a uniform draw from the same normal stream: Phi(z) of the sample's last entry
+            lost = (_uniform(z[:, 2 * sum(widths) + j]) < s.dropout) if s.dropout > 0 else np.zeros(n, bool)
+            e = self.bias[i] + noise * s.noise_std
             if s.kind == "pose":
                 r = _quantize(true[:, 0:3] + e[:, 0:3], s.quantization[0:3])
                 q = compose_rotation_vector(true[:, 3:7], e[:, 3:6])

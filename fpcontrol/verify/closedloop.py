@@ -338,6 +338,9 @@ class ClosedLoopResult:
         empty for a batched gain law.
     integrator : str
         What integrated the model and with which tolerance or step.
+    estimation : EstimationHistory or None
+        With output feedback: the estimation errors, their 1-sigma bounds, NEES and NIS
+        over time (:class:`~fpcontrol.verify.estimation.EstimationHistory`).
     """
 
     t: np.ndarray
@@ -357,6 +360,7 @@ class ClosedLoopResult:
     integrator: str
     reference: np.ndarray
     wall_time_s: float = 0.0
+    estimation: object | None = None
 
     @property
     def lost_pinning(self) -> bool:
@@ -383,6 +387,8 @@ class BatchResult:
         With ``trace_every``: ``"t"`` (K,) sample times (s), ``"dx"`` (n, K, 12) deviations
         from the equilibrium (SI) and ``"gap"`` (n, K) smallest gaps (m) every
         ``trace_every`` samples; NaN after a run lost pinning.
+    nees : (n, N) array or None
+        With an estimator and ``keep_nees``: the NEES of every run at every sample.
     """
 
     metrics: list
@@ -390,6 +396,7 @@ class BatchResult:
     integrator: str
     wall_time_s: float
     trace: dict | None = None
+    nees: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------- steppers
@@ -482,6 +489,7 @@ class _LoopSetup:
     noise_std: np.ndarray  # (12,) SI
     contact_gap: float  # m
     escape: float  # m
+    observer: object | None = None  # sensors + estimator (output feedback), or None
 
 
 def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history: bool,
@@ -499,10 +507,14 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
     hist = None
     if history:
         hist = {"x": [X.copy()], "u": [], "uc": [], "gap": []}
-    noise_on = bool(np.any(noise_std > 0))
+    observer = setup.observer
+    noise_on = bool(np.any(noise_std > 0)) and observer is None
     chunk = 200
     noise = None
     policy.reset(n)
+    if observer is not None:
+        observer.reset(n)
+    u_prev = np.zeros((n, m))
     final = X.copy()
 
     def check_state(Xk, active):
@@ -518,8 +530,13 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         trace(0, X, gmin, ~lost)
     for k in range(n_steps):
         active = ~lost
-        dX = deviation_from_state(X, equilibrium)
-        if noise_on:
+        if observer is not None:
+            dX, Xm = observer.estimate(k, X, u_prev, active)
+        else:
+            dX = deviation_from_state(X, equilibrium)
+        if observer is not None:
+            pass
+        elif noise_on:
             if k % chunk == 0:
                 rows = min(chunk, n_steps - k)
                 noise = np.stack([g.standard_normal((rows, 12)) for g in noise_rngs], axis=1) * noise_std
@@ -536,6 +553,9 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
         acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=getattr(policy, "unclipped", None))
+        if observer is not None:
+            observer.predict(u_app)
+            u_prev = u_app.copy()
         Xn, bad = stepper.advance(X, u_app + equilibrium.inputs, k * dt)
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
@@ -602,6 +622,8 @@ def simulate_closed_loop(
     settling_band: float = 2e-6,
     min_gap_required: float | None = None,
     linear_prediction: bool = True,
+    estimator=None,
+    jacobians: str = "estimate",
 ) -> ClosedLoopResult:
     """Fly a controller against the nonlinear image model (one run, histories kept).
 
@@ -627,7 +649,14 @@ def simulate_closed_loop(
     settling_band_pct, settling_band, min_gap_required
         Metric settings (see :mod:`fpcontrol.verify.metrics`).
     linear_prediction : bool
-        Also run the linear model with the same controller.
+        Also run the linear model with the same controller (state feedback).
+    estimator : EstimatorModel, optional
+        Output feedback: fly its sensors (noise from ``SeedSequence([seed, 1])``, biases
+        zero) and a multiplicative EKF, and hand the controller the estimate
+        (:class:`~fpcontrol.verify.estimation.Observer`); the scenario's ``noise_std`` is
+        not used then.
+    jacobians : {"estimate", "equilibrium"}
+        The EKF's linearization.
 
     Returns
     -------
@@ -669,14 +698,23 @@ def simulate_closed_loop(
                             limits, settling_band_pct, settling_band, min_gap_required,
                             equilibrium=(eq.position, eq.quaternion))
     rng = [np.random.default_rng(scenario.seed)]
+    observer = None
+    if estimator is not None:
+        from .estimation import Observer
+
+        observer = Observer(estimator, interface,
+                            [np.random.default_rng(np.random.SeedSequence([scenario.seed, 1]))],
+                            jacobians=jacobians, history=True)
     setup = _LoopSetup(policy=policy, stepper=stepper, geometry=geometry, equilibrium=eq,
                        reference=scenario.reference, n_steps=n_steps, dt=dt,
                        delay=int(scenario.delay_samples), limits=limits, saturate=scenario.saturate,
-                       noise_std=scenario.noise_std, contact_gap=cg, escape=esc)
+                       noise_std=scenario.noise_std, contact_gap=cg, escape=esc, observer=observer)
     final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True)
     status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
     message = messages[0] or f"completed {n_steps * dt:.6g} s"
     metrics = acc.finish(reason, [message])[0]
+    if observer is not None:
+        metrics = _with_estimation(metrics, observer.metrics(dt)[0])
     x = np.array([h[0] for h in hist["x"]])
     t = np.arange(x.shape[0]) * dt
     statuses = list(getattr(policy, "statuses", []))
@@ -692,7 +730,16 @@ def simulate_closed_loop(
         message=message, metrics=metrics, linear_t=lt, linear_dx=ldx, linear_u=lu,
         controller_statuses=statuses, integrator=how, reference=scenario.reference.copy(),
         wall_time_s=time.perf_counter() - t_start,
+        estimation=None if observer is None else observer.history(dt),
     )
+
+
+def _with_estimation(metrics, est):
+    import dataclasses
+
+    return dataclasses.replace(metrics, estimation_error_mm=est.max_error_mm,
+                               estimation_error_deg=est.max_error_deg, estimation_ready_s=est.ready_s,
+                               mean_nees=est.mean_nees)
 
 
 def _sample_time(sample_time, policy, plant) -> float:
@@ -761,6 +808,10 @@ def simulate_batch(
     progress=None,
     workers: int | None = None,
     trace_every: int = 0,
+    estimator=None,
+    jacobians: str = "equilibrium",
+    process_noise=None,
+    keep_nees: bool = False,
 ) -> BatchResult:
     """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
 
@@ -796,6 +847,17 @@ def simulate_batch(
     trace_every : int
         Keep the deviations and gaps of every run every ``trace_every`` samples
         (:attr:`BatchResult.trace`); 0 keeps none.
+    estimator : EstimatorModel, optional
+        Output feedback: every run flies the sensors (its noise stream from its
+        ``noise_seeds`` entry, turn-on biases drawn from it) and a multiplicative EKF on the
+        nominal model; the controller is handed the estimates.
+    jacobians : {"equilibrium", "estimate"}
+        The EKF's linearization (the equilibrium's by default in a batch).
+    process_noise : (2,) array, optional
+        White random force (N) and body torque (N·m), 1-sigma per axis, held over each
+        sample (the truth of an estimator-consistency test).
+    keep_nees : bool
+        Keep every run's NEES at every sample (:attr:`BatchResult.nees`).
 
     Returns
     -------
@@ -820,7 +882,9 @@ def simulate_batch(
     job = dict(items=items, plant=plant, policy=policy, X0=X0, dt=dt, n_steps=n_steps, ref=ref, cg=cg,
                esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
-               band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)))
+               band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)),
+               estimator=estimator, jacobians=jacobians, keep_nees=bool(keep_nees),
+               process_noise=None if process_noise is None else np.asarray(process_noise, float).reshape(2))
     if workers is None:
         workers = _default_workers(n) if policy.batched else 1
     workers = max(1, min(int(workers), n))
@@ -837,16 +901,21 @@ def simulate_batch(
         ks = np.arange(0, n_steps + 1, every)
         trace = {"t": ks * dt, "dx": np.full((n, ks.size, 12), np.nan),
                  "gap": np.full((n, ks.size), np.nan)}
-    for g, (fin, mtr, tr) in zip(groups, results, strict=True):
+    nees_all = np.full((n, n_steps), np.nan) if (keep_nees and estimator is not None) else None
+    for g, (fin, mtr, tr, nz) in zip(groups, results, strict=True):
         final[g] = fin
         for j, mm in zip(g, mtr, strict=True):
             metrics[j] = mm
         if trace is not None:
             trace["dx"][g], trace["gap"][g] = tr
+        if nees_all is not None and nz is not None:
+            nees_all[g, :nz.shape[1]] = nz
     how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
            + (f" over {workers} processes" if workers > 1 else ""))
+    if estimator is not None:
+        how += f"; output feedback: {len(estimator.suite)} sensor(s), multiplicative EKF ({jacobians} Jacobians)"
     return BatchResult(metrics=metrics, final_state=final, integrator=how,
-                       wall_time_s=time.perf_counter() - t_start, trace=trace)
+                       wall_time_s=time.perf_counter() - t_start, trace=trace, nees=nees_all)
 
 
 def _default_workers(n: int) -> int:
@@ -887,14 +956,61 @@ def _run_group(job, g, progress=None):
             if k % every == 0:
                 kept[0][alive, k // every] = deviation_from_state(X[alive], eq)
                 kept[1][alive, k // every] = gmin[alive]
-    setup = _LoopSetup(policy=job["policy"], stepper=_Stepper(lambda X, U, _t0: rk.advance(X, U)),
+    observer = None
+    nees_rows = None
+    if job.get("estimator") is not None:
+        from .estimation import Observer
+
+        observer = Observer(job["estimator"], stacked,
+                            [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 7]))
+                             for i in g], jacobians=job["jacobians"], draw_biases=True)
+        if job.get("keep_nees"):
+            nees_rows = []
+            inner = observer.estimate
+
+            def estimate(k, X, u_prev, active):
+                out = inner(k, X, u_prev, active)
+                nees_rows.append(np.where(active, observer.last_nees, np.nan))
+                return out
+            observer.estimate = estimate
+    pn = job.get("process_noise")
+    if pn is not None:
+        prng = [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 9])) for i in g]
+        masses = np.asarray(stacked.body.mass, dtype=float).reshape(-1)
+        Iinv = np.linalg.inv(np.asarray(stacked.body.inertia, dtype=float).reshape(-1, 3, 3))
+        base = rk.acc.copy()
+
+        def advance(X, U, _t0):
+            w = np.stack([r.standard_normal(6) for r in prng])
+            rk.acc = base.copy()
+            rk.acc[:, 3:6] += w[:, 0:3] * pn[0] / masses[:, None]
+            rk.acc[:, 10:13] += np.einsum("nij,nj->ni", Iinv, w[:, 3:6] * pn[1])
+            rk.any_dist = True
+            return rk.advance(X, U)
+    else:
+        def advance(X, U, _t0):
+            return rk.advance(X, U)
+    setup = _LoopSetup(policy=job["policy"], stepper=_Stepper(advance),
                        geometry=geometry, equilibrium=eq, reference=job["ref"], n_steps=n_steps, dt=dt,
                        delay=job["delay"], limits=limits, saturate=job["saturate"],
-                       noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"])
+                       noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"], observer=observer)
     fin, reason, messages, _ = _loop(setup, job["X0"][g], rngs, acc, history=False, progress=progress,
                                      trace=trace)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
-    return fin, acc.finish(reason, msgs), kept
+    metrics = acc.finish(reason, msgs)
+    if observer is not None:
+        metrics = [_with_estimation(mm, e) for mm, e in zip(metrics, observer.metrics(dt), strict=True)]
+    nz = None if nees_rows is None else np.array(nees_rows).T
+    return fin, metrics, kept, nz
+
+
+def _entropy(seed):
+    """An integer or SeedSequence as SeedSequence entropy (the run's own stream)."""
+    if isinstance(seed, np.random.SeedSequence):
+        ent = seed.entropy
+        return [int(ent)] + [int(v) for v in seed.spawn_key] if not isinstance(ent, list) else \
+            [int(e) for e in ent] + [int(v) for v in seed.spawn_key]
+    return int(seed)
 
 
 def _worker(index):

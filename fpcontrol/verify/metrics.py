@@ -81,6 +81,13 @@ class Metrics:
     peak_excursion : (6,) array
         Largest deviation from the equilibrium per axis of :data:`EXCURSION_AXES`
         (m, m, m, rad, rad, rad).
+    estimation_error_mm, estimation_error_deg : float
+        Output feedback: largest position and attitude estimation errors once every sensor
+        has delivered (NaN with state feedback).
+    estimation_ready_s : float
+        When every sensor had delivered, s.
+    mean_nees : float
+        Time average of the estimator's NEES over the run (12 expected when consistent).
     """
 
     settling_time_s: float
@@ -103,6 +110,10 @@ class Metrics:
     message: str = ""
     worst_gap_detail: str = field(default="", compare=False)
     peak_excursion: np.ndarray = field(default_factory=lambda: np.full(6, np.nan), compare=False)
+    estimation_error_mm: float = float("nan")
+    estimation_error_deg: float = float("nan")
+    estimation_ready_s: float = float("nan")
+    mean_nees: float = float("nan")
 
     def requirement_values(self) -> dict[str, float]:
         """Measured value for each time-domain requirement key (file units)."""
@@ -115,6 +126,8 @@ class Metrics:
             "max_effort_pct": self.max_effort_pct,
             "max_saturation_pct": self.saturated_pct,
             "max_fallbacks": float(self.fallbacks + self.solver_failures),
+            "max_estimation_error_mm": self.estimation_error_mm,
+            "max_estimation_error_deg": self.estimation_error_deg,
         }
 
     def detail_for(self, key: str) -> str:
@@ -124,6 +137,9 @@ class Metrics:
             return f"violation {fmt(self.gap_violation_mm, 3)} mm"
         if key == "max_fallbacks":
             return f"{self.fallbacks} fallback(s), {self.solver_failures} solver failure(s)"
+        if key in ("max_estimation_error_mm", "max_estimation_error_deg"):
+            return (f"from {fmt(self.estimation_ready_s, 3)} s (every sensor delivered); mean NEES "
+                    f"{fmt(self.mean_nees, 3)} (12 expected)")
         return ""
 
     def to_dict(self) -> dict:
