@@ -15,7 +15,10 @@ Checks made here because they need the plant (one-line :class:`SynthesisError`, 
   this is five times stricter, what a ZOH design with a tenth-period delay tolerates);
 * R positive definite, Q positive semidefinite;
 * (A, B) stabilizable, (A, Q^½) without unweighted boundary modes, and (A, C) detectable
-  when the design declares ``[sensors]``.
+  when the design declares the legacy ``[sensors] outputs``;
+* with ``[[sensors]]``: the estimator's error-state model and, when every boundary mode is
+  observable, its steady-state Kalman filter (:mod:`fpcontrol.controllers.estimators`);
+  with ``[requirements] feedback = "output"`` an unobservable mode is an error naming it.
 """
 
 from __future__ import annotations
@@ -63,6 +66,14 @@ class ControllerSet:
         The commanded state deviation from ``[control.reference]`` (m, rad; zero rates).
     notes : list of str
         What was skipped and why.
+    estimator : EstimatorModel or None
+        The error-state model of the design's ``[[sensors]]`` and ``[estimator]``
+        (:mod:`fpcontrol.controllers.estimators`); None without sensor models.
+    kalman : SteadyStateKF or None
+        Its steady-state filter (the LQG loop's estimator); None when unobservable.
+    unobservable : tuple of Mode
+        The boundary modes the sensors do not see (PBH); a design with
+        ``[requirements] feedback = "output"`` is refused when there is any.
     """
 
     design: object
@@ -71,6 +82,9 @@ class ControllerSet:
     controllers: dict = field(default_factory=dict)
     reference: np.ndarray = field(default_factory=lambda: np.zeros(12))
     notes: list = field(default_factory=list)
+    estimator: object | None = None
+    kalman: object | None = None
+    unobservable: tuple = ()
 
     def __getitem__(self, name: str):
         try:
@@ -267,10 +281,25 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
             seen_by=f"[sensors] outputs {list(legacy)}",
             fix="measure one of them, or drop a decoupled mode with [control.weights] drop_states",
         )
+    estimator = kalman = None
+    unobservable: tuple = ()
+    if design.sensors is not None and not design.sensors.legacy:
+        from .checks import unobservable_modes
+        from .estimators import check_observable, estimator_model, steady_state_kf
+
+        estimator = estimator_model(plant, design.sensors, design.estimator, interface, sample_time=dt)
+        C, sd = estimator.output_matrix()
+        unobservable = tuple(unobservable_modes(estimator.A, C, estimator.names,
+                                                state_scale=estimator.scale, output_scale=sd))
+        if getattr(design, "feedback", "state") == "output":
+            check_observable(estimator, where=where)
+        if not unobservable:
+            kalman = steady_state_kf(estimator, where=where)
     emulated = LQRSettings(discrete=False, method=method, sample_time=dt, input_limits=limits)
     sampled = LQRSettings(discrete=True, method=method, input_limits=limits)
     out = ControllerSet(design=design, plant=plant, weights=weights,
-                        reference=reference_state(plant.states, settings.reference))
+                        reference=reference_state(plant.states, settings.reference),
+                        estimator=estimator, kalman=kalman, unobservable=unobservable)
     out.controllers["lqr"] = lqr(plant, emulated, weights, where=where)
     out.controllers["dlqr"] = lqr(plant, sampled, weights, where=where)
     if settings.lqi is not None:

@@ -812,6 +812,7 @@ def simulate_batch(
     jacobians: str = "equilibrium",
     process_noise=None,
     keep_nees: bool = False,
+    sensors=None,
 ) -> BatchResult:
     """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
 
@@ -858,6 +859,8 @@ def simulate_batch(
         sample (the truth of an estimator-consistency test).
     keep_nees : bool
         Keep every run's NEES at every sample (:attr:`BatchResult.nees`).
+    sensors : SensorSuite, optional
+        The sensors flown when they differ from the estimator's own (a mismatched filter).
 
     Returns
     -------
@@ -883,7 +886,7 @@ def simulate_batch(
                esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
                band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)),
-               estimator=estimator, jacobians=jacobians, keep_nees=bool(keep_nees),
+               estimator=estimator, jacobians=jacobians, keep_nees=bool(keep_nees), sensors=sensors,
                process_noise=None if process_noise is None else np.asarray(process_noise, float).reshape(2))
     if workers is None:
         workers = _default_workers(n) if policy.batched else 1
@@ -913,7 +916,8 @@ def simulate_batch(
     how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
            + (f" over {workers} processes" if workers > 1 else ""))
     if estimator is not None:
-        how += f"; output feedback: {len(estimator.suite)} sensor(s), multiplicative EKF ({jacobians} Jacobians)"
+        how += (f"; output feedback: {len(estimator.suite)} sensor(s), multiplicative EKF "
+                f"({jacobians} Jacobians)")
     return BatchResult(metrics=metrics, final_state=final, integrator=how,
                        wall_time_s=time.perf_counter() - t_start, trace=trace, nees=nees_all)
 
@@ -963,7 +967,8 @@ def _run_group(job, g, progress=None):
 
         observer = Observer(job["estimator"], stacked,
                             [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 7]))
-                             for i in g], jacobians=job["jacobians"], draw_biases=True)
+                             for i in g], jacobians=job["jacobians"], draw_biases=True,
+                            sensors=job.get("sensors"))
         if job.get("keep_nees"):
             nees_rows = []
             inner = observer.estimate

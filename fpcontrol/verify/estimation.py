@@ -115,17 +115,23 @@ class Observer:
         Draw the sensors' turn-on biases per run (Monte Carlo); zero for the nominal run.
     history : bool
         Keep the error and covariance histories (single runs).
+    sensors : SensorSuite, optional
+        The sensors flown, when they differ from those the estimator believes in (a
+        mismatched filter); ``model.suite`` by default.
     """
 
     def __init__(self, model, truth, rngs, *, jacobians: str = "estimate", draw_biases: bool = False,
-                 history: bool = False):
+                 history: bool = False, sensors=None):
         self.model = model
         self.truth = truth
-        self.sim = SensorSimulator(model.suite, model.sample_time, rngs, draw_biases=draw_biases)
+        self.sim = SensorSimulator(model.suite if sensors is None else sensors, model.sample_time, rngs,
+                                   draw_biases=draw_biases)
         self.ekf = MultiplicativeEKF(model, jacobians=jacobians)
         self.u_eq = np.asarray(model.equilibrium.inputs, dtype=float)
+        eq = model.equilibrium
+        self._x_eq = np.concatenate([eq.position, np.zeros(3), eq.quaternion, np.zeros(3)])
         self.keep = bool(history)
-        self.ready = max((s.latency_samples for s in model.suite), default=0)
+        self.ready = max((s.latency_samples for s in self.sim.suite), default=0)
 
     def reset(self, n: int) -> None:
         self.sim.reset()
@@ -150,13 +156,19 @@ class Observer:
         active : (n,) bool array
             Runs still pinned (the others are not judged).
         """
+        a = np.asarray(active, dtype=bool)
+        if not a.all():
+            # a run that lost pinning is no longer judged, but its truth may be far away or
+            # non-finite: its sensors read the equilibrium from then on, so its filter (batched
+            # with the others) stays finite
+            X = np.where(a[:, None], X, self._x_eq[None, :])
+            u_prev = np.where(a[:, None], u_prev, 0.0)
         deliveries = self.sim.sample(k, X, u_prev + self.u_eq, self.truth)
         self.ekf.update(deliveries, u_prev)
         Xh, dXh = self.ekf.estimate()
         P = self.ekf.covariance()[:, :12, :12]
         v = nees(X, Xh, P)
         self.last_nees = v
-        a = np.asarray(active, dtype=bool)
         if k >= self.ready:
             err = np.linalg.norm(X[:, 0:3] - Xh[:, 0:3], axis=1)
             att = attitude_error(X[:, 6:10], Xh[:, 6:10])

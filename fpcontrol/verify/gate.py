@@ -112,6 +112,9 @@ class Verdict:
         any is :data:`NOT_JUDGED` unless something failed.
     envelope_bound : (6,) array or None
         The linear model's 5 % validity bound per axis (m, m, m, rad, rad, rad).
+    feedback : str
+        ``"state"`` or ``"output"`` (the controller flew on the estimator; the margin
+        requirements judged the LQG loop, form ``"output"``).
     """
 
     design: str
@@ -125,6 +128,7 @@ class Verdict:
     maneuver_controller: str = ""
     unjudged: list = field(default_factory=list)
     envelope_bound: np.ndarray | None = None
+    feedback: str = "state"
 
     @property
     def failures(self) -> list[RequirementResult]:
@@ -189,6 +193,7 @@ class Verdict:
 
         out = {
             "design": self.design, "source": self.source, "controller": self.controller,
+            "feedback": self.feedback,
             "status": self.status, "passed": self.passed, "unjudged": list(self.unjudged),
             "requirements": [r.to_dict() for r in self.results],
             "margins": {k: v.to_dict() for k, v in self.margins.items()}, "nominal_run": run(self.nominal),
@@ -277,24 +282,35 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     scales = getattr(cs.weights, "state_scale", None)
     if scales is not None and len(scales) != 12:
         scales = None
-    # margins, both forms
-    for disc in (True, False):
+    output = req.feedback == "output"
+    if output and cs.kalman is None:
+        raise DesignError(f"{where}: [requirements] feedback = 'output' needs [[sensors]] that see every "
+                          "mode (synthesis built no Kalman filter)")
+    estimator = cs.estimator if output else None
+    verdict.feedback = req.feedback
+    # margins: both state-feedback forms, and the sampled loop with the estimator (LQG)
+    forms = [(True, None), (False, None)] + ([(True, cs.kalman)] if output else [])
+    for disc, kf in forms:
         m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
-                         input_scale=limits, state_scale=scales)
+                         input_scale=limits, state_scale=scales, estimator=kf)
         verdict.margins[m.form] = m
+        what = "spectral radius" if disc else "largest real part"
+        loop = "the linear loop" if kf is None else "the linear loop with the steady-state Kalman filter"
         verdict.results.append(RequirementResult(
             name=f"closed_loop_stable[{m.form}]", measured=m.spectral_abscissa,
             threshold=1.0 if disc else 0.0, unit="1" if disc else "1/s", comparison="max",
-            passed=m.stable, detail=("spectral radius" if disc else "largest real part")
-            + f" of the linear loop with {req.delay_samples} sample(s) delay"))
-    verdict.results += check_margins(verdict.margins, req)
+            passed=m.stable, detail=f"{what} of {loop} with {req.delay_samples} sample(s) delay"))
+    # the margin requirements judge the loop that flies: with output feedback the LQG loop
+    # (the state-feedback margins are reported beside it, not gated)
+    gated = {k: v for k, v in verdict.margins.items() if (k == "output") == output}
+    verdict.results += check_margins(gated, req)
     # nominal nonlinear run
     eq = plant.equilibrium
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
     nominal = simulate_closed_loop(design.interface, plant, ctrl, scen, integrator="dop853",
                                    settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
-                                   min_gap_required=req.min_gap)
+                                   min_gap_required=req.min_gap, estimator=estimator)
     verdict.nominal = nominal
     verdict.results += check_metrics(nominal.metrics, req)
     # Monte Carlo
@@ -304,7 +320,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         if monte_carlo:
             mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                  reference=reference, progress=progress, workers=workers,
-                                 bands=bands)
+                                 bands=bands, estimator=estimator)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -316,13 +332,17 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     elif unc is not None and monte_carlo and runs:
         verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
                                               reference=reference, progress=progress, workers=workers,
-                                              bands=bands)
+                                              bands=bands, estimator=estimator)
     # the manoeuvre
     if man is not None and not maneuver:
         verdict.unjudged.append("[control.maneuver] was not flown (maneuver=False)")
     elif man is not None:
         mreq = req.maneuver
         verdict.maneuver_controller = man.controller
+        # the manoeuvre flies on the true state even with output feedback: from its 10 mm
+        # start the EKF, started at the equilibrium, leaves the Hall probes' linear range and
+        # diverges (issue 16: acquisition of the initial estimate from the pose sensor is
+        # still to do); fly_maneuver(output_feedback=True) flies it on the EKF
         verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples, requirements=mreq)
         if mreq is None or not mreq.thresholds:
             verdict.unjudged.append("[control.maneuver] is flown but no [requirements.maneuver] "
@@ -339,7 +359,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
 
 
 def fly_maneuver(design, controllers, *, delay_samples: int = 0,
-                 requirements=None) -> ClosedLoopResult | None:
+                 requirements=None, output_feedback: bool = False) -> ClosedLoopResult | None:
     """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
 
     The named controller starts at the manoeuvre's offset and rotation from the equilibrium
@@ -356,6 +376,9 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
     requirements : ManeuverRequirements, optional
         ``[requirements.maneuver]``: its reference band and required gap set the run's
         metrics (settling into the band, the gap violation); the defaults otherwise.
+    output_feedback : bool
+        Fly the controller on the estimate of the design's sensors and EKF
+        (:attr:`ControllerSet.estimator`) instead of the true state.
 
     Returns
     -------
@@ -381,8 +404,9 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
     band = {} if requirements is None else {
         "settling_band_pct": requirements.settling_band_pct, "settling_band": requirements.settling_band,
         "min_gap_required": requirements.min_gap}
+    est = controllers.estimator if output_feedback else None
     return simulate_closed_loop(design.interface, plant, controllers[man.controller], scen,
-                                integrator="dop853", **band)
+                                integrator="dop853", estimator=est, **band)
 
 
 def format_table(verdict: Verdict) -> str:

@@ -42,6 +42,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .._format import fmt
 from .._json import jsonable
@@ -52,6 +53,8 @@ __all__ = [
     "LoopMargins",
     "loop_at_input",
     "loop_margins",
+    "sensor_plant",
+    "output_feedback_controller",
     "controller_state_space",
     "disk_margin",
     "DiskMargin",
@@ -108,6 +111,8 @@ class LoopMargins:
     Attributes
     ----------
     form : str
+        ``"discrete"``, ``"continuous"`` (state feedback) or ``"output"`` (the sampled LQG
+        loop: controller fed by the steady-state filter through the sensors).
     stable : bool
         Closed-loop stability of the nominal linear loop.
     spectral_abscissa : float
@@ -197,7 +202,7 @@ class LoopMargins:
         if self.loop is None:
             raise SimulationError("these margins keep no loop (made without loop_margins)")
         AL = self.loop[0]
-        w = _frequency_grid(AL, self.form == "discrete", self.sample_time, points=2)
+        w = _frequency_grid(AL, self.form in ("discrete", "output"), self.sample_time, points=2)
         lo, hi = float(w.min()), float(w.max())
         extra = [c.crossover_rad_s for c in self.channels] + [self.disk_frequency_rad_s]
         extra = [x for x in extra if math.isfinite(x) and lo <= x <= hi]
@@ -224,7 +229,7 @@ class LoopMargins:
         if self.loop is None:
             raise SimulationError("these margins keep no loop (made without loop_margins)")
         AL, BL, CL, DL = self.loop
-        disc = self.form == "discrete"
+        disc = self.form in ("discrete", "output")
         out = np.empty((BL.shape[1], w.size), dtype=complex)
         for j in range(BL.shape[1]):
             a, b, c, d = _close_others(AL, BL, CL, DL, j)
@@ -232,7 +237,7 @@ class LoopMargins:
         return w, out
 
     def _abscissa_text(self) -> str:
-        what = "spectral radius" if self.form == "discrete" else "largest real part"
+        what = "spectral radius" if self.form in ("discrete", "output") else "largest real part"
         return f"{what} {self.spectral_abscissa:.6g}"
 
     def to_dict(self) -> dict:
@@ -292,6 +297,149 @@ def controller_state_space(controller, *, discrete: bool, sample_time: float | N
     controller.reset()
     K = np.array(cols).T
     return ControllerSS(np.zeros((0, 0)), np.zeros((0, n_states)), np.zeros((K.shape[0], 0)), K)
+
+
+def sensor_plant(A, B, kf):
+    """The plant seen through the sensors of a steady-state filter, at the control rate.
+
+    States ``[x (12), delay lines, u_prev]``: the ZOH plant, one delay line per delayed
+    sensor's channels (fed by the measurement Jacobian), and the input held over the
+    previous period when a sensor reads it (an accelerometer, an electromagnet's field).
+
+    Parameters
+    ----------
+    A, B : arrays
+        ZOH plant (12 states).
+    kf : SteadyStateKF
+        Its model's sensors, Jacobians and latencies.
+
+    Returns
+    -------
+    A_s, B_s, C_s, D_prev : arrays
+        The augmented plant and ``y = C_s x_s``; ``D_prev`` (p, m) is the measurement's
+        dependence on the previous input (zero when no sensor reads it).
+    """
+    model = kf.model
+    n, m = B.shape
+    H = [h[:, :12] for h in model.H]
+    Dp = []
+    x_eq = np.concatenate([model.equilibrium.position, np.zeros(3), model.equilibrium.quaternion,
+                           np.zeros(3)])
+    from ..plant.sensors import measurement_jacobian
+
+    for s in model.suite:
+        Dp.append(measurement_jacobian(s, model.interface, x_eq, model.equilibrium.inputs)[1])
+    Dprev = np.vstack(Dp) if Dp else np.zeros((0, m))
+    use_prev = bool(np.any(Dprev != 0))
+    nl = sum(s.latency_samples * s.n_channels for s in model.suite)
+    N = n + nl + (m if use_prev else 0)
+    As = np.zeros((N, N))
+    Bs = np.zeros((N, m))
+    As[:n, :n] = A
+    Bs[:n] = B
+    iprev = slice(n + nl, N)
+    if use_prev:
+        Bs[iprev] = np.eye(m)
+    rows = []
+    pos = n
+    off = 0
+    for s, h in zip(model.suite, H, strict=True):
+        p = s.n_channels
+        Di = Dprev[off:off + p]
+        off += p
+        C = np.zeros((p, N))
+        if s.latency_samples:
+            d = s.latency_samples
+            As[pos:pos + p, :n] = h
+            if use_prev:
+                As[pos:pos + p, iprev] = Di
+            for j in range(1, d):
+                As[pos + j * p:pos + (j + 1) * p, pos + (j - 1) * p:pos + j * p] = np.eye(p)
+            C[:, pos + (d - 1) * p:pos + d * p] = np.eye(p)
+            pos += d * p
+        else:
+            C[:, :n] = h
+            if use_prev:
+                C[:, iprev] = Di
+        rows.append(C)
+    return As, Bs, np.vstack(rows), Dprev if use_prev else np.zeros_like(Dprev)
+
+
+def output_feedback_controller(state_ctrl: ControllerSS, kf, *, delay_samples: int, Cs, Dprev):
+    """The controller of the LQG loop: a steady-state filter feeding a state-feedback law.
+
+    Per sample: ``x̂⁺ = x̂⁻ + M (y − C x̂⁻ − D u_app[k−1])``; the law (``state_ctrl``, acting on
+    the plant part of ``x̂⁺``) gives the command; ``x̂⁻[k+1] = Φ x̂⁺ + B_d u_app[k]`` with
+    ``u_app`` the command delayed by ``delay_samples`` (the filter knows what it applied,
+    not what the plant received: the loop is broken at the plant input).
+
+    Parameters
+    ----------
+    state_ctrl : ControllerSS
+        The law on the 12 plant states (:func:`controller_state_space`, discrete form).
+    kf : SteadyStateKF
+    delay_samples : int
+        The computation delay.
+    Cs : (p, N_s) array
+        Sensor outputs of the sensor plant (:func:`sensor_plant`).
+    Dprev : (p, m) array
+        The measurements' dependence on the previous applied input.
+
+    Returns
+    -------
+    ControllerSS
+        Input: the sensor plant's state (through ``Cs``); output: the command.
+    """
+    Na = kf.Phi.shape[0]
+    m = state_ctrl.D.shape[0]
+    p = kf.C.shape[0]
+    d = int(delay_samples)
+    use_prev = bool(np.any(Dprev != 0))
+    nb = d + (1 if use_prev else 0)
+    nc0 = state_ctrl.A.shape[0]
+    Sx = np.zeros((12, Na))
+    Sx[:, :12] = np.eye(12)
+    G = np.eye(Na) - kf.M @ kf.C
+    nw = m * nb
+    nt = Na + nc0 + nw
+    ix, ic, iw = slice(0, Na), slice(Na, Na + nc0), slice(Na + nc0, nt)
+
+    def wblock(j):  # w_j = u_cmd[k - j], j = 1..nb
+        return slice(Na + nc0 + (j - 1) * m, Na + nc0 + j * m)
+
+    # x̂⁺ = Xs z + Xy y  (z the controller state)
+    Xs = np.zeros((Na, nt))
+    Xs[:, ix] = G
+    if use_prev:
+        Xs[:, wblock(d + 1)] = -kf.M @ Dprev
+    Xy = kf.M
+    # u = Us z + Uy y
+    Us = state_ctrl.D @ Sx @ Xs
+    Us[:, ic] += state_ctrl.C
+    Uy = state_ctrl.D @ Sx @ Xy
+    Ac = np.zeros((nt, nt))
+    Bc = np.zeros((nt, p))
+    # filter prediction
+    Ac[ix] = kf.Phi @ Xs
+    Bc[ix] = kf.Phi @ Xy
+    if d == 0:
+        Ac[ix] += kf.Bd @ Us
+        Bc[ix] += kf.Bd @ Uy
+    else:
+        Ac[ix, wblock(d)] += kf.Bd
+    # the law's own states (integrators)
+    if nc0:
+        Ac[ic] = state_ctrl.B @ Sx @ Xs
+        Ac[ic, ic] += state_ctrl.A
+        Bc[ic] = state_ctrl.B @ Sx @ Xy
+    # command buffer
+    if nb:
+        Ac[wblock(1)] = Us
+        Bc[wblock(1)] = Uy
+        for j in range(2, nb + 1):
+            Ac[wblock(j), wblock(j - 1)] = np.eye(m)
+    del iw
+    return ControllerSS(Ac, Bc @ Cs, Us, Uy @ Cs)
 
 
 def loop_at_input(A, B, ctrl: ControllerSS, *, discrete: bool, delay_samples: int = 0,
@@ -415,12 +563,15 @@ def _close_others(AL, BL, CL, DL, j):
     return A, B, C, D
 
 
-def gain_margin_by_eigenvalues(A, B, C, D, *, discrete: bool, kmax: float = GAIN_SEARCH_MAX):
+def gain_margin_by_eigenvalues(A, B, C, D, *, discrete: bool, kmax: float = GAIN_SEARCH_MAX,
+                               points: int = 241):
     """Upward and downward gain margins (ratios ≥ 1) of a SISO loop from closed-loop eigenvalues.
 
     The loop gain ``k`` multiplies the channel: ``A_cl(k) = A − k B (1 + k D)⁻¹ C``. Returns
     ``(k_up, 1/k_down)``: the smallest ``k > 1`` and the largest ``k < 1`` at which the closed
     loop is unstable, each to 1e-4 relative; ``inf`` when none within ``[1/kmax, kmax]``.
+    The search steps over ``points`` log-spaced gains each way (241: 0.25 dB steps up to
+    60 dB) before bisecting; a stability window narrower than a step could be missed.
     """
     d = float(np.asarray(D).reshape(-1)[0]) if np.size(D) else 0.0
 
@@ -432,7 +583,7 @@ def gain_margin_by_eigenvalues(A, B, C, D, *, discrete: bool, kmax: float = GAIN
 
     out = []
     for sign in (1, -1):
-        grid = np.logspace(0, sign * np.log10(kmax), 241)[1:]
+        grid = np.logspace(0, sign * np.log10(kmax), int(points))[1:]
         prev = 1.0
         found = math.inf
         for k in grid:
@@ -493,11 +644,38 @@ def _frequency_grid(AL, discrete: bool, dt, points: int = 500):
                            w[w < hi] * (1.0 - 1e-6), w[w < hi] * (1.0 + 1e-6)])
 
 
+#: Loops with more states than this take their frequency responses on the complex Schur
+#: form (one O(N³) factorization, then an O(N²) triangular solve per frequency) instead of
+#: one dense solve per frequency: the LQG loop of a delayed sensor has about a hundred.
+SCHUR_ABOVE = 40
+
+
+def _freqresp_schur(AL, BL, CL, DL, z):
+    from scipy.linalg import schur, solve_triangular
+
+    T, U = schur(np.asarray(AL, dtype=complex), output="complex")
+    UB = U.conj().T @ BL
+    CU = CL @ U
+    N = T.shape[0]
+    out = np.empty((z.size, CL.shape[0], BL.shape[1]), dtype=complex)
+    eye = np.eye(N)
+    for i, zi in enumerate(z):
+        M = zi * eye - T
+        try:
+            X = solve_triangular(M, UB, check_finite=False)
+        except np.linalg.LinAlgError:  # a pole exactly on the grid: nudge
+            X = solve_triangular(zi * (1.0 + 1e-9) * eye - T, UB, check_finite=False)
+        out[i] = CU @ X + DL
+    return out
+
+
 def _freqresp(AL, BL, CL, DL, w, discrete, dt):
     """``C (zI − A)⁻¹ B + D`` at every frequency of ``w`` (``z = e^{jωT}`` or ``jω``)."""
     N = AL.shape[0]
     w = np.atleast_1d(np.asarray(w, dtype=float))
     z = np.exp(1j * w * dt) if discrete else 1j * w
+    if N > SCHUR_ABOVE and w.size > 4:
+        return _freqresp_schur(AL, BL, CL, DL, z)
     out = np.empty((w.size, CL.shape[0], BL.shape[1]), dtype=complex)
     eye = np.eye(N)
     for k in range(0, w.size, 256):  # batched solves, in chunks
@@ -743,6 +921,10 @@ def _ab13md_alpha(Mb) -> float:
     except ImportError:  # pragma: no cover - slycot is a runtime dependency
         return math.nan
     m = Mb.shape[0]
+    # mu is invariant under diagonal similarity: hand ab13md the Osborne-balanced matrix (on
+    # the cubesat's LQG loop, the unbalanced sensitivity at its worst frequency kept ab13md
+    # iterating past 90 s; balanced it returns at once)
+    Mb = _scaled(np.asarray(Mb, dtype=complex), balance(Mb))
     bound = float(ab13md(np.asarray(Mb, dtype=complex), np.ones(m, dtype=int),
                          2 * np.ones(m, dtype=int))[0])
     return 1.0 / bound if bound > 0 else math.inf
@@ -810,7 +992,8 @@ def disk_margin(AL, BL, CL, DL, *, discrete: bool, dt=None, scale=None, omega=No
 
 
 def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int = 0,
-                 sample_time: float | None = None, input_scale=None, state_scale=None) -> LoopMargins:
+                 sample_time: float | None = None, input_scale=None, state_scale=None,
+                 estimator=None) -> LoopMargins:
     """Loop-at-a-time and disk margins at the plant input.
 
     Parameters
@@ -832,11 +1015,28 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
         before the μ bound is minimized (:func:`disk_margin`) — it changes round-off only.
     state_scale : (12,) array, optional
         Perturbation scale when a controller must be linearized by differences.
+    estimator : SteadyStateKF, optional
+        Output feedback: the loop of the controller fed by this filter through the sensors
+        (:func:`sensor_plant`, :func:`output_feedback_controller`), broken at the plant
+        input — the LQG loop. Discrete form only (form ``"output"``).
 
     Returns
     -------
     LoopMargins
     """
+    # Every step below is dense linear algebra on one loop of 30 to 120 states (the LQG
+    # loop of a delayed sensor is the large one), hundreds of eigenvalue and frequency-
+    # response solves: multithreaded BLAS only adds synchronisation there, and on a shared
+    # machine it made each 110-state eigenvalue solve 25 times slower (0.5 s against 0.02 s)
+    # on this two-core machine
+    with threadpool_limits(limits=1):
+        return _loop_margins(plant, controller, discrete=discrete, delay_samples=delay_samples,
+                             sample_time=sample_time, input_scale=input_scale,
+                             state_scale=state_scale, estimator=estimator)
+
+
+def _loop_margins(plant, controller, *, discrete, delay_samples, sample_time, input_scale,
+                  state_scale, estimator) -> LoopMargins:
     import control
 
     dt = sample_time or getattr(controller, "sample_time", None) or plant.sample_time
@@ -853,12 +1053,21 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
         A, B = plant.A, plant.B
     ctrl = controller_state_space(controller, discrete=discrete, sample_time=dt,
                                   n_states=A.shape[0], scales=state_scale)
+    form = "discrete" if discrete else "continuous"
+    if estimator is not None:
+        if not discrete:
+            raise SimulationError("the output-feedback (LQG) loop is taken in its sampled form only")
+        if not np.isclose(estimator.model.sample_time, dt, rtol=1e-12):
+            raise SimulationError(f"the filter runs at {estimator.model.sample_time:g} s, the controller at "
+                                  f"{dt:g} s")
+        A, B, Cs, Dprev = sensor_plant(A, B, estimator)
+        ctrl = output_feedback_controller(ctrl, estimator, delay_samples=delay_samples, Cs=Cs, Dprev=Dprev)
+        form = "output"
     AL, BL, CL, DL = loop_at_input(A, B, ctrl, discrete=discrete, delay_samples=delay_samples,
                                    sample_time=dt)
     Acl = AL - BL @ np.linalg.solve(np.eye(BL.shape[1]) + DL, CL)
     abscissa = _stability(Acl, discrete)
     stable = abscissa < 1.0 if discrete else abscissa < 0.0
-    form = "discrete" if discrete else "continuous"
     if not stable:
         return LoopMargins(form=form, stable=False, spectral_abscissa=abscissa,
                            delay_samples=int(delay_samples), loop=(AL, BL, CL, DL), sample_time=dt)
@@ -866,7 +1075,10 @@ def loop_margins(plant, controller, *, discrete: bool = True, delay_samples: int
     channels = []
     for j in range(BL.shape[1]):
         a, b, c, d = _close_others(AL, BL, CL, DL, j)
-        kup, kdown = gain_margin_by_eigenvalues(a, b, c, d, discrete=discrete)
+        # the LQG loop is four times larger: 1 dB steps there (the bisection still refines
+        # to 1e-4); 0.25 dB for the state-feedback loops
+        kup, kdown = gain_margin_by_eigenvalues(a, b, c, d, discrete=discrete,
+                                                points=61 if form == "output" else 241)
         up = 20.0 * math.log10(kup) if math.isfinite(kup) else math.inf
         down = 20.0 * math.log10(kdown) if math.isfinite(kdown) else math.inf
         pm, wc = _phase_margin(a, b, c, d, discrete=discrete, dt=dt)

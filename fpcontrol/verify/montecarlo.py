@@ -235,7 +235,7 @@ class MonteCarloResult:
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
                     *, runs: int | None = None, seed: int | None = None, reference=None,
                     progress: bool | None = None, workers: int | None = None,
-                    substeps: int = 1, bands: int = 0) -> MonteCarloResult:
+                    substeps: int = 1, bands: int = 0, estimator=None) -> MonteCarloResult:
     """N closed-loop runs with the declared uncertainty; statistics per requirement.
 
     Parameters
@@ -259,6 +259,10 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     bands : int
         Keep envelopes over time (:class:`MonteCarloBands`) on about this many samples;
         0 keeps none.
+    estimator : EstimatorModel, optional
+        Output feedback: every run flies the sensors (turn-on biases drawn per run from its
+        sensor stream) and the multiplicative EKF (equilibrium Jacobians); the
+        ``[uncertainty]`` state noise is not flown then.
 
     Returns
     -------
@@ -276,7 +280,8 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
             disturbance_force=fd, disturbance_torque=td, substeps=substeps,
             settling_band_pct=requirements.settling_band_pct, settling_band=requirements.settling_band,
             min_gap_required=requirements.min_gap, progress=bar, workers=workers,
-            trace_every=_trace_every(requirements.duration, plant, controller, bands))
+            trace_every=_trace_every(requirements.duration, plant, controller, bands),
+            estimator=estimator, jacobians="estimate")
     finally:
         bar.close()
     checks = [check_metrics(m, requirements) for m in batch.metrics]

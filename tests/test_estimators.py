@@ -1,0 +1,291 @@
+"""Estimators: the steady-state filter equals python-control's dlqe, unobservable modes are
+named, and the multiplicative EKF is consistent (NEES and NIS inside their 95 % χ² bounds
+over Monte Carlo runs) — and shown inconsistent when its model is wrong."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from fpcontrol import load_design
+from fpcontrol.controllers import synthesize
+from fpcontrol.controllers.estimators import (
+    MultiplicativeEKF,
+    _augmented,
+    check_observable,
+    estimator_model,
+    steady_state_kf,
+)
+from fpcontrol.errors import SynthesisError
+from fpcontrol.plant.sensors import SensorSimulator
+from fpcontrol.verify.closedloop import simulate_batch, state_from_deviation
+from fpcontrol.verify.estimation import chi2_bounds
+
+CUBESAT = ROOT / "designs" / "cubesat_docking.toml"
+
+
+@pytest.fixture(scope="module")
+def cubesat():
+    d = load_design(CUBESAT)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    return d, cs
+
+
+def test_steady_state_filter_equals_python_control_dlqe(cubesat):
+    import control
+
+    _, cs = cubesat
+    kf = cs.kalman
+    Phi, Q, _, C, R = _augmented(cs.estimator)
+    L, P, _ = control.dlqe(Phi, np.eye(Phi.shape[0]), C, Q, np.diag(R))
+    from fpcontrol.controllers.riccati import riccati_residual
+
+    # both solve the same filter DARE: ours (scaled) to round-off, slycot's (unscaled, on
+    # variances spanning 1e-16..1e-6 of m², T², N², ...) to its own 1e-8
+    assert riccati_residual(Phi.T, C.T, Q, np.diag(R), kf.P, discrete=True) < 1e-12
+    assert riccati_residual(Phi.T, C.T, Q, np.diag(R), P, discrete=True) < 1e-7
+    # and agree where the data determine the answer: the plant and bias states (as
+    # correlations, 1e-3) and every gain (in sigma of the state per sigma of the channel);
+    # the constant-torque states, seen through a 1e-5 N*m prior only, differ at slycot's
+    # residual level
+    sd = np.sqrt(np.diag(kf.P))
+    assert np.abs((P - kf.P) / np.outer(sd, sd))[:19, :19].max() < 1e-3
+    gain = np.abs(L - kf.L) / (sd[:, None] / np.sqrt(R)[None, :])
+    assert gain.max() < 1e-3
+    assert np.all(np.abs(kf.poles) < 1.0)
+
+
+def test_without_the_pose_sensor_the_disturbance_and_probe_offsets_are_unobservable(cubesat):
+    d, cs = cubesat
+    model = estimator_model(cs.plant, d.sensors.without("pose"), d.estimator, d.interface, sample_time=0.01)
+    with pytest.raises(SynthesisError) as e:
+        check_observable(model, where=str(CUBESAT))
+    msg = str(e.value)
+    assert "dist_" in msg and "eigenvalue 0 1/s" in msg and "not observable from sensors gyro, hall_ne" in msg
+    assert str(CUBESAT) in msg and "pose" in msg
+    check_observable(cs.estimator, where="x")  # with the pose sensor: every mode seen
+
+
+def test_removing_the_pose_sensor_fails_the_design_with_the_modes_named(tmp_path):
+    import subprocess
+    import sys
+
+    text = CUBESAT.read_text()
+    start = text.index("[[sensors]]\nname = \"pose\"")
+    end = text.index("[[sensors]]", start + 5)
+    bad = tmp_path / "no_pose.toml"
+    noise = ("position_noise_mm = 0.005\nvelocity_noise_mm_s = 0.05\nattitude_noise_deg = 0.005\n"
+             "rate_noise_deg_s = 0.02\n")  # state feedback's noise: the sensors' flies instead
+    assert 'feedback = "state"' in text and noise in text
+    text = text.replace('feedback = "state"', 'feedback = "output"').replace(noise, "")
+    bad.write_text(text[:start] + text[end:])
+    r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "check", str(bad), "--no-monte-carlo"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "not observable from sensors gyro, hall_ne, hall_se, hall_nw, hall_sw" in err[0]
+    assert "dist_" in err[0] and str(bad) in err[0]
+
+
+#: A prior inside the linear model's validity envelope (0.40 mm along z at 5 %): the batch
+#: EKF keeps its Jacobians at the equilibrium, which is what the consistency test holds.
+SMALL_PRIOR = np.r_[np.full(3, 1e-4), np.full(3, 1e-4), np.full(3, np.radians(0.05)), np.full(3, np.radians(0.05))]
+
+
+def _small(model):
+    P0 = model.P0.copy()
+    P0[:12] = SMALL_PRIOR ** 2
+    return dataclasses.replace(model, P0=P0)
+
+
+def _consistency_runs(d, cs, model, runs=32, duration=1.0, seed=3, sensors=None):
+    """Truth = the filter's own model: nominal interface, white force/torque noise of the
+    filter's densities, initial state and biases drawn from the filter's prior."""
+    eq = cs.plant.equilibrium
+    rng = np.random.default_rng(seed)
+    std = np.sqrt(model.P0[:12])
+    x0 = np.array([state_from_deviation(rng.standard_normal(12) * std, eq) for _ in range(runs)])
+    dt = model.sample_time
+    pn = (d.estimator.force_noise / np.sqrt(dt), d.estimator.torque_noise / np.sqrt(dt))
+    return simulate_batch([d.interface] * runs, cs.plant, cs["dlqr"], x0, duration=duration,
+                          delay_samples=1, estimator=model, process_noise=pn, keep_nees=True,
+                          noise_seeds=[np.random.SeedSequence([seed, i]) for i in range(runs)],
+                          sensors=sensors)
+
+
+def test_ekf_nees_and_nis_inside_the_95pct_chi2_bounds(cubesat):
+    d, cs = cubesat
+    res = _consistency_runs(d, cs, _small(cs.estimator))
+    nees = res.nees  # (runs, samples)
+    runs = nees.shape[0]
+    lo, hi = chi2_bounds(12, runs)
+    avg = np.nanmean(nees, axis=0)[10:]  # from 0.1 s: the prior has been replaced by data
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    # 95 % of the samples expected inside; consecutive samples are correlated, so allow 85 %
+    assert inside >= 0.85, (inside, lo, hi, np.percentile(avg, [5, 50, 95]))
+    assert lo < np.mean(avg) < hi
+
+
+def test_nis_of_every_sensor_inside_its_bounds(cubesat):
+    """The NIS of each sensor, averaged over independent runs at each update, against the
+    two-sided 95 % chi-square bounds of that average (runs x channels degrees of freedom)."""
+    d, cs = cubesat
+    model = _small(cs.estimator)
+    runs = 32
+    rng = [np.random.default_rng(i) for i in range(runs)]
+    ekf = MultiplicativeEKF(model, jacobians="equilibrium")
+    sim = SensorSimulator(model.suite, model.sample_time, rng, draw_biases=True)
+    ekf.reset(runs)
+    eq = cs.plant.equilibrium
+    X = np.tile(np.concatenate([eq.position, np.zeros(3), eq.quaternion, np.zeros(3)]), (runs, 1))
+    u = np.zeros((runs, d.interface.n_inputs))
+    for k in range(200):  # the truth at rest at the equilibrium: only the sensors move
+        ekf.update(sim.sample(k, X, u, d.interface), u)
+        ekf.predict(u)
+    for i, s in enumerate(model.suite):
+        avg = np.nanmean(np.array(ekf.nis[i]), axis=1)  # (updates,): the mean over runs
+        lo, hi = chi2_bounds(s.n_channels, runs)
+        # 95 % of the updates expected inside, 2.5 % above; successive updates are
+        # correlated (slowly converging bias states), so 80 % inside and at most 5 % above.
+        # The filter's velocity and rate process noise is not in this still truth: the
+        # gyro's NIS may sit low (about 15 % of its updates below), never high
+        assert np.mean(avg > hi) <= 0.05, (s.name, np.percentile(avg, [5, 50, 95]), lo, hi)
+        assert np.mean((avg >= lo) & (avg <= hi)) >= 0.8, (s.name, np.percentile(avg, [5, 50, 95]), lo, hi)
+
+
+def test_a_filter_that_believes_its_hall_probes_ten_times_better_fails_the_nis_test(cubesat):
+    """The NIS test can fail: the filter told the probes read with 1 uT instead of 10 uT."""
+    from fpcontrol.plant.sensors import SensorSuite
+
+    d, cs = cubesat
+    truth = cs.estimator.suite
+    told = SensorSuite(tuple(dataclasses.replace(s, noise_std=s.noise_std / 10.0) if s.kind == "hall" else s
+                             for s in truth))
+    model = _small(estimator_model(cs.plant, told, d.estimator, d.interface, sample_time=0.01))
+    runs = 16
+    ekf = MultiplicativeEKF(model, jacobians="equilibrium")
+    sim = SensorSimulator(truth, model.sample_time, [np.random.default_rng(i) for i in range(runs)],
+                          draw_biases=True)
+    ekf.reset(runs)
+    eq = cs.plant.equilibrium
+    X = np.tile(np.concatenate([eq.position, np.zeros(3), eq.quaternion, np.zeros(3)]), (runs, 1))
+    u = np.zeros((runs, d.interface.n_inputs))
+    for k in range(100):
+        ekf.update(sim.sample(k, X, u, d.interface), u)
+        ekf.predict(u)
+    i = [s.name for s in model.suite].index("hall_ne")
+    avg = np.nanmean(np.array(ekf.nis[i]), axis=1)
+    _, hi = chi2_bounds(1, runs)
+    assert np.mean(avg > hi) > 0.9, np.percentile(avg, [5, 50, 95])
+
+
+def test_a_filter_that_ignores_the_pose_latency_fails_the_nees_test(cubesat):
+    """The test can fail: with the pose sensor and the gyro only (the Hall probes would
+    make the pose nearly redundant), the filter told the pose arrives without its 50 ms
+    latency (the measurement applied as if current) leaves the χ² bounds; the one that
+    clones the state at the capture stays inside."""
+    from fpcontrol.plant.sensors import SensorSuite
+
+    d, cs = cubesat
+    # a 10 um camera: the 50 ms lag (about 60 um of the pinning oscillation) is then far
+    # above the noise
+    suite = SensorSuite(tuple(
+        dataclasses.replace(s, noise_std=s.noise_std / 10.0) if s.name == "pose" else s
+        for s in d.sensors if s.name in ("pose", "gyro")))
+    truth_model = _small(estimator_model(cs.plant, suite, d.estimator, d.interface, sample_time=0.01))
+    wrong_suite = SensorSuite(tuple(dataclasses.replace(s, latency_samples=0) if s.name == "pose" else s
+                                    for s in suite))
+    wrong = dataclasses.replace(truth_model, suite=wrong_suite)
+    # the truth still delays the pose (its own suite); the wrong filter does not know
+    res_ok = _consistency_runs(d, cs, truth_model, runs=16)
+    res_bad = _consistency_runs(d, cs, wrong, runs=16, sensors=suite)
+    lo, hi = chi2_bounds(12, 16)
+    good = np.nanmean(res_ok.nees, axis=0)[10:]
+    bad = np.nanmean(res_bad.nees, axis=0)[10:]
+    # the consistent filter's time-averaged NEES sits inside the bounds (12 expected)...
+    assert lo < np.mean(good) < hi, np.percentile(good, [5, 50, 95])
+    # ... the latency-blind one above them most of the time
+    assert np.mean(bad > hi) > 0.5, np.percentile(bad, [5, 50, 95])
+
+
+def test_estimate_and_equilibrium_jacobians_agree_near_the_equilibrium(cubesat):
+    """Within the station-keeping excursions the EKF relinearized at its estimate and the
+    one with the equilibrium's Jacobians give the same estimates (the batch shortcut)."""
+    d, cs = cubesat
+    model = cs.estimator
+    out = {}
+    for jac in ("estimate", "equilibrium"):
+        rng = [np.random.default_rng(5)]
+        ekf = MultiplicativeEKF(model, jacobians=jac)
+        sim = SensorSimulator(model.suite, model.sample_time, rng)
+        ekf.reset(1)
+        eq = cs.plant.equilibrium
+        X = state_from_deviation(np.r_[3e-4, -2e-4, 1e-4, np.zeros(3), 0.005, 0, 0, np.zeros(3)], eq)[None]
+        u = np.zeros((1, d.interface.n_inputs))
+        for k in range(60):
+            ekf.update(sim.sample(k, X, u, d.interface), u)
+            ekf.predict(u)
+            X = X.copy()
+        out[jac] = ekf.estimate()[0][0]
+    # the 0.4 mm offset is a tenth of the linear model's 5 % bound: the estimates agree to
+    # 2 % of it
+    assert np.abs(out["estimate"][0:3] - out["equilibrium"][0:3]).max() < 0.02 * 3e-4 + 2e-6
+
+
+def test_steady_state_kf_refuses_to_fail_silently():
+    """A filter whose sensors see nothing of a mode cannot be built: the Riccati solve of an
+    undetectable pair is refused with the design's name, not returned."""
+    d = load_design(CUBESAT)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    model = estimator_model(cs.plant, d.sensors.without("pose"), d.estimator, d.interface, sample_time=0.01)
+    with pytest.raises(SynthesisError, match="steady-state Kalman filter"):
+        steady_state_kf(model, where="probe")
+
+
+def test_output_feedback_gate_fails_on_the_lqg_margin_and_the_estimation_error(tmp_path):
+    """A verdict can fail: the same cubesat asked for a 0.6 disk margin (its full-state loop
+    has 0.95, its LQG loop 0.53) and a 1 um / 0.001 deg estimate exits 1, and the JUnit file
+    names the LQG form's margin and both estimation requirements - not the full-state form."""
+    import xml.etree.ElementTree as ET
+
+    from fpcontrol.cli import main
+
+    text = CUBESAT.read_text()
+    noise = ("position_noise_mm = 0.005\nvelocity_noise_mm_s = 0.05\nattitude_noise_deg = 0.005\n"
+             "rate_noise_deg_s = 0.02\n")  # state feedback's noise: the sensors' flies instead
+    for old, new in (('feedback = "state"', 'feedback = "output"'), (noise, ""),
+                     ("min_disk_margin = 0.5", "min_disk_margin = 0.6\nmax_estimation_error_mm = 0.001\n"
+                      "max_estimation_error_deg = 0.001")):
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    bad = tmp_path / "tight.toml"
+    bad.write_text(text)
+    junit = tmp_path / "tight.xml"
+    code = main(["check", str(bad), "--no-monte-carlo", "--junit", str(junit)])
+    assert code == 1
+    failed = {c.get("name") for c in ET.parse(junit).getroot().iter("testcase")
+              if c.find("failure") is not None}
+    assert {"min_disk_margin[output]", "max_estimation_error_mm", "max_estimation_error_deg"} <= failed
+    assert not any(n.endswith("[discrete]") or n.endswith("[continuous]") for n in failed), failed
+
+
+@pytest.mark.parametrize("old, new, expect", [
+    ("rate_hz = 20.0", "rate_hz = 30.0", '"pose" rate_hz = 30.0 must be the control rate 100 Hz divided'),
+    ("latency_s = 0.05", "latency_s = 0.055", '"pose" latency_s = 0.055 must be a whole number of control'),
+    ("latency_s = 0.05", "latency_s = 5.0", '"pose" latency_s = 5.0 is longer than [estimator] buffer_s'),
+    ("noise_uT = 10.0", "noise_uT = -1.0", '"hall_ne" noise_uT = -1.0 must be > 0'),
+    ("position_m = [0.04, 0.02, 0.002]", "position_m = [0.04, 0.02, -0.002]",
+     "puts sensor 'hall_ne' 2 mm inside superconductor 'puck_east'"),
+])
+def test_bad_sensor_input_is_one_line_naming_the_sensor_and_key(tmp_path, old, new, expect):
+    from fpcontrol.errors import DesignError
+
+    text = CUBESAT.read_text()
+    assert old in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(DesignError) as e:
+        load_design(path)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and expect in msg, msg
