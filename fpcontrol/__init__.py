@@ -24,9 +24,11 @@ _WHERE = {
     "Superconductor": "plant", "Equilibrium": "plant", "find_equilibrium": "plant",
     "LinearPlant": "plant", "linearize": "plant", "ModalAnalysis": "plant",
     "modal_analysis": "plant", "Envelope": "plant", "validity_envelope": "plant",
-    "Trajectory": "plant", "simulate": "plant",
+    "Trajectory": "plant", "simulate": "plant", "Coil": "plant", "TwoBody": "plant",
+    "TwoBodyEquilibrium": "plant", "find_two_body_equilibrium": "plant",
     # controllers
-    "ControllerSet": "controllers", "synthesize": "controllers",
+    "ControllerSet": "controllers", "synthesize": "controllers", "load_controllers": "controllers",
+    "export_c": "controllers", "load_c_controller": "controllers",
     # verify
     "Verdict": "verify", "verify_design": "verify", "MonteCarloResult": "verify",
     "run_monte_carlo": "verify", "GateResult": "verify", "check_designs": "verify",
@@ -36,13 +38,15 @@ _WHERE = {
     "FPControlError": "errors", "DesignError": "errors", "ModelError": "errors",
     "SimulationError": "errors", "EquilibriumError": "errors", "SynthesisError": "errors",
     "MPCError": "errors", "SolverStatusError": "errors", "ExportError": "errors",
-    "ReportError": "errors",
+    "ReportError": "errors", "SystemDependencyError": "errors",
 }
 
 __all__ = ["__version__", *sorted(_WHERE)]
 
 
 def __getattr__(name: str):
+    if name in _SUBMODULES:  # fpcontrol.plot.poles(...) without importing fpcontrol.plot first
+        return _importlib.import_module(f".{name}", __name__)
     module = _WHERE.get(name)
     if module is None:
         raise AttributeError(f"module 'fpcontrol' has no attribute {name!r}")
@@ -51,5 +55,8 @@ def __getattr__(name: str):
     return value
 
 
+_SUBMODULES = frozenset({"plant", "design", "controllers", "verify", "report", "plot", "errors"})
+
+
 def __dir__():
-    return sorted(set(__all__) | {"plant", "design", "controllers", "verify", "report", "errors"})
+    return sorted(set(__all__) | _SUBMODULES)

@@ -21,6 +21,7 @@ __all__ = [
     "ExportError",
     "ReportError",
     "SystemDependencyError",
+    "CampaignError",
 ]
 
 
@@ -83,3 +84,8 @@ class SystemDependencyError(FPControlError, OSError):
     provides it, e.g. the Debian package of a missing shared library. The CLI maps it to
     exit code 3.
     """
+
+
+class CampaignError(FPControlError, RuntimeError):
+    """A campaign cannot run: an unreachable scheduler, a store directory of another
+    campaign, a bad sweep parameter, a chunk that kept killing its workers."""

@@ -80,7 +80,7 @@ def test_removing_the_pose_sensor_fails_the_design_with_the_modes_named(tmp_path
     assert 'feedback = "state"' in text and noise in text
     text = text.replace('feedback = "state"', 'feedback = "output"').replace(noise, "")
     bad.write_text(text[:start] + text[end:])
-    r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "check", str(bad), "--no-monte-carlo"],
+    r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "check", str(bad), "--no-monte-carlo", "-q"],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 2, r.stdout + r.stderr
     err = [ln for ln in r.stderr.splitlines() if ln.strip()]
@@ -90,7 +90,8 @@ def test_removing_the_pose_sensor_fails_the_design_with_the_modes_named(tmp_path
 
 #: A prior inside the linear model's validity envelope (0.40 mm along z at 5 %): the batch
 #: EKF keeps its Jacobians at the equilibrium, which is what the consistency test holds.
-SMALL_PRIOR = np.r_[np.full(3, 1e-4), np.full(3, 1e-4), np.full(3, np.radians(0.05)), np.full(3, np.radians(0.05))]
+SMALL_PRIOR = np.r_[np.full(3, 1e-4), np.full(3, 1e-4),
+                    np.full(3, np.radians(0.05)), np.full(3, np.radians(0.05))]
 
 
 def _small(model):

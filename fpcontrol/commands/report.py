@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument, design_from_args
 
 NAME = "report"
@@ -26,6 +27,7 @@ def add_arguments(p):
                         "fpcontrol verify)")
     p.add_argument("--html-only", action="store_true",
                    help="write report.html only (no PDF, no WeasyPrint or Pango needed)")
+    add_campaign_arguments(p)
 
 
 def run(args) -> int:
@@ -33,13 +35,14 @@ def run(args) -> int:
     from ..report.collect import available
     from ..report.render import check_target, probe_pdf_renderer
 
+    campaign = campaign_options(args)
     if not args.html_only:
         probe_pdf_renderer()  # a missing system library is said now, not after the computation
     design = design_from_args(args)
     if args.out is not None:
         check_target(args.out)
     t0 = time.perf_counter()
-    data = collect_report(design, runs=args.runs, seed=args.seed)
+    data = collect_report(design, runs=args.runs, seed=args.seed, campaign=campaign)
     out = write_report(design, args.out, data=data, pdf=not args.html_only)
     missing = [k for k, v in data.sections().items() if not available(v)]
     note = f"; not available: {', '.join(missing)}" if missing else ""

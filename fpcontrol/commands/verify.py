@@ -6,11 +6,13 @@ import json
 
 from .._format import fmt, unit_text
 from ..errors import DesignError
+from ._campaign import add_campaign_arguments, campaign_options
 from ._common import add_design_argument, design_from_args
 
 NAME = "verify"
 HELP = ("Closed-loop verification of one design on the nonlinear image model: margins, the "
-        "nominal run, Monte Carlo ([uncertainty]), the [control.maneuver] and the [requirements]; "
+        "nominal run, Monte Carlo ([uncertainty]), the [control.maneuver], the capture [[sequence]] "
+        "and the [requirements]; "
         "exit 1 on a failure or when nothing is judged (unless --allow-empty).")
 
 
@@ -23,9 +25,11 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML here")
     p.add_argument("--no-maneuver", action="store_true",
-                   help="do not fly the design's [control.maneuver] (it is then not judged)")
+                   help="do not fly the design's [control.maneuver] or its capture [[sequence]] "
+                        "(they are then not judged)")
     p.add_argument("--allow-empty", action="store_true",
                    help="exit 0 when the design declares no requirements (not judged)")
+    add_campaign_arguments(p)
 
 
 def check_counts(args) -> None:
@@ -38,6 +42,8 @@ def check_counts(args) -> None:
 def monte_carlo_text(mc) -> str:
     lines = [f"Monte Carlo: {mc.runs} runs, seed {mc.seed}, {mc.integrator}, {fmt(mc.wall_time_s, 3)} s: "
              f"pass rate {fmt(mc.pass_rate_pct)} %, {mc.lost_pinning} run(s) lost pinning"]
+    if mc.campaign is not None:
+        lines.append("  " + mc.campaign.summary() + (f"; store {mc.store}" if mc.store else ""))
     head = ("requirement", "pass %", "worst", "p5", "p50", "p95", "threshold", "unit", "worst run")
     rows = [head]
     for k, v in mc.per_requirement.items():
@@ -80,10 +86,11 @@ def run(args) -> int:
     from ..verify.gate import NOT_JUDGED, format_table, verify_design, write_junit
 
     check_counts(args)
+    campaign = campaign_options(args)
     design = design_from_args(args)
     runs = args.runs
     verdict = verify_design(design, runs=runs, seed=args.seed, monte_carlo=runs != 0,
-                            maneuver=not args.no_maneuver)
+                            maneuver=not args.no_maneuver, campaign=campaign)
     if args.junit:
         write_junit([verdict], args.junit, allow_empty=args.allow_empty)
     if args.json:
@@ -106,6 +113,17 @@ def run(args) -> int:
                   f"{fmt(m.steady_state_error_mm, 3)} mm, "
                   f"saturated {fmt(m.saturated_pct, 3)} % of samples, peak command "
                   f"{fmt(m.max_effort_pct, 3)} % of the limits")
+        if verdict.capture is not None:
+            cr = verdict.capture
+            phases = ", ".join(f"{p.name} {fmt(p.t_start, 4)}-{fmt(p.t_end, 4)} s ({p.ended})"
+                               for p in cr.records)
+            print(f"capture sequence: {cr.outcome} ({cr.message}); phases: {phases}")
+            mc = verdict.capture_monte_carlo
+            if mc is not None:
+                modes = ", ".join(f"{k} {v}" for k, v in mc.failure_modes.items()) or "none"
+                print(f"capture Monte Carlo: {mc.captured}/{mc.runs} captured, probability "
+                      f"{fmt(100 * mc.probability, 4)} % (Wilson 95 % [{fmt(100 * mc.wilson_low, 4)}, "
+                      f"{fmt(100 * mc.wilson_high, 4)}] %); failure modes: {modes}")
         if args.junit:
             print(f"wrote {args.junit}")
     if verdict.status == NOT_JUDGED and args.allow_empty:

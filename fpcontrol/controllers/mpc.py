@@ -66,6 +66,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..errors import MPCError
 from ..plant.states import LINEAR_STATE_NAMES, POSE_STATES
 from ._qp import DAQPBackend, OSQPBackend, _ScaledProblem
@@ -632,6 +633,7 @@ def _from_problem(attr: str, doc: str) -> property:
     return property(lambda self: getattr(self.problem, attr), doc=doc)
 
 
+@displayed
 class LinearMPC:
     """A linear MPC: an :class:`MPCProblem` solved each sample by one QP back end.
 
@@ -794,8 +796,6 @@ class LinearMPC:
         """Matrices of the QP: :meth:`MPCProblem.arrays`."""
         return self.problem.arrays()
 
-    def __repr__(self) -> str:
-        return f"LinearMPC({self.problem!r}, solver={self.solver!r})"
 
     # ------------------------------------------------------------------ private
     def _prepare(self, reference):
@@ -820,6 +820,17 @@ class LinearMPC:
         self._target = (ss, xh_ss, uh_ss, nu_lo, nu_hi, row_lo, row_hi)
         return self._target
 
+    def _display(self):
+        p = self.problem
+        return Display("LinearMPC", [f"horizon {p.horizon}", f"Ts {p.sample_time:g} s",
+                                     f"{p.n_states} states", f"{p.n_inputs} inputs", self.solver], [
+            ("name", self.name), ("solver", self.solver), ("horizon", p.horizon),
+            ("sample time (s)", p.sample_time), ("states", p.n_states), ("inputs", p.n_inputs),
+            ("state constraint rows", p.constraints.n_rows),
+            ("state constraints", "hard" if p.hard_state_constraints else "soft"),
+            ("max iterations", self.max_iterations),
+        ])
+
 
 def _matrix(a, what):
     try:
@@ -833,7 +844,7 @@ def _matrix(a, what):
 
 # ---------------------------------------------------------------------------- builder
 def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equilibrium=None,
-              envelope=None, name: str = "mpc") -> LinearMPC:
+              envelope=None, name: str = "mpc", input_limits=None) -> LinearMPC:
     """Build the linear MPC of a design from its discrete plant and settings.
 
     Parameters
@@ -859,6 +870,9 @@ def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equili
         Validity envelope for ``settings.envelope_bounds``; computed when needed and absent.
     name : str, keyword-only
         Controller name.
+    input_limits : (m,) array, optional, keyword-only
+        Limits of the plant's inputs in their units; ``interface.input_limits`` by default
+        (a free target's thrusters are inputs of the two-body model, not of its interface).
 
     Returns
     -------
@@ -896,7 +910,7 @@ def build_mpc(plant, settings, weights, *, interface, fallback_gain=None, equili
     if tuple(s for s in states if s in kept) != kept:
         raise MPCError(f"weights list states {list(kept)} in another order than the plant {list(states)}")
     check_decoupled(A, states, keep, where="linear MPC")
-    limits = np.asarray(interface.input_limits, dtype=float)
+    limits = np.asarray(interface.input_limits if input_limits is None else input_limits, dtype=float)
     need_pose = settings.min_gap is not None or settings.corridor_half_angle is not None
     if need_pose and equilibrium is None:
         from ..plant.equilibrium import find_equilibrium

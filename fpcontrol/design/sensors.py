@@ -301,7 +301,17 @@ def read_sensors(top, dt: float | None, buffer: float) -> SensorSuite | None:
 
 
 def read_estimator(t) -> EstimatorSettings:
-    """``[estimator]`` (a key-tracking table of the design loader), or the defaults."""
+    """``[estimator]`` (a key-tracking table of the design loader), or the defaults.
+
+    Parameters
+    ----------
+    t : Table or None
+        The key-tracking ``[estimator]`` table; None when the file has none.
+
+    Returns
+    -------
+    EstimatorSettings
+    """
     if t is None:
         return EstimatorSettings()
     t.check_keys(ESTIMATOR_KEYS)

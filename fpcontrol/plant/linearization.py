@@ -33,10 +33,12 @@ see ``docs/linearization.md``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..errors import ModelError
 from .backends import CASADI, NUMPY
 from .equilibrium import Equilibrium, find_equilibrium
@@ -298,6 +300,9 @@ def zhu2018_matrices(
             f"convention 'zhu2018' needs the magnet at the centre of mass; magnet {mag.name!r} "
             f"is at {mag.position.tolist()} m: use convention 'physical'"
         )
+    if not interface.all_field_cooled:
+        raise ModelError("convention 'zhu2018' is the paper's field-cooled model; this interface "
+                         f"has thermal states {list(interface.thermal_states)}: use 'physical'")
     eq = find_equilibrium(interface) if equilibrium is None else equilibrium
     _, arm, pos, mom, _ = magnet_geometry(interface, eq.position, eq.quaternion, eq.inputs)
     arm, pos, mom = arm[0], pos[0], mom[0]
@@ -347,6 +352,7 @@ def zhu2018_matrices(
 
 
 # ---------------------------------------------------------------------------- the plant
+@displayed
 @dataclass(frozen=True)
 class LinearPlant:
     """A linearized flux-pinned plant and where it came from.
@@ -367,6 +373,14 @@ class LinearPlant:
         Unit of each state.
     output_units : tuple of str
         Unit of each output (the sensors' channels: m, rad, rad/s, m/s^2, T).
+    frame : str
+        ``"inertial"`` (one body over superconductors fixed in the inertial frame),
+        ``"relative"`` (two free bodies: the chaser relative to the target, target frame;
+        :mod:`fpcontrol.plant.relative_plant`) or ``"absolute"`` (both bodies' 24
+        deviations).
+    two_body_equilibrium : TwoBodyEquilibrium or None
+        For two bodies: where both bodies rest (``equilibrium`` is then the relative pose
+        of the chaser, target frame).
     """
 
     continuous: object
@@ -376,6 +390,8 @@ class LinearPlant:
     method: str
     state_units: tuple[str, ...] = field(default=())
     output_units: tuple[str, ...] = field(default=())
+    frame: str = "inertial"
+    two_body_equilibrium: object | None = None
 
     @property
     def A(self) -> np.ndarray:
@@ -419,6 +435,7 @@ class LinearPlant:
         ev = self.eigenvalues
         ev = ev[np.lexsort((ev.real, -np.abs(ev.imag)))]
         out = {
+            "frame": self.frame,
             "convention": self.convention,
             "method": self.method,
             "states": list(self.states),
@@ -436,7 +453,25 @@ class LinearPlant:
         if self.discrete is not None:
             out["Ad"] = np.asarray(self.discrete.A).tolist()
             out["Bd"] = np.asarray(self.discrete.B).tolist()
+        if self.two_body_equilibrium is not None:
+            out["two_body_equilibrium"] = self.two_body_equilibrium.to_dict()
         return out
+
+    def _display(self):
+        sys_ = self.continuous
+        dt = None if self.discrete is None else float(self.discrete.dt)
+        brief = [f"{sys_.nstates} states", f"{sys_.ninputs} inputs", f"{sys_.noutputs} outputs",
+                 self.frame, f"{self.method} Jacobians"]
+        if dt is not None:
+            brief.append(f"Ts {dt:g} s")
+        return Display("LinearPlant", brief, [
+            ("states", ", ".join(sys_.state_labels)),
+            ("inputs", ", ".join(sys_.input_labels) or "none"),
+            ("outputs", ", ".join(sys_.output_labels)),
+            ("frame", self.frame), ("convention", self.convention), ("Jacobians", self.method),
+            ("sample time (s)", dt if dt is not None else "continuous only"),
+            ("equilibrium residual", float(getattr(self.equilibrium, "residual", float("nan")))),
+        ])
 
 
 _UNSET = object()
@@ -452,17 +487,19 @@ def linearize(
     sample_time=_UNSET,
     prefix: str = "",
     fd_step: float = 1e-5,
+    frame: str | None = None,
 ) -> LinearPlant:
     """Linearize a design or interface about its equilibrium.
 
     Parameters
     ----------
-    model : Design or Interface
-        A loaded design (its ``interface``, ``sample_time`` and ``sensors`` are used) or an
-        interface.
-    equilibrium : Equilibrium, optional
+    model : Design, Interface or TwoBody
+        A loaded design (its ``model``, ``sample_time`` and ``sensors`` are used), an
+        interface or a two-body model (:class:`~fpcontrol.plant.twobody.TwoBody`).
+    equilibrium : Equilibrium or TwoBodyEquilibrium, optional
         The pose; :func:`~fpcontrol.plant.equilibrium.find_equilibrium` (with gravity and loads)
-        by default.
+        by default, :func:`~fpcontrol.plant.twobody.find_two_body_equilibrium` (the target
+        at its initial pose) for two bodies.
     method : {"closed_form", "casadi", "finite_difference"}
         How to compute the Jacobians (they agree; see :func:`state_matrices`).
     convention : {"physical", "zhu2018"}
@@ -481,6 +518,9 @@ def linearize(
         Prepended to state and output names (``"chaser_"``) for multi-body assemblies.
     fd_step : float
         Relative finite-difference step.
+    frame : {None, "relative", "absolute"}
+        Two bodies only: the 12-state plant of the chaser relative to the target (default)
+        or the 24-state plant of both bodies. One body: None (``"inertial"``).
 
     Returns
     -------
@@ -489,15 +529,24 @@ def linearize(
     Raises
     ------
     ModelError
-        Unknown method, convention or sensor name; a bad sample time.
+        Unknown method, convention, frame or sensor name; a bad sample time.
     EquilibriumError
         When no equilibrium exists inside the pinning well.
     """
-    import control
+    from .twobody import TwoBody
 
+    base = getattr(model, "model", None) or model
+    if isinstance(base, TwoBody):
+        return _linearize_two_body(model, base, equilibrium=equilibrium, method=method,
+                                   convention=convention, sensors=sensors, sample_time=sample_time,
+                                   prefix=prefix, fd_step=fd_step, frame=frame or "relative")
     interface = getattr(model, "interface", model)
     if not isinstance(interface, Interface):
-        raise ModelError(f"linearize needs a Design or an Interface, not {type(model).__name__}")
+        raise ModelError(f"linearize needs a Design, an Interface or a TwoBody, not "
+                         f"{type(model).__name__}")
+    if frame not in (None, "inertial"):
+        raise ModelError(f"frame = {frame!r}: a fixed target has only the 'inertial' plant; "
+                         "'relative' and 'absolute' need a free target")
     if sensors is _UNSET:
         sensors = getattr(model, "sensors", None)
     if sample_time is _UNSET:
@@ -515,6 +564,18 @@ def linearize(
         names = ZHU2018_STATE_NAMES
         units = ZHU2018_STATE_UNITS
         sensors = None
+    return _assemble(A, B, names, units, sensors, interface.input_names, sample_time, prefix,
+                     output_model=(interface, eq), equilibrium=eq, convention=convention,
+                     method=method)
+
+
+def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, output_model=None,
+              **fields):
+    """The named StateSpace (and its ZOH twin) of A, B with outputs = the sensed states or
+    the sensor suite's readings (their Jacobians on ``output_model`` = (interface,
+    equilibrium))."""
+    import control
+
     n = len(names)
     suite = None
     if isinstance(sensors, SensorSuite):
@@ -525,7 +586,13 @@ def linearize(
     D = None
     out_units = ()
     if suite is not None:
+        if output_model is None:
+            raise ModelError("sensor models need the image model of one interface; this plant "
+                             f"({fields.get('frame', 'absolute')} frame) has none")
+        interface, eq = output_model
         C, D, out_names, out_units = linear_outputs(suite, interface, eq)
+        if D.shape[1] < len(input_names):  # a target's actuators: no direct reading
+            D = np.hstack([D, np.zeros((D.shape[0], len(input_names) - D.shape[1]))])
     elif sensors is None:
         C = np.eye(n)
         out_names = names
@@ -539,10 +606,10 @@ def linearize(
         out_names = sensors
         out_units = tuple(units[names.index(s)] for s in sensors)
     if D is None:
-        D = np.zeros((C.shape[0], interface.n_inputs))
+        D = np.zeros((C.shape[0], len(input_names)))
     states = [prefix + s for s in names]
     outputs = [prefix + s for s in out_names]
-    inputs = list(interface.input_names)
+    inputs = list(input_names)
     sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
                      name=f"{prefix}fpcontrol_plant")
     discrete = None
@@ -553,7 +620,50 @@ def linearize(
             raise ModelError(f"sample_time = {sample_time!r} must be a positive number of seconds")
         discrete = control.c2d(sys, float(sample_time), method="zoh",
                                name=f"{prefix}fpcontrol_plant_zoh")
-    return LinearPlant(continuous=sys, discrete=discrete, equilibrium=eq,
-                       convention=convention, method=method, state_units=units,
-                       output_units=tuple(out_units))
+    return LinearPlant(continuous=sys, discrete=discrete, state_units=tuple(units),
+                       output_units=tuple(out_units), **fields)
+
+
+def _linearize_two_body(source, model, *, equilibrium, method, convention, sensors, sample_time,
+                        prefix, fd_step, frame):
+    """:func:`linearize` of a chaser and a free target (:mod:`fpcontrol.plant.relative_plant`)."""
+    from .relative_plant import FRAMES, two_body_state_matrices
+    from .states import ABSOLUTE_LINEAR_STATE_NAMES, ABSOLUTE_LINEAR_STATE_UNITS
+    from .twobody import TwoBodyEquilibrium, find_two_body_equilibrium
+
+    if convention != "physical":
+        raise ModelError(f"convention = {convention!r} is defined for one magnet over a fixed plane; a "
+                         "free target has only the 'physical' convention")
+    if frame not in FRAMES:
+        raise ModelError(f"frame = {frame!r} must be one of {', '.join(FRAMES)} for a free target")
+    if method not in METHODS:
+        raise ModelError(f"method = {method!r} must be one of {', '.join(METHODS)}")
+    if sensors is _UNSET:
+        sensors = getattr(source, "sensors", None)
+    if sample_time is _UNSET:
+        sample_time = getattr(source, "sample_time", None)
+    if equilibrium is None:
+        # a design's target settings carry the target's initial pose (a TwoBody's .target is
+        # its rigid body)
+        target = getattr(source, "target", None) if source is not model else None
+        pose = None if target is None else (target.initial_state[0:3], target.initial_state[6:10])
+        equilibrium = find_two_body_equilibrium(model, target_pose=pose)
+    if not isinstance(equilibrium, TwoBodyEquilibrium):
+        raise ModelError("a free target is linearized about a TwoBodyEquilibrium "
+                         "(find_two_body_equilibrium), not a one-body Equilibrium")
+    A, B = two_body_state_matrices(model, equilibrium, frame=frame, method=method, fd_step=fd_step)
+    output_model = None
+    if frame == "relative":
+        names, units = LINEAR_STATE_NAMES, LINEAR_STATE_UNITS
+        # the sensors read the chaser relative to the target (target frame), the image model's
+        # own frame; the interface's inputs come first
+        rel = equilibrium.relative
+        nu = model.interface.n_inputs
+        output_model = (model.interface, dataclasses.replace(rel, inputs=np.asarray(rel.inputs)[:nu]))
+    else:
+        names, units, sensors = ABSOLUTE_LINEAR_STATE_NAMES, ABSOLUTE_LINEAR_STATE_UNITS, None
+    return _assemble(A, B, names, units, sensors, model.input_names, sample_time, prefix,
+                     output_model=output_model,
+                     equilibrium=equilibrium.relative, convention=convention, method=method,
+                     frame=frame, two_body_equilibrium=equilibrium)
 

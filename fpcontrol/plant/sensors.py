@@ -315,9 +315,8 @@ def field_at(interface, points, r, q, u=None, backend: Backend = NUMPY, *, mount
     be = backend
     R = rotation_matrix_components(q)
     P, n_pts = _field_points(points, r, q, R, be, mount)
-    M, K = interface.n_magnets, interface.n_superconductors
     B = [0.0, 0.0, 0.0]
-    for (pos, mom), n_src in zip(interface.field_sources(r, q, u, be), (M, K * M, K * M), strict=True):
+    for pos, mom, n_src in interface.field_sources(r, q, u, be):
         ip = np.repeat(np.arange(n_pts), n_src)
         js = np.tile(np.arange(n_src), n_pts)
         rho = tuple(be.gather(P[c], ip) - be.gather(pos[c], js) for c in range(3))
@@ -390,6 +389,12 @@ def field_jacobian(interface, points, position, quaternion, u=None, *, mount: st
     src_m = np.concatenate([mom, fmom, mmom])
     J_sp = np.concatenate([Jp, np.zeros((K * M, 3, nc)), Jmp])
     J_sm = np.concatenate([Ja, np.zeros((K * M, 3, nc)), Jmm])
+    if interface._n_coil_sources:  # coils and their net images: fixed, moments set by the inputs
+        cpos, cmom, cJ = _coil_sources(interface, u, nc)
+        src_p = np.concatenate([src_p, cpos])
+        src_m = np.concatenate([src_m, cmom])
+        J_sp = np.concatenate([J_sp, np.zeros_like(cJ)])
+        J_sm = np.concatenate([J_sm, cJ])
     ns = src_p.shape[0]
     if mount == "target":
         P = pts
@@ -415,6 +420,23 @@ def field_jacobian(interface, points, position, quaternion, u=None, *, mount: st
     out[:, :, 0:3] = dB[:, :, 0:3]
     out[:, :, 6:9] = dB[:, :, 3:6]
     return B, out, dB[:, :, 6:]
+
+
+def _coil_sources(interface, u, nc):
+    """Coil sources of one pose (each coil, then its net images): positions (Q, 3), moments
+    (Q, 3) at inputs ``u`` and the moments' Jacobian (Q, 3, nc), inputs in columns 6:."""
+    Q = interface._n_coil_sources
+    pos = np.stack([np.asarray(interface._coil_pair_pos[c])[:Q] for c in range(3)], axis=1)
+    mom = np.stack([np.asarray(interface._coil_pair_base[c])[:Q] for c in range(3)], axis=1)
+    unit = np.stack([np.asarray(interface._coil_pair_unit[c])[:Q] for c in range(3)], axis=1)
+    src_coil = np.asarray(interface._coil_pair_coil[:Q])
+    J = np.zeros((Q, 3, nc))
+    uu = np.zeros(interface.n_inputs) if u is None else np.asarray(u, dtype=float).ravel()
+    for ia, coil, scale in interface._coil_inputs:
+        on = (src_coil == coil)[:, None]
+        mom = mom + on * (scale * uu[ia]) * unit
+        J[:, :, 6 + ia] += on * scale * unit
+    return pos, mom, J
 
 
 # ---------------------------------------------------------------------------- measurements

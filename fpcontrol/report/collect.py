@@ -26,11 +26,15 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._progress import stage
 from ..controllers import synthesize
 from ..design import Design
 from ..errors import FPControlError
 from ..plant import find_equilibrium, linearize, modal_analysis, validity_envelope
+from ..plant.twobody import find_two_body_equilibrium
 from ..verify.gate import requirements_of, uncertainty_of, verify_design
+from ..verify.target import target_motion
+from .c_export import c_export_rows
 
 __all__ = [
     "Unavailable",
@@ -42,6 +46,7 @@ __all__ = [
     "MarginsData",
     "MonteCarloData",
     "ManeuverRun",
+    "TwoBodyData",
     "MC_BAND_POINTS",
     "PAPER_TABLE_II",
     "collect_report",
@@ -89,7 +94,13 @@ class Unavailable:
 
 
 def available(value) -> bool:
-    """True unless ``value`` is :class:`Unavailable` or None."""
+    """True unless ``value`` is :class:`Unavailable` or None.
+
+    Parameters
+    ----------
+    value : object
+        A report section's data.
+    """
     return value is not None and not isinstance(value, Unavailable)
 
 
@@ -115,6 +126,15 @@ class Geometry:
     sc_points, sc_normals : (K, 3) arrays, m and unit
     com_fc, com_eq : (3,) arrays, m
         Centre of mass at field cooling and at the equilibrium.
+    frame : str
+        The frame of every vector: ``"inertial frame"``, or ``"target frame"`` for a free
+        target (the chaser's pose relative to the target).
+    coil_names : tuple of str
+    coil_positions, coil_axes : (C, 3) arrays, m and unit
+        The coils fixed with the superconductors (on the target).
+    target_com : (3,) array or None, m
+        The free target's centre of mass (the origin of the target frame); None for a
+        fixed target.
     """
 
     magnet_names: tuple[str, ...]
@@ -130,6 +150,11 @@ class Geometry:
     sc_normals: np.ndarray
     com_fc: np.ndarray
     com_eq: np.ndarray
+    frame: str = "inertial frame"
+    coil_names: tuple[str, ...] = ()
+    coil_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    coil_axes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    target_com: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -173,6 +198,42 @@ class TableIIComparison:
         ``(i, paper row or None, authors Mode or None, physical Mode or None)``."""
         paper = sorted(self.paper, key=lambda r: (r[1] == 0.0, -abs(r[1]), -r[1], r[0]))
         cols = [paper, list(self.authors.modes), list(self.physical.modes)]
+        n = max(len(c) for c in cols)
+        return [(i + 1, *(c[i] if i < len(c) else None for c in cols)) for i in range(n)]
+
+
+@dataclass(frozen=True)
+class TwoBodyData:
+    """A free target: where both bodies rest, the relative plant's modes beside the fixed
+    target's, and how the target moved in the verification runs.
+
+    Attributes
+    ----------
+    equilibrium : TwoBodyEquilibrium
+        Both bodies at rest (:func:`~fpcontrol.plant.twobody.find_two_body_equilibrium`).
+    relative_modes : ModalAnalysis or Unavailable
+        Modes of the 12-state relative plant (the one the controllers see).
+    fixed_modes : ModalAnalysis or Unavailable
+        Modes of the same chaser pinned to an immovable target (the interface alone).
+    absolute_modes : ModalAnalysis or Unavailable
+        Modes of the 24-state plant of both bodies (adds the pair's free motion).
+    nominal_target : TargetMotion, Unavailable or None
+        The target in the nominal verification run.
+    maneuver_target : TargetMotion, Unavailable or None
+        The target in the ``[control.maneuver]`` run.
+    """
+
+    equilibrium: Any
+    relative_modes: Any
+    fixed_modes: Any
+    absolute_modes: Any
+    nominal_target: Any = None
+    maneuver_target: Any = None
+
+    def mode_rows(self) -> list[tuple]:
+        """``(i, fixed Mode or None, relative Mode or None)``, both in the modal tables' order."""
+        cols = [list(self.fixed_modes.modes) if available(self.fixed_modes) else [],
+                list(self.relative_modes.modes) if available(self.relative_modes) else []]
         n = max(len(c) for c in cols)
         return [(i + 1, *(c[i] if i < len(c) else None for c in cols)) for i in range(n)]
 
@@ -239,6 +300,12 @@ class ReportData:
     maneuver : ManeuverRun, Unavailable or None
         None when the design declares no ``[control.maneuver]``.
     provenance : Provenance
+    extra : dict
+        Sections added by later stages (free-form, shown where a template reads them).
+    two_body : TwoBodyData, Unavailable or None
+        For a free target (:attr:`Design.free_target`); None otherwise.
+    capture : CaptureData, Unavailable or None
+        The flown ``[[sequence]]`` and its Monte Carlo; None without ``[capture]``.
     """
 
     design: Design
@@ -259,6 +326,8 @@ class ReportData:
     maneuver: Any = None
     provenance: Provenance | None = None
     extra: dict = field(default_factory=dict)
+    two_body: Any = None
+    capture: Any = None
 
     def sections(self) -> dict:
         """Section name -> data or :class:`Unavailable`, in report order (``maneuver`` only
@@ -267,11 +336,13 @@ class ReportData:
             "configuration": self.geometry,
             "equilibrium": self.equilibrium,
             "modes": self.modes,
+            **({} if self.two_body is None else {"two_body": self.two_body}),
             "envelope": self.envelope,
             "controllers": self.controllers,
             "margins": self.margins,
             "closed_loop": self.closed_loop,
             **({} if self.maneuver is None else {"maneuver": self.maneuver}),
+            **({} if self.capture is None else {"capture": self.capture}),
             "monte_carlo": self.monte_carlo,
             "requirements": self.requirements,
         }
@@ -279,9 +350,17 @@ class ReportData:
 
 # ---------------------------------------------------------------------------- stages
 def _stage(what: str, fn, *args, **kwargs):
-    """Run one pipeline stage; a refusal (bad input for that stage) becomes :class:`Unavailable`."""
+    """Run one pipeline stage; a refusal (bad input for that stage) becomes :class:`Unavailable`.
+
+    A campaign error (unreachable scheduler, a store of another campaign) is no refusal of
+    the design: it stops the report."""
+    from ..errors import CampaignError
+
     try:
-        return fn(*args, **kwargs)
+        with stage(what):
+            return fn(*args, **kwargs)
+    except CampaignError:
+        raise
     except FPControlError as e:
         return Unavailable(f"{what}: {e}")
 
@@ -315,18 +394,39 @@ def _parameters(design: Design) -> list:
     for s in itf.superconductors:
         rows.append((f"superconductor {s.name}", "surface point", s.point, "m"))
         rows.append((f"superconductor {s.name}", "normal", s.normal, "—"))
-    rows.append(("field cooling", "position", itf.fc_position, "m"))
-    rows.append(("field cooling", "quaternion (x, y, z, w)", itf.fc_quaternion, "—"))
-    rows.append(("initial state", "position", design.initial_state[0:3], "m"))
-    rows.append(("initial state", "quaternion (x, y, z, w)", design.initial_state[6:10], "—"))
+    for c in itf.coils:
+        rows.append((f"coil {c.name}", "position (target frame)" if design.free_target else "position",
+                     c.position, "m"))
+        rows.append((f"coil {c.name}", "moment per ampere (eq. 3)", c.moment_per_ampere, "A·m²/A"))
+        rows.append((f"coil {c.name}", "field-cooling current", c.field_cooling_current, "A"))
+        rows.append((f"coil {c.name}", "resistance", c.resistance, "Ω"))
+    free = design.free_target
+    rel = " (relative to the target, target frame)" if free else ""
+    rows.append(("field cooling", "position" + rel, itf.fc_position, "m"))
+    rows.append(("field cooling", "quaternion (x, y, z, w)" + rel, itf.fc_quaternion, "—"))
+    rows.append(("initial state", "position" + (" (chaser, inertial)" if free else ""),
+                 design.initial_state[0:3], "m"))
+    rows.append(("initial state", "quaternion (x, y, z, w)" + (" (chaser, inertial)" if free else ""),
+                 design.initial_state[6:10], "—"))
+    if free:
+        model = design.model
+        rows.append(("target", "mass", model.target.mass, "kg"))
+        rows.append(("target", "inertia (diagonal)", np.diag(model.target.inertia), "kg·m²"))
+        rows.append(("target", "initial position", design.initial_state[13:16], "m"))
+        rows.append(("target", "initial quaternion (x, y, z, w)", design.initial_state[19:23], "—"))
+        rows.append(("target", "initial velocity", design.initial_state[16:19], "m/s"))
+        rows.append(("target", "initial rate (body)", design.initial_state[23:26], "rad/s"))
+        rows.append(("target", "reduced mass m_c m_t / (m_c + m_t)", model.reduced_mass, "kg"))
+        rows.append(("orbit", "mean motion (Hill terms, LVLH frame)", model.mean_motion, "rad/s"))
     rows.append(("environment", "gravity", itf.gravity, "m/s²"))
     rows.append(("environment", "translational damping", itf.translational_damping, "N·s/m"))
     rows.append(("environment", "rotational damping", itf.rotational_damping, "N·m·s/rad"))
     rows.append(("environment", "external force", itf.external_force, "N"))
     rows.append(("environment", "external torque", itf.external_torque, "N·m"))
-    if not itf.actuators:
+    acts = design.model.actuators
+    if not acts:
         rows.append(("actuators", "inputs", "none", "—"))
-    for a in itf.actuators:
+    for a in acts:
         rows.append(("actuators", f"{a.name} ({a.kind}) limit", a.limit, a.unit.replace("*", "·")))
     rows.append(("control", "sample time", "none" if design.sample_time is None
                  else design.sample_time, "s"))
@@ -350,6 +450,11 @@ def _geometry(design: Design, eq) -> Geometry:
         frozen_positions=fpos, frozen_moments=fmom,
         mobile_positions=mob_pos, mobile_moments=mob_mom,
         sc_points=O, sc_normals=n, com_fc=itf.fc_position.copy(), com_eq=eq.position.copy(),
+        frame="target frame" if design.free_target else "inertial frame",
+        coil_names=tuple(c.name for c in itf.coils),
+        coil_positions=np.array([c.position for c in itf.coils]).reshape(-1, 3),
+        coil_axes=np.array([c.axis for c in itf.coils]).reshape(-1, 3),
+        target_com=np.zeros(3) if design.free_target else None,
     )
 
 
@@ -397,7 +502,8 @@ def _provenance(design: Design, *, seed: int | None, runs: int) -> Provenance:
 
 
 # ---------------------------------------------------------------------------- entry point
-def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) -> ReportData:
+def collect_report(design: Design, *, runs: int = 100, seed: int | None = None,
+                   campaign=None) -> ReportData:
     """Run the pipeline on a design and gather the results a report shows.
 
     Parameters
@@ -409,6 +515,8 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
     seed : int, optional
         Monte Carlo seed (``>= 0``); the design's ``[uncertainty] seed`` by default, as for
         ``fpcontrol verify``. The seed used is recorded in the provenance.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs and its store (:mod:`fpcontrol.verify.campaign`).
 
     Returns
     -------
@@ -427,11 +535,18 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
                              or seed < 0):
         raise DesignError(f"seed = {seed!r} must be an integer >= 0")
     itf = design.interface
-    eq = _stage("equilibrium", find_equilibrium, itf)
+    two_eq = None
+    if design.free_target:
+        tgt = design.target.initial_state
+        two_eq = _stage("equilibrium", find_two_body_equilibrium, design.model,
+                        target_pose=(tgt[0:3], tgt[6:10]))
+        eq = two_eq if isinstance(two_eq, Unavailable) else two_eq.relative
+    else:
+        eq = _stage("equilibrium", find_equilibrium, itf)
     geometry = _after((eq,), "configuration", _geometry, design, eq)
     gaps = _after((eq,), "gaps", lambda: itf.gaps(eq.position, eq.quaternion))
     plant = _after((eq,), "linearization", linearize, design,
-                   equilibrium=eq)
+                   equilibrium=eq if two_eq is None else two_eq)
     modes = _after((plant,), "modal analysis", modal_analysis, plant)
     table_ii = None
     if is_table1_design(design):
@@ -441,10 +556,38 @@ def collect_report(design: Design, *, runs: int = 100, seed: int | None = None) 
         design=design, parameters=_parameters(design), geometry=geometry, equilibrium=eq,
         gaps_eq=gaps, plant=plant, modes=modes, table_ii=table_ii, envelope=envelope,
     )
-    _collect_downstream(data, runs=runs, seed=seed)
+    if design.free_target:
+        data.two_body = _after((two_eq,), "free target", _two_body, design, two_eq, modes)
+    _collect_downstream(data, runs=runs, seed=seed, campaign=campaign)
+    if available(data.two_body):
+        data.two_body = _with_target_motion(data.two_body, data)
     mc = data.monte_carlo
     data.provenance = _provenance(design, seed=mc.result.seed if available(mc) else seed, runs=runs)
     return data
+
+
+def _two_body(design: Design, two_eq, relative_modes) -> TwoBodyData:
+    fixed = _stage("fixed-target modes", lambda: modal_analysis(linearize(design.interface)))
+    absolute = _stage("absolute modes", lambda: modal_analysis(
+        linearize(design.model, equilibrium=two_eq, frame="absolute")))
+    return TwoBodyData(equilibrium=two_eq, relative_modes=relative_modes, fixed_modes=fixed,
+                       absolute_modes=absolute)
+
+
+def _with_target_motion(tb: TwoBodyData, data: ReportData) -> TwoBodyData:
+    """The target's motion in the verification runs (once they have been flown)."""
+    model = data.design.model
+    masses = (model.chaser.mass, model.target.mass)
+
+    def motion(run):
+        if not available(run) or getattr(run, "result", None) is None:
+            return run if isinstance(run, Unavailable) else None
+        return _stage("target motion", target_motion, run.result.t, run.result.x, *masses)
+
+    import dataclasses
+
+    return dataclasses.replace(tb, nominal_target=motion(data.closed_loop),
+                               maneuver_target=motion(data.maneuver))
 
 
 def _synthesize(design: Design, plant):
@@ -557,9 +700,9 @@ class ManeuverRun:
         return "PASS"
 
 
-def _verify(design: Design, cset, *, runs: int, seed: int | None):
+def _verify(design: Design, cset, *, runs: int, seed: int | None, campaign=None):
     return verify_design(design, runs=runs, seed=seed, controllers=cset, maneuver=True,
-                         bands=MC_BAND_POINTS)
+                         bands=MC_BAND_POINTS, campaign=campaign)
 
 
 def _margins(design: Design, verdict) -> MarginsData:
@@ -571,11 +714,30 @@ def _margins(design: Design, verdict) -> MarginsData:
     marks = [x for x in marks if np.isfinite(x) and omega[0] <= x <= omega[-1]]
     omega = np.unique(np.r_[omega, marks])  # every form's crossovers lie on the curves
     response = {form: m.channel_response(omega)[1] for form, m in forms.items()}
-    acts = design.interface.actuators
+    acts = design.model.actuators
     return MarginsData(forms=forms, omega=omega, response=response,
                        channels=tuple(a.name for a in acts),
                        units=tuple(a.unit.replace("*", "·") for a in acts),
                        thresholds=dict(requirements_of(design).margins))
+
+
+@dataclass(frozen=True)
+class CaptureData:
+    """The capture section: the flown sequence, its Monte Carlo and its judged results.
+
+    Attributes
+    ----------
+    run : CaptureRun
+    monte_carlo : CaptureMonteCarlo or None
+    results : list of RequirementResult
+        The ``capture.*`` results.
+    settings : CaptureSettings
+    """
+
+    run: Any
+    monte_carlo: Any
+    results: list
+    settings: Any
 
 
 def _downstream_of(verdict, design: Design) -> dict:
@@ -609,20 +771,30 @@ def _downstream_of(verdict, design: Design) -> dict:
             results=[r for r in verdict.results if r.name.startswith("maneuver.")],
             envelope_fraction=(verdict.envelope_fractions(verdict.maneuver)
                                if verdict.linear_controller(maneuver=True) else None))
+    if design.capture is None:
+        out["capture"] = None
+    elif verdict.capture is None:
+        out["capture"] = Unavailable("the verification stage did not fly the capture [[sequence]]")
+    else:
+        out["capture"] = CaptureData(run=verdict.capture, monte_carlo=verdict.capture_monte_carlo,
+                                     results=[r for r in verdict.results if r.name.startswith("capture.")],
+                                     settings=design.capture)
     return out
 
 
-def _collect_downstream(data: ReportData, *, runs: int, seed: int | None) -> None:
+def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campaign=None) -> None:
     """Controllers, then the verification stage once (what ``fpcontrol verify`` runs)."""
     design = data.design
+    data.extra["c_export"] = c_export_rows(design.name)
     data.controllers = _after((data.plant,), "controller synthesis", _synthesize, design,
                               data.plant)
     data.verification = _after((data.controllers,), "closed-loop verification", _verify,
-                               design, data.controllers, runs=runs, seed=seed)
+                               design, data.controllers, runs=runs, seed=seed, campaign=campaign)
     if isinstance(data.verification, Unavailable):
         for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
             setattr(data, key, data.verification)
         data.maneuver = None if design.control.maneuver is None else data.verification
+        data.capture = None if design.capture is None else data.verification
         return
     for key, value in _downstream_of(data.verification, design).items():
         setattr(data, key, value)

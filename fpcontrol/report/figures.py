@@ -4,7 +4,8 @@ Every function takes results gathered by :mod:`fpcontrol.report.collect` and ret
 :class:`Figure`: an inline PNG (``data:`` URI, so the HTML is self-contained and WeasyPrint
 fetches nothing) with a title and a caption that says what to look at. Nothing here
 computes a result: unit conversions for the axes (m → mm, fractions → %) are the only
-arithmetic. Matplotlib runs on the Agg back end; user strings are drawn as plain text
+arithmetic. Figures are built without pyplot (the user's
+back end is never switched; saving renders with Agg); user strings are drawn as plain text
 (mathtext is switched off for them).
 """
 
@@ -12,19 +13,19 @@ from __future__ import annotations
 
 import base64
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import matplotlib
-
-matplotlib.use("Agg", force=False)
-import matplotlib.patches  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.artist
+import matplotlib.patches
+import matplotlib.ticker
+import numpy as np
+from matplotlib.figure import Figure as _MplFigure
+from matplotlib.lines import Line2D
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
-           "time_history_figure", "loop_figure", "monte_carlo_figure", "DPI", "WIDTH_IN"]
+           "time_history_figure", "loop_figure", "monte_carlo_figure", "capture_figure", "DPI",
+           "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -45,6 +46,7 @@ _RC = {
     "savefig.dpi": DPI,
 }
 _C_MAGNET, _C_FROZEN, _C_MOBILE, _C_SC = "#c0392b", "#1f5fa8", "#2e8b57", "#555555"
+_C_COIL = "#8e44ad"
 
 
 @dataclass(frozen=True)
@@ -59,13 +61,16 @@ class Figure:
     caption : str
         What the figure shows and what to look at. Plain text (escaped by the template).
     uri : str
-        ``data:image/png;base64,...``.
+        ``data:image/svg+xml;base64,...``: vector graphics, sharp at any zoom and in print.
+    figure : matplotlib.figure.Figure or None
+        The drawing itself (what :mod:`fpcontrol.plot` hands to a user).
     """
 
     key: str
     title: str
     caption: str
     uri: str
+    figure: object = field(default=None, repr=False, compare=False)
 
 
 def _plain(text: str) -> str:
@@ -74,10 +79,12 @@ def _plain(text: str) -> str:
 
 
 def _encode(fig) -> str:
+    """The figure as an SVG ``data:`` URI (text drawn as paths, so no font is needed to show
+    it; no date in the file, so the same figure gives the same bytes)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=0.04)
-    plt.close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "fpcontrol"}):
+        fig.savefig(buf, format="svg", bbox_inches="tight", pad_inches=0.04, metadata={"Date": None})
+    return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 # ---------------------------------------------------------------------------- configuration
@@ -114,6 +121,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     geometry : Geometry
         From :func:`fpcontrol.report.collect.collect`.
     title : str
+        Figure title.
 
     Returns
     -------
@@ -121,13 +129,17 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
     """
     g = geometry
     mm = 1e3
+    coils = np.asarray(getattr(g, "coil_positions", np.zeros((0, 3)))).reshape(-1, 3)
+    tcom = getattr(g, "target_com", None)
+    tcom = np.zeros((0, 3)) if tcom is None else np.asarray(tcom, dtype=float).reshape(1, 3)
     pts = np.vstack([g.magnets_eq, g.frozen_positions, g.mobile_positions, g.sc_points,
-                     g.com_eq[None, :]]) * mm
+                     g.com_eq[None, :], coils, tcom]) * mm
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(np.max(hi - lo), 1.0))
     arrow = 0.16 * span
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 2.75), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.75), layout="constrained")
+        axes = fig.subplots(1, 3)
         for ax, (an, bn, a, b) in zip(axes, _VIEWS, strict=True):
             top_view = (a, b) == (0, 1)
             half = 0.6 * span
@@ -159,6 +171,12 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
                     color=_C_MAGNET, zorder=5)
             _arrows(ax, g.magnets_eq * mm, g.moments_eq, a, b, arrow, _C_MAGNET)
             ax.plot(g.com_eq[a] * mm, g.com_eq[b] * mm, "+", ms=9, color="k", mew=1.3)
+            if coils.size:
+                ax.plot(coils[:, a] * mm, coils[:, b] * mm, "D", ms=5, mfc="none", mec=_C_COIL,
+                        mew=1.3, zorder=4)
+                _arrows(ax, coils * mm, g.coil_axes, a, b, 0.6 * arrow, _C_COIL)
+            if tcom.size:
+                ax.plot(tcom[0, a] * mm, tcom[0, b] * mm, "P", ms=8, mfc="none", mec="k", mew=1.2)
             if top_view:
                 for i, name in enumerate(g.magnet_names):
                     ax.annotate(_plain(name), (g.magnets_eq[i, a] * mm, g.magnets_eq[i, b] * mm),
@@ -169,7 +187,7 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
             ax.set_title(f"{bn} over {an}" + (" (top view)" if top_view else " (side view)"))
             ax.set_aspect("equal", adjustable="box")
             if top_view:  # zoom on the magnets and surface points: that is what it is for
-                xy = np.vstack([g.magnets_eq, g.sc_points])[:, [a, b]] * mm
+                xy = np.vstack([g.magnets_eq, g.sc_points, coils])[:, [a, b]] * mm
                 c2 = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
                 h2 = max(0.8 * float(np.max(xy.max(axis=0) - xy.min(axis=0))), 0.3 * span)
                 ax.set_xlim(c2[0] - h2, c2[0] + h2)
@@ -188,18 +206,30 @@ def configuration_figure(geometry, *, title: str = "Configuration") -> Figure:
             Line2D([], [], marker="+", ls="none", color="k", ms=9, mew=1.3,
                    label="centre of mass"),
         ]
-        fig.legend(handles=handles, loc="outside lower center", ncol=5, frameon=False,
+        if coils.size:
+            handles.append(Line2D([], [], marker="D", ls="none", mfc="none", mec=_C_COIL, mew=1.3,
+                                  ms=5, label="coil (axis)"))
+        if tcom.size:
+            handles[4] = Line2D([], [], marker="+", ls="none", color="k", ms=9, mew=1.3,
+                                label="chaser centre of mass")
+            handles.append(Line2D([], [], marker="P", ls="none", mfc="none", mec="k", mew=1.2,
+                                  ms=8, label="target centre of mass"))
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
+                   frameon=False,
                    handletextpad=0.3, columnspacing=1.0)
         uri = _encode(fig)
     caption = (
-        "Three orthogonal views of the interface, inertial frame, mm. Arrows give the moment "
+        f"Three orthogonal views of the interface, {getattr(g, 'frame', 'inertial frame')}, mm. "
+        + ("The superconductors and coils belong to the free target; the chaser is drawn at its "
+           "pose relative to the target. " if getattr(g, "frame", "") == "target frame" else "")
+        + "Arrows give the moment "
         "directions (not to scale). Each magnet leaves a frozen image at the mirror of its "
         "field-cooled position in every superconductor and has a mobile image that mirrors "
         "its current position. Look for: every magnet in front of every surface; frozen and "
         "mobile images coincide when the equilibrium is the field-cooling pose, and separate "
         "by twice the sag under a load."
     )
-    return Figure("configuration", title, caption, uri)
+    return Figure("configuration", title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- envelope
@@ -225,8 +255,9 @@ def envelope_figure(envelope) -> Figure:
         The paper's Figs. 5–9 in one grid, with the 1 % and 5 % levels and their crossings.
     """
     levels = tuple(envelope.levels)
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(2, 3, figsize=(WIDTH_IN, 4.6), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 4.6), layout="constrained")
+        axes = fig.subplots(2, 3)
         for ax, (name, axe) in zip(axes.ravel(), envelope.axes.items(), strict=True):
             rot = axe.unit == "rad"
             scale, unit = (1e3, "mrad") if rot else (1e3, "mm")
@@ -295,7 +326,7 @@ def envelope_figure(envelope) -> Figure:
         "beyond those perturbations the linear plant, and any controller designed on it, "
         "should not be trusted." + zb + ("." if zb else "")
     )
-    return Figure("envelope", "Validity envelope of the linear model", caption, uri)
+    return Figure("envelope", "Validity envelope of the linear model", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- poles
@@ -319,8 +350,9 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
     -------
     Figure
     """
-    with plt.rc_context(_RC):
-        fig, ax = plt.subplots(figsize=(WIDTH_IN, 3.3), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 3.3), layout="constrained")
+        ax = fig.subplots()
         ol = np.asarray(open_loop, dtype=complex)
         ax.plot(ol.real, ol.imag, "x", ms=8, mew=1.6, color="k", label="open loop (plant)",
                 zorder=6)
@@ -342,7 +374,7 @@ def pole_map_figure(open_loop, closed_loop: dict) -> Figure:
         "without control), and no closed-loop pole so fast that the sample time cannot "
         "resolve it."
     )
-    return Figure("poles", "Closed-loop pole map", caption, uri)
+    return Figure("poles", "Closed-loop pole map", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- time histories
@@ -352,7 +384,7 @@ _AXIS_COLORS = ("#1f5fa8", "#c0392b", "#2e8b57")
 def time_history_figure(result, input_names, input_units, *, controller: str = "",
                         min_gap_m: float | None = None, key: str = "closed_loop",
                         title: str = "Closed-loop time histories",
-                        what: str = "Nominal closed-loop run") -> Figure:
+                        what: str = "Nominal closed-loop run", relative: bool = False) -> Figure:
     """Nonlinear closed-loop run against the linear model's prediction.
 
     Parameters
@@ -369,6 +401,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         Figure identifier and title.
     what : str
         How the caption names the run.
+    relative : bool
+        The deviations are of the chaser relative to a free target (target frame): say so
+        on the axes and in the caption.
 
     Returns
     -------
@@ -381,8 +416,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         n = min(len(r.t), len(r.linear_t))
         diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
     dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
-    with plt.rc_context(_RC):
-        fig, axes = plt.subplots(3, 2, figsize=(WIDTH_IN, 5.5), layout="constrained", sharex=True)
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 5.5), layout="constrained")
+        axes = fig.subplots(3, 2, sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):
             col = _AXIS_COLORS[c]
@@ -412,8 +448,9 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         ax_g.plot(r.t, r.gap * 1e3, color="k", label="smallest gap")
         if min_gap_m is not None:
             ax_g.axhline(min_gap_m * 1e3, color="#b3261e", ls=":", label="required minimum")
-        ax_p.set_ylabel("position deviation (mm)")
-        ax_a.set_ylabel("attitude deviation (mrad)")
+        rel = " relative to target" if relative else ""
+        ax_p.set_ylabel(f"position deviation{rel} (mm)")
+        ax_a.set_ylabel(f"attitude deviation{rel} (mrad)")
         ax_f.set_ylabel("applied force (N)")
         ax_t.set_ylabel("applied torque (mN·m)")
         ax_g.set_ylabel("smallest gap (mm)")
@@ -433,15 +470,18 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
     tag = f" ({_plain(controller)})" if controller else ""
     refnote = (" Dotted lines on the position panel are the commanded reference."
                if np.any(ref[0:3] != 0.0) else "")
+    frame = (" The deviations are the chaser's relative to the free target, in the target's frame "
+             "(the relative plant's states); the target's own recoil is in the free-target table."
+             if relative else "")
     caption = (
         f"{what}{tag} on the nonlinear image model, with the linear model's "
         "prediction for the same controller, delay and saturation (dashed)." + refnote +
         " Look for: the solid and dashed curves on top of each other (the bottom-right panel "
         f"gives their difference, {dunit}) — a growing difference means the run leaves the "
         "linear envelope; inputs inside their limits; the gap staying above its required "
-        f"minimum. Outcome: {r.message}."
+        f"minimum.{frame} Outcome: {r.message}."
     )
-    return Figure(key, title, caption, uri)
+    return Figure(key, title, caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- margins
@@ -474,8 +514,8 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
     ncol = 3 if m > 2 else m
     nrow = -(-m // ncol)
     w = np.asarray(omega, dtype=float)
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
         grid = fig.add_gridspec(2 * nrow, ncol, height_ratios=[1.0, 0.8] * nrow)
         for j, name in enumerate(names):
             r, c = divmod(j, ncol)
@@ -527,7 +567,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
             ax_m.set_ylabel("|ℓ| (dB)")
             ax_p.set_ylabel("∠ℓ (deg)")
             ax_p.set_xlabel("ω (rad/s)")
-            plt.setp(ax_m.get_xticklabels(), visible=False)
+            matplotlib.artist.setp(ax_m.get_xticklabels(), visible=False)
         handles = [
             Line2D([], [], color="#555555", ls="-", label="discrete (ZOH, delay z⁻ᵈ)"),
             Line2D([], [], color="#555555", ls="--", lw=0.9, label="continuous (Padé delay)"),
@@ -546,7 +586,7 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
         "scaled by before it goes unstable; sharp peaks at the pinning frequencies, where the "
         "loop is barely damped."
     )
-    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri)
+    return Figure("loops", "Loop-at-a-time loops at the plant input", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- Monte Carlo
@@ -572,8 +612,8 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
     b = bands
     t = np.asarray(b.t)
     lo_i, mid_i, hi_i = 0, len(b.percentiles) // 2, len(b.percentiles) - 1
-    with plt.rc_context(_RC):
-        fig = plt.figure(figsize=(WIDTH_IN, 6.0), layout="constrained")
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 6.0), layout="constrained")
         grid = fig.add_gridspec(3, 3, height_ratios=[1.0, 1.0, 0.9])
         panels = []
         for row, (arr, amin, amax, off, unit, sym) in enumerate((
@@ -632,4 +672,84 @@ def monte_carlo_figure(bands, *, nominal=None, min_gap_m: float | None = None,
         "nominal run (dashed) — a wide or late band means the requirements hold only for part "
         "of the uncertainty; the worst gap staying above the required minimum; no run lost."
     )
-    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri)
+    return Figure("monte_carlo", "Monte Carlo envelopes", caption, uri, fig)
+
+
+# ---------------------------------------------------------------------------- capture
+_PHASE_COLORS = {"approach": "#dbe8f6", "cool": "#fde2c8", "capture": "#d7f0dd", "hold": "#eeeeee",
+                 "release": "#f6d7e4"}
+
+
+def capture_figure(run, *, axis_index: int = 2) -> Figure:
+    """The flown capture sequence: trajectory in the superconductors' frame, the distance to
+    the docked pose, and the well's energy, phases shaded.
+
+    Parameters
+    ----------
+    run : CaptureRun
+        From :func:`fpcontrol.verify.capture.fly_sequence`.
+    axis_index : int
+        The docking axis's coordinate in the superconductors' frame (z: 2).
+
+    Returns
+    -------
+    Figure
+    """
+    rel, t = run.rel, run.t
+    dock = run.docked_position
+    lat = [i for i in range(3) if i != axis_index]
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 4.6), layout="constrained")
+        axes = fig.subplots(2, 2)
+        (ax_tr, ax_d), (ax_v, ax_e) = axes
+        along = (rel[:, axis_index] - dock[axis_index]) * 1e3
+        for k, i in enumerate(lat):
+            ax_tr.plot(along, (rel[:, i] - dock[i]) * 1e3, color=_AXIS_COLORS[k],
+                       label=f"{'xyz'[i]} offset")
+        if run.cooling_position is not None:
+            cp = run.cooling_position
+            ax_tr.plot([(cp[axis_index] - dock[axis_index]) * 1e3], [(cp[lat[0]] - dock[lat[0]]) * 1e3],
+                       "k*", ms=8, label="cooling pose")
+        ax_tr.set_xscale("symlog", linthresh=1.0)
+        ax_tr.invert_xaxis()
+        ax_tr.set_xlabel(f"distance along the docking axis from the docked pose ({'xyz'[axis_index]}, mm)")
+        ax_tr.set_ylabel("lateral offset (mm)")
+        ax_tr.set_title("trajectory in the superconductors' frame")
+        dist = np.linalg.norm(rel[:, 0:3] - dock, axis=1) * 1e3
+        ax_d.semilogy(t, np.maximum(dist, 1e-4), color="k")
+        ax_d.set_ylabel("distance to the docked pose (mm)")
+        ax_d.set_title("approach, cooling, pull-in and hold")
+        ax_v.plot(t, np.linalg.norm(rel[:, 3:6], axis=1) * 1e3, color="k")
+        ax_v.set_ylabel("relative speed (mm/s)")
+        ax_v.set_yscale("symlog", linthresh=0.1)
+        ax_v.set_title("relative speed")
+        if run.t_cool is not None:
+            after = t >= run.t_cool
+            ax_e.plot(t[after], (run.energy[after] - run.energy[after][0]) * 1e6, color="#1f5fa8")
+            ax_e.set_title("well energy after cooling, from its value at cooling")
+        else:
+            ax_e.text(0.5, 0.5, "never cooled", transform=ax_e.transAxes, ha="center")
+            ax_e.set_title("well energy")
+        ax_e.set_ylabel("energy change (µJ)")
+        for ax in (ax_d, ax_v, ax_e):
+            for r in run.records:
+                ax.axvspan(r.t_start, max(r.t_end, r.t_start + 1e-9), color=_PHASE_COLORS.get(r.kind, "#eee"),
+                           lw=0, zorder=0)
+            if run.t_cool is not None:
+                ax.axvline(run.t_cool, color="#c0392b", ls=":", lw=0.9)
+            ax.set_xlabel("time (s)")
+        handles = [matplotlib.patches.Patch(color=_PHASE_COLORS.get(r.kind, "#eee"), label=r.name)
+                   for r in run.records]
+        ax_d.legend(handles=handles, loc="best", frameon=False, fontsize=6.5)
+        ax_tr.legend(loc="best", frameon=False, fontsize=6.5)
+        uri = _encode(fig)
+    caption = (
+        "The capture sequence flown on the nonlinear model: the chaser's trajectory relative to "
+        "the superconductors (the docking axis runs right to left, symmetric-log scale), its "
+        "distance to the docked pose and its speed (phases shaded; the dotted red line is the "
+        "cooling event), and the mechanical energy after cooling (thrusters still act: it "
+        "changes only by their work). Look for: a slow, centred arrival inside the approach "
+        "cone, the cooling star near the docked pose, and the distance settling in the well. "
+        f"Outcome: {_plain(run.outcome)} ({_plain(run.message)})."
+    )
+    return Figure("capture", "Capture sequence", caption, uri, fig)

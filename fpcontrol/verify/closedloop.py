@@ -42,12 +42,14 @@ from enum import Enum
 
 import numpy as np
 
+from .._display import Display, displayed
 from ..controllers.status import SolveStatus
 from ..errors import SimulationError, SolverStatusError
 from ..plant.batch import BatchGeometry, stack_interfaces
 from ..plant.interface import Interface
 from ..plant.rotations import compose_rotation_vector, small_rotation
-from ..plant.simulation import EventIntegrator
+from ..plant.simulation import EventIntegrator, image_interface, n_states
+from ..plant.twobody import TwoBody, TwoBodyEquilibrium, absolute_states, relative_states
 from .metrics import MetricAccumulator, Metrics
 
 __all__ = [
@@ -62,6 +64,7 @@ __all__ = [
     "deviation_from_state",
     "state_from_deviation",
     "loss_thresholds",
+    "loop_equilibrium",
     "INTEGRATORS",
 ]
 
@@ -83,8 +86,9 @@ class Scenario:
     Attributes
     ----------
     duration : float, s
-    x0 : (13,) array
-        Initial nonlinear state ``[r (m), v (m/s), q (xyzw), ω (rad/s, body)]``.
+    x0 : (13,) or (26,) array
+        Initial nonlinear state ``[r (m), v (m/s), q (xyzw), ω (rad/s, body)]`` (for a
+        free target the chaser's then the target's, :mod:`fpcontrol.plant.twobody`).
     reference : (12,) array
         Commanded deviation from the equilibrium (m, m/s, rad, rad/s).
     delay_samples : int
@@ -92,9 +96,9 @@ class Scenario:
     noise_std : (12,) array
         Sensor-noise standard deviation per deviation state (SI); zero: no noise.
     disturbance_force : (3,) array, N
-        Constant force on the centre of mass, inertial frame.
+        Constant force on the (chaser's) centre of mass, inertial frame.
     disturbance_torque : (3,) array, N·m
-        Constant torque, body frame.
+        Constant torque on the chaser, body frame.
     saturate : bool
         Clip the applied inputs at the actuator limits.
     seed : int
@@ -114,11 +118,13 @@ class Scenario:
     def __post_init__(self):
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise SimulationError(f"Scenario duration = {self.duration!r} s must be finite and > 0")
-        for name, n in (("x0", 13), ("reference", 12), ("noise_std", 12),
+        x0_size = 26 if np.size(self.x0) == 26 else 13
+        for name, n in (("x0", x0_size), ("reference", 12), ("noise_std", 12),
                         ("disturbance_force", 3), ("disturbance_torque", 3)):
             v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
             if v.shape != (n,) or not np.all(np.isfinite(v)):
-                raise SimulationError(f"Scenario {name} must be {n} finite numbers, got {v.tolist()}")
+                what = "13 (or 26 for a free target)" if name == "x0" else n
+                raise SimulationError(f"Scenario {name} must be {what} finite numbers, got {v.tolist()}")
             object.__setattr__(self, name, v)
         if np.any(self.noise_std < 0):
             raise SimulationError("Scenario noise_std must be >= 0")
@@ -133,18 +139,62 @@ def deviation_from_state(x, equilibrium) -> np.ndarray:
 
     ``δθ`` is the body-axis rotation vector with ``q = q_e ⊗ exp(δθ/2)`` (the convention of
     :mod:`fpcontrol.plant.linearization`), taken on the short way round.
+
+    Parameters
+    ----------
+    x : (..., 13) or (..., 26) array
+        Nonlinear states ``[r (m), v (m/s), q (xyzw), omega (rad/s)]``; states of two
+        bodies give the deviation of the chaser relative to the target from the relative
+        equilibrium (:func:`fpcontrol.plant.twobody.relative_states`).
+    equilibrium : Equilibrium or TwoBodyEquilibrium
+        The pose the deviation is taken from (for two bodies its relative pose).
     """
     x = np.asarray(x, dtype=float)
+    if x.shape[-1] == 26:
+        x = relative_states(x)
+    equilibrium = getattr(equilibrium, "relative", equilibrium)
     dth = small_rotation(x[..., 6:10], equilibrium.quaternion)
     return np.concatenate([x[..., 0:3] - equilibrium.position, x[..., 3:6], dth, x[..., 10:13]],
                           axis=-1)
 
 
 def state_from_deviation(dx, equilibrium) -> np.ndarray:
-    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`)."""
+    """Nonlinear 13-state of a deviation ``dx (12,)`` (inverse of :func:`deviation_from_state`).
+
+    Parameters
+    ----------
+    dx : (12,) array
+        Deviation ``[δr (m), δv (m/s), δθ (rad), δω (rad/s)]``.
+    equilibrium : Equilibrium or TwoBodyEquilibrium
+        The pose the deviation is taken from. About a
+        :class:`~fpcontrol.plant.twobody.TwoBodyEquilibrium` the deviation is the chaser's
+        relative to the target, and the result is the 26-state with the target at rest at
+        its equilibrium.
+    """
     dx = np.asarray(dx, dtype=float).reshape(12)
-    q = compose_rotation_vector(equilibrium.quaternion, dx[6:9])
-    return np.concatenate([equilibrium.position + dx[0:3], dx[3:6], q, dx[9:12]])
+    rel = getattr(equilibrium, "relative", equilibrium)
+    q = compose_rotation_vector(rel.quaternion, dx[6:9])
+    x = np.concatenate([rel.position + dx[0:3], dx[3:6], q, dx[9:12]])
+    if isinstance(equilibrium, TwoBodyEquilibrium):
+        return absolute_states(x, equilibrium.target_state)
+    return x
+
+
+def loop_equilibrium(plant):
+    """What the loop measures deviations from: the plant's equilibrium, or for a free target
+    its :class:`~fpcontrol.plant.twobody.TwoBodyEquilibrium` (relative pose and target).
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The controller's linear plant.
+    """
+    return getattr(plant, "two_body_equilibrium", None) or plant.equilibrium
+
+
+def _chaser_relative(X):
+    """The states the metrics read: the chaser's own (13), or relative to the target."""
+    return relative_states(X) if X.shape[-1] == 26 else X
 
 
 # ---------------------------------------------------------------------------- policies
@@ -300,14 +350,25 @@ def as_policy(controller, *, full_state: bool | None = None, batched: bool | Non
 def loss_thresholds(interface: Interface, *, contact_gap=None, escape_distance=None):
     """Default ``(contact_gap, escape_distance)``, m: 5 % and 5× the smallest field-cooling gap.
 
+    Parameters
+    ----------
+    interface : Interface
+        The image model (its field-cooling gaps set the defaults).
+    contact_gap : float, m, optional
+        Override of the gap below which the run counts as contact.
+    escape_distance : float, m, optional
+        Override of the excursion beyond which the run counts as escaped.
+
     The escape distance is that of :func:`fpcontrol.plant.simulation.simulate`.
     """
+    interface = image_interface(interface)
     g0 = float(interface.gaps(interface.fc_position, interface.fc_quaternion).min())
     return (0.05 * g0 if contact_gap is None else float(contact_gap),
             5.0 * g0 if escape_distance is None else float(escape_distance))
 
 
 # ---------------------------------------------------------------------------- results
+@displayed
 @dataclass(frozen=True)
 class ClosedLoopResult:
     """One closed-loop run on the nonlinear model, with the linear prediction.
@@ -341,6 +402,10 @@ class ClosedLoopResult:
     estimation : EstimationHistory or None
         With output feedback: the estimation errors, their 1-sigma bounds, NEES and NIS
         over time (:class:`~fpcontrol.verify.estimation.EstimationHistory`).
+    reference : (12,) array
+        The commanded deviation of the run.
+    wall_time_s : float
+        Wall time of the run, s.
     """
 
     t: np.ndarray
@@ -371,6 +436,19 @@ class ClosedLoopResult:
         n = min(len(self.t), len(self.linear_t))
         return float(np.max(np.abs(self.dx[:n, 0:3] - self.linear_dx[:n, 0:3])))
 
+    def _display(self):
+        m = self.metrics
+        end = self.status.value + (f" ({self.lost_reason})" if self.lost_reason else "")
+        return Display("ClosedLoopResult", [f"{len(self.t)} samples", f"{self.t[-1]:g} s", end,
+                                            f"overshoot {m.overshoot_pct:.3g} %",
+                                            f"min gap {m.min_gap_mm:.4g} mm"], [
+            ("samples", len(self.t)), ("duration (s)", float(self.t[-1])), ("status", end),
+            ("settling time (s)", float(m.settling_time_s)), ("overshoot (%)", float(m.overshoot_pct)),
+            ("peak error (mm)", float(m.peak_error_mm)), ("min gap (mm)", float(m.min_gap_mm)),
+            ("max effort (%)", float(m.max_effort_pct)), ("saturated samples (%)", float(m.saturated_pct)),
+            ("integrator", self.integrator), ("wall time (s)", float(self.wall_time_s)),
+        ])
+
 
 @dataclass(frozen=True)
 class BatchResult:
@@ -379,7 +457,7 @@ class BatchResult:
     Attributes
     ----------
     metrics : list of Metrics
-    final_state : (n, 13) array
+    final_state : (n, 13) or (n, 26) array
         State at the end of each run (at the loss for lost runs).
     integrator : str
     wall_time_s : float
@@ -401,14 +479,17 @@ class BatchResult:
 
 # ---------------------------------------------------------------------------- steppers
 class _RK4:
-    """Fixed-step RK4 over one ZOH interval, vectorized over runs."""
+    """Fixed-step RK4 over one ZOH interval, vectorized over runs (disturbances act on the
+    chaser: the one body, or the first of two)."""
 
     def __init__(self, stacked: Interface, masses, inertias, dist_force, dist_torque, h, substeps):
         self.itf = stacked
         self.h = h / substeps
         self.substeps = substeps
         n = masses.shape[0]
-        self.acc = np.zeros((n, 13))
+        self.acc = np.zeros((n, n_states(stacked)))
+        # unit scalar parts of the quaternions: a lost run's state is replaced by rest
+        self.qw = [9, 22] if isinstance(stacked, TwoBody) else [9]
         self.acc[:, 3:6] = dist_force / masses[:, None]
         self.acc[:, 10:13] = np.einsum("nij,nj->ni", np.linalg.inv(inertias), dist_torque)
         self.any_dist = bool(np.any(self.acc))
@@ -430,7 +511,8 @@ class _RK4:
                 X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
                 bad |= ~np.all(np.isfinite(X), axis=1)
                 X = np.where(bad[:, None], 0.0, X)
-                X[bad, 9] = 1.0
+                for j in self.qw:
+                    X[bad, j] = 1.0
         return X, bad
 
 
@@ -438,9 +520,10 @@ class _DOP853:
     """DOP853 per ZOH interval (one run), terminal contact and escape events."""
 
     def __init__(self, interface, dist_force, dist_torque, h, rtol, atol, contact_gap, escape):
-        acc = np.zeros(13)
-        acc[3:6] = np.asarray(dist_force) / interface.body.mass
-        acc[10:13] = np.linalg.solve(interface.body.inertia, np.asarray(dist_torque))
+        acc = np.zeros(n_states(interface))
+        body = image_interface(interface).body
+        acc[3:6] = np.asarray(dist_force) / body.mass
+        acc[10:13] = np.linalg.solve(body.inertia, np.asarray(dist_torque))
         self.integrator = EventIntegrator(interface, rtol=rtol, atol=atol, method="DOP853",
                                           contact_gap=contact_gap, escape_distance=escape,
                                           extra_rate=acc)
@@ -525,7 +608,7 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
     gmin, _, _ = check_state(X, ~lost)
     if history:
         hist["gap"].append(gmin.copy())
-    acc.state(0, X, gmin, ~lost)
+    acc.state(0, _chaser_relative(X), gmin, ~lost)
     if trace is not None:
         trace(0, X, gmin, ~lost)
     for k in range(n_steps):
@@ -560,6 +643,8 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
         Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
+        if Xn.shape[1] == 26:  # and the target's
+            Xn[:, 19:23] /= np.linalg.norm(Xn[:, 19:23], axis=1, keepdims=True)
         gmin, dist, geo_bad = check_state(Xn, active & ~bad)
         newly = active & (bad | geo_bad)
         for i in np.flatnonzero(newly):
@@ -584,7 +669,7 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
             hist["u"].append(u_app.copy())
             hist["uc"].append(u_cmd.copy())
             hist["gap"].append(gmin.copy())
-        acc.state(k + 1, X, gmin, keep)
+        acc.state(k + 1, _chaser_relative(X), gmin, keep)
         if trace is not None:
             trace(k + 1, X, gmin, keep)
         if progress is not None:
@@ -600,6 +685,7 @@ def _limits_of(interface: Interface) -> np.ndarray:
 
 
 def _reference_pose(equilibrium, reference):
+    equilibrium = getattr(equilibrium, "relative", equilibrium)
     r_ref = equilibrium.position + reference[0:3]
     q_ref = compose_rotation_vector(equilibrium.quaternion, reference[6:9])
     return r_ref, q_ref
@@ -624,13 +710,16 @@ def simulate_closed_loop(
     linear_prediction: bool = True,
     estimator=None,
     jacobians: str = "estimate",
+    progress=None,
 ) -> ClosedLoopResult:
     """Fly a controller against the nonlinear image model (one run, histories kept).
 
     Parameters
     ----------
-    interface : Interface
-        The nonlinear model flown (may differ from the one the controller was designed on).
+    interface : Interface or TwoBody
+        The nonlinear model flown (may differ from the one the controller was designed on);
+        a :class:`~fpcontrol.plant.twobody.TwoBody` flies the chaser and the free target,
+        and the loop measures the chaser relative to the target.
     plant : LinearPlant
         The linear plant of the controller: its equilibrium defines the deviation states,
         its discrete model the linear prediction.
@@ -657,6 +746,9 @@ def simulate_closed_loop(
         not used then.
     jacobians : {"estimate", "equilibrium"}
         The EKF's linearization.
+    progress : callable, optional
+        ``progress(done_fraction)`` after every sample (e.g. a
+        :class:`fpcontrol._progress.Steps`); its ``close()``, if any, is called at the end.
 
     Returns
     -------
@@ -673,17 +765,21 @@ def simulate_closed_loop(
         raise SimulationError(f"integrator = {integrator!r} must be one of {', '.join(INTEGRATORS)}")
     policy = as_policy(controller)
     dt = _sample_time(sample_time, policy, plant)
-    eq = plant.equilibrium
+    eq = loop_equilibrium(plant)
     n_steps = int(round(scenario.duration / dt))
     if n_steps < 1:
         raise SimulationError(f"duration {scenario.duration:g} s is shorter than the sample time {dt:g} s")
+    if scenario.x0.size != n_states(interface):
+        raise SimulationError(f"Scenario x0 has {scenario.x0.size} states; the model flown has "
+                              f"{n_states(interface)}")
     cg, esc = loss_thresholds(interface, contact_gap=contact_gap, escape_distance=escape_distance)
     limits = _limits_of(interface)
     X0 = scenario.x0[None, :]
     geometry = BatchGeometry([interface])
+    chaser = image_interface(interface).body
     if integrator == "rk4":
-        rk = _RK4(stack_interfaces([interface]), np.array([interface.body.mass]),
-                  interface.body.inertia[None], scenario.disturbance_force[None],
+        rk = _RK4(stack_interfaces([interface]), np.array([chaser.mass]),
+                  chaser.inertia[None], scenario.disturbance_force[None],
                   scenario.disturbance_torque[None], dt, int(substeps))
 
         stepper = _Stepper(lambda X, U, _t0: rk.advance(X, U))
@@ -694,13 +790,17 @@ def simulate_closed_loop(
         stepper = _Stepper(dop.advance, lambda _i: (dop.event, dop.t_event))
         how = f"DOP853 per ZOH interval, rtol {rtol:g}, atol {atol:g}"
     r_ref, q_ref = _reference_pose(eq, scenario.reference)
-    acc = MetricAccumulator(r_ref[None], q_ref[None], (scenario.x0[0:3] - r_ref)[None], n_steps + 1, dt,
+    r0 = _chaser_relative(scenario.x0[None, :])[:, 0:3]
+    rel = getattr(eq, "relative", eq)
+    acc = MetricAccumulator(r_ref[None], q_ref[None], r0 - r_ref, n_steps + 1, dt,
                             limits, settling_band_pct, settling_band, min_gap_required,
-                            equilibrium=(eq.position, eq.quaternion))
+                            equilibrium=(rel.position, rel.quaternion))
     rng = [np.random.default_rng(scenario.seed)]
     observer = None
     if estimator is not None:
         from .estimation import Observer
+
+        _one_body_only(interface)
 
         observer = Observer(estimator, interface,
                             [np.random.default_rng(np.random.SeedSequence([scenario.seed, 1]))],
@@ -709,7 +809,12 @@ def simulate_closed_loop(
                        reference=scenario.reference, n_steps=n_steps, dt=dt,
                        delay=int(scenario.delay_samples), limits=limits, saturate=scenario.saturate,
                        noise_std=scenario.noise_std, contact_gap=cg, escape=esc, observer=observer)
-    final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True)
+    tick = None if progress is None else (lambda k: progress(k / n_steps))
+    try:
+        final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True, progress=tick)
+    finally:
+        if hasattr(progress, "close"):
+            progress.close()
     status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
     message = messages[0] or f"completed {n_steps * dt:.6g} s"
     metrics = acc.finish(reason, [message])[0]
@@ -754,12 +859,18 @@ def _linear_run(plant, policy, scenario: Scenario, dt, n_steps, limits, interfac
     from scipy.linalg import expm
 
     A, B = plant.A, plant.B
-    eq = plant.equilibrium
+    eq = loop_equilibrium(plant)
     n, m = A.shape[0], B.shape[1]
     # disturbances as the nonlinear loop applies them: inertial force / m, I⁻¹ body torque
+    # (on the chaser; for a free target the force seen in the target's frame at rest)
+    body = image_interface(interface).body
     Bw = np.zeros((n, 6))
-    Bw[3:6, 0:3] = np.eye(3) / interface.body.mass
-    Bw[9:12, 3:6] = np.linalg.inv(interface.body.inertia)
+    Bw[3:6, 0:3] = np.eye(3) / body.mass
+    if isinstance(eq, TwoBodyEquilibrium):
+        from ..plant.rotations import rotation_matrix
+
+        Bw[3:6, 0:3] = rotation_matrix(eq.target_state[6:10]).T / body.mass
+    Bw[9:12, 3:6] = np.linalg.inv(body.inertia)
     M = np.zeros((n + m + 6, n + m + 6))
     M[:n, :n] = A * dt
     M[:n, n:n + m] = B * dt
@@ -806,7 +917,6 @@ def simulate_batch(
     settling_band: float = 2e-6,
     min_gap_required: float | None = None,
     progress=None,
-    workers: int | None = None,
     trace_every: int = 0,
     estimator=None,
     jacobians: str = "equilibrium",
@@ -818,14 +928,14 @@ def simulate_batch(
 
     Parameters
     ----------
-    interfaces : sequence of Interface
+    interfaces : sequence of Interface or of TwoBody
         One (perturbed) model per run, all of the same structure.
     plant : LinearPlant
         Nominal plant of the controller (equilibrium, sample time).
     controller
         A batched policy (LQR/LQI, gain matrix) runs all at once; any other controller runs
         the batch one run at a time through the same loop.
-    x0 : (n, 13) array
+    x0 : (n, 13) or (n, 26) array
         Initial states.
     duration : float, s
     reference : (12,) array, optional
@@ -842,9 +952,6 @@ def simulate_batch(
         Metric settings.
     progress : callable, optional
         ``progress(done_fraction)`` now and then.
-    workers : int, optional
-        Processes (fork) sharing a batched policy's runs; default 2 for 200 runs or more
-        on a machine with two usable cores, else 1. Results do not depend on it.
     trace_every : int
         Keep the deviations and gaps of every run every ``trace_every`` samples
         (:attr:`BatchResult.trace`); 0 keeps none.
@@ -865,11 +972,17 @@ def simulate_batch(
     Returns
     -------
     BatchResult
+
+    Notes
+    -----
+    One process, one batch: spreading runs over processes or machines is the campaign
+    engine's job (:mod:`fpcontrol.verify.campaign`), which calls this on chunks of runs.
     """
     t_start = time.perf_counter()
     items = list(interfaces)
     n = len(items)
-    X0 = np.asarray(x0, dtype=float).reshape(n, 13)
+    ns = n_states(items[0]) if items else 13
+    X0 = np.asarray(x0, dtype=float).reshape(n, ns)
     policy = as_policy(controller)
     dt = _sample_time(sample_time, policy, plant)
     n_steps = int(round(duration / dt))
@@ -888,16 +1001,13 @@ def simulate_batch(
                band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)),
                estimator=estimator, jacobians=jacobians, keep_nees=bool(keep_nees), sensors=sensors,
                process_noise=None if process_noise is None else np.asarray(process_noise, float).reshape(2))
-    if workers is None:
-        workers = _default_workers(n) if policy.batched else 1
-    workers = max(1, min(int(workers), n))
     if policy.batched:
-        groups = [np.array(c) for c in np.array_split(np.arange(n), workers) if len(c)]
+        groups = [np.arange(n)]
     else:
         groups = [np.array([i]) for i in range(n)]
     metrics: list[Metrics] = [None] * n
-    final = np.zeros((n, 13))
-    results = _run_groups(job, groups, workers, progress, n)
+    final = np.zeros((n, ns))
+    results = _run_groups(job, groups, progress, n)
     every = job["trace_every"]
     trace = None
     if every:
@@ -913,8 +1023,7 @@ def simulate_batch(
             trace["dx"][g], trace["gap"][g] = tr
         if nees_all is not None and nz is not None:
             nees_all[g, :nz.shape[1]] = nz
-    how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
-           + (f" over {workers} processes" if workers > 1 else ""))
+    how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
     if estimator is not None:
         how += (f"; output feedback: {len(estimator.suite)} sensor(s), multiplicative EKF "
                 f"({jacobians} Jacobians)")
@@ -922,32 +1031,21 @@ def simulate_batch(
                        wall_time_s=time.perf_counter() - t_start, trace=trace, nees=nees_all)
 
 
-def _default_workers(n: int) -> int:
-    """Two processes (this machine's cores) for big batches; fork is needed to share the job."""
-    import multiprocessing as mp
-    import os
-
-    if n < 200 or "fork" not in mp.get_all_start_methods():
-        return 1
-    return max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1))
-
-
-_JOB: dict = {}
-_PROGRESS = None
-
-
 def _run_group(job, g, progress=None):
     sub = [job["items"][i] for i in g]
-    dt, n_steps, eq = job["dt"], job["n_steps"], job["plant"].equilibrium
+    dt, n_steps, eq = job["dt"], job["n_steps"], loop_equilibrium(job["plant"])
     stacked = stack_interfaces(sub)
-    rk = _RK4(stacked, stacked.body.mass, stacked.body.inertia, job["Fd"][g], job["Td"][g], dt,
+    chaser = image_interface(stacked).body
+    rk = _RK4(stacked, chaser.mass, chaser.inertia, job["Fd"][g], job["Td"][g], dt,
               job["substeps"])
     geometry = BatchGeometry(sub)
     r_ref, q_ref = _reference_pose(eq, job["ref"])
     limits = _limits_of(sub[0])
     acc = MetricAccumulator(np.tile(r_ref, (g.size, 1)), np.tile(q_ref, (g.size, 1)),
-                            job["X0"][g, 0:3] - r_ref, n_steps + 1, dt, limits, job["band_pct"],
-                            job["band"], job["min_gap"], equilibrium=(eq.position, eq.quaternion))
+                            _chaser_relative(job["X0"][g])[:, 0:3] - r_ref, n_steps + 1, dt, limits,
+                            job["band_pct"], job["band"], job["min_gap"],
+                            equilibrium=(getattr(eq, "relative", eq).position,
+                                         getattr(eq, "relative", eq).quaternion))
     rngs = [np.random.default_rng(job["seeds"][i]) for i in g]
     every = job.get("trace_every", 0)
     kept = None
@@ -965,6 +1063,8 @@ def _run_group(job, g, progress=None):
     if job.get("estimator") is not None:
         from .estimation import Observer
 
+        _one_body_only(sub[0])
+
         observer = Observer(job["estimator"], stacked,
                             [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 7]))
                              for i in g], jacobians=job["jacobians"], draw_biases=True,
@@ -981,8 +1081,8 @@ def _run_group(job, g, progress=None):
     pn = job.get("process_noise")
     if pn is not None:
         prng = [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 9])) for i in g]
-        masses = np.asarray(stacked.body.mass, dtype=float).reshape(-1)
-        Iinv = np.linalg.inv(np.asarray(stacked.body.inertia, dtype=float).reshape(-1, 3, 3))
+        masses = np.asarray(chaser.mass, dtype=float).reshape(-1)
+        Iinv = np.linalg.inv(np.asarray(chaser.inertia, dtype=float).reshape(-1, 3, 3))
         base = rk.acc.copy()
 
         def advance(X, U, _t0):
@@ -1009,6 +1109,13 @@ def _run_group(job, g, progress=None):
     return fin, metrics, kept, nz
 
 
+def _one_body_only(model):
+    """Output feedback flies the sensors on one body over a fixed target."""
+    if isinstance(model, TwoBody):
+        raise SimulationError("output feedback (an estimator in the loop) is flown on a fixed target "
+                              "only; a free target's relative sensors are not modelled yet")
+
+
 def _entropy(seed):
     """An integer or SeedSequence as SeedSequence entropy (the run's own stream)."""
     if isinstance(seed, np.random.SeedSequence):
@@ -1018,46 +1125,14 @@ def _entropy(seed):
     return int(seed)
 
 
-def _worker(index):
-    g = _JOB["groups"][index]
-    counter = _PROGRESS
-
-    def tick(k):
-        if counter is not None and k % 50 == 0:
-            with counter.get_lock():
-                counter.value += 50 * g.size
-    return _run_group(_JOB["job"], g, tick)
-
-
-def _run_groups(job, groups, workers, progress, n):
+def _run_groups(job, groups, progress, n):
     total = n * job["n_steps"]
-    if workers == 1:
-        out = []
-        done = 0
-        for g in groups:
-            def tick(k, g=g, base=done):
-                if progress is not None and (k % 20 == 0 or k == job["n_steps"]):
-                    progress((base + g.size * k) / total)
-            out.append(_run_group(job, g, tick))
-            done += g.size * job["n_steps"]
-        return out
-    import multiprocessing as mp
-
-    global _PROGRESS
-    ctx = mp.get_context("fork")
-    _JOB["job"], _JOB["groups"] = job, groups
-    _PROGRESS = ctx.Value("d", 0.0)
-    try:
-        with ctx.Pool(workers) as pool:
-            pending = pool.map_async(_worker, range(len(groups)))
-            while not pending.ready():
-                pending.wait(0.1)
-                if progress is not None:
-                    progress(min(1.0, _PROGRESS.value / total))
-            out = pending.get()
-    finally:
-        _JOB.clear()
-        _PROGRESS = None
-    if progress is not None:
-        progress(1.0)
+    out = []
+    done = 0
+    for g in groups:
+        def tick(k, g=g, base=done):
+            if progress is not None and (k % 20 == 0 or k == job["n_steps"]):
+                progress((base + g.size * k) / total)
+        out.append(_run_group(job, g, tick))
+        done += g.size * job["n_steps"]
     return out

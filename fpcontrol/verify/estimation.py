@@ -45,7 +45,22 @@ def nees(X_true, X_hat, P12) -> np.ndarray:
 
 
 def chi2_bounds(dof: int, runs: int, level: float = 0.95) -> tuple[float, float]:
-    """Two-sided ``level`` bounds of the average of ``runs`` χ²(dof) samples."""
+    """Two-sided ``level`` bounds of the average of ``runs`` χ²(dof) samples.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom of each sample (the NEES of 12 states: 12).
+    runs : int
+        Samples averaged.
+    level : float
+        Two-sided probability inside the bounds.
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound of the average.
+    """
     from scipy.stats import chi2
 
     a = (1.0 - level) / 2.0

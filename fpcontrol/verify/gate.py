@@ -34,10 +34,18 @@ from pathlib import Path
 
 import numpy as np
 
+from .._display import Display, displayed
 from .._format import fmt, unit_text
+from .._progress import Steps, stage
 from ..design.requirements import Requirements, Uncertainty
 from ..errors import DesignError
-from .closedloop import ClosedLoopResult, Scenario, simulate_closed_loop, state_from_deviation
+from .closedloop import (
+    ClosedLoopResult,
+    Scenario,
+    loop_equilibrium,
+    simulate_closed_loop,
+    state_from_deviation,
+)
 from .margins import loop_margins
 from .montecarlo import MonteCarloResult, run_monte_carlo
 from .requirements import RequirementResult, check_margins, check_metrics, envelope_fractions, judge
@@ -55,22 +63,39 @@ ENVELOPE_LEVEL = 0.05
 
 
 def requirements_of(design) -> Requirements:
-    """The design's ``[requirements]`` (defaults when the table is absent)."""
+    """The design's ``[requirements]`` (defaults when the table is absent).
+
+    Parameters
+    ----------
+    design : Design
+    """
     return design.requirements or Requirements()
 
 
 def uncertainty_of(design) -> Uncertainty | None:
-    """The design's ``[uncertainty]``, or None."""
+    """The design's ``[uncertainty]``, or None.
+
+    Parameters
+    ----------
+    design : Design
+    """
     return design.uncertainty
 
 
 def requirement_group(name: str) -> str:
     """The group a requirement result belongs to (the report's summary rows).
 
+    Parameters
+    ----------
+    name : str
+        A requirement result's name (``min_gain_margin_db[discrete]``, ``maneuver.min_gap_mm``).
+
     ``"stability"``, ``"margins"``, ``"nominal run"``, ``"Monte Carlo"`` or ``"manoeuvre"``.
     """
     if name.startswith("maneuver."):
         return "manoeuvre"
+    if name.startswith("capture."):
+        return "capture"
     if name.startswith("closed_loop_stable"):
         return "stability"
     if "[" in name:
@@ -82,10 +107,19 @@ def requirement_group(name: str) -> str:
 
 def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
     """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
-    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached)."""
+    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached).
+
+    Parameters
+    ----------
+    envelope : Envelope
+        The validity envelope of the linear plant.
+    level : float
+        Relative error level of the crossing (0.05 = 5 %).
+    """
     return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
+@displayed
 @dataclass
 class Verdict:
     """Everything verified for one design.
@@ -115,6 +149,10 @@ class Verdict:
     feedback : str
         ``"state"`` or ``"output"`` (the controller flew on the estimator; the margin
         requirements judged the LQG loop, form ``"output"``).
+    capture : CaptureRun or None
+        The flown ``[[sequence]]`` (:func:`~fpcontrol.verify.capture.fly_sequence`).
+    capture_monte_carlo : CaptureMonteCarlo or None
+        Its Monte Carlo over the approach dispersions of ``[requirements.capture]``.
     """
 
     design: str
@@ -129,6 +167,8 @@ class Verdict:
     unjudged: list = field(default_factory=list)
     envelope_bound: np.ndarray | None = None
     feedback: str = "state"
+    capture: object = None
+    capture_monte_carlo: object = None
 
     @property
     def failures(self) -> list[RequirementResult]:
@@ -202,6 +242,10 @@ class Verdict:
         }
         if self.maneuver is not None:
             out["maneuver"] = {"controller": self.maneuver_controller, **run(self.maneuver)}
+        if self.capture is not None:
+            out["capture"] = self.capture.to_dict()
+            if self.capture_monte_carlo is not None:
+                out["capture"]["monte_carlo"] = self.capture_monte_carlo.to_dict()
         return out
 
     def linear_controller(self, maneuver: bool = False) -> bool:
@@ -209,11 +253,23 @@ class Verdict:
         model: anything but the nonlinear MPC (a custom gain is linear)."""
         return (self.maneuver_controller if maneuver else self.controller) != "nmpc"
 
+    def _display(self):
+        failed = self.failures
+        brief = [repr(self.design), self.status_text, f"{len(self.results)} requirement(s)",
+                 f"controller {self.controller}"]
+        if failed:
+            brief.insert(2, "failed: " + ", ".join(r.name for r in failed[:3])
+                         + (" …" if len(failed) > 3 else ""))
+        return Display("Verdict", brief, [("design", self.design), ("status", self.status_text),
+                                          ("controller", self.controller)]
+                       + [(r.name, ("pass" if r.passed else "FAIL") + f": {r.text}")
+                          for r in self.results])
+
 
 def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, controller=None, controllers=None,
                   progress: bool | None = None, workers: int | None = None,
-                  maneuver: bool = True, bands: int = 0) -> Verdict:
+                  maneuver: bool = True, bands: int = 0, campaign=None) -> Verdict:
     """Verify one design against its requirements.
 
     Parameters
@@ -230,14 +286,18 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     progress : bool, optional
         Monte Carlo progress bar (default: when stderr is a terminal).
     workers : int, optional
-        Monte Carlo processes.
+        Monte Carlo LocalCluster workers.
     maneuver : bool
         Fly and judge the design's ``[control.maneuver]`` when it declares one
-        (:func:`fly_maneuver`, ``[requirements.maneuver]``); False skips it (and says so
-        in :attr:`Verdict.unjudged`).
+        (:func:`fly_maneuver`, ``[requirements.maneuver]``) and its capture ``[[sequence]]``
+        (:func:`~fpcontrol.verify.capture.fly_sequence`, ``[requirements.capture]``, with the
+        capture Monte Carlo when ``monte_carlo``); False skips them (and says so in
+        :attr:`Verdict.unjudged`).
     bands : int
         Keep the Monte Carlo envelopes over time on about this many samples
         (:class:`~fpcontrol.verify.montecarlo.MonteCarloBands`); 0 keeps none.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs and its store (:mod:`fpcontrol.verify.campaign`).
 
     Returns
     -------
@@ -257,8 +317,13 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     man = design.control.maneuver
     fly = man is not None and maneuver
     wanted = {req.controller} | ({man.controller} if fly else set())
-    cs = controllers if controllers is not None else synthesize(
-        design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
+    if design.capture is not None:
+        wanted |= {p.controller for p in design.capture.phases}
+    if controllers is not None:
+        cs = controllers
+    else:
+        with stage("synthesize"):
+            cs = synthesize(design, mpc="mpc" in wanted, nmpc="nmpc" in wanted)
     plant = cs.plant
     reference = cs.reference if req.reference is None else req.reference
     if controller is None:
@@ -278,7 +343,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     if not req.thresholds:
         verdict.unjudged.append("no requirements declared" if design.requirements is None else
                                 "no requirements declared ([requirements] sets no threshold)")
-    limits = design.interface.input_limits
+    limits = design.model.input_limits
     scales = getattr(cs.weights, "state_scale", None)
     if scales is not None and len(scales) != 12:
         scales = None
@@ -291,8 +356,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     # margins: both state-feedback forms, and the sampled loop with the estimator (LQG)
     forms = [(True, None), (False, None)] + ([(True, cs.kalman)] if output else [])
     for disc, kf in forms:
-        m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
-                         input_scale=limits, state_scale=scales, estimator=kf)
+        label = ("discrete" if disc else "continuous") + ("" if kf is None else ", with the Kalman filter")
+        with stage(f"margins ({label})"):
+            m = loop_margins(plant, ctrl, discrete=disc, delay_samples=req.delay_samples,
+                             input_scale=limits, state_scale=scales, estimator=kf)
         verdict.margins[m.form] = m
         what = "spectral radius" if disc else "largest real part"
         loop = "the linear loop" if kf is None else "the linear loop with the steady-state Kalman filter"
@@ -305,12 +372,14 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     gated = {k: v for k, v in verdict.margins.items() if (k == "output") == output}
     verdict.results += check_margins(gated, req)
     # nominal nonlinear run
-    eq = plant.equilibrium
+    eq = loop_equilibrium(plant)  # for a free target: the chaser relative to the target
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
-    nominal = simulate_closed_loop(design.interface, plant, ctrl, scen, integrator="dop853",
-                                   settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
-                                   min_gap_required=req.min_gap, estimator=estimator)
+    with stage(f"nominal run ({name}, {req.duration:g} s)"):
+        nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
+                                       settling_band_pct=req.settling_band_pct,
+                                       settling_band=req.settling_band, min_gap_required=req.min_gap,
+                                       progress=Steps("nominal run"), estimator=estimator)
     verdict.nominal = nominal
     verdict.results += check_metrics(nominal.metrics, req)
     # Monte Carlo
@@ -318,9 +387,10 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         if unc is None:
             raise DesignError(f"{where}: [requirements] min_pass_rate_pct needs an [uncertainty] table")
         if monte_carlo:
-            mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                 reference=reference, progress=progress, workers=workers,
-                                 bands=bands, estimator=estimator)
+            with stage("Monte Carlo"):
+                mc = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
+                                     reference=reference, progress=progress, workers=workers,
+                                     bands=bands, campaign=campaign, estimator=estimator)
             verdict.monte_carlo = mc
             worst = [k for k, v in mc.per_requirement.items() if v["pass_rate_pct"] < 100.0]
             detail = f"{mc.runs} runs, seed {mc.seed}; {mc.lost_pinning} lost pinning"
@@ -330,9 +400,11 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
             verdict.results.append(judge("min_pass_rate_pct", "min_pass_rate_pct", mc.pass_rate_pct,
                                          req.thresholds["min_pass_rate_pct"], detail))
     elif unc is not None and monte_carlo and runs:
-        verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
-                                              reference=reference, progress=progress, workers=workers,
-                                              bands=bands, estimator=estimator)
+        with stage("Monte Carlo"):
+            verdict.monte_carlo = run_monte_carlo(design, plant, ctrl, req, unc, runs=runs, seed=seed,
+                                                  reference=reference, progress=progress,
+                                                  workers=workers, bands=bands, campaign=campaign,
+                                                  estimator=estimator)
     # the manoeuvre
     if man is not None and not maneuver:
         verdict.unjudged.append("[control.maneuver] was not flown (maneuver=False)")
@@ -343,7 +415,9 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         # start the EKF, started at the equilibrium, leaves the Hall probes' linear range and
         # diverges (issue 16: acquisition of the initial estimate from the pose sensor is
         # still to do); fly_maneuver(output_feedback=True) flies it on the EKF
-        verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples, requirements=mreq)
+        with stage(f"manoeuvre ({man.controller}, {man.duration:g} s)"):
+            verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples,
+                                            requirements=mreq, progress=Steps("manoeuvre"))
         if mreq is None or not mreq.thresholds:
             verdict.unjudged.append("[control.maneuver] is flown but no [requirements.maneuver] "
                                     "thresholds judge it")
@@ -355,11 +429,29 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                                   f"controller = {man.controller!r}")
             verdict.results += check_metrics(verdict.maneuver.metrics, mreq, prefix="maneuver.",
                                              envelope_bound=bound_m)
+    # the capture sequence
+    if design.capture is not None and not maneuver:
+        verdict.unjudged.append("the capture [[sequence]] was not flown (maneuver=False)")
+    elif design.capture is not None:
+        from .capture import capture_monte_carlo, check_capture, fly_sequence
+
+        verdict.capture = fly_sequence(design, cs)
+        creq = req.capture
+        if creq is None:
+            verdict.unjudged.append("the capture [[sequence]] is flown but no [requirements.capture] "
+                                    "judges it")
+        else:
+            n_mc = creq.runs if runs is None else min(int(runs), creq.runs)
+            if monte_carlo and n_mc:
+                verdict.capture_monte_carlo = capture_monte_carlo(design, cs, runs=n_mc, seed=seed,
+                                                                  requirements=creq)
+            verdict.results += check_capture(verdict.capture, creq, verdict.capture_monte_carlo)
     return verdict
 
 
 def fly_maneuver(design, controllers, *, delay_samples: int = 0,
-                 requirements=None, output_feedback: bool = False) -> ClosedLoopResult | None:
+                 requirements=None, output_feedback: bool = False,
+                 progress=None) -> ClosedLoopResult | None:
     """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
 
     The named controller starts at the manoeuvre's offset and rotation from the equilibrium
@@ -379,6 +471,8 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
     output_feedback : bool
         Fly the controller on the estimate of the design's sensors and EKF
         (:attr:`ControllerSet.estimator`) instead of the true state.
+    progress : callable, optional
+        ``progress(done_fraction)`` during the run (see :func:`simulate_closed_loop`).
 
     Returns
     -------
@@ -399,18 +493,23 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
                           f"synthesized (available: {', '.join(controllers.names)})")
     plant = controllers.plant
     dx0 = np.r_[man.initial_offset, np.zeros(3), man.initial_rotation, np.zeros(3)]
-    scen = Scenario(duration=man.duration, x0=state_from_deviation(dx0, plant.equilibrium),
+    scen = Scenario(duration=man.duration, x0=state_from_deviation(dx0, loop_equilibrium(plant)),
                     reference=controllers.reference, delay_samples=int(delay_samples))
     band = {} if requirements is None else {
         "settling_band_pct": requirements.settling_band_pct, "settling_band": requirements.settling_band,
         "min_gap_required": requirements.min_gap}
     est = controllers.estimator if output_feedback else None
-    return simulate_closed_loop(design.interface, plant, controllers[man.controller], scen,
-                                integrator="dop853", estimator=est, **band)
+    return simulate_closed_loop(design.model, plant, controllers[man.controller], scen,
+                                integrator="dop853", estimator=est, progress=progress, **band)
 
 
 def format_table(verdict: Verdict) -> str:
     """A plain-text table: requirement, measured, threshold, unit, verdict, detail.
+
+    Parameters
+    ----------
+    verdict : Verdict
+        One design's verdict.
 
     The first line is the design's status (:attr:`Verdict.status_text`); numbers come from
     the one formatter of CLI, JUnit and report (:func:`fpcontrol._format.fmt`), and a
@@ -421,6 +520,8 @@ def format_table(verdict: Verdict) -> str:
         op = "<=" if r.comparison == "max" else ">="
         if r.name.endswith("pinning"):
             measured, threshold = ("held" if r.passed else "lost"), "held"
+        elif r.name == "capture.captured":
+            measured, threshold = ("captured" if r.passed else "not captured"), "captured"
         else:
             measured, threshold = fmt(r.measured), f"{op} {fmt(r.threshold)}"
         rows.append((r.name, measured, threshold, unit_text(r.unit), "PASS" if r.passed else "FAIL",
@@ -474,7 +575,7 @@ class GateResult:
 
 def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
                   monte_carlo: bool = True, on_verdict=None, on_error=None,
-                  allow_empty: bool = False) -> GateResult:
+                  allow_empty: bool = False, campaign=None) -> GateResult:
     """The CI gate: verify every design; a bad design is recorded and the others go on.
 
     Parameters
@@ -491,6 +592,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         Called with ``(design file, message)`` for each design that is bad input.
     allow_empty : bool
         Let designs that are not judged (no requirements declared) pass the gate.
+    campaign : CampaignOptions, optional
+        Where the Monte Carlo runs; a store gets one sub-directory per design name.
 
     Returns
     -------
@@ -504,7 +607,8 @@ def check_designs(designs, *, runs: int | None = None, seed: int | None = None,
         where = str(getattr(item, "source", None) or getattr(item, "name", item))
         try:
             design = item if isinstance(item, Design) else load_design(item)
-            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo)
+            v = verify_design(design, runs=runs, seed=seed, monte_carlo=monte_carlo,
+                              campaign=None if campaign is None else campaign.for_design(design.name))
         except FPControlError as e:
             out.errors.append((where, str(e)))
             if on_error is not None:

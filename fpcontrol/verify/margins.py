@@ -163,6 +163,37 @@ class LoopMargins:
     sample_time: float | None = None
 
     @property
+    def loop_system(self):
+        """The loop broken at the plant input as a ``control.StateSpace`` (input ``u_i`` →
+        ``−`` controller output ``y_i``; discrete with ``dt = sample_time`` or continuous),
+        for python-control's ``stability_margins``, ``feedback`` and ``interconnect``;
+        None when not kept."""
+        if self.loop is None:
+            return None
+        import control
+
+        AL, BL, CL, DL = self.loop
+        m = BL.shape[1]
+        dt = float(self.sample_time) if self.form == "discrete" else 0
+        return control.ss(AL, BL, CL, DL, dt, inputs=[f"u{i}" for i in range(m)],
+                          outputs=[f"y{i}" for i in range(m)], name=f"loop_at_input_{self.form}")
+
+    def channel_system(self, j: int):
+        """Channel ``j``'s SISO loop with the other channels closed, a ``control.StateSpace``
+        (what the loop-at-a-time margins of :attr:`channels` are taken on).
+
+        Parameters
+        ----------
+        j : int
+            Input channel.
+        """
+        import control
+
+        A, B, C, D = _close_others(*self.loop, j)
+        dt = float(self.sample_time) if self.form == "discrete" else 0
+        return control.ss(A, B, C, D, dt, name=f"channel_{j}_{self.form}")
+
+    @property
     def gain_margin_db(self) -> float:
         return min((c.gain_margin_db for c in self.channels), default=math.inf) if self.stable else 0.0
 
@@ -261,6 +292,19 @@ class LoopMargins:
 def controller_state_space(controller, *, discrete: bool, sample_time: float | None = None,
                            n_states: int = 12, scales=None) -> ControllerSS:
     """Linear state-space of a controller acting on the plant state.
+
+    Parameters
+    ----------
+    controller : LQRController, (m, n) array or controller with ``step``
+        The controller acting on the plant state deviation.
+    discrete : bool
+        Discrete form (the controller's sample time) or continuous form.
+    sample_time : float, s, optional
+        Sample time of the discrete form; the controller's own by default.
+    n_states : int
+        Plant states the controller reads.
+    scales : (n_states,) array, optional
+        Characteristic state magnitudes for the finite-difference linearization.
 
     LQR/LQI controllers (``K``, ``K_i``, ``integrated``) give their gains and integrators;
     a gain matrix ``K`` means ``u = −K x``; any other controller with ``step`` is
@@ -446,6 +490,19 @@ def loop_at_input(A, B, ctrl: ControllerSS, *, discrete: bool, delay_samples: in
                   sample_time: float | None = None):
     """State-space ``(A_L, B_L, C_L, D_L)`` of ``L`` (input → −controller output).
 
+    Parameters
+    ----------
+    A, B : arrays
+        Plant state and input matrices (the form given by ``discrete``).
+    ctrl : ControllerSS
+        The controller's state-space (:func:`controller_state_space`).
+    discrete : bool
+        Discrete or continuous form.
+    delay_samples : int
+        Computation delay in samples.
+    sample_time : float, s, optional
+        Sample time (needed for the continuous Padé delay).
+
     States: plant, controller, then the delay (``d`` samples per input in discrete form,
     a third-order Padé approximant of ``d·T`` per input in continuous form).
     """
@@ -566,6 +623,17 @@ def _close_others(AL, BL, CL, DL, j):
 def gain_margin_by_eigenvalues(A, B, C, D, *, discrete: bool, kmax: float = GAIN_SEARCH_MAX,
                                points: int = 241):
     """Upward and downward gain margins (ratios ≥ 1) of a SISO loop from closed-loop eigenvalues.
+
+    Parameters
+    ----------
+    A, B, C, D : arrays
+        State-space of the SISO loop transfer (input → loop output).
+    discrete : bool
+        Stability in the unit disc (discrete) or the left half-plane (continuous).
+    kmax : float
+        Largest gain ratio searched, both ways.
+    points : int
+        Log-spaced gains stepped over each way before bisecting.
 
     The loop gain ``k`` multiplies the channel: ``A_cl(k) = A − k B (1 + k D)⁻¹ C``. Returns
     ``(k_up, 1/k_down)``: the smallest ``k > 1`` and the largest ``k < 1`` at which the closed
