@@ -290,3 +290,24 @@ def test_bad_sensor_input_is_one_line_naming_the_sensor_and_key(tmp_path, old, n
         load_design(path)
     msg = str(e.value)
     assert "\n" not in msg and str(path) in msg and expect in msg, msg
+
+
+def test_the_loop_closes_once_every_sensor_has_delivered(cubesat):
+    """Acquisition: with output feedback the actuators hold the equilibrium inputs until the
+    slowest sensor (the pose, 50 ms late) has delivered; from then the law flies on the
+    estimate. Before this the first samples flew on an estimate fed by the Hall probes alone
+    and asked up to 2.5x the thrust limits (cubesat Monte Carlo)."""
+    from fpcontrol.verify.closedloop import Scenario, simulate_closed_loop
+
+    d, cs = cubesat
+    req = d.requirements
+    ready = max(s.latency_samples for s in cs.estimator.suite)
+    assert ready == 5  # 0.05 s at 100 Hz
+    x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)],
+                              cs.plant.equilibrium)
+    r = simulate_closed_loop(d.interface, cs.plant, cs["dlqr"], Scenario(duration=0.2, x0=x0),
+                             estimator=cs.estimator, integrator="rk4", linear_prediction=False)
+    u = np.abs(r.u_command)
+    assert np.all(u[:ready] == 0.0)
+    assert np.all(u[ready:ready + 10].max(axis=1) > 1e-3)  # the law acts (mN) once acquired
+    assert r.metrics.estimation_ready_s == pytest.approx(ready * d.sample_time)

@@ -630,12 +630,18 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
             Xm = X
         u_cmd, fb, failed = policy.step(dX, Xm, reference)
         u_cmd = np.asarray(u_cmd, dtype=float).reshape(n, m)
+        unclipped = getattr(policy, "unclipped", None)
+        if observer is not None and k < observer.ready:
+            # acquisition: the loop closes once every sensor has delivered (the navigation
+            # solution is valid); until then the actuators hold the equilibrium inputs
+            u_cmd = np.zeros_like(u_cmd)
+            unclipped = None
         buf = np.roll(buf, 1, axis=0)
         buf[0] = u_cmd
         u_app = buf[delay]
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
-        acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=getattr(policy, "unclipped", None))
+        acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=unclipped)
         if observer is not None:
             observer.predict(u_app)
             u_prev = u_app.copy()
@@ -743,7 +749,8 @@ def simulate_closed_loop(
         Output feedback: fly its sensors (noise from ``SeedSequence([seed, 1])``, biases
         zero) and a multiplicative EKF, and hand the controller the estimate
         (:class:`~fpcontrol.verify.estimation.Observer`); the scenario's ``noise_std`` is
-        not used then.
+        not used then. The loop closes once every sensor has delivered (acquisition, the
+        longest latency); until then the actuators hold the equilibrium inputs.
     jacobians : {"estimate", "equilibrium"}
         The EKF's linearization.
     progress : callable, optional

@@ -7,7 +7,10 @@ at every sample the :class:`~fpcontrol.plant.sensors.SensorSimulator` captures f
 true state (of each run's own perturbed model) and delivers what its schedule, latency,
 dropouts and outages allow; the :class:`~fpcontrol.controllers.estimators.MultiplicativeEKF`
 updates with it; the controller is handed the estimate; the EKF then predicts over the
-sample with the input that is applied.
+sample with the input that is applied. Acquisition: the loop closes once every sensor has
+delivered (from sample :attr:`Observer.ready`, the longest latency); before it the estimate
+rests on the fast sensors alone (the Hall probes cannot tell an offset from their biases)
+and the actuators hold the equilibrium inputs.
 
 Judged per run (:class:`EstimationMetrics`): the largest position error ``|r̂ − r|`` (mm)
 and attitude error angle (deg) once every sensor has delivered its first measurement
