@@ -30,6 +30,7 @@ from .._limits import (
 )
 from ..errors import DesignError
 from ..plant.interface import MIN_GAP_M, Actuator, Interface, Magnet, RigidBody, Superconductor
+from ..plant.sensors import Sensor, SensorSuite, check_placement
 from ..plant.states import LINEAR_STATE_NAMES
 from ..plant.twobody import TwoBody
 from ._toml import Table
@@ -37,6 +38,7 @@ from .basin import BasinSettings, read_basin
 from .capture import CaptureSettings, check_sequence, read_capture
 from .control import ControlSettings, check_run_samples, read_control
 from .requirements import Requirements, Uncertainty, read_requirements, read_uncertainty
+from .sensors import EstimatorSettings, read_estimator, read_sensors
 from .target import TargetSettings, read_orbit, read_target
 
 __all__ = ["Design", "load_design", "loads_design", "design_from_data", "read_design_data",
@@ -69,8 +71,12 @@ class Design:
         chaser's then the target's, inertial (:mod:`fpcontrol.plant.twobody`).
     sample_time : float or None
         Controller sample time, s (``[control] sample_time_s``).
-    sensors : tuple of str or None
-        Measured linear states; ``None`` means all 12 states.
+    sensors : SensorSuite or None
+        The ``[[sensors]]`` models (or, from the legacy ``[sensors] outputs``, one ideal
+        selection of linear states); ``None``: no sensors declared (all 12 states are the
+        linear plant's outputs).
+    estimator : EstimatorSettings
+        ``[estimator]``: the tuning of the estimator flown with output feedback.
     control : ControlSettings
         Validated ``[control]`` settings (weights, LQI, MPC, NMPC, reference, manoeuvre).
     requirements : Requirements or None
@@ -100,11 +106,12 @@ class Design:
     initial_state: np.ndarray
     description: str = ""
     sample_time: float | None = None
-    sensors: tuple[str, ...] | None = None
+    sensors: SensorSuite | None = None
     control: ControlSettings = field(default_factory=ControlSettings)
     requirements: Requirements | None = None
     uncertainty: Uncertainty | None = None
     source: Path | None = None
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     target: TargetSettings | None = None
     model: Interface | TwoBody | None = None
     capture: CaptureSettings | None = None
@@ -112,6 +119,11 @@ class Design:
     def __post_init__(self):
         if self.model is None:
             object.__setattr__(self, "model", self.interface)
+
+    @property
+    def feedback(self) -> str:
+        """``"output"`` when ``[requirements] feedback = "output"``, else ``"state"``."""
+        return self.requirements.feedback if self.requirements is not None else "state"
 
     @property
     def free_target(self) -> bool:
@@ -128,14 +140,19 @@ class Design:
     def from_interface(
         cls, interface: Interface, *, name: str = "design", initial_state=None,
         sample_time: float | None = None, description: str = "",
-        sensors: tuple[str, ...] | None = None, control: ControlSettings | None = None,
+        sensors=None, control: ControlSettings | None = None,
         requirements: Requirements | None = None, uncertainty: Uncertainty | None = None,
+        estimator: EstimatorSettings | None = None,
     ) -> Design:
         """A design built in code. ``initial_state`` defaults to rest at field cooling.
 
         ``interface`` may be a :class:`~fpcontrol.plant.twobody.TwoBody`: the design then
         has a free target (at rest at the origin by default, the chaser at rest at its
         field-cooling pose relative to it).
+
+        ``sensors`` is a :class:`~fpcontrol.plant.sensors.SensorSuite`, a sequence of
+        :class:`~fpcontrol.plant.sensors.Sensor`, or (legacy) a sequence of linear state
+        names measured ideally.
         """
         model = interface
         if isinstance(model, TwoBody):
@@ -151,11 +168,18 @@ class Design:
         x0 = _checks.vector(np.asarray(x0, dtype=float).tolist(), n, "initial_state")
         if sample_time is not None:
             sample_time = _checks.positive(sample_time, "sample_time")
+        if sensors is not None and not isinstance(sensors, SensorSuite):
+            items = list(sensors)
+            if all(isinstance(x, Sensor) for x in items):
+                sensors = SensorSuite(tuple(items))
+            else:
+                for x in items:
+                    if x not in LINEAR_STATE_NAMES:
+                        raise DesignError(f"sensor {x!r} must be one of {', '.join(LINEAR_STATE_NAMES)}")
+                sensors = SensorSuite((Sensor("states", "states", states=tuple(items)),), legacy=True)
         if sensors is not None:
-            for s in sensors:
-                if s not in LINEAR_STATE_NAMES:
-                    raise DesignError(f"sensor {s!r} must be one of {', '.join(LINEAR_STATE_NAMES)}")
-            sensors = tuple(sensors)
+            for x in sensors:
+                check_placement(x, interface, where=f"design {name!r}: sensor {x.name!r}")
         control = ControlSettings(sample_time=sample_time) if control is None else control
         if sample_time is None:
             sample_time = control.sample_time
@@ -166,7 +190,8 @@ class Design:
                                     initial_state=np.asarray(x0[13:], dtype=float))
         return cls(name=name, interface=interface, initial_state=x0, description=description,
                    sample_time=sample_time, sensors=sensors, control=control,
-                   requirements=requirements, uncertainty=uncertainty, target=target, model=model)
+                   requirements=requirements, uncertainty=uncertainty, target=target, model=model,
+                   estimator=estimator if estimator is not None else EstimatorSettings())
 
     def _display(self):
         model = self.model
@@ -182,6 +207,7 @@ class Design:
             ("sample time (s)", self.sample_time if self.sample_time is not None else "none"),
             ("requirements", "none" if req is None else "declared"),
             ("uncertainty (Monte Carlo)", "none" if self.uncertainty is None else "declared"),
+            ("feedback", self.feedback),
         ])
 
 
@@ -201,8 +227,8 @@ _ENV_KEYS = (
 _ACT_KEYS = ("force_limit_N", "torque_limit_N_m")
 _TOP_KEYS = (
     "name", "description", "body", "magnets", "superconductors", "field_cooling", "initial",
-    "environment", "actuators", "sensors", "control", "requirements", "uncertainty", "target",
-    "orbit", "basin", "capture", "sequence",
+    "environment", "actuators", "sensors", "estimator", "control", "requirements", "uncertainty",
+    "target", "orbit", "basin", "capture", "sequence",
 )
 
 def _read_inertia(t: Table, key: str = "inertia_kg_m2") -> np.ndarray:
@@ -479,13 +505,6 @@ def _read(data: dict, where: str, source: Path | None = None) -> Design:
     target_actuators = [] if not free else list(target.actuators)
     all_inputs = actuators + target_actuators
 
-    sensors = None
-    sens = top.table("sensors")
-    if sens is not None:
-        sens.check_keys(("outputs",))
-        sensors = sens.names("outputs", LINEAR_STATE_NAMES)
-        sens.finish(("outputs",))
-
     ctrl = top.table("control")
     control = ControlSettings()
     if ctrl is not None:
@@ -494,6 +513,8 @@ def _read(data: dict, where: str, source: Path | None = None) -> Design:
             raise DesignError(f"{where}: [control.nmpc] is not available with a free [target]: the NMPC "
                               "predicts with the one-body model; use [control.mpc] on the relative plant")
     sample_time = control.sample_time
+    estimator = read_estimator(top.table("estimator"))
+    sensors = read_sensors(top, sample_time, estimator.buffer)
 
     req_t = top.table("requirements")
     requirements = None if req_t is None else read_requirements(req_t)
@@ -526,6 +547,24 @@ def _read(data: dict, where: str, source: Path | None = None) -> Design:
         raise DesignError(f"{where}: [requirements.capture] judges a capture sequence, but the design "
                           "declares no [capture] / [[sequence]]")
     top.finish(_TOP_KEYS)
+    if requirements is not None and requirements.feedback == "output":
+        if free:
+            raise DesignError(f"{where}: [requirements] feedback = 'output' is flown on a fixed target "
+                              "only: a free [target]'s relative sensors are not modelled yet")
+        if sensors is None or sensors.legacy:
+            raise DesignError(f"{where}: [requirements] feedback = 'output' needs [[sensors]] models "
+                              "(kind, rate, noise): the legacy [sensors] outputs is an ideal state "
+                              "selection" if sensors is not None else
+                              f"{where}: [requirements] feedback = 'output' needs [[sensors]] tables")
+        if uncertainty is not None:
+            for key, v in (("position_noise_mm", uncertainty.position_noise),
+                           ("velocity_noise_mm_s", uncertainty.velocity_noise),
+                           ("attitude_noise_deg", uncertainty.attitude_noise),
+                           ("rate_noise_deg_s", uncertainty.rate_noise)):
+                if v > 0:
+                    raise DesignError(
+                        f"{where}: [uncertainty] {key} is the noise of state feedback; with "
+                        "[requirements] feedback = 'output' the [[sensors]] noise is flown: remove it")
 
     if target is not None:
         _check_coils(where, target, coil_tables, magnets, scs,
@@ -546,6 +585,9 @@ def _read(data: dict, where: str, source: Path | None = None) -> Design:
                     f"{where}: [initial] pose puts magnet {m.name!r} {gaps[i, k] * 1e3:.3g} mm from "
                     f"superconductor {s.name!r}: it must be in front of the surface"
                 )
+    if sensors is not None:
+        for i, x in enumerate(sensors):
+            check_placement(x, interface, where=f'{where}: [[sensors]] #{i + 1} "{x.name}"')
     x0 = np.concatenate([ipos, ivel, iq, irate])
     with np.errstate(all="ignore"):
         F, T = interface.wrench(ipos, iq)
@@ -576,7 +618,7 @@ def _read(data: dict, where: str, source: Path | None = None) -> Design:
         sample_time=sample_time, sensors=sensors, control=control,
         requirements=requirements, uncertainty=uncertainty,
         source=source if source is not None else (None if where == "<string>" else Path(where)),
-        target=target, model=model, basin=basin, capture=capture,
+        estimator=estimator, target=target, model=model, basin=basin, capture=capture,
     )
 
 

@@ -69,9 +69,9 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         A shallow copy of ``interfaces[0]`` whose internal tables have a leading run axis
         (for two bodies: the stacked interface and per-run target masses and inertias).
         Only :meth:`~Interface.dynamics`, :meth:`~Interface.wrench`,
-        :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs` and
-        :meth:`~Interface.terms` are meaningful, and only with a batch of exactly
-        ``len(interfaces)`` states (one per run, in order; components of shape
+        :meth:`~Interface.magnet_states`, :meth:`~Interface.rhs`,
+        :meth:`~Interface.terms` and :meth:`~Interface.field_sources` are meaningful, and
+        only with a batch of exactly ``len(interfaces)`` states (one per run, in order; components of shape
         ``(n_runs,)`` for the component-tuple methods). Its ``superconductors`` and
         :meth:`~Interface.gaps` are those of ``interfaces[0]``: measure a batch's gaps with
         :class:`BatchGeometry`.
@@ -94,7 +94,8 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         return np.array([float(v) for v in values])
 
     out = copy.copy(first)
-    tables = ["_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom"]
+    tables = ["_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom",
+              "_frozen_src_pos", "_frozen_src_mom"]
     if first._n_coil_sources:  # coil images move with perturbed planes
         tables += ["_coil_pair_pos", "_coil_pair_base", "_coil_pair_unit"]
     for attr in tables:

@@ -33,6 +33,7 @@ see ``docs/linearization.md``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +56,7 @@ from .rotations import (
     rotation_matrix,
     small_rotation_quaternion_components,
 )
+from .sensors import SensorSuite, linear_outputs
 from .states import LINEAR_STATE_NAMES, LINEAR_STATE_UNITS, ZHU2018_STATE_NAMES, ZHU2018_STATE_UNITS
 
 __all__ = [
@@ -369,6 +371,8 @@ class LinearPlant:
         How the Jacobians were computed.
     state_units : tuple of str
         Unit of each state.
+    output_units : tuple of str
+        Unit of each output (the sensors' channels: m, rad, rad/s, m/s^2, T).
     frame : str
         ``"inertial"`` (one body over superconductors fixed in the inertial frame),
         ``"relative"`` (two free bodies: the chaser relative to the target, target frame;
@@ -385,6 +389,7 @@ class LinearPlant:
     convention: str
     method: str
     state_units: tuple[str, ...] = field(default=())
+    output_units: tuple[str, ...] = field(default=())
     frame: str = "inertial"
     two_body_equilibrium: object | None = None
 
@@ -516,9 +521,11 @@ def linearize(
         ``"physical"``: 12 states, body-axis rotation vector (default). ``"zhu2018"``: the
         paper authors' 13-state convention that reproduces Table II (one magnet only;
         ``method`` is then always closed form).
-    sensors : sequence of str or None, optional
-        Linear state names measured; outputs are all states when None. Defaults to the
-        design's ``sensors``. Ignored under ``"zhu2018"`` (outputs are its 13 states).
+    sensors : SensorSuite, sequence of str or None, optional
+        The sensors (:mod:`fpcontrol.plant.sensors`: outputs ``<sensor>_<channel>`` with
+        their measurement Jacobians as ``C``, ``D`` rows), or linear state names measured;
+        outputs are all states when None. Defaults to the design's ``sensors``. Ignored
+        under ``"zhu2018"`` (outputs are its 13 states).
     sample_time : float or None, optional
         ZOH sample time, s. Defaults to the design's ``sample_time``; no discrete model when
         None.
@@ -574,19 +581,40 @@ def linearize(
         sensors = None
     return _assemble(A, B, names, units, sensors, interface.input_names, sample_time, prefix,
                      mass=f"the mass {interface.body.mass:.3g} kg",
-                     equilibrium=eq, convention=convention, method=method)
+                     output_model=(interface, eq), equilibrium=eq, convention=convention,
+                     method=method)
 
 
-def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, *, mass: str, **fields):
-    """The named StateSpace (and its ZOH twin) of A, B with outputs = the sensed states; a
-    non-finite matrix is a :class:`ModelError` (``mass`` names the masses in its message)."""
+def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, output_model=None, *,
+              mass: str, **fields):
+    """The named StateSpace (and its ZOH twin) of A, B with outputs = the sensed states or
+    the sensor suite's readings (their Jacobians on ``output_model`` = (interface,
+    equilibrium)); a non-finite matrix is a :class:`ModelError` (``mass`` names the masses
+    in its message)."""
     import control
 
     _check_finite(mass, {"A": A, "B": B}, "the linear model")
     n = len(names)
-    if sensors is None:
+    suite = None
+    if isinstance(sensors, SensorSuite):
+        if sensors.legacy:
+            sensors = sensors.state_selection
+        else:
+            suite, sensors = sensors, None
+    D = None
+    out_units = ()
+    if suite is not None:
+        if output_model is None:
+            raise ModelError("sensor models need the image model of one interface; this plant "
+                             f"({fields.get('frame', 'absolute')} frame) has none")
+        interface, eq = output_model
+        C, D, out_names, out_units = linear_outputs(suite, interface, eq)
+        if D.shape[1] < len(input_names):  # a target's actuators: no direct reading
+            D = np.hstack([D, np.zeros((D.shape[0], len(input_names) - D.shape[1]))])
+    elif sensors is None:
         C = np.eye(n)
         out_names = names
+        out_units = units
     else:
         sensors = tuple(sensors)
         bad = [s for s in sensors if s not in names]
@@ -597,7 +625,9 @@ def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, *, 
             raise ModelError(f"sensors {list(twice)} are listed more than once: each output at most once")
         C = np.eye(n)[[names.index(s) for s in sensors]]
         out_names = sensors
-    D = np.zeros((C.shape[0], len(input_names)))
+        out_units = tuple(units[names.index(s)] for s in sensors)
+    if D is None:
+        D = np.zeros((C.shape[0], len(input_names)))
     states = [prefix + s for s in names]
     outputs = [prefix + s for s in out_names]
     inputs = list(input_names)
@@ -614,7 +644,8 @@ def _assemble(A, B, names, units, sensors, input_names, sample_time, prefix, *, 
                                    name=f"{prefix}fpcontrol_plant_zoh")
         _check_finite(mass, {"Ad": discrete.A, "Bd": discrete.B},
                       f"the discrete model at {float(sample_time):g} s")
-    return LinearPlant(continuous=sys, discrete=discrete, state_units=tuple(units), **fields)
+    return LinearPlant(continuous=sys, discrete=discrete, state_units=tuple(units),
+                       output_units=tuple(out_units), **fields)
 
 
 def _linearize_two_body(source, model, *, equilibrium, method, convention, sensors, sample_time,
@@ -645,13 +676,20 @@ def _linearize_two_body(source, model, *, equilibrium, method, convention, senso
         raise ModelError("a free target is linearized about a TwoBodyEquilibrium "
                          "(find_two_body_equilibrium), not a one-body Equilibrium")
     A, B = two_body_state_matrices(model, equilibrium, frame=frame, method=method, fd_step=fd_step)
+    output_model = None
     if frame == "relative":
         names, units = LINEAR_STATE_NAMES, LINEAR_STATE_UNITS
+        # the sensors read the chaser relative to the target (target frame), the image model's
+        # own frame; the interface's inputs come first
+        rel = equilibrium.relative
+        nu = model.interface.n_inputs
+        output_model = (model.interface, dataclasses.replace(rel, inputs=np.asarray(rel.inputs)[:nu]))
     else:
         names, units, sensors = ABSOLUTE_LINEAR_STATE_NAMES, ABSOLUTE_LINEAR_STATE_UNITS, None
     return _assemble(A, B, names, units, sensors, model.input_names, sample_time, prefix,
                      mass=f"the masses {model.interface.body.mass:.3g} kg (chaser) and "
                           f"{model.target.mass:.3g} kg (target)",
+                     output_model=output_model,
                      equilibrium=equilibrium.relative, convention=convention, method=method,
                      frame=frame, two_body_equilibrium=equilibrium)
 

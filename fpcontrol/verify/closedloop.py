@@ -403,6 +403,9 @@ class ClosedLoopResult:
         empty for a batched gain law.
     integrator : str
         What integrated the model and with which tolerance or step.
+    estimation : EstimationHistory or None
+        With output feedback: the estimation errors, their 1-sigma bounds, NEES and NIS
+        over time (:class:`~fpcontrol.verify.estimation.EstimationHistory`).
     reference : (12,) array
         The commanded deviation of the run.
     wall_time_s : float
@@ -426,6 +429,7 @@ class ClosedLoopResult:
     integrator: str
     reference: np.ndarray
     wall_time_s: float = 0.0
+    estimation: object | None = None
 
     @property
     def lost_pinning(self) -> bool:
@@ -467,6 +471,8 @@ class BatchResult:
         ``trace_every`` samples; NaN after a run lost pinning.
     kernel : str
         ``"compiled"`` (the fused numba kernel) or ``"numpy"`` (the reference loop).
+    nees : (n, N) array or None
+        With an estimator and ``keep_nees``: the NEES of every run at every sample.
     """
 
     metrics: list
@@ -475,6 +481,7 @@ class BatchResult:
     wall_time_s: float
     trace: dict | None = None
     kernel: str = "numpy"
+    nees: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------- steppers
@@ -572,6 +579,7 @@ class _LoopSetup:
     noise_std: np.ndarray  # (12,) SI
     contact_gap: float  # m
     escape: float  # m
+    observer: object | None = None  # sensors + estimator (output feedback), or None
 
 
 def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history: bool,
@@ -589,10 +597,14 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
     hist = None
     if history:
         hist = {"x": [X.copy()], "u": [], "uc": [], "gap": []}
-    noise_on = bool(np.any(noise_std > 0))
+    observer = setup.observer
+    noise_on = bool(np.any(noise_std > 0)) and observer is None
     chunk = 200
     noise = None
     policy.reset(n)
+    if observer is not None:
+        observer.reset(n)
+    u_prev = np.zeros((n, m))
     final = X.copy()
 
     def check_state(Xk, active):
@@ -608,8 +620,13 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         trace(0, X, gmin, ~lost)
     for k in range(n_steps):
         active = ~lost
-        dX = deviation_from_state(X, equilibrium)
-        if noise_on:
+        if observer is not None:
+            dX, Xm = observer.estimate(k, X, u_prev, active)
+        else:
+            dX = deviation_from_state(X, equilibrium)
+        if observer is not None:
+            pass
+        elif noise_on:
             if k % chunk == 0:
                 rows = min(chunk, n_steps - k)
                 noise = np.stack([g.standard_normal((rows, 12)) for g in noise_rngs], axis=1) * noise_std
@@ -620,12 +637,21 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
             Xm = X
         u_cmd, fb, failed = policy.step(dX, Xm, reference)
         u_cmd = np.asarray(u_cmd, dtype=float).reshape(n, m)
+        unclipped = getattr(policy, "unclipped", None)
+        if observer is not None and k < observer.ready:
+            # acquisition: the loop closes once every sensor has delivered (the navigation
+            # solution is valid); until then the actuators hold the equilibrium inputs
+            u_cmd = np.zeros_like(u_cmd)
+            unclipped = None
         buf = np.roll(buf, 1, axis=0)
         buf[0] = u_cmd
         u_app = buf[delay]
         if saturate:
             u_app = np.clip(u_app, -limits, limits)
-        acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=getattr(policy, "unclipped", None))
+        acc.inputs(u_cmd, u_app, active, fb, failed, u_unclipped=unclipped)
+        if observer is not None:
+            observer.predict(u_app)
+            u_prev = u_app.copy()
         Xn, bad = stepper.advance(X, u_app + equilibrium.inputs, k * dt)
         Xn = np.where(active[:, None], Xn, X)
         # renormalize the quaternion (the model tolerates |q| != 1; this keeps it tidy)
@@ -695,6 +721,8 @@ def simulate_closed_loop(
     settling_band: float = 2e-6,
     min_gap_required: float | None = None,
     linear_prediction: bool = True,
+    estimator=None,
+    jacobians: str = "estimate",
     progress=None,
 ) -> ClosedLoopResult:
     """Fly a controller against the nonlinear image model (one run, histories kept).
@@ -723,7 +751,15 @@ def simulate_closed_loop(
     settling_band_pct, settling_band, min_gap_required
         Metric settings (see :mod:`fpcontrol.verify.metrics`).
     linear_prediction : bool
-        Also run the linear model with the same controller.
+        Also run the linear model with the same controller (state feedback).
+    estimator : EstimatorModel, optional
+        Output feedback: fly its sensors (noise from ``SeedSequence([seed, 1])``, biases
+        zero) and a multiplicative EKF, and hand the controller the estimate
+        (:class:`~fpcontrol.verify.estimation.Observer`); the scenario's ``noise_std`` is
+        not used then. The loop closes once every sensor has delivered (acquisition, the
+        longest latency); until then the actuators hold the equilibrium inputs.
+    jacobians : {"estimate", "equilibrium"}
+        The EKF's linearization.
     progress : callable, optional
         ``progress(done_fraction)`` after every sample (e.g. a
         :class:`fpcontrol._progress.Steps`); its ``close()``, if any, is called at the end.
@@ -774,10 +810,19 @@ def simulate_closed_loop(
                             limits, settling_band_pct, settling_band, min_gap_required,
                             equilibrium=(rel.position, rel.quaternion))
     rng = [np.random.default_rng(scenario.seed)]
+    observer = None
+    if estimator is not None:
+        from .estimation import Observer
+
+        _one_body_only(interface)
+
+        observer = Observer(estimator, interface,
+                            [np.random.default_rng(np.random.SeedSequence([scenario.seed, 1]))],
+                            jacobians=jacobians, history=True)
     setup = _LoopSetup(policy=policy, stepper=stepper, geometry=geometry, equilibrium=eq,
                        reference=scenario.reference, n_steps=n_steps, dt=dt,
                        delay=int(scenario.delay_samples), limits=limits, saturate=scenario.saturate,
-                       noise_std=scenario.noise_std, contact_gap=cg, escape=esc)
+                       noise_std=scenario.noise_std, contact_gap=cg, escape=esc, observer=observer)
     tick = None if progress is None else (lambda k: progress(k / n_steps))
     try:
         final, reason, messages, hist = _loop(setup, X0, rng, acc, history=True, progress=tick)
@@ -787,6 +832,8 @@ def simulate_closed_loop(
     status = RunStatus.LOST_PINNING if reason[0] else RunStatus.COMPLETED
     message = messages[0] or f"completed {n_steps * dt:.6g} s"
     metrics = acc.finish(reason, [message])[0]
+    if observer is not None:
+        metrics = _with_estimation(metrics, observer.metrics(dt)[0])
     x = np.array([h[0] for h in hist["x"]])
     t = np.arange(x.shape[0]) * dt
     statuses = list(getattr(policy, "statuses", []))
@@ -802,7 +849,16 @@ def simulate_closed_loop(
         message=message, metrics=metrics, linear_t=lt, linear_dx=ldx, linear_u=lu,
         controller_statuses=statuses, integrator=how, reference=scenario.reference.copy(),
         wall_time_s=time.perf_counter() - t_start,
+        estimation=None if observer is None else observer.history(dt),
     )
+
+
+def _with_estimation(metrics, est):
+    import dataclasses
+
+    return dataclasses.replace(metrics, estimation_error_mm=est.max_error_mm,
+                               estimation_error_deg=est.max_error_deg, estimation_ready_s=est.ready_s,
+                               mean_nees=est.mean_nees)
 
 
 def _sample_time(sample_time, policy, plant) -> float:
@@ -890,6 +946,11 @@ def simulate_batch(
     progress=None,
     trace_every: int = 0,
     kernel: str = "auto",
+    estimator=None,
+    jacobians: str = "equilibrium",
+    process_noise=None,
+    keep_nees: bool = False,
+    sensors=None,
 ) -> BatchResult:
     """Many closed-loop runs at once: RK4 vectorized over runs with per-run parameters.
 
@@ -930,6 +991,19 @@ def simulate_batch(
         batched gain law (LQR/LQI, gain matrix) on a one-body model where numba imports,
         numpy otherwise; :attr:`BatchResult.integrator` says which ran, and why not the
         compiled one.
+    estimator : EstimatorModel, optional
+        Output feedback: every run flies the sensors (its noise stream from its
+        ``noise_seeds`` entry, turn-on biases drawn from it) and a multiplicative EKF on the
+        nominal model; the controller is handed the estimates.
+    jacobians : {"equilibrium", "estimate"}
+        The EKF's linearization (the equilibrium's by default in a batch).
+    process_noise : (2,) array, optional
+        White random force (N) and body torque (N·m), 1-sigma per axis, held over each
+        sample (the truth of an estimator-consistency test).
+    keep_nees : bool
+        Keep every run's NEES at every sample (:attr:`BatchResult.nees`).
+    sensors : SensorSuite, optional
+        The sensors flown when they differ from the estimator's own (a mismatched filter).
 
     Returns
     -------
@@ -958,12 +1032,14 @@ def simulate_batch(
     Fd = np.zeros((n, 3)) if disturbance_force is None else np.asarray(disturbance_force, float)
     Td = np.zeros((n, 3)) if disturbance_torque is None else np.asarray(disturbance_torque, float)
     Fd, Td = Fd.reshape(n, 3), Td.reshape(n, 3)
-    use_kernel, why_not = _kernel_choice(kernel, policy, items)
+    use_kernel, why_not = _kernel_choice(kernel, policy, items, estimator)
     job = dict(items=items, plant=plant, policy=policy, X0=X0, dt=dt, n_steps=n_steps, ref=ref, cg=cg,
                esc=esc, nstd=nstd, seeds=seeds, Fd=Fd, Td=Td, delay=int(delay_samples),
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
                band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)),
-               compiled=use_kernel)
+               compiled=use_kernel, estimator=estimator, jacobians=jacobians,
+               keep_nees=bool(keep_nees), sensors=sensors,
+               process_noise=None if process_noise is None else np.asarray(process_noise, float).reshape(2))
     if policy.batched:
         groups = [np.arange(n)]
     else:
@@ -977,31 +1053,39 @@ def simulate_batch(
         ks = np.arange(0, n_steps + 1, every)
         trace = {"t": ks * dt, "dx": np.full((n, ks.size, 12), np.nan),
                  "gap": np.full((n, ks.size), np.nan)}
-    for g, (fin, mtr, tr) in zip(groups, results, strict=True):
+    nees_all = np.full((n, n_steps), np.nan) if (keep_nees and estimator is not None) else None
+    for g, (fin, mtr, tr, nz) in zip(groups, results, strict=True):
         final[g] = fin
         for j, mm in zip(g, mtr, strict=True):
             metrics[j] = mm
         if trace is not None:
             trace["dx"][g], trace["gap"][g] = tr
+        if nees_all is not None and nz is not None:
+            nees_all[g, :nz.shape[1]] = nz
     how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample, batched"
     how += ", compiled kernel (numba)" if use_kernel else f", numpy ({why_not})"
+    if estimator is not None:
+        how += (f"; output feedback: {len(estimator.suite)} sensor(s), multiplicative EKF "
+                f"({jacobians} Jacobians)")
     return BatchResult(metrics=metrics, final_state=final, integrator=how,
                        wall_time_s=time.perf_counter() - t_start, trace=trace,
-                       kernel="compiled" if use_kernel else "numpy")
+                       kernel="compiled" if use_kernel else "numpy", nees=nees_all)
 
 
 #: Values of ``simulate_batch(kernel=...)``.
 KERNELS = ("auto", "compiled", "numpy")
 
 
-def _kernel_choice(kernel: str, policy, items) -> tuple[bool, str]:
+def _kernel_choice(kernel: str, policy, items, estimator=None) -> tuple[bool, str]:
     """(run the compiled kernel?, why not) for :func:`simulate_batch`."""
     if kernel not in KERNELS:
         raise SimulationError(f"kernel = {kernel!r} must be one of {', '.join(KERNELS)}")
     if kernel == "numpy":
         return False, "reference path asked for"
     why = ""
-    if not isinstance(policy, _GainPolicy):
+    if estimator is not None:
+        why = "output feedback (sensors and the EKF) flies the numpy loop"
+    elif not isinstance(policy, _GainPolicy):
         why = f"controller {policy.name!r} is stepped one run at a time"
     elif any(type(i) is not Interface for i in items):
         why = f"no compiled kernel for a {type(items[0]).__name__} model yet"
@@ -1048,14 +1132,71 @@ def _run_group(job, g, progress=None):
             if k % every == 0:
                 kept[0][alive, k // every] = deviation_from_state(X[alive], eq)
                 kept[1][alive, k // every] = gmin[alive]
-    setup = _LoopSetup(policy=job["policy"], stepper=_Stepper(lambda X, U, _t0: rk.advance(X, U)),
+    observer = None
+    nees_rows = None
+    if job.get("estimator") is not None:
+        from .estimation import Observer
+
+        _one_body_only(sub[0])
+
+        observer = Observer(job["estimator"], stacked,
+                            [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 7]))
+                             for i in g], jacobians=job["jacobians"], draw_biases=True,
+                            sensors=job.get("sensors"))
+        if job.get("keep_nees"):
+            nees_rows = []
+            inner = observer.estimate
+
+            def estimate(k, X, u_prev, active):
+                out = inner(k, X, u_prev, active)
+                nees_rows.append(np.where(active, observer.last_nees, np.nan))
+                return out
+            observer.estimate = estimate
+    pn = job.get("process_noise")
+    if pn is not None:
+        prng = [np.random.default_rng(np.random.SeedSequence([_entropy(job["seeds"][i]), 9])) for i in g]
+        masses = np.asarray(chaser.mass, dtype=float).reshape(-1)
+        Iinv = np.linalg.inv(np.asarray(chaser.inertia, dtype=float).reshape(-1, 3, 3))
+        base = rk.acc.copy()
+
+        def advance(X, U, _t0):
+            w = np.stack([r.standard_normal(6) for r in prng])
+            rk.acc = base.copy()
+            rk.acc[:, 3:6] += w[:, 0:3] * pn[0] / masses[:, None]
+            rk.acc[:, 10:13] += np.einsum("nij,nj->ni", Iinv, w[:, 3:6] * pn[1])
+            rk.any_dist = True
+            return rk.advance(X, U)
+    else:
+        def advance(X, U, _t0):
+            return rk.advance(X, U)
+    setup = _LoopSetup(policy=job["policy"], stepper=_Stepper(advance),
                        geometry=geometry, equilibrium=eq, reference=job["ref"], n_steps=n_steps, dt=dt,
                        delay=job["delay"], limits=limits, saturate=job["saturate"],
-                       noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"])
+                       noise_std=job["nstd"], contact_gap=job["cg"], escape=job["esc"], observer=observer)
     fin, reason, messages, _ = _loop(setup, job["X0"][g], rngs, acc, history=False, progress=progress,
                                      trace=trace)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
-    return fin, acc.finish(reason, msgs), kept
+    metrics = acc.finish(reason, msgs)
+    if observer is not None:
+        metrics = [_with_estimation(mm, e) for mm, e in zip(metrics, observer.metrics(dt), strict=True)]
+    nz = None if nees_rows is None else np.array(nees_rows).T
+    return fin, metrics, kept, nz
+
+
+def _one_body_only(model):
+    """Output feedback flies the sensors on one body over a fixed target."""
+    if isinstance(model, TwoBody):
+        raise SimulationError("output feedback (an estimator in the loop) is flown on a fixed target "
+                              "only; a free target's relative sensors are not modelled yet")
+
+
+def _entropy(seed):
+    """An integer or SeedSequence as SeedSequence entropy (the run's own stream)."""
+    if isinstance(seed, np.random.SeedSequence):
+        ent = seed.entropy
+        return [int(ent)] + [int(v) for v in seed.spawn_key] if not isinstance(ent, list) else \
+            [int(e) for e in ent] + [int(v) for v in seed.spawn_key]
+    return int(seed)
 
 
 def _run_group_compiled(job, g, sub, progress=None):
@@ -1075,7 +1216,7 @@ def _run_group_compiled(job, g, sub, progress=None):
         Td=job["Td"][g], cg=job["cg"], esc=job["esc"], noise_std=job["nstd"], rngs=rngs, acc=acc,
         every=job.get("trace_every", 0), progress=progress)
     msgs = [mm or f"completed {n_steps * dt:.6g} s" for mm in messages]
-    return fin, acc.finish(reason, msgs), kept
+    return fin, acc.finish(reason, msgs), kept, None
 
 
 def _run_groups(job, groups, progress, n):

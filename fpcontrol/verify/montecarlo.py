@@ -371,6 +371,8 @@ class MonteCarloTask:
     substeps : int
     trace_every : int
         Keep deviations and gaps every ``trace_every`` samples (0: none).
+    estimator : EstimatorModel or None
+        Output feedback: the sensors and filter flown in every run (None: state feedback).
     rebuild : bool
         ``controller`` cannot be pickled: it is left out of the pickle and rebuilt there.
     """
@@ -385,6 +387,7 @@ class MonteCarloTask:
     reference: np.ndarray | None = None
     substeps: int = 1
     trace_every: int = 0
+    estimator: object = None
     rebuild: bool = False
 
     def __getstate__(self):
@@ -449,7 +452,8 @@ def monte_carlo_chunk(task: MonteCarloTask, start: int, stop: int, progress=None
         delay_samples=req.delay_samples, noise_std=unc.noise_std, noise_seeds=noise,
         disturbance_force=fd, disturbance_torque=td, substeps=task.substeps,
         settling_band_pct=req.settling_band_pct, settling_band=req.settling_band,
-        min_gap_required=req.min_gap, progress=progress, trace_every=task.trace_every)
+        min_gap_required=req.min_gap, progress=progress, trace_every=task.trace_every,
+        estimator=task.estimator, jacobians="estimate")
     cols = {"run": np.arange(start, stop, dtype=np.int64)}
     cols.update(metrics_columns(batch.metrics, _inputs(design.model)))
     checks = [check_metrics(m, req) for m in batch.metrics]
@@ -471,7 +475,7 @@ def monte_carlo_chunk(task: MonteCarloTask, start: int, stop: int, progress=None
 # ---------------------------------------------------------------------------- the campaign
 def monte_carlo_campaign(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
                          *, runs: int, seed: int, reference=None, substeps: int = 1, bands: int = 0,
-                         chunk_size: int | None = None) -> Campaign:
+                         estimator=None, chunk_size: int | None = None) -> Campaign:
     """The Monte Carlo as a :class:`~fpcontrol.verify.campaign.Campaign` (see :func:`run_monte_carlo`).
 
     Parameters
@@ -483,6 +487,8 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
     substeps : int
     bands : int
         Trace points kept per run (0: none).
+    estimator : EstimatorModel, optional
+        Output feedback (see :func:`run_monte_carlo`).
     chunk_size : int, optional
         Runs per chunk; default :data:`CHUNK_RUNS` by the controller's kind.
 
@@ -504,7 +510,8 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
     ref = None if reference is None else np.asarray(reference, dtype=float).reshape(12)
     task = MonteCarloTask(design=design, plant=plant, controller=controller, controller_name=str(name),
                           requirements=requirements, uncertainty=uncertainty, seed=int(seed), reference=ref,
-                          substeps=int(substeps), trace_every=every, rebuild=rebuild)
+                          substeps=int(substeps), trace_every=every, estimator=estimator,
+                          rebuild=rebuild)
     dt = getattr(controller, "sample_time", None) or plant.sample_time or 1e-3
     steps = max(1, int(round(requirements.duration / float(dt)))) * int(substeps)
     cost = runs * steps * COST_PER_RUN_SAMPLE_S[kind]
@@ -516,6 +523,8 @@ def monte_carlo_campaign(design, plant, controller, requirements: Requirements, 
         "reference": None if ref is None else [float(x).hex() for x in ref],
         "substeps": int(substeps), "trace_every_samples": int(every),
     }
+    if estimator is not None:  # state-feedback campaigns keep their identity (resumable stores)
+        identity["estimator_sha256"] = content_hash(estimator)
     return Campaign(kind="monte_carlo", label=f"{design.name} Monte Carlo", chunk_fn=monte_carlo_chunk,
                     payload=task, size=int(runs), chunk_size=int(chunk_size or CHUNK_RUNS[kind]),
                     identity=identity, unit="run", cost_s=cost)
@@ -629,7 +638,7 @@ class MonteCarloResult:
 def run_monte_carlo(design, plant, controller, requirements: Requirements, uncertainty: Uncertainty,
                     *, runs: int | None = None, seed: int | None = None, reference=None,
                     progress: bool | None = None, workers: int | None = None,
-                    substeps: int = 1, bands: int = 0,
+                    substeps: int = 1, bands: int = 0, estimator=None,
                     campaign: CampaignOptions | None = None) -> MonteCarloResult:
     """N closed-loop runs with the declared uncertainty; statistics per requirement.
 
@@ -655,6 +664,10 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     bands : int
         Keep envelopes over time (:class:`MonteCarloBands`) on about this many samples;
         0 keeps none.
+    estimator : EstimatorModel, optional
+        Output feedback: every run flies the sensors (turn-on biases drawn per run from its
+        sensor stream) and the multiplicative EKF (relinearized at the estimate); the
+        ``[uncertainty]`` state noise is not flown then.
     campaign : CampaignOptions, optional
         Scheduler, store, chunk size (default: automatic, no store).
 
@@ -674,7 +687,7 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
     if workers is not None:
         opts = dataclasses.replace(opts, workers=int(workers))
     camp = monte_carlo_campaign(design, plant, controller, requirements, uncertainty, runs=n, seed=s,
-                                reference=reference, substeps=substeps, bands=bands,
+                                reference=reference, substeps=substeps, bands=bands, estimator=estimator,
                                 chunk_size=opts.chunk_size or _stored_chunk_size(opts.store))
     res = run_campaign(camp, opts)
     return summarize(res, requirements, uncertainty, design, plant, controller, runs=n, seed=s,
