@@ -612,7 +612,7 @@ def read_trace(t, names: tuple[str, ...]) -> dict:
         entry.check_keys(tuple(_TRACE_KEYS))
         values = {}
         for key, longest in _TRACE_KEYS.items():
-            v = entry.string(key)
+            v = entry.string(key, max_chars=None)
             if v is not None and not (0 < len(v.strip()) <= longest and v.isprintable()):
                 raise entry.error(key, v, f"must be printable text of 1 to {longest} characters")
             values[key] = None if v is None else v.strip()
