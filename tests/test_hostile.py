@@ -474,7 +474,10 @@ def test_ctrl_c_during_the_imports_prints_no_traceback():
     KeyboardInterrupt traceback. Interrupted at several moments, fpcontrol says
     'interrupted' in one line and exits 130."""
     interrupted = 0
-    for delay in (0.15, 0.4, 0.8, 1.2):
+    # from 0.3 s on: earlier, a loaded machine may still be starting the interpreter itself
+    # (site, the console script's one import line), which no program can guard; that import
+    # line is kept near-instant by the test above
+    for delay in (0.3, 0.6, 1.0, 1.5):
         proc = subprocess.Popen([*_fpcontrol_command(), "modes", str(TABLE1)], cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         time.sleep(delay)
