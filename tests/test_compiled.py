@@ -28,7 +28,7 @@ from fpcontrol.controllers.synthesis import synthesize
 from fpcontrol.design import load_design
 from fpcontrol.errors import SimulationError
 from fpcontrol.plant import compiled
-from fpcontrol.verify.closedloop import simulate_batch
+from fpcontrol.verify.closedloop import loop_equilibrium, simulate_batch
 from fpcontrol.verify.montecarlo import sample_runs
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,7 +73,9 @@ def _flown(design_path, controller, kernel, n=4, duration=0.25):
     d = load_design(design_path)
     cs = synthesize(d, mpc=False, nmpc=False)
     req, unc = d.requirements, d.uncertainty
-    items, x0, fd, td, noise = sample_runs(d.interface, cs.plant.equilibrium, unc, req, n, 11)
+    # as the Monte Carlo flies it: the design's model (both bodies for a free target) about the
+    # loop's equilibrium (the chaser relative to the target there)
+    items, x0, fd, td, noise = sample_runs(d.model, loop_equilibrium(cs.plant), unc, req, n, 11)
     return simulate_batch(items, cs.plant, cs[controller], x0, duration=duration, reference=cs.reference,
                           delay_samples=req.delay_samples, noise_std=unc.noise_std, noise_seeds=noise,
                           disturbance_force=fd, disturbance_torque=td,
@@ -82,7 +84,8 @@ def _flown(design_path, controller, kernel, n=4, duration=0.25):
 
 
 #: Shipped designs the compiled kernel does not fly yet, and the reason it must give.
-NOT_COMPILED = {"cubesat_free_target": "coils fixed in the superconductors' frame"}
+NOT_COMPILED = {"cubesat_free_target": "no compiled kernel for a TwoBody model",
+                "cubesat_capture": "no compiled kernel for a TwoBody model"}
 
 
 @pytest.mark.parametrize("controller", ["dlqr", "dlqi"])
