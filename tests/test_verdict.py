@@ -268,3 +268,15 @@ def test_lab_gravity_monte_carlo_effort_is_not_clipped_at_100():
     res = {r.name: r for r in check_metrics(m, d.requirements)}
     assert not res["max_effort_pct"].passed
     assert mc.per_requirement["max_effort_pct"]["worst"] == pytest.approx(m.max_effort_pct)
+
+
+def test_every_requirement_group_names_where_it_was_caught():
+    # a failure of any group must be sayable: the "caught by" sentence has a phrase per group
+    from fpcontrol.design.requirements import BASIN_KEYS, CAPTURE_REQUIREMENT_KEYS, REQUIREMENT_KEYS, ROBUST_KEYS
+    from fpcontrol.verify import gate
+
+    names = (list(REQUIREMENT_KEYS) + [f"{k}[discrete]" for k in REQUIREMENT_KEYS] + list(ROBUST_KEYS)
+             + list(BASIN_KEYS) + [f"capture.{k}" for k in CAPTURE_REQUIREMENT_KEYS] + ["capture.captured"]
+             + ["maneuver.min_gap_mm", "closed_loop_stable[discrete]", "pinning"])
+    for name in names:
+        assert gate.requirement_group(name) in gate._CAUGHT_BY, name

@@ -91,7 +91,8 @@ def requirement_group(name: str) -> str:
         A requirement result's name (``min_gain_margin_db[discrete]``, ``maneuver.min_gap_mm``).
 
     ``"stability"``, ``"margins"``, ``"robustness"``, ``"capture basin"``, ``"nominal run"``,
-    ``"Monte Carlo"`` or ``"manoeuvre"``.
+    ``"Monte Carlo"``, ``"manoeuvre"`` or ``"capture"`` (every one has its entry in the
+    verdict's "caught by" sentence).
     """
     if name.startswith("maneuver."):
         return "manoeuvre"
@@ -123,8 +124,10 @@ def _names_by_form(names) -> str:
 
 #: Where each requirement group is judged, for :attr:`Verdict.caught_by`.
 _CAUGHT_BY = {"stability": "the linear loop", "margins": "the linear loop",
+              "robustness": "the worst-case search over the uncertainty box",
+              "capture basin": "the energy certificate and the capture-basin atlas",
               "nominal run": "the nominal nonlinear run", "Monte Carlo": "the Monte Carlo runs",
-              "manoeuvre": "the manoeuvre"}
+              "manoeuvre": "the manoeuvre", "capture": "the capture sequence"}
 
 
 def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
