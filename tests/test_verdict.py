@@ -272,7 +272,12 @@ def test_lab_gravity_monte_carlo_effort_is_not_clipped_at_100():
 
 def test_every_requirement_group_names_where_it_was_caught():
     # a failure of any group must be sayable: the "caught by" sentence has a phrase per group
-    from fpcontrol.design.requirements import BASIN_KEYS, CAPTURE_REQUIREMENT_KEYS, REQUIREMENT_KEYS, ROBUST_KEYS
+    from fpcontrol.design.requirements import (
+        BASIN_KEYS,
+        CAPTURE_REQUIREMENT_KEYS,
+        REQUIREMENT_KEYS,
+        ROBUST_KEYS,
+    )
     from fpcontrol.verify import gate
 
     names = (list(REQUIREMENT_KEYS) + [f"{k}[discrete]" for k in REQUIREMENT_KEYS] + list(ROBUST_KEYS)
