@@ -215,7 +215,17 @@ def test_single_precision_library_passes_the_design_requirements(path, designs):
     assert diff < 1e-5, f"worst single-precision input difference {diff:.3g} of the range"
 
 
-def test_check_exported_gates_the_single_precision_library(designs, capsys):
+def _no_basin(monkeypatch):
+    """Table I declares the capture-basin requirements, whose 225-state atlas a stepped C
+    controller flies one run at a time (minutes); these tests are about the C library in the
+    gate's margins, nominal run and Monte Carlo, and tests/test_basin.py covers the basin."""
+    import fpcontrol.verify.basin as basin
+
+    monkeypatch.setattr(basin, "judge_basin", lambda design, cs, req, campaign=None: (None, None, []))
+
+
+def test_check_exported_gates_the_single_precision_library(designs, capsys, monkeypatch):
+    _no_basin(monkeypatch)
     path = ROOT / "designs" / "zhu2018_table1.toml"
     d, cs, out, _ = designs(path)
     code = main(["check", str(path), "--exported", str(out), "--c-precision", "float", "--runs", "2"])
@@ -250,8 +260,9 @@ def test_c_controller_pickles_as_its_library_and_refuses_a_changed_file(tmp_path
         pickle.loads(state)
 
 
-def test_check_exported_fails_a_broken_exported_controller(tmp_path, designs, capsys):
+def test_check_exported_fails_a_broken_exported_controller(tmp_path, designs, capsys, monkeypatch):
     """The gate flies the C code: a library whose gain is wrong fails the design."""
+    _no_basin(monkeypatch)
     path = ROOT / "designs" / "zhu2018_table1.toml"
     d, cs, out, _ = designs(path)
     broken = tmp_path / "c"
