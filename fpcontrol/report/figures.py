@@ -384,7 +384,8 @@ _AXIS_COLORS = ("#1f5fa8", "#c0392b", "#2e8b57")
 def time_history_figure(result, input_names, input_units, *, controller: str = "",
                         min_gap_m: float | None = None, key: str = "closed_loop",
                         title: str = "Closed-loop time histories",
-                        what: str = "Nominal closed-loop run", relative: bool = False) -> Figure:
+                        what: str = "Nominal closed-loop run", relative: bool = False,
+                        height_in: float = 5.5) -> Figure:
     """Nonlinear closed-loop run against the linear model's prediction.
 
     Parameters
@@ -404,6 +405,8 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
     relative : bool
         The deviations are of the chaser relative to a free target (target frame): say so
         on the axes and in the caption.
+    height_in : float
+        Height of the drawing, in (the width is the page's).
 
     Returns
     -------
@@ -417,7 +420,7 @@ def time_history_figure(result, input_names, input_units, *, controller: str = "
         diff_um = float(np.max(np.abs(r.dx[:n, 0:3] - r.linear_dx[:n, 0:3]))) * 1e6
     dscale, dunit = (1e3, "mm") if diff_um > 2000.0 else (1e6, "µm")
     with matplotlib.rc_context(_RC):
-        fig = _MplFigure(figsize=(WIDTH_IN, 5.5), layout="constrained")
+        fig = _MplFigure(figsize=(WIDTH_IN, height_in), layout="constrained")
         axes = fig.subplots(3, 2, sharex=True)
         (ax_p, ax_a), (ax_f, ax_t), (ax_g, ax_d) = axes
         for c, name in enumerate("xyz"):

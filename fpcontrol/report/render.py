@@ -255,6 +255,7 @@ def build_figures(data: ReportData) -> dict:
             man.result, names, units, controller=man.controller, key="maneuver",
             min_gap_m=None if man.requirements is None else man.requirements.min_gap,
             title="Docking manoeuvre ([control.maneuver])",
+            height_in=4.9,  # the manoeuvre follows its requirement table on the page of 7.1's end
             what=(f"The design's manoeuvre, released {_vec(man.settings.initial_offset, 3, 1e3)} mm "
                   "from the equilibrium and commanded to [control.reference],"),
             relative=data.design.free_target)
