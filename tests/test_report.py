@@ -628,13 +628,13 @@ def test_requirement_ids_and_rationale_in_the_table_and_the_risks(zhu_data, draw
     design = dataclasses.replace(zhu_data.design, requirements=dataclasses.replace(req, trace=trace))
     html = render_html(dataclasses.replace(zhu_data, design=design), figures={})
     part = html[html.index('<section class="part newpage" id="requirements">'):]
-    assert "<th>ID</th>" in part and '<td class="mono">TAB1-007</td>' in part
+    assert "<th>ID</th>" in part and '<td class="mono reqid">TAB1-007</td>' in part
     assert "the paper&#39;s &lt;b&gt;stiffness&lt;/b&gt; claim" in part  # user text is escaped
     assert "most dispersed starts pass" in part and "detail · rationale" in part
     # every row of the traced requirement (both loop forms) shows its id; the others a dash
     with_id = sum(q.name.split("[")[0] == first.split("[")[0] for q in zhu_data.requirements)
-    assert part.count('<td class="mono">TAB1-007</td>') == with_id
-    assert part.count('<td class="mono">—</td>') == len(zhu_data.requirements) - with_id
+    assert part.count('<td class="mono reqid">TAB1-007</td>') == with_id
+    assert part.count('<td class="mono reqid">—</td>') == len(zhu_data.requirements) - with_id
     # without a trace the table has no ID column
     plain = render_html(zhu_data, figures={})
     assert "<th>ID</th>" not in plain[plain.index('id="requirements"'):]
