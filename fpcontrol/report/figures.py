@@ -518,7 +518,8 @@ def loop_figure(omega, response: dict, margins: dict, channels) -> Figure:
     nrow = -(-m // ncol)
     w = np.asarray(omega, dtype=float)
     with matplotlib.rc_context(_RC):
-        fig = _MplFigure(figsize=(WIDTH_IN, 2.45 * nrow + 0.35), layout="constrained")
+        row_in = 2.45 if nrow <= 2 else 1.4  # three rows (7-9 inputs) still fit under the intro
+        fig = _MplFigure(figsize=(WIDTH_IN, row_in * nrow + 0.35), layout="constrained")
         grid = fig.add_gridspec(2 * nrow, ncol, height_ratios=[1.0, 0.8] * nrow)
         for j, name in enumerate(names):
             r, c = divmod(j, ncol)

@@ -326,8 +326,9 @@ class PageFill:
         Lowest text line, table row or image below the top of the content area, as a share
         of its height (running header and footer excluded).
     ends_section : bool
-        The next page opens with a section heading (an outline entry of level 2 at its
-        top), or this is the last page: a short page there is the end of a section.
+        The next page opens with a section heading (an outline entry of level 2, or a
+        numbered one of level 3 such as "7.2 Docking manoeuvre", at its top), or this is the
+        last page: a short page there is the end of a section.
     """
 
     page: int
@@ -372,9 +373,10 @@ def page_fill(document) -> list[PageFill]:
                 bottom = max(bottom, box.position_y + box.margin_height())
             stack.extend(getattr(box, "children", []))
         nxt = pages[i + 1] if i + 1 < len(pages) else None
-        # a level-2 heading within 40 px of the next page's top opens a new section there
-        ends = nxt is None or any(level == 2 and y <= top + 40.0
-                                  for level, _label, (_x, y), _state in nxt.bookmarks)
+        # a section heading (level 2, or a numbered level-3 one such as "7.2 Docking
+        # manoeuvre") within 40 px of the next page's top opens a new section there
+        ends = nxt is None or any((level == 2 or (level == 3 and label[:1].isdigit())) and y <= top + 40.0
+                                  for level, label, (_x, y), _state in nxt.bookmarks)
         out.append(PageFill(i + 1, (bottom - top) / height, ends))
     return out
 
