@@ -1038,7 +1038,7 @@ class Reached(BaseException):
 
 
 COMMANDS = ("simulate", "linearize", "modes", "design", "report", "verify", "check", "sweep", "init",
-            "completion", "schema", "export")
+            "completion", "schema", "export", "basin", "robust")
 NUMBERS = (
     "0",
     "-1",
@@ -1120,6 +1120,20 @@ OPTIONS = {
         ("--daqp-source", "path"),
         ("--no-build", 0),
     ),
+    "basin": (
+        ("--controller", ("dlqr", "lqr", "passive", "nope", "")),
+        ("--out", "path"),
+        ("--certificate-runs", 1),
+        ("--certificate-duration", 1),
+    ),
+    "robust": (
+        ("--controller", ("dlqr", "lqi", "nope", "")),
+        ("--samples", 1),
+        ("--refine", 1),
+        ("--seed", 1),
+        ("--out", "path"),
+        ("--json", 0),
+    ),
 }
 for _cmd in COMMANDS:  # the stage log's switches, on every command (mutually exclusive)
     OPTIONS[_cmd] = OPTIONS[_cmd] + (("-q", 0), ("--quiet", 0), ("-v", 0), ("--verbose", 0))
@@ -1138,7 +1152,7 @@ CAMPAIGN_OPTIONS = (
     ("--fresh", 0),
     ("--chunk", 1),
 )
-for _cmd in ("verify", "check", "report", "sweep"):
+for _cmd in ("verify", "check", "report", "sweep", "basin", "robust"):
     OPTIONS[_cmd] = OPTIONS[_cmd] + CAMPAIGN_OPTIONS
 #: --param KEY=START:STOP:N of a sweep: valid, out of range, malformed, unknown keys.
 SWEEP_PARAMS = (
@@ -1236,6 +1250,7 @@ def stand_ins():
     import fpcontrol.commands.simulate as simulate_cmd
     import fpcontrol.controllers.synthesis as synthesis_mod
     import fpcontrol.report as report_pkg
+    import fpcontrol.verify.basin as basin_mod
     from fpcontrol._limits import MAX_CSV_ROWS, MAX_DURATION_S, MAX_RUNS, MAX_SEED
     from fpcontrol.verify import gate
     from fpcontrol.verify import sweep as sweep_mod
@@ -1271,6 +1286,7 @@ def stand_ins():
         (design_cmd, "synthesize", design_cmd.synthesize),
         (synthesis_mod, "synthesize", synthesis_mod.synthesize),  # export's
         (sweep_mod, "run_campaign", sweep_mod.run_campaign),
+        (basin_mod, "run_basin_atlas", basin_mod.run_basin_atlas),
     ]
     simulate_cmd.simulate = sim
     gate.verify_design = lambda design, **k: counts(**k)
@@ -1279,6 +1295,11 @@ def stand_ins():
     design_cmd.synthesize = synth
     synthesis_mod.synthesize = synth
     sweep_mod.run_campaign = sweep
+
+    def atlas(*a, **k):
+        raise Reached("basin")
+
+    basin_mod.run_basin_atlas = atlas
     _ = MAX_CSV_ROWS
     try:
         yield

@@ -57,7 +57,9 @@ def test_the_generator_mutates_every_table_of_every_base_design():
     fz.HITS.clear()
     fz.RECORD = True
     try:
-        for i in range(4000):
+        # enough draws that every table of every base is hit (the trace tables of
+        # cubesat_docking are small and many: 4000 missed one)
+        for i in range(8000):
             fz.generate(fz.RandomSource(f"coverage:{i}"))
     finally:
         fz.RECORD = False

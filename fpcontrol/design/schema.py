@@ -190,6 +190,9 @@ def design_schema(designs=None) -> dict:
         from .requirements import TRACE_SCHEMA
 
         req.setdefault("properties", {})["trace"] = TRACE_SCHEMA
+    sensors = schema["properties"].get("sensors")
+    if sensors is not None and sensors.get("type") == "array":  # the legacy [sensors] table too
+        schema["properties"]["sensors"] = {"anyOf": [sensors, {"type": "object"}]}
     schema = {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": SCHEMA_ID,
               "title": "fpcontrol design file",
               "description": "Recorded from the fpcontrol design loader (fpcontrol.design.schema); "
