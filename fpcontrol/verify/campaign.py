@@ -646,6 +646,9 @@ class CampaignStore:
         except OSError as e:
             tmp.unlink(missing_ok=True)
             raise CampaignError(f"--store {self.path}: cannot write {p.name} ({e.strerror})") from None
+        except BaseException:  # Ctrl-C mid-write: no partial file is left behind
+            tmp.unlink(missing_ok=True)
+            raise
 
 
 def _short(v) -> str:
@@ -664,6 +667,9 @@ def _atomic_write(path: Path, data: bytes) -> None:
     except OSError as e:
         tmp.unlink(missing_ok=True)
         raise CampaignError(f"{path}: cannot write ({e.strerror})") from None
+    except BaseException:  # Ctrl-C mid-write: no partial file is left behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 # ---------------------------------------------------------------------------- running
