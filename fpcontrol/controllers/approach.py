@@ -25,7 +25,7 @@ from ..errors import MPCError
 from .base import StepResult
 from .mpc import LinearMPC, MPCProblem, StateConstraints, corridor_constraints
 
-__all__ = ["ApproachGuidance", "approach_plant"]
+__all__ = ["ApproachGuidance", "BatchedApproach", "approach_plant"]
 
 
 def approach_plant(mass: float, inertia, force_axes, torque_axes, *, mean_motion: float = 0.0,
@@ -174,3 +174,175 @@ class ApproachGuidance:
             The MPC's (guidance inputs only).
         """
         return self.mpc.step(x_dev)
+
+
+class BatchedApproach:
+    """The approach MPC stepped for a batch of runs: certified active sets, DAQP otherwise.
+
+    Every run's QP is the one :class:`ApproachGuidance` solves (the same matrices, the same
+    bounds; only the scaled initial state ``ξ₀`` differs). The QP is strictly convex, so its
+    optimum is unique and is certified by the KKT conditions alone: for an active set ``W``
+    the solution and the multipliers are affine in ``p = [ξ₀, 1]`` (``z = Z_W p``,
+    ``λ = Λ_W p``, from the Schur complement ``C_W H⁻¹ C_Wᵀ``), and ``W`` is optimal at ``p``
+    when every constraint holds (within ``primal_tolerance``) and every multiplier has the
+    sign of its bound (within ``dual_tolerance``). Each run first tries the active set of
+    its own last step, then that of any run certified at this step; where none certifies,
+    DAQP solves the QP (:meth:`LinearMPC.step`, with its fallback) and its active set (the
+    non-zero multipliers) joins the cache. The input is the certified optimum's first
+    sample, as :meth:`LinearMPC.step` forms it from DAQP's.
+
+    Parameters
+    ----------
+    guidance : ApproachGuidance
+        The one-run guidance (its DAQP problem is reused for the uncertified runs).
+    primal_tolerance, dual_tolerance : float
+        Certification tolerances on the scaled constraints and multipliers (DAQP's own
+        defaults are 1e-6 and 1e-12: the certified optimum is at least as accurate).
+    max_regions : int
+        Active sets kept (oldest dropped first).
+    """
+
+    def __init__(self, guidance: ApproachGuidance, *, primal_tolerance: float = 1e-9,
+                 dual_tolerance: float = 1e-9, max_regions: int = 400):
+        self.guidance = guidance
+        self.mpc = guidance.mpc
+        self.tol_p, self.tol_d = float(primal_tolerance), float(dual_tolerance)
+        self.max_regions = int(max_regions)
+        self._ready = False
+        self.regions: dict = {}
+        self._order: list = []
+        self._last: dict = {}
+        #: Steps certified from the cache, and steps DAQP solved.
+        self.certified = 0
+        self.solved = 0
+
+    # ---- set-up: the QP's data as affine functions of p
+    def _setup(self):
+        mpc, p = self.mpc, self.mpc.problem
+        mpc.step(np.zeros(p.n_states))  # sets DAQP up (and picks its path)
+        be = mpc._backend
+        self._low_ok = getattr(be, "_low", None) is not None
+        ss, xh_ss, uh_ss, nu_lo, nu_hi, row_lo, row_hi = mpc._prepare(None)
+        self._xh_ss, self._uh_ss = xh_ss, uh_ss
+        if self._low_ok:
+            H = be._H
+            f_lin, b_lin = be._affine_derivatives()
+            be._set_base_arrays((nu_lo, nu_hi, row_lo, row_hi))
+            f0, bu0, bl0 = be.f.copy(), be.bu.copy(), be.bl.copy()
+            nv = be.nv
+            Cm = np.vstack([np.eye(nv), be.Arows])
+            Hinv = np.linalg.inv(H)
+            Hinv = 0.5 * (Hinv + Hinv.T)
+            E = Cm @ Hinv
+            self._E, self._G = E, E @ Cm.T
+            Fm = np.hstack([f_lin, f0[:, None]])
+            self._EF = E @ Fm
+            self._HF = (Hinv @ Fm)[:p.n_inputs]
+            self._Bu = np.hstack([b_lin, bu0[:, None]])
+            self._Bl = np.hstack([b_lin, bl0[:, None]])
+            self._fin_u, self._fin_l = np.isfinite(bu0), np.isfinite(bl0)
+            self._Bu[~self._fin_u] = 0.0
+            self._Bl[~self._fin_l] = 0.0
+            self._lam = be._low._lam
+        self._ready = True
+
+    def _region(self, key):
+        reg = self.regions.get(key)
+        if reg is not None:
+            return reg
+        W = np.frombuffer(key, dtype=np.int64)
+        idx, sign = np.abs(W) - 1, np.sign(W)
+        m = self.mpc.problem.n_inputs
+        BW = np.where((sign > 0)[:, None], self._Bu[idx], self._Bl[idx])
+        try:
+            Lam = -np.linalg.solve(self._G[np.ix_(idx, idx)], BW + self._EF[idx])
+        except np.linalg.LinAlgError:
+            return None
+        Cv = -self._EF - self._G[:, idx] @ Lam
+        Z1 = -self._HF - self._E[idx][:, :m].T @ Lam
+        reg = (Cv, Z1, Lam * sign[:, None])
+        self.regions[key] = reg
+        self._order.append(key)
+        if len(self._order) > self.max_regions:
+            old = self._order.pop(0)
+            self.regions.pop(old, None)
+        return reg
+
+    def _certify(self, reg, P):
+        """Which columns of ``P (13, k)`` the region certifies, and their inputs (scaled)."""
+        Cv, Z1, SL = reg
+        c = Cv @ P
+        ok = np.all(SL @ P >= -self.tol_d, axis=0) if SL.shape[0] else np.ones(P.shape[1], bool)
+        hi = self._Bu[self._fin_u] @ P
+        lo = self._Bl[self._fin_l] @ P
+        ok &= np.all(c[self._fin_u] <= hi + self.tol_p * (1.0 + np.abs(hi)), axis=0)
+        ok &= np.all(c[self._fin_l] >= lo - self.tol_p * (1.0 + np.abs(lo)), axis=0)
+        return ok, Z1 @ P
+
+    def _key_of_solution(self):
+        lam = self._lam
+        act = np.flatnonzero(lam != 0.0)
+        return (np.where(lam[act] > 0, act + 1, -(act + 1))).astype(np.int64).tobytes()
+
+    def step(self, runs, x_dev) -> np.ndarray:
+        """Guidance inputs of a batch of runs.
+
+        Parameters
+        ----------
+        runs : (k,) int array
+            Run identifiers (each run's last active set is tried first).
+        x_dev : (k, 12) array
+            Deviations from each run's cooling pose.
+
+        Returns
+        -------
+        (k, m) array
+            The guidance inputs (N, N·m), as :meth:`ApproachGuidance.step` returns them.
+        """
+        if not self._ready:
+            self._setup()
+        mpc, p = self.mpc, self.mpc.problem
+        X = np.asarray(x_dev, dtype=float)
+        k = X.shape[0]
+        out = np.zeros((k, p.n_inputs))
+        if k == 0:
+            return out
+        xr = X if X.shape[1] == p.n_states else X[:, p._keep]
+        xi = xr / p.state_scale - self._xh_ss
+        P = np.vstack([xi.T, np.ones(k)])
+        todo = np.ones(k, dtype=bool)
+        if self._low_ok:
+            tried = [self._last.get(int(r)) for r in runs]
+            for key in dict.fromkeys(t for t in tried if t is not None):
+                sel = np.flatnonzero(todo & np.array([t == key for t in tried]))
+                self._certified(key, sel, P, out, todo, runs)
+            for key in list(dict.fromkeys(self._last.get(int(r)) for r in runs[~todo])):
+                if not todo.any():
+                    break
+                self._certified(key, np.flatnonzero(todo), P, out, todo, runs)
+        for j in np.flatnonzero(todo):
+            res = mpc.step(X[j])
+            out[j] = res.u
+            self.solved += 1
+            if self._low_ok and res.status.ok:
+                self._last[int(runs[j])] = self._key_of_solution()
+        return out
+
+    def _certified(self, key, sel, P, out, todo, runs):
+        if key is None or sel.size == 0:
+            return
+        reg = self._region(key)
+        if reg is None:
+            return
+        ok, nu = self._certify(reg, P[:, sel])
+        if not ok.any():
+            return
+        p = self.mpc.problem
+        lim = p.input_limits
+        u = (nu[:, ok].T + self._uh_ss) * p.input_scale
+        good = sel[ok]
+        out[good] = np.minimum(np.maximum(u, -lim), lim)
+        todo[good] = False
+        self.certified += good.size
+        for j in good:
+            self._last[int(runs[j])] = key

@@ -22,7 +22,7 @@ from .interface import Interface
 from .rotations import rotation_matrix_components
 from .twobody import TwoBody
 
-__all__ = ["stack_interfaces", "BatchGeometry"]
+__all__ = ["stack_interfaces", "select_runs", "set_run", "BatchGeometry"]
 
 
 def _signature(itf):
@@ -94,10 +94,9 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         return np.array([float(v) for v in values])
 
     out = copy.copy(first)
-    tables = ["_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom",
-              "_frozen_src_pos", "_frozen_src_mom"]
+    tables = list(_COMPONENT_TABLES)
     if first._n_coil_sources:  # coil images move with perturbed planes
-        tables += ["_coil_pair_pos", "_coil_pair_base", "_coil_pair_unit"]
+        tables += list(_COIL_TABLES)
     for attr in tables:
         setattr(out, attr, comps(attr))
     if any(i._src_mobile is not None for i in items):  # thermal states: per-run image masks
@@ -114,6 +113,132 @@ def stack_interfaces(interfaces: Sequence[Interface]) -> Interface:
         setattr(out, attr, tuple(tuple(per_run(getattr(i, attr)[r][c] for i in items) for c in range(3))
                                  for r in range(3)))
     return out
+
+
+#: The per-run tables of a stacked interface (component tuples of (n, ...) arrays).
+_COMPONENT_TABLES = ("_b", "_mu", "_src_n", "_src_O", "_frozen_pair_pos", "_frozen_pair_mom",
+                     "_frozen_src_pos", "_frozen_src_mom")
+_COIL_TABLES = ("_coil_pair_pos", "_coil_pair_base", "_coil_pair_unit")
+#: Every attribute of a stacked interface with a leading run axis.
+_RUN_TABLES = _COMPONENT_TABLES + _COIL_TABLES + ("_src_mobile", "translational_damping",
+                                                  "rotational_damping", "_g", "_Fe", "_Te", "_I",
+                                                  "_Iinv")
+
+
+def _map_runs(value, fn):
+    """``fn`` applied to every per-run array of a (nested tuple of) table(s)."""
+    if isinstance(value, tuple):
+        return tuple(_map_runs(v, fn) for v in value)
+    return fn(value)
+
+
+def _run_tables(stacked):
+    """``(owner, attribute)`` of every per-run table of a stacked model."""
+    out = []
+    itfs = [stacked.interface, stacked] if isinstance(stacked, TwoBody) else [stacked]
+    itf = itfs[0]
+    for attr in _RUN_TABLES:
+        if attr in _COIL_TABLES and not itf._n_coil_sources:
+            continue
+        if getattr(itf, attr, None) is not None:
+            out.append((itf, attr))
+    if isinstance(stacked, TwoBody):
+        out += [(stacked, "_It"), (stacked, "_Itinv")]
+    return out
+
+
+def select_runs(stacked, index):
+    """The runs ``index`` of a :func:`stack_interfaces` batch, as a batch of their own.
+
+    Parameters
+    ----------
+    stacked : Interface or TwoBody
+        A batch from :func:`stack_interfaces`.
+    index : (k,) int array
+        Runs kept, in the order of the new batch.
+
+    Returns
+    -------
+    Interface or TwoBody
+        A batch of ``k`` runs sharing nothing mutable with ``stacked`` but its per-run
+        arrays' values (copies).
+    """
+    idx = np.asarray(index, dtype=int)
+    itf = stacked.interface if isinstance(stacked, TwoBody) else stacked
+    new_itf = copy.copy(itf)
+    for owner, attr in _run_tables(stacked):
+        if owner is itf:
+            setattr(new_itf, attr, _map_runs(getattr(itf, attr), lambda a: a[idx]))
+    new_itf.body = _StackedBody(itf.body.mass[idx], itf.body.inertia[idx])
+    if not isinstance(stacked, TwoBody):
+        return new_itf
+    out = copy.copy(stacked)
+    out.interface = new_itf
+    out.target = _StackedBody(stacked.target.mass[idx], stacked.target.inertia[idx])
+    for attr in ("_It", "_Itinv"):
+        setattr(out, attr, _map_runs(getattr(stacked, attr), lambda a: a[idx]))
+    return out
+
+
+def set_run(stacked, i: int, model) -> None:
+    """Replace run ``i`` of a :func:`stack_interfaces` batch by ``model`` (in place).
+
+    For events that change one run's model during a batched run (the cooling event of a
+    capture sequence sets that run's frozen images from its pose at that instant).
+
+    Parameters
+    ----------
+    stacked : Interface or TwoBody
+        A batch from :func:`stack_interfaces` (with per-run image masks if ``model`` has
+        warm superconductors and the batch was built from field-cooled ones).
+    i : int
+        The run replaced.
+    model : Interface or TwoBody
+        Its new model: the structure of the batch.
+
+    Raises
+    ------
+    ModelError
+        ``model`` differs in structure from the batch.
+    """
+    one = stack_interfaces([model])
+    if _signature(one) != _signature(stacked):
+        raise ModelError("set_run: the model differs in magnets, superconductors, coils, actuators "
+                         "or orbit from the batch")
+    src = {attr: getattr(owner, attr) for owner, attr in _run_tables(one)}
+    if "_src_mobile" in src and image_interface_of(stacked)._src_mobile is None:
+        raise ModelError("set_run: the batch has no per-run image masks (build it from models "
+                         "with warm superconductors to replace a run by one)")
+    for owner, attr in _run_tables(stacked):
+        new = src.get(attr)
+        if new is None:  # one's image masks are all ones: no table
+            if attr == "_src_mobile":
+                getattr(owner, attr)[0][i] = 1.0
+            continue
+
+        def put(dst, val):
+            dst[i] = val[0]
+
+        _zip_runs(getattr(owner, attr), new, put)
+    itf = stacked.interface if isinstance(stacked, TwoBody) else stacked
+    m = model.interface if isinstance(model, TwoBody) else model
+    itf.body.mass[i] = float(m.body.mass)
+    itf.body.inertia[i] = m.body.inertia
+    if isinstance(stacked, TwoBody):
+        stacked.target.mass[i] = float(model.target.mass)
+        stacked.target.inertia[i] = model.target.inertia
+
+
+def image_interface_of(model):
+    return model.interface if isinstance(model, TwoBody) else model
+
+
+def _zip_runs(dst, src, fn):
+    if isinstance(dst, tuple):
+        for d, s in zip(dst, src, strict=True):
+            _zip_runs(d, s, fn)
+    else:
+        fn(dst, src)
 
 
 def _stack_two_bodies(items) -> TwoBody:
