@@ -200,14 +200,19 @@ class BatchedApproach:
         defaults are 1e-6 and 1e-12: the certified optimum is at least as accurate).
     max_regions : int
         Active sets kept (oldest dropped first).
+    candidates : int
+        The most recently found active sets also tried for a run its own last one does
+        not certify.
     """
 
     def __init__(self, guidance: ApproachGuidance, *, primal_tolerance: float = 1e-9,
-                 dual_tolerance: float = 1e-9, max_regions: int = 400):
+                 dual_tolerance: float = 1e-9, max_regions: int = 400, candidates: int = 16):
         self.guidance = guidance
         self.mpc = guidance.mpc
         self.tol_p, self.tol_d = float(primal_tolerance), float(dual_tolerance)
         self.max_regions = int(max_regions)
+        self.candidates = int(candidates)
+        self.sizes = []
         self._ready = False
         self.regions: dict = {}
         self._order: list = []
@@ -241,8 +246,8 @@ class BatchedApproach:
             self._Bu = np.hstack([b_lin, bu0[:, None]])
             self._Bl = np.hstack([b_lin, bl0[:, None]])
             self._fin_u, self._fin_l = np.isfinite(bu0), np.isfinite(bl0)
-            self._Bu[~self._fin_u] = 0.0
-            self._Bl[~self._fin_l] = 0.0
+            self._Bu_f = self._Bu[self._fin_u]
+            self._Bl_f = self._Bl[self._fin_l]
             self._lam = be._low._lam
         self._ready = True
 
@@ -252,6 +257,7 @@ class BatchedApproach:
             return reg
         W = np.frombuffer(key, dtype=np.int64)
         idx, sign = np.abs(W) - 1, np.sign(W)
+        self.sizes.append(idx.size)
         m = self.mpc.problem.n_inputs
         BW = np.where((sign > 0)[:, None], self._Bu[idx], self._Bl[idx])
         try:
@@ -260,7 +266,8 @@ class BatchedApproach:
             return None
         Cv = -self._EF - self._G[:, idx] @ Lam
         Z1 = -self._HF - self._E[idx][:, :m].T @ Lam
-        reg = (Cv, Z1, Lam * sign[:, None])
+        # the slack of every finite bound at p: hi(p) - c(p) >= 0 and c(p) - lo(p) >= 0
+        reg = (self._Bu_f - Cv[self._fin_u], Cv[self._fin_l] - self._Bl_f, Z1, Lam * sign[:, None])
         self.regions[key] = reg
         self._order.append(key)
         if len(self._order) > self.max_regions:
@@ -270,13 +277,10 @@ class BatchedApproach:
 
     def _certify(self, reg, P):
         """Which columns of ``P (13, k)`` the region certifies, and their inputs (scaled)."""
-        Cv, Z1, SL = reg
-        c = Cv @ P
+        Du, Dl, Z1, SL = reg
         ok = np.all(SL @ P >= -self.tol_d, axis=0) if SL.shape[0] else np.ones(P.shape[1], bool)
-        hi = self._Bu[self._fin_u] @ P
-        lo = self._Bl[self._fin_l] @ P
-        ok &= np.all(c[self._fin_u] <= hi + self.tol_p * (1.0 + np.abs(hi)), axis=0)
-        ok &= np.all(c[self._fin_l] >= lo - self.tol_p * (1.0 + np.abs(lo)), axis=0)
+        ok &= np.all(Du @ P >= -self.tol_p, axis=0)
+        ok &= np.all(Dl @ P >= -self.tol_p, axis=0)
         return ok, Z1 @ P
 
     def _key_of_solution(self):
@@ -316,16 +320,23 @@ class BatchedApproach:
             for key in dict.fromkeys(t for t in tried if t is not None):
                 sel = np.flatnonzero(todo & np.array([t == key for t in tried]))
                 self._certified(key, sel, P, out, todo, runs)
-            for key in list(dict.fromkeys(self._last.get(int(r)) for r in runs[~todo])):
+            for key in list(dict.fromkeys(self._last.get(int(r)) for r in runs[~todo])) + \
+                    self._order[::-1][:self.candidates]:
                 if not todo.any():
                     break
                 self._certified(key, np.flatnonzero(todo), P, out, todo, runs)
-        for j in np.flatnonzero(todo):
+        for j in range(k):
+            if not todo[j]:
+                continue
             res = mpc.step(X[j])
             out[j] = res.u
+            todo[j] = False
             self.solved += 1
             if self._low_ok and res.status.ok:
-                self._last[int(runs[j])] = self._key_of_solution()
+                key = self._key_of_solution()
+                self._last[int(runs[j])] = key
+                # the active set DAQP found may be optimal for the other runs too
+                self._certified(key, np.flatnonzero(todo), P, out, todo, runs)
         return out
 
     def _certified(self, key, sel, P, out, todo, runs):
