@@ -13,9 +13,20 @@ Peer
     The same sequence, the same solve_ivp calls one run at a time, with the numpy
     right-hand side (``TwoBody.dynamics``) in place of the CasADi Function.
 Rows
-    Seconds per sequence (a Monte Carlo run costs the same: the runs fly one at a time);
-    ``sim_time_s`` is the simulated time of one sequence. The issue asks for the nominal run
-    under 20 s and 1000 runs under 2 minutes (0.12 s per run): the second is not met.
+    ``capture.sequence.*``: seconds per sequence, one at a time; ``sim_time_s`` is the
+    simulated time of one sequence. The issue asks for the nominal run under 20 s.
+
+    ``capture.montecarlo.*``: the capture Monte Carlo of the design's dispersions
+    (``capture_monte_carlo``'s draws), **batched** (``method="batched"``: every run advanced
+    together, RK4 at the control rate on the stacked model, guards by root finding inside
+    the step, the approach MPC by certified active sets) against the **same runs flown one
+    at a time** (``fly_sequence``: DOP853 per ZOH interval, solve_ivp events), in seconds per
+    run. Full size: 1000 runs batched (the issue's "1000 runs in under 2 minutes"), the peer
+    on the first 3 of them (a one-at-a-time run costs the same whichever it is: ~8 s;
+    1000 of them would take over 2 hours); quick size: the ballistic variant, 20 runs
+    batched, 2 one at a time. ``wall_s`` is the batched Monte Carlo's whole wall time, with
+    its set-up; the error is the largest difference of Δv (m/s) over the runs flown both
+    ways, their outcomes identical (``outcomes_identical``).
 """
 
 from __future__ import annotations
@@ -23,7 +34,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from _harness import measure_interleaved, row
+from _harness import _summary, measure_interleaved, row
 
 import fpcontrol.verify.capture as capture_mod
 from fpcontrol.design.loader import loads_design
@@ -69,6 +80,38 @@ def _design(quick: bool):
     return loads_design(text, where=str(CAPTURE))
 
 
+def _monte_carlo_row(d, quick: bool) -> dict:
+    import time
+
+    from fpcontrol.verify._capture_batch import fly_sequences
+
+    setup = capture_mod._Setup(d)
+    req = d.requirements.capture
+    n, n_peer = (20, 2) if quick else (1000, 3)
+    X0, NAV, DELAY = capture_mod._dispersions(d, req, n, int(req.seed))
+    t0 = time.perf_counter()
+    b = fly_sequences(capture_mod._Setup(d, setup.cs), X0, NAV, DELAY)  # a fresh set-up: cold
+    wall = time.perf_counter() - t0
+    peer_t, runs = [], []
+    for i in range(n_peer):
+        t1 = time.perf_counter()
+        runs.append(capture_mod.fly_sequence(d, x0=X0[i], navigation_error=NAV[i],
+                                             cooling_delay=float(DELAY[i]), setup=setup))
+        peer_t.append(time.perf_counter() - t1)
+    same = all(str(b.outcome[i]) == r.outcome for i, r in enumerate(runs))
+    err = max(abs(float(b.delta_v[i]) - r.delta_v) for i, r in enumerate(runs))
+    ours = _summary([wall / n], 1)  # one sample: a 1000-run batch is the measurement
+    peer = _summary(peer_t, 1)
+    return row(f"capture.montecarlo.{d.name}{'.quick' if quick else ''}.{n}runs.batched.vs_one_at_a_time",
+               "s/run", ours, f"the same runs one at a time: fly_sequence (DOP853, solve_ivp events), "
+               f"{n_peer} of them", peer, ours_label=f"batched capture Monte Carlo, {n} runs",
+               ours_error=err, peer_error=0.0, error_reference="peer",
+               error_kind="largest delta-v difference over the runs flown both ways, m/s",
+               runs=n, wall_s=wall, target_wall_s=120.0 if n == 1000 else None,
+               outcomes_identical=same,
+               captured=int(sum(str(o) == "captured" for o in b.outcome)))
+
+
 def run(quick: bool) -> list[dict]:
     d = _design(quick)
     setup = capture_mod._Setup(d)
@@ -97,4 +140,5 @@ def run(quick: bool) -> list[dict]:
                 ours_error=0.0, peer_error=err, error_reference="ours",
                 error_kind="final relative position difference, m",
                 sim_time_s=float(ref.t[-1]), outcome=ref.outcome,
-                phases=[p.to_dict() for p in ref.records])]
+                phases=[p.to_dict() for p in ref.records]),
+            _monte_carlo_row(d, quick)]

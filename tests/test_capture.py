@@ -173,3 +173,87 @@ def test_release_warms_the_superconductors():
     v = run.rel[k, 3:6]
     # n = 0.0011 rad/s over 1 s changes a ~0.1 mm/s drift by ~n * v * 1 s: 1e-7 m/s is ample
     assert np.abs(v - v[0]).max() < 1e-7
+
+
+# ---------------------------------------------------------------------------- batched runs
+# The batched capture Monte Carlo (fpcontrol.verify._capture_batch) against the one-at-a-time
+# DOP853 sequence. Tolerances: RK4 at 0.5 s before cooling (free drift at constant thrust:
+# the translational motion is polynomial in time, which RK4 integrates exactly, the attitude
+# turns by < 1e-2 rad a step: local error ~ (ω h)^5 / 120 < 1e-12) and at 10 ms in the well
+# (the well's fastest mode, ~2 Hz: ω h ~ 0.13, local error ~ 3e-7 of the state's swing per
+# step), against DOP853 at rtol 1e-9. Both locate the guards by root finding (solve_ivp's
+# event root; regula falsi to 1e-9 of the step here). What differs beyond integration error:
+# the smallest gap is a minimum over samples, which the two take at different instants (RK4
+# step ends every 10 ms, DOP853's own steps); near its minimum the gap is quadratic in time,
+# so the sampled minima differ by up to ½|g̈|Δt² ~ ½ · 1e-2 m/s² · (10 ms)² = 5e-7 m.
+BATCH_TOL = {"t_cool": 1e-6,                 # s: root location and RK4 error along 75 s
+             "min_gap": 1e-6,                # m: the sampled minimum (above)
+             "final_position_error": 1e-6,   # m: RK4 in the well, 3 s of hold
+             "delta_v": 1e-6}                # m/s: the same inputs over intervals ending at
+#                                              the same instants to within t_cool's tolerance
+
+
+def _batched(d, x0, nav=None, delay=None):
+    from fpcontrol.verify._capture_batch import fly_sequences
+    from fpcontrol.verify.capture import _Setup
+
+    x0 = np.atleast_2d(x0)
+    n = x0.shape[0]
+    return fly_sequences(_Setup(d), x0, np.zeros((n, 3)) if nav is None else nav,
+                         np.zeros(n) if delay is None else delay)
+
+
+def _agree(b, i, run):
+    assert b.outcome[i] == run.outcome, (b.message[i], run.message)
+    assert [(r.name, r.ended) for r in b.records[i]] == [(r.name, r.ended) for r in run.records]
+    if run.t_cool is not None:
+        assert abs(b.t_cool[i] - run.t_cool) <= BATCH_TOL["t_cool"]
+        assert abs(b.speed_at_cooling[i] - run.speed_at_cooling) <= 1e-9  # m/s: the same instant
+    for key in ("min_gap", "final_position_error", "delta_v"):
+        assert abs(getattr(b, key)[i] - getattr(run, key)) <= BATCH_TOL[key], key
+
+
+def test_the_batched_sequence_agrees_with_dop853_on_the_guided_approach(nominal):
+    """The approach MPC (certified active sets in the batch, DAQP one at a time), the cooling
+    event, the pinned LQR with its bumpless transfer: the nominal run, batched."""
+    d, run = nominal
+    b = _batched(d, np.array(d.initial_state))
+    _agree(b, 0, run)
+    assert b.outcome[0] == "captured"
+
+
+def test_the_batched_sequence_agrees_with_dop853_run_by_run():
+    """Dispersed ballistic runs in one batch, one closing ten times too fast (contact): each
+    batched run has the outcome, the phases and the figures of its own DOP853 sequence."""
+    from fpcontrol.plant.rotations import compose_rotation_vector
+
+    d = loads_design(_ballistic(0.005), where="slow.toml")
+    rng = np.random.default_rng(7)
+    x0 = np.tile(np.array(d.initial_state, dtype=float), (4, 1))
+    x0[:, 3:6] += rng.uniform(-1e-3, 1e-3, (4, 3))
+    x0[3, 3:6] = [0.0, 0.0, -0.05]  # ten times too fast
+    for i in range(4):
+        x0[i, 6:10] = compose_rotation_vector(x0[i, 6:10], rng.uniform(-0.005, 0.005, 3))
+    nav = rng.uniform(-1e-3, 1e-3, (4, 3))
+    delay = rng.uniform(0.0, 0.5, 4)
+    b = _batched(d, x0, nav, delay)
+    for i in range(4):
+        run = fly_sequence(d, x0=x0[i], navigation_error=nav[i], cooling_delay=float(delay[i]))
+        _agree(b, i, run)
+    assert list(b.outcome[:3]) == ["captured"] * 3 and b.outcome[3] == "contact"
+    assert b.min_gap[3] == 0.0
+
+
+def test_a_broken_design_fails_the_capture_gate_through_the_batched_monte_carlo():
+    from fpcontrol.verify.capture import capture_monte_carlo, check_capture
+
+    d = loads_design(_ballistic(0.05), where="too_fast.toml")
+    mc = capture_monte_carlo(d, runs=3, seed=2)
+    assert mc.method == "batched"
+    assert mc.captured == 0 and mc.failure_modes == {"contact": 3}
+    res = {r.name: r for r in check_capture(fly_sequence(d), d.requirements.capture, mc)}
+    assert not res["capture.min_capture_probability_pct"].passed
+    assert "contact 3" in res["capture.min_capture_probability_pct"].detail
+    # and a design that captures passes it through the same path
+    ok = capture_monte_carlo(loads_design(_ballistic(0.005), where="slow.toml"), runs=3, seed=2)
+    assert ok.captured == 3 and ok.method == "batched"

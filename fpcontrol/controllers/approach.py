@@ -260,9 +260,11 @@ class BatchedApproach:
         self.sizes.append(idx.size)
         m = self.mpc.problem.n_inputs
         BW = np.where((sign > 0)[:, None], self._Bu[idx], self._Bl[idx])
-        try:
-            Lam = -np.linalg.solve(self._G[np.ix_(idx, idx)], BW + self._EF[idx])
-        except np.linalg.LinAlgError:
+        from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+        try:  # C_W H⁻¹ C_Wᵀ is positive definite for independent active rows
+            Lam = -cho_solve(cho_factor(self._G[np.ix_(idx, idx)]), BW + self._EF[idx])
+        except LinAlgError:
             return None
         Cv = -self._EF - self._G[:, idx] @ Lam
         Z1 = -self._HF - self._E[idx][:, :m].T @ Lam

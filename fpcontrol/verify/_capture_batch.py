@@ -33,7 +33,6 @@ together on the nominal design and dispersed runs.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,8 +119,42 @@ def _pose_guard(X, p, q, tol_p, tol_a, vmax):
     return g
 
 
-def fly_sequences(S, x0, navigation_error, cooling_delay, *, models=None, warm_substeps: int = 1,
-                  pinned_substeps: int = 2, guidance=None) -> BatchedRuns:
+def fly_sequences(S, x0, navigation_error, cooling_delay, **kw) -> BatchedRuns:
+    """Fly the sequence of set-up ``S`` (``capture._Setup``) for a batch of runs.
+
+    Parameters
+    ----------
+    S : capture._Setup
+        The shared set-up (warm model, guidance, pinned controllers, docked pose).
+    x0 : (n, 26) or (n, 13) array
+        Initial states.
+    navigation_error : (n, 3) array, m
+        Each run's navigation error (the approach flies to the cooling pose minus it).
+    cooling_delay : (n,) array, s
+        Each run's extra cooling delay.
+    **kw
+        ``models``, ``warm_substeps``, ``pinned_substeps``, ``guidance`` (see
+        :func:`_fly`).
+
+    Returns
+    -------
+    BatchedRuns
+
+    Notes
+    -----
+    BLAS runs on one thread here: the batch's linear algebra is many small products
+    (and the active-set solves of the approach MPC a few hundred wide), which a threaded
+    BLAS slows down on a shared machine (a 400-wide solve took 0.29 s threaded under load,
+    0.026 s on one thread).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _fly(S, x0, navigation_error, cooling_delay, **kw)
+
+
+def _fly(S, x0, navigation_error, cooling_delay, *, models=None, warm_substeps: int = 1,
+         pinned_substeps: int = 2, guidance=None) -> BatchedRuns:
     """Fly the sequence of set-up ``S`` (``capture._Setup``) for a batch of runs.
 
     Parameters
@@ -158,7 +191,6 @@ def fly_sequences(S, x0, navigation_error, cooling_delay, *, models=None, warm_s
     warm_models = list(models) if models is not None else [S.warm] * n
     if len(warm_models) != n:
         raise SimulationError(f"fly_sequences: {len(warm_models)} models for {n} runs")
-    two_body = isinstance(warm_models[0], TwoBody)
     bare = _Regime([_without_superconductors(m) for m in warm_models])
     well = _Regime(warm_models)  # rows replaced at each run's cooling
     geo = BatchGeometry(warm_models)

@@ -37,7 +37,8 @@ from .closedloop import as_policy, deviation_from_state
 from .requirements import RequirementResult
 
 __all__ = ["PhaseRecord", "CaptureRun", "CaptureMonteCarlo", "fly_sequence",
-           "check_capture", "capture_monte_carlo", "wilson_interval", "OUTCOMES"]
+           "check_capture", "capture_monte_carlo", "wilson_interval", "OUTCOMES",
+           "CAPTURE_MC_METHODS"]
 
 #: How a sequence ends.
 OUTCOMES = ("captured", "timeout", "contact", "escaped", "failed")
@@ -469,6 +470,8 @@ class CaptureMonteCarlo:
     failure_modes : dict of str to int
         Non-captured outcomes by name.
     speeds_at_cooling : (runs,) array, m/s (nan where not cooled)
+    method : str
+        How the runs were flown (:data:`CAPTURE_MC_METHODS`).
     """
 
     runs: int
@@ -480,16 +483,43 @@ class CaptureMonteCarlo:
     wilson_high: float
     failure_modes: dict = field(default_factory=dict)
     speeds_at_cooling: np.ndarray = None
+    method: str = "one at a time"
 
     def to_dict(self) -> dict:
         return {"runs": self.runs, "seed": self.seed, "captured": self.captured,
                 "capture_probability_pct": 100 * self.probability,
                 "wilson95_pct": [100 * self.wilson_low, 100 * self.wilson_high],
-                "failure_modes": dict(self.failure_modes)}
+                "failure_modes": dict(self.failure_modes), "method": self.method}
+
+
+def _dispersions(design, req, n: int, s0: int):
+    """Run ``i``'s draws from ``numpy.random.SeedSequence([seed, i])`` alone: initial state,
+    navigation error (m) and extra cooling delay (s)."""
+    from ..plant.rotations import compose_rotation_vector
+
+    X0, NAV, DELAY = [], [], []
+    for i in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence([s0, i]))
+        nav = rng.uniform(-1, 1, 3) * req.navigation_error
+        dv = rng.uniform(-1, 1, 3) * req.speed_error
+        dth = rng.uniform(-1, 1, 3) * req.attitude_error
+        delay = rng.uniform(0, 1) * req.cooling_delay
+        x0 = np.array(design.initial_state, dtype=float)
+        x0[3:6] += dv
+        x0[6:10] = compose_rotation_vector(x0[6:10], dth)
+        X0.append(x0)
+        NAV.append(nav)
+        DELAY.append(delay)
+    return np.array(X0), np.array(NAV).reshape(n, 3), np.array(DELAY)
+
+
+#: How the capture Monte Carlo flies its runs.
+CAPTURE_MC_METHODS = ("batched", "one at a time")
 
 
 def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
-                        seed: int | None = None, requirements=None) -> CaptureMonteCarlo:
+                        seed: int | None = None, requirements=None,
+                        method: str = "batched") -> CaptureMonteCarlo:
     """Fly the sequence over the approach dispersions of ``[requirements.capture]``.
 
     Run ``i`` draws from ``numpy.random.SeedSequence([seed, i])`` alone (uniform,
@@ -505,30 +535,45 @@ def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
         Overrides of ``[requirements.capture] runs`` / ``seed``.
     requirements : CaptureRequirements, optional
         The dispersions; the design's ``[requirements.capture]`` by default.
+    method : str
+        ``"batched"`` (every run advanced together: RK4 at the control rate, guards by
+        root finding inside the step, the approach MPC by certified active sets; see
+        :mod:`fpcontrol.verify._capture_batch`) or ``"one at a time"``
+        (:func:`fly_sequence` per run, DOP853). The batched path needs gain laws in the
+        pinned phases; with another controller the runs fly one at a time.
 
     Returns
     -------
     CaptureMonteCarlo
-    """
-    from ..plant.rotations import compose_rotation_vector
 
+    Raises
+    ------
+    DesignError
+        An unknown ``method``.
+    """
+    if method not in CAPTURE_MC_METHODS:
+        raise DesignError(f"capture Monte Carlo method = {method!r} must be one of "
+                          f"{', '.join(CAPTURE_MC_METHODS)}")
     req = requirements or design.requirements.capture
     n = int(req.runs if runs is None else runs)
     s0 = int(req.seed if seed is None else seed)
     S = _Setup(design, controllers)
-    outcomes, speeds = [], []
-    for i in range(n):
-        rng = np.random.default_rng(np.random.SeedSequence([s0, i]))
-        nav = rng.uniform(-1, 1, 3) * req.navigation_error
-        dv = rng.uniform(-1, 1, 3) * req.speed_error
-        dth = rng.uniform(-1, 1, 3) * req.attitude_error
-        delay = rng.uniform(0, 1) * req.cooling_delay
-        x0 = np.array(design.initial_state, dtype=float)
-        x0[3:6] += dv
-        x0[6:10] = compose_rotation_vector(x0[6:10], dth)
-        run = fly_sequence(design, x0=x0, navigation_error=nav, cooling_delay=delay, setup=S)
-        outcomes.append(run.outcome)
-        speeds.append(np.nan if run.speed_at_cooling is None else run.speed_at_cooling)
+    X0, NAV, DELAY = _dispersions(design, req, n, s0)
+    if method == "batched" and n and not _batchable(S):
+        method = "one at a time"
+    if method == "batched" and n:
+        from ._capture_batch import fly_sequences
+
+        b = fly_sequences(S, X0, NAV, DELAY)
+        outcomes = [str(o) for o in b.outcome]
+        speeds = list(b.speed_at_cooling)
+    else:
+        outcomes, speeds = [], []
+        for i in range(n):
+            run = fly_sequence(design, x0=X0[i], navigation_error=NAV[i], cooling_delay=DELAY[i],
+                               setup=S)
+            outcomes.append(run.outcome)
+            speeds.append(np.nan if run.speed_at_cooling is None else run.speed_at_cooling)
     k = sum(o == "captured" for o in outcomes)
     lo, hi = wilson_interval(k, n) if n else (0.0, 0.0)
     modes = {}
@@ -537,7 +582,13 @@ def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
             modes[o] = modes.get(o, 0) + 1
     return CaptureMonteCarlo(runs=n, seed=s0, outcomes=tuple(outcomes), captured=k,
                              probability=k / n if n else 0.0, wilson_low=lo, wilson_high=hi,
-                             failure_modes=modes, speeds_at_cooling=np.array(speeds))
+                             failure_modes=modes, speeds_at_cooling=np.array(speeds),
+                             method=method)
+
+
+def _batchable(S) -> bool:
+    """Whether every pinned-phase controller of the set-up is a batched gain law."""
+    return all(getattr(as_policy(c), "batched", False) for c in S.pinned.values())
 
 
 def check_capture(run: CaptureRun, requirements, monte_carlo: CaptureMonteCarlo | None = None
