@@ -15,13 +15,13 @@ every run's ZOH interval is advanced together:
   pose at the cooling instant).
 * **Events**: a time guard (the cooling event ``delay_s`` after entry, a hold's duration,
   a timeout) ends the interval at its instant. A pose guard (the approach's and the
-  capture's exit: pose within a tolerance and speed below a limit) is evaluated at every
-  RK4 step end; where it falls through zero inside a step, its instant is found by the
-  Illinois variant of regula falsi on ``θ ↦ g(RK4(x₀, θh))`` (the guard on the RK4 step of
-  length ``θh`` from the step's start), to ``1e-9`` of the step, and the interval ends
-  there with the state of that partial step. Contact (the smallest gap reaching 0) and
-  escape (after cooling, a magnet 5 field-cooling gaps from its field-cooled position)
-  end a run at the step end where they are seen.
+  capture's exit: pose within a tolerance and speed below a limit), contact (the smallest
+  gap reaching 0) and escape (after cooling, a magnet 5 field-cooling gaps from its
+  field-cooled position) are evaluated at every RK4 step end; where one falls through zero
+  inside a step, the instant of the first is found by the Illinois variant of regula falsi
+  on ``θ ↦ g(RK4(x₀, θh))`` (the guards on the RK4 step of length ``θh`` from the step's
+  start), to ``1e-9`` of the step, and the interval ends there with the state of that
+  partial step (as the integrator's terminal events end a DOP853 segment).
 * **Controllers**: the approach MPC through
   :class:`~fpcontrol.controllers.approach.BatchedApproach` (certified active sets, DAQP
   where none certifies: the same QP's optimum), the pinned-phase gain laws batched
@@ -409,29 +409,39 @@ def _fly(S, x0, navigation_error, cooling_delay, *, models=None, warm_substeps: 
                     Xn = regime.rk4(sub, X[K], U[K], hk)
                 bad = ~np.all(np.isfinite(Xn), axis=1)
                 tn = t[K] + hk
-                # a pose guard falling through zero inside the step: its root
-                pose = (gkind[K] == 0) & ~bad
+                # events inside the step (a pose guard, contact, escape): located at the
+                # root of the first of them to fall through zero
                 gn = np.full(K.size, np.inf)
+                pose = (gkind[K] == 0) & ~bad
                 if pose.any():
                     P = K[pose]
                     gn[pose] = _pose_guard(Xn[pose], g_p[P], g_q[P], g_tp[P], g_ta[P], g_v[P])
-                fire = pose & (gn <= 0.0)
+                gap, exc = measure(K, np.where(bad[:, None], X[K], Xn))
+                fire = ~bad & ((gn <= 0.0) | (gap <= 0.0) | (exc >= escape[K]))
                 if fire.any():
                     F = K[fire]
-                    xr, th = _guard_root(regime, select_runs(regime.stack, F), X[F], U[F], hk[fire],
-                                         lambda XF, F=F: _pose_guard(XF, g_p[F], g_q[F], g_tp[F],
-                                                                     g_ta[F], g_v[F]))
+
+                    def first(XF, F=F):
+                        gp = np.full(F.size, np.inf)
+                        pk = gkind[F] == 0
+                        if pk.any():
+                            G = F[pk]
+                            gp[pk] = _pose_guard(XF[pk], g_p[G], g_q[G], g_tp[G], g_ta[G], g_v[G])
+                        gg, ee = measure(F, XF)
+                        return np.minimum(np.minimum(gp, gg), escape[F] - ee)
+
+                    xr, th = _guard_root(regime, select_runs(regime.stack, F), X[F], U[F],
+                                         hk[fire], first)
                     Xn[fire] = xr
                     tn[fire] = t[F] + th * hk[fire]
-                    status[F] = 1
-                gap, exc = measure(K, np.where(bad[:, None], X[K], Xn))
+                    gg, ee = measure(F, xr)
+                    gap[fire] = gg
+                    exc[fire] = ee
+                    status[F] = np.where(gg <= 0.0, 2, np.where(ee >= escape[F], 3, 1))
                 X[K[~bad]] = Xn[~bad]
                 t[K] = np.where(bad, t[K], tn)
                 min_gap[K] = np.minimum(min_gap[K], np.where(bad, np.inf, gap))
-                hit = (gap <= 0.0) & ~bad
-                status[K[hit]] = 2
-                min_gap[K[hit]] = 0.0
-                status[K[(exc >= escape[K]) & ~hit & ~bad]] = 3
+                min_gap[K[status[K] == 2]] = 0.0
                 status[K[bad]] = 4
             # time guards and timeouts end exactly at their instant
             done = members[status[members] == 0]

@@ -395,10 +395,13 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
     Xa = np.array(X)
     rel = model.relative_states(Xa) if isinstance(model, TwoBody) else Xa
     # the energy of each sample on the model of its interval, one batched call per model
+    # (at a contact a magnet sits on the surface, on its own mirror image: that sample's
+    # energy is not finite, and says so with nan rather than a warning)
     E = np.zeros(len(X))
     for m in {id(mm): mm for mm in models}.values():
         idx = np.array([k for k, mm in enumerate(models) if mm is m])
-        E[idx] = np.atleast_1d(m.energy(Xa[idx], np.zeros((idx.size, nu))))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            E[idx] = np.atleast_1d(m.energy(Xa[idx], np.zeros((idx.size, nu))))
     if outcome != "captured":
         time_to_capture = math.inf
     return CaptureRun(
