@@ -25,8 +25,8 @@ Rows
     on the first 3 of them (a one-at-a-time run costs the same whichever it is: ~8 s;
     1000 of them would take over 2 hours); quick size: the ballistic variant, 20 runs
     batched, 2 one at a time. ``wall_s`` is the batched Monte Carlo's whole wall time, with
-    its set-up; the error is the largest difference of Δv (m/s) over the runs flown both
-    ways, their outcomes identical (``outcomes_identical``).
+    its set-up; the error is the largest difference of the final position error (m) over the
+    runs flown both ways, their outcomes identical (``outcomes_identical``).
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from _harness import _summary, measure_interleaved, row
 import fpcontrol.verify.capture as capture_mod
 from fpcontrol.design.loader import loads_design
 from fpcontrol.plant.simulation import EventIntegrator
+from fpcontrol.verify._capture_batch import fly_sequences
 
 ROOT = Path(__file__).resolve().parents[1]
 CAPTURE = ROOT / "designs" / "cubesat_capture.toml"
@@ -83,8 +84,6 @@ def _design(quick: bool):
 def _monte_carlo_row(d, quick: bool) -> dict:
     import time
 
-    from fpcontrol.verify._capture_batch import fly_sequences
-
     setup = capture_mod._Setup(d)
     req = d.requirements.capture
     n, n_peer = (20, 2) if quick else (1000, 3)
@@ -99,14 +98,16 @@ def _monte_carlo_row(d, quick: bool) -> dict:
                                              cooling_delay=float(DELAY[i]), setup=setup))
         peer_t.append(time.perf_counter() - t1)
     same = all(str(b.outcome[i]) == r.outcome for i, r in enumerate(runs))
-    err = max(abs(float(b.delta_v[i]) - r.delta_v) for i, r in enumerate(runs))
+    err = max(abs(float(b.final_position_error[i]) - r.final_position_error)
+              for i, r in enumerate(runs))
     ours = _summary([wall / n], 1)  # one sample: a 1000-run batch is the measurement
     peer = _summary(peer_t, 1)
     return row(f"capture.montecarlo.{d.name}{'.quick' if quick else ''}.{n}runs.batched.vs_one_at_a_time",
                "s/run", ours, f"the same runs one at a time: fly_sequence (DOP853, solve_ivp events), "
                f"{n_peer} of them", peer, ours_label=f"batched capture Monte Carlo, {n} runs",
                ours_error=err, peer_error=0.0, error_reference="peer",
-               error_kind="largest delta-v difference over the runs flown both ways, m/s",
+               error_kind="largest difference of the final position error over the runs flown "
+                          "both ways, m",
                runs=n, wall_s=wall, target_wall_s=120.0 if n == 1000 else None,
                outcomes_identical=same,
                captured=int(sum(str(o) == "captured" for o in b.outcome)))

@@ -191,7 +191,11 @@ def _fly(S, x0, navigation_error, cooling_delay, *, models=None, warm_substeps: 
     warm_models = list(models) if models is not None else [S.warm] * n
     if len(warm_models) != n:
         raise SimulationError(f"fly_sequences: {len(warm_models)} models for {n} runs")
-    bare = _Regime([_without_superconductors(m) for m in warm_models])
+    bares = {}  # one model without superconductors per distinct warm model
+    for m in warm_models:
+        if id(m) not in bares:
+            bares[id(m)] = _without_superconductors(m)
+    bare = _Regime([bares[id(m)] for m in warm_models])
     well = _Regime(warm_models)  # rows replaced at each run's cooling
     geo = BatchGeometry(warm_models)
     itf0 = image_interface(warm_models[0])
