@@ -38,7 +38,7 @@ from .requirements import RequirementResult
 
 __all__ = ["PhaseRecord", "CaptureRun", "CaptureMonteCarlo", "fly_sequence",
            "check_capture", "capture_monte_carlo", "wilson_interval", "OUTCOMES",
-           "CAPTURE_MC_METHODS"]
+           "CAPTURE_MC_METHODS", "perturbed_plants"]
 
 #: How a sequence ends.
 OUTCOMES = ("captured", "timeout", "contact", "escaped", "failed")
@@ -223,7 +223,7 @@ class _Setup:
 
 def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
                  cooling_delay: float = 0.0, rtol: float = 1e-9, atol: float = 1e-12,
-                 setup=None) -> CaptureRun:
+                 setup=None, model=None) -> CaptureRun:
     """Fly the design's ``[[sequence]]`` on the nonlinear model.
 
     Parameters
@@ -243,6 +243,10 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
         DOP853 tolerances.
     setup : optional
         A shared set-up of an earlier call (Monte Carlo); built here by default.
+    model : Interface or TwoBody, optional
+        The plant flown, warm as ``[capture] thermal_states`` says (a Monte Carlo run's
+        perturbed plant); the design's by default. The guidance and the pinned controllers
+        stay those designed on the nominal plant.
 
     Returns
     -------
@@ -255,14 +259,18 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
     """
     S = setup if setup is not None else _Setup(design, controllers)
     cap = S.cap
-    model = S.warm
+    if model is None or model is S.warm:
+        model = S.warm
+        if S.warm_integrator is None:
+            S.warm_integrator = EventIntegrator(model, rtol=rtol, atol=atol)
+        warm, warm_integ = model, S.warm_integrator
+    else:
+        warm, warm_integ = model, EventIntegrator(model, rtol=rtol, atol=atol)
+    integ = warm_integ
     itf = image_interface(model)
     x = np.array(design.initial_state if x0 is None else x0, dtype=float)
     nav = np.zeros(3) if navigation_error is None else np.asarray(navigation_error, dtype=float)
     aim = _Pose(S.docked.position - nav, S.docked.quaternion)
-    if S.warm_integrator is None:
-        S.warm_integrator = EventIntegrator(model, rtol=rtol, atol=atol)
-    integ = S.warm_integrator
     nu = model.n_inputs
     mass = float(itf.body.mass)
     T, X, U, P, models = [0.0], [x.copy()], [], [], []
@@ -284,7 +292,7 @@ def fly_sequence(design, controllers=None, *, x0=None, navigation_error=None,
         ctrl = ph.controller
         if ph.kind == "release" and eq is not None:
             # warming: the superconductors go normal, the well is gone
-            model, integ = S.warm, S.warm_integrator
+            model, integ = warm, warm_integ
             itf = image_interface(model)
         if ctrl == "approach":
             S.guidance.reset()
@@ -475,6 +483,12 @@ class CaptureMonteCarlo:
     speeds_at_cooling : (runs,) array, m/s (nan where not cooled)
     method : str
         How the runs were flown (:data:`CAPTURE_MC_METHODS`).
+    final_position_errors : (runs,) array, m
+        Each run's final distance from the docked pose.
+    delta_v : (runs,) array, m/s
+        Each run's thruster impulse over its mass.
+    plant_perturbed : bool
+        Whether each run flew its own ``[uncertainty]`` draw of the plant.
     """
 
     runs: int
@@ -487,12 +501,16 @@ class CaptureMonteCarlo:
     failure_modes: dict = field(default_factory=dict)
     speeds_at_cooling: np.ndarray = None
     method: str = "one at a time"
+    final_position_errors: np.ndarray = None
+    delta_v: np.ndarray = None
+    plant_perturbed: bool = False
 
     def to_dict(self) -> dict:
         return {"runs": self.runs, "seed": self.seed, "captured": self.captured,
                 "capture_probability_pct": 100 * self.probability,
                 "wilson95_pct": [100 * self.wilson_low, 100 * self.wilson_high],
-                "failure_modes": dict(self.failure_modes), "method": self.method}
+                "failure_modes": dict(self.failure_modes), "method": self.method,
+                "plant_perturbed": self.plant_perturbed}
 
 
 def _dispersions(design, req, n: int, s0: int):
@@ -522,7 +540,7 @@ CAPTURE_MC_METHODS = ("batched", "one at a time")
 
 def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
                         seed: int | None = None, requirements=None,
-                        method: str = "batched") -> CaptureMonteCarlo:
+                        method: str = "batched", perturb_plant: bool = True) -> CaptureMonteCarlo:
     """Fly the sequence over the approach dispersions of ``[requirements.capture]``.
 
     Run ``i`` draws from ``numpy.random.SeedSequence([seed, i])`` alone (uniform,
@@ -544,6 +562,9 @@ def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
         :mod:`fpcontrol.verify._capture_batch`) or ``"one at a time"``
         (:func:`fly_sequence` per run, DOP853). The batched path needs gain laws in the
         pinned phases; with another controller the runs fly one at a time.
+    perturb_plant : bool
+        With an ``[uncertainty]`` table, fly each run on its own perturbed plant
+        (:func:`perturbed_plants`); the controllers stay the nominal design's.
 
     Returns
     -------
@@ -562,21 +583,26 @@ def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
     s0 = int(req.seed if seed is None else seed)
     S = _Setup(design, controllers)
     X0, NAV, DELAY = _dispersions(design, req, n, s0)
+    unc = design.uncertainty if perturb_plant else None
+    models = perturbed_plants(design, unc, n, s0) if unc is not None else None
     if method == "batched" and n and not _batchable(S):
         method = "one at a time"
     if method == "batched" and n:
         from ._capture_batch import fly_sequences
 
-        b = fly_sequences(S, X0, NAV, DELAY)
+        b = fly_sequences(S, X0, NAV, DELAY, models=models)
         outcomes = [str(o) for o in b.outcome]
         speeds = list(b.speed_at_cooling)
+        errors, dvs = b.final_position_error, b.delta_v
     else:
-        outcomes, speeds = [], []
+        outcomes, speeds, errors, dvs = [], [], [], []
         for i in range(n):
             run = fly_sequence(design, x0=X0[i], navigation_error=NAV[i], cooling_delay=DELAY[i],
-                               setup=S)
+                               setup=S, model=None if models is None else models[i])
             outcomes.append(run.outcome)
             speeds.append(np.nan if run.speed_at_cooling is None else run.speed_at_cooling)
+            errors.append(run.final_position_error)
+            dvs.append(run.delta_v)
     k = sum(o == "captured" for o in outcomes)
     lo, hi = wilson_interval(k, n) if n else (0.0, 0.0)
     modes = {}
@@ -586,7 +612,37 @@ def capture_monte_carlo(design, controllers=None, *, runs: int | None = None,
     return CaptureMonteCarlo(runs=n, seed=s0, outcomes=tuple(outcomes), captured=k,
                              probability=k / n if n else 0.0, wilson_low=lo, wilson_high=hi,
                              failure_modes=modes, speeds_at_cooling=np.array(speeds),
-                             method=method)
+                             method=method, final_position_errors=np.asarray(errors, dtype=float),
+                             delta_v=np.asarray(dvs, dtype=float), plant_perturbed=unc is not None)
+
+
+def perturbed_plants(design, uncertainty, n: int, seed: int) -> list:
+    """Run ``i``'s plant: the ``[uncertainty]`` draw of the LQR Monte Carlo
+    (:func:`~fpcontrol.verify.montecarlo.perturbed_interface`: magnet moments, superconductor
+    tilts, masses and inertias; the field-cooling height draw has no effect here, the
+    cooling event sets the frozen images) from ``SeedSequence([seed, i, 2])`` (a stream of
+    its own: the approach dispersions of ``SeedSequence([seed, i])`` do not change), warm as
+    ``[capture] thermal_states`` says.
+
+    Parameters
+    ----------
+    design : Design
+    uncertainty : Uncertainty
+    n, seed : int
+
+    Returns
+    -------
+    list of Interface or TwoBody
+    """
+    from .montecarlo import perturbed_interface
+
+    out = []
+    for i in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i, 2]))
+        m = perturbed_interface(design.model, uncertainty, rng)
+        itf = image_interface(m).with_thermal_states(design.capture.thermal_states)
+        out.append(m.with_interface(itf) if isinstance(m, TwoBody) else itf)
+    return out
 
 
 def _batchable(S) -> bool:
