@@ -258,3 +258,42 @@ def test_a_broken_design_fails_the_capture_gate_through_the_batched_monte_carlo(
     # the runs flown one at a time end the same way
     again = capture_monte_carlo(d, runs=3, seed=2, method="one at a time")
     assert again.method == "one at a time" and again.outcomes == mc.outcomes
+
+
+def test_the_batched_release_agrees_with_dop853():
+    """A release after the hold, batched: the pucks go warm for that run, it coasts on the
+    model without superconductors, and ends as its DOP853 sequence does."""
+    text = _variant("duration_s = 1.0\ntimeout_s = 1.0\n",
+                    'duration_s = 1.0\ntimeout_s = 1.0\n\n[[sequence]]\nphase = "release"\n'
+                    'controller = "none"\nduration_s = 1.0\ntimeout_s = 1.0\n', _ballistic(0.005))
+    d = loads_design(text, where="rel.toml")
+    run = fly_sequence(d)
+    b = _batched(d, np.array(d.initial_state))
+    _agree(b, 0, run)
+    assert b.records[0][-1].kind == "release" and b.message[0] == "captured, then released"
+    # coasting: the final relative velocity is the one at the release's start, as DOP853 has it
+    rel = b.final_state[0:1]
+    from fpcontrol.plant.twobody import relative_states
+
+    v_b = relative_states(rel)[0, 3:6]
+    assert np.abs(v_b - run.rel[-1, 3:6]).max() < 1e-8  # m/s: RK4 in the well before release
+
+
+def test_the_capture_monte_carlo_perturbs_the_plant():
+    """With [uncertainty], every run flies its own draw of the plant (the LQR Monte Carlo's):
+    the figures move off the nominal plant's, and the batched and one-at-a-time runs agree."""
+    from fpcontrol.verify.capture import capture_monte_carlo
+
+    d = loads_design(_ballistic(0.005), where="slow.toml")
+    assert d.uncertainty is not None
+    kw = dict(runs=2, seed=5)
+    nominal_plant = capture_monte_carlo(d, perturb_plant=False, **kw)
+    batched = capture_monte_carlo(d, **kw)
+    one = capture_monte_carlo(d, method="one at a time", **kw)
+    assert batched.plant_perturbed and one.plant_perturbed and not nominal_plant.plant_perturbed
+    assert batched.outcomes == one.outcomes
+    np.testing.assert_allclose(batched.final_position_errors, one.final_position_errors, rtol=0,
+                               atol=BATCH_TOL["final_position_error"])
+    np.testing.assert_allclose(batched.delta_v, one.delta_v, rtol=0, atol=BATCH_TOL["delta_v"])
+    # 3 % moments and 2 % masses move the pinned phase's end by far more than the tolerance
+    assert np.abs(batched.final_position_errors - nominal_plant.final_position_errors).max() > 1e-5
