@@ -16,8 +16,9 @@ Rows
     ``capture.sequence.*``: seconds per sequence, one at a time; ``sim_time_s`` is the
     simulated time of one sequence. The issue asks for the nominal run under 20 s.
 
-    ``capture.montecarlo.*``: the capture Monte Carlo of the design's dispersions
-    (``capture_monte_carlo``'s draws), **batched** (``method="batched"``: every run advanced
+    ``capture.montecarlo.*``: the gate's capture Monte Carlo (``capture_monte_carlo``: the
+    design's approach dispersions, each run on its own ``[uncertainty]`` draw of the plant),
+    **batched** (``method="batched"``: every run advanced
     together, RK4 at the control rate on the stacked model, guards by root finding inside
     the step, the approach MPC by certified active sets) against the **same runs flown one
     at a time** (``fly_sequence``: DOP853 per ZOH interval, solve_ivp events), in seconds per
@@ -39,7 +40,6 @@ from _harness import _summary, measure_interleaved, row
 import fpcontrol.verify.capture as capture_mod
 from fpcontrol.design.loader import loads_design
 from fpcontrol.plant.simulation import EventIntegrator
-from fpcontrol.verify._capture_batch import fly_sequences
 
 ROOT = Path(__file__).resolve().parents[1]
 CAPTURE = ROOT / "designs" / "cubesat_capture.toml"
@@ -87,18 +87,23 @@ def _monte_carlo_row(d, quick: bool) -> dict:
     setup = capture_mod._Setup(d)
     req = d.requirements.capture
     n, n_peer = (20, 2) if quick else (1000, 3)
-    X0, NAV, DELAY = capture_mod._dispersions(d, req, n, int(req.seed))
+    seed = int(req.seed)
     t0 = time.perf_counter()
-    b = fly_sequences(capture_mod._Setup(d, setup.cs), X0, NAV, DELAY)  # a fresh set-up: cold
+    # the gate's path: a fresh set-up (cold), the plant perturbed per [uncertainty]
+    mc = capture_mod.capture_monte_carlo(d, setup.cs, runs=n, seed=seed, method="batched")
     wall = time.perf_counter() - t0
+    X0, NAV, DELAY = capture_mod._dispersions(d, req, n_peer, seed)
+    models = (capture_mod.perturbed_plants(d, d.uncertainty, n_peer, seed)
+              if mc.plant_perturbed else [None] * n_peer)
     peer_t, runs = [], []
     for i in range(n_peer):
         t1 = time.perf_counter()
         runs.append(capture_mod.fly_sequence(d, x0=X0[i], navigation_error=NAV[i],
-                                             cooling_delay=float(DELAY[i]), setup=setup))
+                                             cooling_delay=float(DELAY[i]), setup=setup,
+                                             model=models[i]))
         peer_t.append(time.perf_counter() - t1)
-    same = all(str(b.outcome[i]) == r.outcome for i, r in enumerate(runs))
-    err = max(abs(float(b.final_position_error[i]) - r.final_position_error)
+    same = all(mc.outcomes[i] == r.outcome for i, r in enumerate(runs))
+    err = max(abs(float(mc.final_position_errors[i]) - r.final_position_error)
               for i, r in enumerate(runs))
     ours = _summary([wall / n], 1)  # one sample: a 1000-run batch is the measurement
     peer = _summary(peer_t, 1)
@@ -109,8 +114,7 @@ def _monte_carlo_row(d, quick: bool) -> dict:
                error_kind="largest difference of the final position error over the runs flown "
                           "both ways, m",
                runs=n, wall_s=wall, target_wall_s=120.0 if n == 1000 else None,
-               outcomes_identical=same,
-               captured=int(sum(str(o) == "captured" for o in b.outcome)))
+               outcomes_identical=same, plant_perturbed=mc.plant_perturbed, captured=mc.captured)
 
 
 def run(quick: bool) -> list[dict]:

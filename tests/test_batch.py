@@ -56,3 +56,32 @@ def test_different_structures_are_refused():
         stack_interfaces([])
     with pytest.raises(ModelError, match="item 0 is a str, not an Interface"):
         BatchGeometry(["table1"])
+
+
+def test_runs_of_a_stack_are_selected_and_replaced():
+    """select_runs: a sub-batch evaluates as its runs did; set_run: a run replaced (a warm
+    run cooled at another pose, the event of a capture sequence) evaluates as its new model."""
+    from fpcontrol.plant.batch import select_runs, set_run
+
+    items = _batch()
+    warm = [it.with_thermal_states(["warm"] * it.n_superconductors) for it in items]
+    rng = np.random.default_rng(4)
+    X = _states(items, rng)
+    U = rng.normal(0, 1e-2, (len(items), 6))
+
+    def rhs(model, rows):
+        return np.stack(model.rhs(tuple(X[rows].T), tuple(U[rows].T), NUMPY), axis=1)
+
+    stacked = stack_interfaces(warm)
+    sub = select_runs(stacked, [2, 0])
+    np.testing.assert_array_equal(rhs(sub, [2, 0]), rhs(stack_interfaces([warm[2], warm[0]]), [2, 0]))
+    cooled = warm[1].field_cooled_at(X[1, 0:3] + 1e-3, X[1, 6:10])
+    set_run(stacked, 1, cooled)
+    each = np.array([m.dynamics(x, u) for m, x, u in
+                     zip([warm[0], cooled, warm[2], warm[3]], X, U, strict=True)])
+    np.testing.assert_allclose(rhs(stacked, slice(None)), each, rtol=1e-13, atol=1e-15)  # reordered sums
+    assert np.any(each[1] != np.array(warm[1].dynamics(X[1], U[1])))  # the event changed run 1
+    with pytest.raises(ModelError, match="set_run: the model differs"):
+        set_run(stacked, 0, table1())
+    with pytest.raises(ModelError, match="no per-run image masks"):
+        set_run(stack_interfaces(items), 0, warm[0])
