@@ -618,6 +618,22 @@ def test_round_off_is_shown_as_zero(zhu_report):
     assert not re.search(r"e−1[6-9] deg|e−1[6-9]</td><td[^>]*>deg", runs)
 
 
+def test_a_round_off_position_error_reads_zero(zhu_data, drawn):
+    """A run that ends on its reference leaves a final position error of ~1e-13 mm (double
+    round-off of metre-scale states): the table shows 0, while 1e-6 mm (a nanometre, a real
+    residual) is still printed."""
+    def html_with(err_mm):
+        run = zhu_data.closed_loop
+        m = dataclasses.replace(run.result.metrics, steady_state_error_mm=err_mm)
+        cl = dataclasses.replace(run, result=dataclasses.replace(run.result, metrics=m))
+        html = render_html(dataclasses.replace(zhu_data, closed_loop=cl), figures={})
+        row = html[html.index("steady-state position error"):]
+        return row[:row.index("</tr>")]
+
+    assert re.search(r'<td class="n">0</td>', html_with(1.56e-13)), html_with(1.56e-13)
+    assert "1e−6" in html_with(1e-6), html_with(1e-6)
+
+
 def test_requirement_ids_and_rationale_in_the_table_and_the_risks(zhu_data, drawn):
     from fpcontrol.design.requirements import Trace
 
