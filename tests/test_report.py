@@ -634,6 +634,21 @@ def test_a_round_off_position_error_reads_zero(zhu_data, drawn):
     assert "1e−6" in html_with(1e-6), html_with(1e-6)
 
 
+def test_a_section_that_is_not_available_does_not_start_a_page(zhu_data, drawn):
+    """A free target's basin and worst-case sections are one-line notes: each began a new
+    page (two near-empty pages in cubesat_free_target's report); a shown section still does."""
+    from fpcontrol.report.collect import Unavailable
+
+    shown = render_html(zhu_data, figures={})
+    assert '<section class="part newpage" id="basin">' in shown
+    assert '<section class="part newpage" id="robustness">' in shown
+    gone = render_html(dataclasses.replace(zhu_data, basin=Unavailable("capture basin: a free target"),
+                                           robustness=Unavailable("worst case: a free target")),
+                       figures={})
+    assert '<section class="part" id="basin">' in gone and '<section class="part" id="robustness">' in gone
+    assert "Not available: capture-basin atlas" in gone
+
+
 def test_requirement_ids_and_rationale_in_the_table_and_the_risks(zhu_data, drawn):
     from fpcontrol.design.requirements import Trace
 
