@@ -142,7 +142,8 @@ def run(args) -> int:
                 modes = ", ".join(f"{k} {v}" for k, v in mc.failure_modes.items()) or "none"
                 print(f"capture Monte Carlo: {mc.captured}/{mc.runs} captured, probability "
                       f"{fmt(100 * mc.probability, 4)} % (Wilson 95 % [{fmt(100 * mc.wilson_low, 4)}, "
-                      f"{fmt(100 * mc.wilson_high, 4)}] %); failure modes: {modes}")
+                      f"{fmt(100 * mc.wilson_high, 4)}] %); failure modes: {modes}; runs flown "
+                      f"{mc.method}{', plants perturbed per [uncertainty]' if mc.plant_perturbed else ''}")
         if args.junit:
             print(f"wrote {args.junit}")
     if verdict.status == NOT_JUDGED and args.allow_empty:
