@@ -212,7 +212,6 @@ class BatchedApproach:
         self.tol_p, self.tol_d = float(primal_tolerance), float(dual_tolerance)
         self.max_regions = int(max_regions)
         self.candidates = int(candidates)
-        self.sizes = []
         self._ready = False
         self.regions: dict = {}
         self._order: list = []
@@ -257,7 +256,6 @@ class BatchedApproach:
             return reg
         W = np.frombuffer(key, dtype=np.int64)
         idx, sign = np.abs(W) - 1, np.sign(W)
-        self.sizes.append(idx.size)
         m = self.mpc.problem.n_inputs
         BW = np.where((sign > 0)[:, None], self._Bu[idx], self._Bl[idx])
         from scipy.linalg import LinAlgError, cho_factor, cho_solve
