@@ -234,6 +234,66 @@ def test_estimate_and_equilibrium_jacobians_agree_near_the_equilibrium(cubesat):
     assert np.abs(out["estimate"][0:3] - out["equilibrium"][0:3]).max() < 0.02 * 3e-4 + 2e-6
 
 
+def _fly_ekf_open_loop(d, cs, fast, runs=4, samples=40):
+    """The EKF (relinearized at its estimate) on a fixed record: truth off the equilibrium
+    under a varying input, sensors with drawn biases, dropouts and the pose latency."""
+    from fpcontrol.plant.backends import NUMPY
+
+    model = cs.estimator
+    eq = cs.plant.equilibrium
+    itf = d.interface
+    rng = np.random.default_rng(11)
+    std = np.sqrt(model.P0[:12])
+    X = np.array([state_from_deviation(rng.standard_normal(12) * std, eq) for _ in range(runs)])
+    sim = SensorSimulator(model.suite, model.sample_time, [np.random.default_rng(i) for i in range(runs)],
+                          draw_biases=True)
+    ekf = MultiplicativeEKF(model, fast=fast)
+    ekf.reset(runs)
+    u_eq = np.asarray(eq.inputs, dtype=float)
+    h = model.sample_time
+    up = np.zeros((runs, u_eq.size))
+    est, sig = [], []
+    for k in range(samples):
+        u = 1e-3 * np.sin(0.1 * k + np.arange(runs)[:, None] + np.arange(u_eq.size)[None])
+        ekf.update(sim.sample(k, X, up + u_eq, itf), up)
+        est.append(ekf.estimate()[1])
+        sig.append(np.sqrt(np.diagonal(ekf.covariance(), axis1=1, axis2=2)[:, :12]))
+        ekf.predict(u)
+        Uc = tuple((u + u_eq).T)
+
+        def f(Z, Uc=Uc):
+            return np.stack(itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
+        k1 = f(X)
+        k2 = f(X + h / 2 * k1)
+        k3 = f(X + h / 2 * k2)
+        k4 = f(X + h * k3)
+        X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+        up = u
+    return np.array(est), np.array(sig), ekf
+
+
+def test_fast_ekf_equals_the_reference_path_to_round_off(cubesat):
+    """The batched, compiled EKF (the default) and the reference path (one interpreted
+    CasADi step and one closed-form field Jacobian per run, einsum algebra) give the same
+    estimates and covariances over a run with pose updates through their clones."""
+    d, cs = cubesat
+    ref, sig, _ = _fly_ekf_open_loop(d, cs, fast=False)
+    fast, sig_f, ekf = _fly_ekf_open_loop(d, cs, fast=True)
+    assert ekf._step is not None and ekf._fields  # the fast path ran
+    # round-off, amplified by the update's cancellation (a posterior 50x tighter than the
+    # prior: 1e-16 in the products becomes ~1e-11 of the correction) and by the AD-versus-
+    # closed-form field Jacobians (equal to 1e-10 relative, tests/test_sensors.py): the
+    # estimates agree to 1e-8 of their own standard deviation and 1e-10 of their excursion
+    # (measured: 2e-10 and 5e-12; the standard deviations to 2e-12)
+    gap = np.abs(fast - ref)
+    assert (gap / sig).max() < 1e-8, (gap / sig).max()
+    assert (gap.max(axis=(0, 1)) / np.abs(ref - ref[:1]).max(axis=(0, 1))).max() < 1e-10
+    np.testing.assert_allclose(sig_f, sig, rtol=1e-10, atol=0)
+    # and the difference is round-off, not a different filter: the estimates moved by far more
+    assert (np.abs(ref[-1] - ref[0]) / sig[-1]).max() > 1.0
+
+
 def test_steady_state_kf_refuses_to_fail_silently():
     """A filter whose sensors see nothing of a mode cannot be built: the Riccati solve of an
     undetectable pair is refused with the design's name, not returned."""

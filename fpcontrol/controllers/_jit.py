@@ -233,6 +233,52 @@ class CFunction:
                 table[i] = a.ctypes.data
         self._keep = (tuple(inputs), tuple(outputs))
 
+    def call_rows(self, inputs, outputs) -> None:
+        """Evaluate once per row of a batch: row ``i`` of every input array to row ``i`` of
+        every output array (a serial map without generating one library per batch size).
+
+        The arrays are left bound (their last rows): call :meth:`bind` again before a plain
+        call.
+
+        Parameters
+        ----------
+        inputs, outputs : sequences of numpy arrays
+            ``(n, ...)`` contiguous float64 arrays, one per input and output, each row with
+            exactly that many elements (column-major data of the matrix).
+
+        Raises
+        ------
+        JITError
+            A wrong count, size, dtype or layout, or the generated code's error flag.
+        """
+        import numpy as np
+
+        if len(inputs) != len(self.nnz_in) or len(outputs) != len(self.nnz_out):
+            raise JITError(f"{self.name}: call_rows needs {len(self.nnz_in)} inputs and "
+                           f"{len(self.nnz_out)} outputs")
+        n = None
+        ptrs = []
+        for what, arrs, sizes in (("input", inputs, self.nnz_in), ("output", outputs, self.nnz_out)):
+            for i, (a, size) in enumerate(zip(arrs, sizes, strict=True)):
+                if n is None and isinstance(a, np.ndarray) and a.ndim:
+                    n = a.shape[0]
+                if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+                        and a.ndim >= 1 and a.shape[0] == n and a[:1].size == min(n, 1) * size):
+                    raise JITError(f"{self.name}: {what} {i} must be a contiguous float64 array of "
+                                   f"{n} rows of {size}")
+                ptrs.append((a.ctypes.data, a.strides[0]))
+        self._keep = (tuple(inputs), tuple(outputs))
+        n_in = len(self.nnz_in)
+        arg, res, entry, args = self._arg, self._res, self._entry, self._args
+        ins, outs = ptrs[:n_in], ptrs[n_in:]
+        for r in range(n or 0):
+            for j, (p, st) in enumerate(ins):
+                arg[j] = p + r * st
+            for j, (p, st) in enumerate(outs):
+                res[j] = p + r * st
+            if entry(*args):
+                raise JITError(f"{self.name} returned an error")
+
     def __call__(self) -> None:
         """Evaluate with the bound arrays.
 

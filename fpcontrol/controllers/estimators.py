@@ -459,7 +459,91 @@ def _error_functions(interface, dt: float, n_dist: int):
     rates = ca.vertcat(xd[3:6], xd[10:13])
     wrt = ca.vertcat(dx, dd) if n_dist else dx
     J = ca.substitute(ca.jacobian(rates, wrt), wrt, ca.DM.zeros(wrt.shape[0]))
-    return ca.Function("fpcontrol_ekf_step", [xh, u, dh], [xn, J], ["x", "u", "d"], ["x_next", "J"])
+    return ca.Function("fpcontrol_ekf_step", [xh, u, dh], [xn, ca.densify(J)], ["x", "u", "d"],
+                       ["x_next", "J"])
+
+
+def _field_function(interface, sensors, mount: str):
+    """CasADi ``H = f(x̂, u)``: the Jacobian ``(3P, 12)`` of the field at the points of
+    ``sensors`` (one mount) with respect to the error state (``q = q̂ ⊗ [δθ/2; 1]``), at
+    ``δx = 0`` (what :func:`~fpcontrol.plant.sensors.field_jacobian` gives in closed form)."""
+    import casadi as ca
+
+    from ..plant.sensors import field_at
+
+    nu = interface.n_inputs
+    xh = ca.SX.sym("x", 13)
+    u = ca.SX.sym("u", nu)
+    dx = ca.SX.sym("dx", 12)
+    r = tuple(xh[i] + dx[i] for i in range(3))
+    dq = small_rotation_quaternion_components(tuple(dx[6 + i] for i in range(3)))
+    q = quaternion_multiply_components(tuple(xh[6 + i] for i in range(4)), dq)
+    pts = np.array([s.position for s in sensors], dtype=float).reshape(-1, 3)
+    B = field_at(interface, pts, r, q, tuple(u[i] for i in range(nu)) if nu else None, CASADI, mount=mount)
+    comp = [ca.vertcat(*[ca.reshape(B[c], -1, 1)[i] for c in range(3)]) for i in range(len(pts))]
+    J = ca.substitute(ca.jacobian(ca.vertcat(*comp), dx), dx, ca.DM.zeros(12))
+    return ca.Function(f"fpcontrol_ekf_field_{mount}", [xh, u], [ca.densify(J)], ["x", "u"], ["H"])
+
+
+#: Per process: the EKF's CasADi functions (and their compiled twins) by model, so that the
+#: Observer of every Monte Carlo group builds and loads them once.
+_FUNCTIONS: dict = {}
+
+
+class _Batched:
+    """A CasADi Function evaluated row by row on ``(n, ...)`` batches: compiled to C once per
+    content (:mod:`fpcontrol.controllers._jit`, cached on disk) when a C compiler works,
+    else the interpreted Function mapped over the batch (:attr:`status` says which).
+
+    ``shapes`` are the outputs' ``(rows, cols)``; calls return ``(n, rows, cols)`` arrays
+    (``(n, rows)`` for a column).
+    """
+
+    def __init__(self, fun, shapes):
+        from ._jit import CFunction, JITError, compile_function
+
+        self.fun = fun
+        self.shapes = [tuple(sh) for sh in shapes]
+        self._maps: dict = {}
+        self._c = None
+        try:
+            built = compile_function(fun, compiler="gcc")
+            self._c = CFunction(built)
+            self.status = "compiled (loaded from the cache)" if built.cached else \
+                f"compiled in {built.compile_s:.1f} s and cached"
+        except (JITError, RuntimeError, OSError) as e:  # casadi raises RuntimeError for a bad library
+            self.status = f"interpreted (JIT compilation failed: {e})"[:300]
+
+    def __call__(self, *inputs):
+        n = inputs[0].shape[0]
+        if self._c is not None:
+            ins = [np.ascontiguousarray(a, dtype=float).reshape(n, -1) for a in inputs]
+            # column-major data of each (rows, cols) output: a (cols, rows) C array per row
+            outs = [np.empty((n, c, r)) for r, c in self.shapes]
+            self._c.call_rows(ins, outs)
+            return [o[:, 0, :] if c == 1 else o.transpose(0, 2, 1)
+                    for o, (_, c) in zip(outs, self.shapes, strict=True)]
+        f = self._maps.get(n)
+        if f is None:
+            f = self._maps[n] = self.fun.map(n)
+        res = f(*[np.asarray(a, dtype=float).reshape(n, -1).T for a in inputs])
+        res = res if isinstance(res, (list, tuple)) else [res]
+        out = []
+        for o, (r, c) in zip(res, self.shapes, strict=True):
+            o = np.asarray(o, dtype=float).reshape(r, n, c)  # horizontally concatenated per run
+            out.append(o[:, :, 0].T if c == 1 else o.transpose(1, 0, 2))
+        return out
+
+
+def _cached(key, owner, build):
+    hit = _FUNCTIONS.get(key)
+    if hit is not None and hit[0] is owner:
+        return hit[1]
+    value = build()
+    if len(_FUNCTIONS) > 16:
+        _FUNCTIONS.clear()
+    _FUNCTIONS[key] = (owner, value)
+    return value
 
 
 class MultiplicativeEKF:
@@ -472,6 +556,12 @@ class MultiplicativeEKF:
     jacobians : {"estimate", "equilibrium"}
         Relinearize at the estimate every sample, or keep the equilibrium's (module notes).
     name : str
+    fast : bool
+        Evaluate the per-run model functions (the RK4 step with its Jacobian, the field
+        sensors' Jacobians) as compiled CasADi Functions over the whole batch and the
+        covariance algebra as batched matrix products (the default); ``False`` keeps the
+        reference path (one interpreted CasADi call and one closed-form field Jacobian per
+        run, ``einsum`` algebra), which the tests hold the fast path to at round-off.
 
     Notes
     -----
@@ -480,12 +570,14 @@ class MultiplicativeEKF:
     calls :meth:`predict` with the input applied over ``[t_k, t_{k+1})``.
     """
 
-    def __init__(self, model: EstimatorModel, *, jacobians: str = "estimate", name: str = "ekf"):
+    def __init__(self, model: EstimatorModel, *, jacobians: str = "estimate", name: str = "ekf",
+                 fast: bool = True):
         if jacobians not in JACOBIANS:
             raise SynthesisError(f"jacobians = {jacobians!r} must be one of {', '.join(JACOBIANS)}")
         self.model = model
         self.jacobians = jacobians
         self.name = name
+        self.fast = bool(fast)
         self.sample_time = model.sample_time
         itf = model.interface
         self.itf = itf
@@ -497,6 +589,8 @@ class MultiplicativeEKF:
         self.Phi_s = model.Phi * (1.0 / s)[:, None] * s[None, :]
         self.Q_s = model.Qd / np.outer(s, s)
         self._trans = None
+        self._step = None
+        self._fields: dict = {}
         self.n_dist = 0 if model.dist is None else 6
         self.reset(1)
 
@@ -579,12 +673,16 @@ class MultiplicativeEKF:
         N = self.model.n
         if Phi is None:
             top = self.Phi_s @ self.P[:, :N, :]  # (n, N, Na), shared Φ: batched product
+        elif self.fast:
+            top = Phi @ self.P[:, :N, :]
         else:
             top = np.einsum("nij,njk->nik", Phi, self.P[:, :N, :])
         P = self.P.copy()
         P[:, :N, :] = top
         if Phi is None:
             P[:, :, :N] = P[:, :, :N] @ self.Phi_s.T
+        elif self.fast:
+            P[:, :, :N] = P[:, :, :N] @ Phi.transpose(0, 2, 1)
         else:
             P[:, :, :N] = np.einsum("nij,nkj->nik", P[:, :, :N], Phi)
         P[:, :N, :N] += self.Q_s
@@ -600,15 +698,29 @@ class MultiplicativeEKF:
         """
         from ..plant.jacobians import skew
 
-        if self._trans is None:
-            self._trans = _error_functions(self.itf, self.sample_time, self.n_dist)
         N = self.model.n
         s = self.s
         dt = self.sample_time
-        out = np.empty((self.n_runs, N, N))
-        Xn = np.empty_like(X)
         dcols = [] if self.model.dist is None else list(range(self.model.dist.start, self.model.dist.stop))
         cols = list(range(12)) + dcols
+        if self.fast:
+            if self._step is None:
+                itf, n_dist = self.itf, self.n_dist
+                self._step = _cached(("step", id(itf), dt, n_dist), itf, lambda: _Batched(
+                    _error_functions(itf, dt, n_dist), [(13, 1), (6, len(cols))]))
+            Xn, J = self._step(X, U, self.dist)
+            n = X.shape[0]
+            F = np.zeros((n, N, N))
+            F[:, 0:3, 3:6] = np.eye(3)
+            F[:, 3:6, cols] = J[:, 0:3]
+            F[:, 6:9, 6:9] = -skew(X[:, 10:13])
+            F[:, 6:9, 9:12] = np.eye(3)
+            F[:, 9:12, cols] = J[:, 3:6]
+            return _expm_taylor(F * dt) * (1.0 / s)[:, None] * s[None, :], Xn
+        if self._trans is None:
+            self._trans = _error_functions(self.itf, self.sample_time, self.n_dist)
+        out = np.empty((self.n_runs, N, N))
+        Xn = np.empty_like(X)
         for i in range(self.n_runs):
             xn, J = self._trans(X[i], U[i], self.dist[i])
             Xn[i] = np.asarray(xn).reshape(13)
@@ -695,6 +807,24 @@ class MultiplicativeEKF:
             else:
                 out[i] = np.stack([measurement_jacobian(s, self.itf, Xref[r], U[r])[0]
                                    for r in range(self.n_runs)])
+        if field and self.fast:
+            for mount in field:
+                f = self._fields.get(mount)
+                if f is None:
+                    every = [i for i, s in enumerate(suite) if s.kind in ("hall", "magnetometer")
+                             and s.mount == mount]
+                    itf = self.itf
+                    f = self._fields[mount] = (every, _cached(
+                        ("field", id(itf), mount, tuple(tuple(suite[i].position) for i in every)), itf,
+                        lambda every=every, mount=mount, itf=itf: _Batched(
+                            _field_function(itf, [suite[i] for i in every], mount), [(3 * len(every), 12)])))
+                every, fun = f
+                J = fun(Xref, U)[0].reshape(self.n_runs, len(every), 3, 12)
+                for i in field[mount]:
+                    s = suite[i]
+                    Ji = J[:, every.index(i)]
+                    out[i] = (s.axis @ Ji)[:, None, :] if s.kind == "hall" else Ji
+            return out
         for mount, idx in field.items():
             pts = np.array([suite[i].position for i in idx])
             J = np.stack([field_jacobian(self.itf, pts, Xref[r, 0:3], Xref[r, 6:10], U[r], mount=mount)[1]
@@ -755,12 +885,20 @@ class MultiplicativeEKF:
         Hn = np.where(mask[:, :, None], Hn, 0.0)
         rn = np.where(mask, rn, 0.0)
         P = self.P
-        PHt = np.einsum("nij,nkj->nik", P, Hn)
-        S = np.einsum("nij,njk->nik", Hn, PHt) + np.eye(Hn.shape[1])[None]
-        Sinv = np.linalg.inv(S)
-        K = np.einsum("nij,njk->nik", PHt, Sinv)
-        dx = np.einsum("nij,nj->ni", K, rn)
-        P = P - np.einsum("nij,nkj->nik", K, PHt)
+        if self.fast:
+            PHt = P @ Hn.transpose(0, 2, 1)
+            S = Hn @ PHt + np.eye(Hn.shape[1])[None]
+            Sinv = np.linalg.inv(S)
+            K = PHt @ Sinv
+            dx = (K @ rn[:, :, None])[:, :, 0]
+            P = P - K @ PHt.transpose(0, 2, 1)
+        else:
+            PHt = np.einsum("nij,nkj->nik", P, Hn)
+            S = np.einsum("nij,njk->nik", Hn, PHt) + np.eye(Hn.shape[1])[None]
+            Sinv = np.linalg.inv(S)
+            K = np.einsum("nij,njk->nik", PHt, Sinv)
+            dx = np.einsum("nij,nj->ni", K, rn)
+            P = P - np.einsum("nij,nkj->nik", K, PHt)
         self.P = 0.5 * (P + np.transpose(P, (0, 2, 1)))
         # NIS per sensor (valid runs only)
         off = 0
@@ -789,7 +927,7 @@ def _expm_taylor(A, order: int = 6):
     mode times the sample, 0.12 on the CubeSat): the truncation is ``‖A‖⁷/7!`` relative
     (7e-11 there). Plain small matrix products: no LAPACK call, whose threads would spin
     against the closed loop's own work."""
-    out = np.eye(A.shape[0])
+    out = np.eye(A.shape[-1])
     term = out
     for j in range(1, order + 1):
         term = term @ A / j
