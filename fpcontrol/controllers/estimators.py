@@ -464,7 +464,8 @@ def _error_functions(interface, dt: float, n_dist: int):
 
 
 def _field_function(interface, sensors, mount: str):
-    """CasADi ``H = f(x̂, u)``: the Jacobian ``(3P, 12)`` of the field at the points of
+    """CasADi ``(B, H) = f(x̂, u)``: the field ``(3P,)`` at the points of ``sensors`` and its
+    Jacobian ``(3P, 12)`` at the points of
     ``sensors`` (one mount) with respect to the error state (``q = q̂ ⊗ [δθ/2; 1]``), at
     ``δx = 0`` (what :func:`~fpcontrol.plant.sensors.field_jacobian` gives in closed form)."""
     import casadi as ca
@@ -481,8 +482,10 @@ def _field_function(interface, sensors, mount: str):
     pts = np.array([s.position for s in sensors], dtype=float).reshape(-1, 3)
     B = field_at(interface, pts, r, q, tuple(u[i] for i in range(nu)) if nu else None, CASADI, mount=mount)
     comp = [ca.vertcat(*[ca.reshape(B[c], -1, 1)[i] for c in range(3)]) for i in range(len(pts))]
-    J = ca.substitute(ca.jacobian(ca.vertcat(*comp), dx), dx, ca.DM.zeros(12))
-    return ca.Function(f"fpcontrol_ekf_field_{mount}", [xh, u], [ca.densify(J)], ["x", "u"], ["H"])
+    Bv = ca.vertcat(*comp)
+    J = ca.substitute(ca.jacobian(Bv, dx), dx, ca.DM.zeros(12))
+    B0 = ca.substitute(Bv, dx, ca.DM.zeros(12))
+    return ca.Function(f"fpcontrol_ekf_field_{mount}", [xh, u], [B0, ca.densify(J)], ["x", "u"], ["B", "H"])
 
 
 #: Per process: the EKF's CasADi functions (and their compiled twins) by model, so that the
@@ -591,6 +594,7 @@ class MultiplicativeEKF:
         self._trans = None
         self._step = None
         self._fields: dict = {}
+        self._field_last: dict = {}
         self.n_dist = 0 if model.dist is None else 6
         self.reset(1)
 
@@ -612,6 +616,7 @@ class MultiplicativeEKF:
         P = np.diag(self.model.P0 / self.s ** 2)
         self.P = np.tile(P, (n, 1, 1))
         self.clones: list[dict] = []  # {"sensor", "captured", "X"}
+        self._field_last = {}
         self.k = 0
         self.nis: dict[int, list] = {}
 
@@ -791,6 +796,30 @@ class MultiplicativeEKF:
             self.P = new
             self.clones.append({"sensor": i, "captured": self.k, "X": self.X.copy()})
 
+    def _field_eval(self, mount, Xref, U):
+        """Compiled field readings and Jacobians of every field sensor on ``mount``:
+        ``(sensor indices, B (n, P, 3), dB/dx (n, P, 3, 12))``, evaluated once per state
+        batch (the update's predictions and rows share it)."""
+        hit = self._field_last.get(mount)
+        if hit is not None and hit[0] is Xref and hit[1] is U:
+            return hit[2]
+        f = self._fields.get(mount)
+        suite = self.model.suite
+        if f is None:
+            every = [i for i, s in enumerate(suite)
+                     if s.kind in ("hall", "magnetometer") and s.mount == mount]
+            itf = self.itf
+            f = self._fields[mount] = (every, _cached(
+                ("field", id(itf), mount, tuple(tuple(suite[i].position) for i in every)), itf,
+                lambda: _Batched(_field_function(itf, [suite[i] for i in every], mount),
+                                 [(3 * len(every), 1), (3 * len(every), 12)])))
+        every, fun = f
+        B, J = fun(Xref, U)
+        n = Xref.shape[0]
+        out = (every, B.reshape(n, len(every), 3), J.reshape(n, len(every), 3, 12))
+        self._field_last[mount] = (Xref, U, out)  # held: the identity check stays sound
+        return out
+
     def _measurement_rows(self, ids, Xref, U):
         """Plant Jacobians ``(n, p_i, 12)`` of sensors ``ids``: at the equilibrium, or at the
         estimate (field sensors of one mount in one closed-form evaluation)."""
@@ -808,19 +837,9 @@ class MultiplicativeEKF:
                 out[i] = np.stack([measurement_jacobian(s, self.itf, Xref[r], U[r])[0]
                                    for r in range(self.n_runs)])
         if field and self.fast:
-            for mount in field:
-                f = self._fields.get(mount)
-                if f is None:
-                    every = [i for i, s in enumerate(suite) if s.kind in ("hall", "magnetometer")
-                             and s.mount == mount]
-                    itf = self.itf
-                    f = self._fields[mount] = (every, _cached(
-                        ("field", id(itf), mount, tuple(tuple(suite[i].position) for i in every)), itf,
-                        lambda every=every, mount=mount, itf=itf: _Batched(
-                            _field_function(itf, [suite[i] for i in every], mount), [(3 * len(every), 12)])))
-                every, fun = f
-                J = fun(Xref, U)[0].reshape(self.n_runs, len(every), 3, 12)
-                for i in field[mount]:
+            for mount, idx in field.items():
+                every, _, J = self._field_eval(mount, Xref, U)
+                for i in idx:
                     s = suite[i]
                     Ji = J[:, every.index(i)]
                     out[i] = (s.axis @ Ji)[:, None, :] if s.kind == "hall" else Ji
@@ -842,7 +861,21 @@ class MultiplicativeEKF:
         Hs, rs, sd, valid, ids = [], [], [], [], []
         Xref = self.X if clone is None else clone["X"]
         suite = self.model.suite
-        preds = measure_many([suite[d.sensor] for d in deliveries], self.itf, Xref, U)
+        if self.fast:
+            preds = [None] * len(deliveries)
+            other = [j for j, d in enumerate(deliveries)
+                     if suite[d.sensor].kind not in ("hall", "magnetometer")]
+            got = measure_many([suite[deliveries[j].sensor] for j in other], self.itf, Xref, U)
+            for j, pr in zip(other, got, strict=True):
+                preds[j] = pr
+            for j, d in enumerate(deliveries):
+                s = suite[d.sensor]
+                if preds[j] is None:
+                    every, B, _ = self._field_eval(s.mount, Xref, U)
+                    Bi = B[:, every.index(d.sensor)]
+                    preds[j] = (Bi @ s.axis)[:, None] if s.kind == "hall" else Bi
+        else:
+            preds = measure_many([suite[d.sensor] for d in deliveries], self.itf, Xref, U)
         rows_of = self._measurement_rows([d.sensor for d in deliveries], Xref, U)
         for d, pred in zip(deliveries, preds, strict=True):
             i = d.sensor
