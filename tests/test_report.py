@@ -638,3 +638,78 @@ def test_requirement_ids_and_rationale_in_the_table_and_the_risks(zhu_data, draw
     # without a trace the table has no ID column
     plain = render_html(zhu_data, figures={})
     assert "<th>ID</th>" not in plain[plain.index('id="requirements"'):]
+
+
+def test_estimation_section_from_a_short_output_feedback_run(zhu_data):
+    """§7.4 of a design with sensors flown on its EKF: the sensor table, the filter, the
+    observability result, the full-state and LQG margins side by side and the estimation
+    errors of the nominal run and the Monte Carlo, every number taken from the runs (a 0.3 s
+    nominal run and a two-run batch of the cubesat, feedback = "output")."""
+    import types
+
+    from fpcontrol.controllers import synthesize
+    from fpcontrol.design.loader import loads_design
+    from fpcontrol.report.collect import _estimation
+    from fpcontrol.report.figures import estimation_figure
+    from fpcontrol.verify.closedloop import Scenario, loop_equilibrium, simulate_batch, simulate_closed_loop
+    from fpcontrol.verify.closedloop import state_from_deviation as sfd
+
+    path = ROOT / "designs" / "cubesat_docking.toml"
+    text = path.read_text(encoding="utf-8")
+    noise = ("position_noise_mm = 0.005\nvelocity_noise_mm_s = 0.05\nattitude_noise_deg = 0.005\n"
+             "rate_noise_deg_s = 0.02\n")
+    for old, new in (('feedback = "state"', 'feedback = "output"'), (noise, ""),
+                     ("min_disk_margin = 0.5", "min_disk_margin = 0.5\nmax_estimation_error_mm = 0.25")):
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    d = loads_design(text, where="cubesat_output.toml")
+    cs = synthesize(d, mpc=False, nmpc=False)
+    eq = loop_equilibrium(cs.plant)
+    x0 = sfd(np.r_[5e-4, -5e-4, 0, np.zeros(3), np.radians(0.5), 0, 0, np.zeros(3)], eq)
+    nominal = simulate_closed_loop(d.model, cs.plant, cs["dlqr"],
+                                   Scenario(duration=0.3, x0=x0, reference=np.zeros(12), delay_samples=1),
+                                   integrator="rk4", estimator=cs.estimator)
+    batch = simulate_batch([d.interface] * 2, cs.plant, cs["dlqr"], np.array([x0, x0]), duration=0.3,
+                           delay_samples=1, estimator=cs.estimator,
+                           noise_seeds=[np.random.SeedSequence([1, i]) for i in range(2)])
+    # margins of the two forms: stand-ins (the LQG loop's take 25 s; section 6 has the real ones)
+    forms = (("discrete", 11.25, 52.5, 0.9512, 0.3161), ("output", 6.797, 37.04, 0.5318, 0.3))
+    lm = {f: types.SimpleNamespace(gain_margin_db=g, phase_margin_deg=p, disk_margin=k, damping_ratio=z)
+          for f, g, p, k, z in forms}
+    verdict = types.SimpleNamespace(margins=lm, nominal=nominal,
+                                    monte_carlo=types.SimpleNamespace(metrics=batch.metrics))
+    est = _estimation(d, cs, verdict)
+    assert est.feedback == "output" and est.observable and est.nominal is nominal.estimation
+    fig = estimation_figure(est.nominal, ready_s=nominal.metrics.estimation_ready_s,
+                            thresholds=est.thresholds)
+    data = dataclasses.replace(zhu_data, estimation=est)
+    html = render_html(data, figures={"estimation": fig})
+    i = html.index('id="estimation"')
+    sec = html[i:html.index("</section>", i)]
+    assert "7.4 Estimation" in sec and "Estimation errors of the nominal run" in sec
+    # the sensor table: every sensor with its rate, latency and noise in display units
+    for name in ("pose", "gyro", "hall_ne", "hall_sw"):
+        assert f"<td>{name}</td>" in sec
+    assert "0.1 mm, 0.1 deg" in sec and "10 µT" in sec and "500 µT" in sec
+    assert '<td class="n">20</td><td class="n">50</td>' in sec  # the pose sensor: 20 Hz, 50 ms
+    assert "25 error states" in sec and "every mode is observable" in sec
+    # the LQG loop's margins beside the full-state ones
+    assert "full state (discrete)" in sec and "LQG (output)" in sec and "0.5318" in sec and "0.9512" in sec
+    # the estimation errors: the nominal run's and the batch's, as measured, and the requirement
+    m = nominal.metrics
+    assert np.isfinite(m.estimation_error_mm) and m.estimation_error_mm > 0
+    assert render_mod._num(m.estimation_error_mm, 4) in sec and render_mod._num(m.mean_nees, 4) in sec
+    worst = max(r.estimation_error_mm for r in batch.metrics)
+    assert render_mod._num(worst, 4) in sec and "Monte Carlo worst (2 runs)" in sec
+    assert "Required: ≤ 0.25 mm" in sec
+    # the steady-state filter's 1-sigma comes from its covariance
+    assert render_mod._num(np.sqrt(cs.kalman.P[2, 2]) * 1e3, 3) in sec
+    # a state-feedback design shows the sensors and the filter and says the gate does not fly them
+    state = _estimation(d, cs, types.SimpleNamespace(margins={}, nominal=None, monte_carlo=None))
+    assert state.feedback == "output"  # the design's own [requirements]
+    plain = dataclasses.replace(est, feedback="state", margins=[], nominal=None, nominal_metrics=None,
+                                monte_carlo=None)
+    html2 = render_html(dataclasses.replace(zhu_data, estimation=plain), figures={})
+    j = html2.index('id="estimation"')
+    sec2 = html2[j:html2.index("</section>", j)]
+    assert 'feedback = "state"' in sec2 and "LQG (output)" not in sec2 and "<td>hall_nw</td>" in sec2

@@ -314,6 +314,9 @@ class ReportData:
         For a free target (:attr:`Design.free_target`); None otherwise.
     capture : CaptureData, Unavailable or None
         The flown ``[[sequence]]`` and its Monte Carlo; None without ``[capture]``.
+    estimation : EstimationData, Unavailable or None
+        Sensors, filter, observability and (output feedback) the estimation errors; None
+        for a design without sensor models.
     """
 
     design: Design
@@ -338,6 +341,7 @@ class ReportData:
     extra: dict = field(default_factory=dict)
     two_body: Any = None
     capture: Any = None
+    estimation: Any = None
 
     def sections(self) -> dict:
         """Section name -> data or :class:`Unavailable`, in report order (``maneuver`` only
@@ -353,6 +357,7 @@ class ReportData:
             "closed_loop": self.closed_loop,
             **({} if self.maneuver is None else {"maneuver": self.maneuver}),
             **({} if self.capture is None else {"capture": self.capture}),
+            **({} if self.estimation is None else {"estimation": self.estimation}),
             "monte_carlo": self.monte_carlo,
             "basin": self.basin,
             "robustness": self.robustness,
@@ -753,6 +758,164 @@ class CaptureData:
     settings: Any
 
 
+#: Display unit and factor of each SI sensor-channel unit in the sensor table.
+_SENSOR_UNITS = {"m": ("mm", 1e3), "rad": ("deg", 180.0 / np.pi), "rad/s": ("deg/s", 180.0 / np.pi),
+                 "m/s^2": ("mm/s²", 1e3), "T": ("µT", 1e6)}
+
+
+def _channel_text(values, units) -> str:
+    """``0.1 mm, 0.1 deg`` from per-channel SI values (equal channels of a unit once)."""
+    from .._format import fmt
+
+    parts = []
+    seen = {}
+    for v, u in zip(values, units, strict=True):
+        seen.setdefault(u, []).append(float(v))
+    for u, vs in seen.items():
+        du, f = _SENSOR_UNITS.get(u, (u, 1.0))
+        shown = sorted({fmt(x * f, 3) for x in vs})
+        parts.append(f"{'/'.join(shown)} {du}")
+    return ", ".join(parts)
+
+
+@dataclass(frozen=True)
+class SensorRow:
+    """One row of the report's sensor table (display units).
+
+    Attributes
+    ----------
+    name, kind : str
+    where : str
+        Field sensors: mount and point (mm); pose/gyro/accelerometer: what they read.
+    rate_hz : float
+    latency_ms : float
+    noise, bias : str
+        Per-sample noise standard deviation and turn-on bias (1-sigma) with units ("—": none).
+    dropout_pct : float
+    """
+
+    name: str
+    kind: str
+    where: str
+    rate_hz: float
+    latency_ms: float
+    noise: str
+    bias: str
+    dropout_pct: float
+
+
+@dataclass(frozen=True)
+class EstimationData:
+    """The report's Estimation section: sensors, filter, observability and, with output
+    feedback, the LQG margins and the estimation errors of the verification stage's runs.
+
+    Attributes
+    ----------
+    sensors : list of SensorRow
+    feedback : str
+        ``"state"`` or ``"output"`` (``[requirements] feedback``).
+    settings : EstimatorSettings
+    states : tuple of str
+        The filter's error states.
+    observable : bool
+    unobservable : tuple of str
+        PBH: the unobservable modes named (empty when observable).
+    kalman : SteadyStateKF or None
+        The steady-state filter (LQG loop's estimator): its poles and covariance.
+    steady_sigma : (12,) array or None
+        The steady-state filter's a-priori 1-sigma of the 12 plant states (SI).
+    margins : list of (form, LoopMargins)
+        The sampled full-state loop and the LQG loop (output feedback only).
+    nominal : EstimationHistory or None
+        The nominal run's estimation errors and bounds (output feedback only).
+    nominal_metrics : Metrics or None
+    monte_carlo : dict or None
+        ``{"runs", "error_mm", "error_deg", "nees"}`` arrays over the Monte Carlo runs, and
+        ``"summary"``: per key ``(median, p95, worst, runs judged)``.
+    thresholds : dict
+        Declared ``max_estimation_error_mm`` / ``_deg``.
+    """
+
+    sensors: list
+    feedback: str
+    settings: Any
+    states: tuple
+    observable: bool
+    unobservable: tuple
+    kalman: Any
+    steady_sigma: Any
+    margins: list
+    nominal: Any
+    nominal_metrics: Any
+    monte_carlo: Any
+    thresholds: dict
+
+
+def _sensor_rows(suite, dt: float) -> list:
+    rows = []
+    for s in suite:
+        if s.kind in ("hall", "magnetometer"):
+            where = f"{s.mount}, {_channel_text(s.position, ('m',) * 3).replace(' mm', '')} mm"
+            if s.kind == "hall":
+                where += f", axis {', '.join(f'{a:.3g}' for a in s.axis)}"
+        else:
+            where = {"pose": "chaser pose in the target frame", "gyro": "body rate",
+                     "accelerometer": "specific force, body"}.get(s.kind, s.kind)
+        bias = _channel_text(s.bias_std, s.units) if np.any(s.bias_std > 0) else "—"
+        if np.any(s.bias_walk > 0):
+            bias += " (random walk)"
+        rows.append(SensorRow(name=s.name, kind=s.kind, where=where,
+                              rate_hz=1.0 / (s.period_samples * dt), latency_ms=s.latency_samples * dt * 1e3,
+                              noise=_channel_text(s.noise_std, s.units), bias=bias,
+                              dropout_pct=100.0 * s.dropout))
+    return rows
+
+
+def _spread(values) -> tuple:
+    """(median, 95th percentile, worst, runs judged) of the finite values (NaN: none)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return (float("nan"),) * 3 + (0,)
+    return float(np.median(v)), float(np.percentile(v, 95)), float(v.max()), int(v.size)
+
+
+def _estimation(design: Design, cset, verdict):
+    """The Estimation section, or None for a design without sensor models."""
+    est = getattr(cset, "estimator", None) if available(cset) else None
+    if est is None:
+        return None
+    req = requirements_of(design)
+    kf = cset.kalman
+    unobs = tuple(m.describe(False) for m in getattr(cset, "unobservable", ()))
+    steady = None
+    if kf is not None:
+        steady = np.sqrt(np.clip(np.diag(kf.P)[:12], 0.0, None))
+    feedback = getattr(req, "feedback", "state")
+    margins, nominal, nom_metrics, mc = [], None, None, None
+    if available(verdict) and feedback == "output":
+        for form in ("discrete", "output"):
+            if form in verdict.margins:
+                margins.append((form, verdict.margins[form]))
+        if verdict.nominal is not None:
+            nominal = verdict.nominal.estimation
+            nom_metrics = verdict.nominal.metrics
+        if verdict.monte_carlo is not None:
+            ms = verdict.monte_carlo.metrics
+            mc = {"runs": len(ms),
+                  "error_mm": np.array([m.estimation_error_mm for m in ms], dtype=float),
+                  "error_deg": np.array([m.estimation_error_deg for m in ms], dtype=float),
+                  "nees": np.array([m.mean_nees for m in ms], dtype=float)}
+            mc["summary"] = {k: _spread(mc[k]) for k in ("error_mm", "error_deg", "nees")}
+    thresholds = {k: v for k, v in req.thresholds.items()
+                  if k in ("max_estimation_error_mm", "max_estimation_error_deg")}
+    return EstimationData(sensors=_sensor_rows(est.suite, est.sample_time), feedback=feedback,
+                          settings=design.estimator, states=tuple(est.names), observable=not unobs,
+                          unobservable=unobs, kalman=kf, steady_sigma=steady, margins=margins,
+                          nominal=nominal, nominal_metrics=nom_metrics, monte_carlo=mc,
+                          thresholds=thresholds)
+
+
 def _downstream_of(verdict, design: Design) -> dict:
     """The report's verification sections from one :class:`~fpcontrol.verify.gate.Verdict`."""
     req = requirements_of(design)
@@ -803,6 +966,8 @@ def _collect_downstream(data: ReportData, *, runs: int, seed: int | None, campai
                               data.plant)
     data.verification = _after((data.controllers,), "closed-loop verification", _verify,
                                design, data.controllers, runs=runs, seed=seed, campaign=campaign)
+    data.estimation = (None if not available(data.controllers) or data.controllers.estimator is None
+                       else _stage("estimation", _estimation, design, data.controllers, data.verification))
     if isinstance(data.verification, Unavailable):
         for key in ("margins", "closed_loop", "monte_carlo", "requirements"):
             setattr(data, key, data.verification)

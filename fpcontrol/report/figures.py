@@ -25,7 +25,8 @@ from matplotlib.lines import Line2D
 
 __all__ = ["Figure", "configuration_figure", "envelope_figure", "pole_map_figure",
            "time_history_figure", "loop_figure", "monte_carlo_figure", "capture_figure",
-           "basin_figure", "margin_histogram_figure", "OUTCOME_COLORS", "DPI", "WIDTH_IN"]
+           "basin_figure", "margin_histogram_figure", "estimation_figure", "OUTCOME_COLORS", "DPI",
+           "WIDTH_IN"]
 
 #: Raster resolution of the embedded PNGs, dots per inch (sharp in print at A4 width).
 DPI = 170
@@ -757,6 +758,70 @@ def capture_figure(run, *, axis_index: int = 2) -> Figure:
         f"Outcome: {_plain(run.outcome)} ({_plain(run.message)})."
     )
     return Figure("capture", "Capture sequence", caption, uri, fig)
+
+
+# ---------------------------------------------------------------------------- estimation
+def estimation_figure(history, *, ready_s: float = 0.0, thresholds=None) -> Figure:
+    """Estimation errors of the nominal run against the filter's own 3-sigma bounds.
+
+    Parameters
+    ----------
+    history : EstimationHistory
+        From the nominal run with output feedback (:attr:`ClosedLoopResult.estimation`).
+    ready_s : float, s
+        When every sensor had delivered (the errors are judged from then on).
+    thresholds : dict, optional
+        ``max_estimation_error_mm`` / ``_deg`` to draw.
+
+    Returns
+    -------
+    Figure
+    """
+    t, e, sg = history.t, history.error, history.sigma
+    thresholds = thresholds or {}
+    with matplotlib.rc_context(_RC):
+        fig = _MplFigure(figsize=(WIDTH_IN, 2.5), layout="constrained")
+        ax_p, ax_a, ax_n = fig.subplots(1, 3)
+        for ax, cols, f, unit, key in ((ax_p, range(0, 3), 1e3, "mm", "max_estimation_error_mm"),
+                                       (ax_a, range(6, 9), 180.0 / np.pi, "deg", "max_estimation_error_deg")):
+            for k, c in enumerate(cols):
+                col = _AXIS_COLORS[k]
+                ax.plot(t, e[:, c] * f, color=col, lw=0.9, label="xyz"[k])
+                ax.plot(t, 3.0 * sg[:, c] * f, color=col, lw=0.7, ls="--")
+                ax.plot(t, -3.0 * sg[:, c] * f, color=col, lw=0.7, ls="--")
+            if key in thresholds:
+                lim = float(thresholds[key])
+                ax.axhline(lim, color="#c0392b", lw=0.8, ls=":")
+                ax.axhline(-lim, color="#c0392b", lw=0.8, ls=":")
+            late = t >= ready_s
+            if np.any(late):  # the scale of the judged part (the prior before it is far wider)
+                top = float(np.nanmax(np.r_[np.abs(e[late][:, list(cols)]).ravel(),
+                                            3.0 * sg[late][:, list(cols)].ravel()])) * f
+                if np.isfinite(top) and top > 0:
+                    ax.set_ylim(-1.3 * top, 1.3 * top)
+            ax.axvline(ready_s, color="#777777", lw=0.7, ls=":")
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel(f"truth − estimate ({unit})")
+            ax.legend(loc="upper right", frameon=False, fontsize=6.5, ncol=3)
+        ax_p.set_title("position error, ±3σ dashed")
+        ax_a.set_title("attitude error (body axes), ±3σ dashed")
+        ax_n.semilogy(t, np.maximum(history.nees, 1e-3), color="k", lw=0.7)
+        ax_n.axhline(12.0, color="#1f5fa8", lw=0.8, ls="--", label="12 expected")
+        ax_n.axvline(ready_s, color="#777777", lw=0.7, ls=":")
+        ax_n.set_title("NEES of the 12 plant states")
+        ax_n.set_xlabel("time (s)")
+        ax_n.legend(loc="upper right", frameon=False, fontsize=6.5)
+        uri = _encode(fig)
+    caption = (
+        "The nominal run flown on the estimator: truth minus estimate of the position and of the "
+        "attitude (the body-axis rotation from the estimate to the truth) with the filter's own "
+        "±3σ bounds dashed, and the normalized estimation error squared of the 12 plant states "
+        "(12 expected for a consistent filter). The dotted vertical line is when every sensor "
+        "had delivered (the loop closes and the errors are judged from then on); dotted red "
+        "lines are the declared estimation-error limits (when inside the axes). Look for: "
+        "errors inside their bounds and a NEES near 12 (far above: the filter is overconfident)."
+    )
+    return Figure("estimation", "Estimation errors of the nominal run", caption, uri, fig)
 
 
 # ---------------------------------------------------------------------------- capture basin

@@ -261,6 +261,10 @@ def build_figures(data: ReportData) -> dict:
             relative=data.design.free_target)
     if data.capture is not None and available(data.capture):
         out["capture"] = _fig.capture_figure(data.capture.run)
+    est = data.estimation
+    if est is not None and available(est) and est.nominal is not None:
+        ready = est.nominal_metrics.estimation_ready_s if est.nominal_metrics is not None else 0.0
+        out["estimation"] = _fig.estimation_figure(est.nominal, ready_s=ready, thresholds=est.thresholds)
     if available(data.monte_carlo) and data.monte_carlo.result.bands is not None:
         mc = data.monte_carlo
         nominal = data.closed_loop.result if available(data.closed_loop) else None
