@@ -371,3 +371,36 @@ def test_the_loop_closes_once_every_sensor_has_delivered(cubesat):
     assert np.all(u[:ready] == 0.0)
     assert np.all(u[ready:ready + 10].max(axis=1) > 1e-3)  # the law acts (mN) once acquired
     assert r.metrics.estimation_ready_s == pytest.approx(ready * d.sample_time)
+
+
+def test_linear_mpc_on_the_ekf_holds_the_equilibrium(cubesat):
+    """Output feedback with the linear MPC: released 0.05 mm and 0.05 deg off the
+    equilibrium, the MPC flown on the EKF's estimate (sensors with noise, the pose latency)
+    holds the chaser within the design's steady-state requirements once the loop has closed,
+    without fallbacks or solver failures."""
+    from fpcontrol.controllers.mpc import build_mpc
+    from fpcontrol.verify.closedloop import (
+        Scenario,
+        deviation_from_state,
+        loop_equilibrium,
+        simulate_closed_loop,
+    )
+
+    d, cs = cubesat
+    mpc = build_mpc(cs.plant, d.control.mpc, cs.weights, interface=d.interface,
+                    fallback_gain=cs["dlqr"].K, input_limits=d.interface.input_limits)
+    eq = loop_equilibrium(cs.plant)
+    x0 = state_from_deviation(np.r_[5e-5, -5e-5, 0, np.zeros(3), np.radians(0.05), 0, 0, np.zeros(3)], eq)
+    r = simulate_closed_loop(d.model, cs.plant, mpc,
+                             Scenario(duration=0.3, x0=x0, reference=np.zeros(12), delay_samples=1),
+                             integrator="rk4", estimator=cs.estimator)
+    m = r.metrics
+    assert not m.lost_pinning and m.fallbacks == 0 and m.solver_failures == 0
+    req = d.requirements.thresholds
+    dx = deviation_from_state(r.x, eq)
+    after = r.t >= m.estimation_ready_s
+    # the requirement's steady-state bounds hold at every sample once the loop has closed
+    assert np.abs(dx[after, 0:3]).max() * 1e3 < req["max_steady_state_error_mm"]
+    assert np.degrees(np.abs(dx[after, 6:9]).max()) < req["max_steady_state_attitude_error_deg"]
+    # and the controller did act on the estimate (not a silent zero input)
+    assert np.isfinite(m.estimation_error_mm) and m.max_effort_pct > 0
