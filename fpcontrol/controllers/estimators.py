@@ -503,12 +503,15 @@ class _Batched:
     """
 
     def __init__(self, fun, shapes):
+        import threading
+
         from ._jit import CFunction, JITError, compile_function
 
         self.fun = fun
         self.shapes = [tuple(sh) for sh in shapes]
         self._maps: dict = {}
         self._c = None
+        self._lock = threading.Lock()  # shared by the filters of a process: one work array
         try:
             built = compile_function(fun, compiler="gcc")
             self._c = CFunction(built)
@@ -523,7 +526,8 @@ class _Batched:
             ins = [np.ascontiguousarray(a, dtype=float).reshape(n, -1) for a in inputs]
             # column-major data of each (rows, cols) output: a (cols, rows) C array per row
             outs = [np.empty((n, c, r)) for r, c in self.shapes]
-            self._c.call_rows(ins, outs)
+            with self._lock:
+                self._c.call_rows(ins, outs)
             return [o[:, 0, :] if c == 1 else o.transpose(0, 2, 1)
                     for o, (_, c) in zip(outs, self.shapes, strict=True)]
         f = self._maps.get(n)
