@@ -404,3 +404,34 @@ def test_linear_mpc_on_the_ekf_holds_the_equilibrium(cubesat):
     assert np.degrees(np.abs(dx[after, 6:9]).max()) < req["max_steady_state_attitude_error_deg"]
     # and the controller did act on the estimate (not a silent zero input)
     assert np.isfinite(m.estimation_error_mm) and m.max_effort_pct > 0
+
+
+def test_ekf_model_functions_without_a_compiler_fall_back_to_the_interpreted_map(cubesat, monkeypatch):
+    """Without a working C compiler the batched model functions stay interpreted (mapped over
+    the batch), say so, and give the compiled twin's numbers."""
+    from fpcontrol.controllers import _jit
+    from fpcontrol.controllers.estimators import _Batched, _error_functions
+
+    _, cs = cubesat
+    model = cs.estimator
+    fun = _error_functions(model.interface, model.sample_time, 6)
+    shapes = [(13, 1), (6, 18)]
+    fast = _Batched(fun, shapes)
+
+    def broken(*a, **k):
+        raise _jit.JITError("no C compiler (test)")
+    monkeypatch.setattr(_jit, "compile_function", broken)
+    slow = _Batched(fun, shapes)
+    assert slow.status.startswith("interpreted") and "no C compiler (test)" in slow.status
+    eq = cs.plant.equilibrium
+    rng = np.random.default_rng(2)
+    X = np.array([state_from_deviation(rng.standard_normal(12) * 1e-3, eq) for _ in range(3)])
+    U = np.tile(eq.inputs, (3, 1)) + 1e-3 * rng.standard_normal((3, len(eq.inputs)))
+    D = 1e-4 * rng.standard_normal((3, 6))
+    for a, b, (r, c) in zip(fast(X, U, D), slow(X, U, D), shapes, strict=True):
+        assert a.shape == b.shape == ((3, r) if c == 1 else (3, r, c))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14 * np.abs(b).max())  # same arithmetic
+    # one run against the plain call of the Function
+    xn, J = fun(X[1], U[1], D[1])
+    np.testing.assert_allclose(slow(X, U, D)[1][1], np.asarray(J), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(slow(X, U, D)[0][1], np.asarray(xn).ravel(), rtol=1e-14, atol=0)
