@@ -260,11 +260,15 @@ def _error(est, ref_est, ref_sigma):
 
 
 def run(quick: bool) -> list[dict]:
-    """Rows for one run and a batch (8 runs quick, 100 full)."""
+    """Rows for one run and a batch (4 runs quick, 100 full)."""
+    from fpcontrol.plant.sensors import Delivery
+
     rows = []
-    sizes = [1, 8] if quick else [1, 100]
+    sizes = [1, 4] if quick else [1, 100]
+    model, full = _setup(max(sizes))  # one design, one record: the first runs of it
     for runs in sizes:
-        model, record = _setup(runs)
+        record = [([Delivery(d.sensor, d.captured, d.values[:runs], d.valid[:runs]) for d in dl],
+                   up[:runs], u[:runs]) for dl, up, u in full]
         fast = _ours(model, record, runs, True)
         ref = _ours(model, record, runs, False)
         peer = _peer(model, record, runs)
@@ -274,9 +278,10 @@ def run(quick: bool) -> list[dict]:
         e_ours = _error(fast().estimate()[1], ref_est, ref_sigma)
         e_peer = _error(np.array([f.estimate() for f in peer()]), ref_est, ref_sigma)
         big = runs > 8
-        reps = {"fast": 3 if quick else 15, "ref": 3 if quick else (5 if big else 15),
-                "peer": 3 if quick else (5 if big else 15)}
-        warm = {"fast": 1, "ref": 1 if quick or big else 2, "peer": 1 if quick or big else 2}
+        reps = {"fast": 2 if quick else 15, "ref": 1 if quick else (5 if big else 15),
+                "peer": 1 if quick else (5 if big else 15)}
+        slow_warm = 0 if quick else (1 if big else 2)
+        warm = {"fast": 1, "ref": slow_warm, "peer": slow_warm}
         t = measure_interleaved({"fast": fast, "ref": ref, "peer": peer}, reps, warm,
                                 min_sample_s=0.002 if quick else 0.05)
         per = SAMPLES * runs  # one update = one run's sample
@@ -293,6 +298,21 @@ def run(quick: bool) -> list[dict]:
         rows.append(row(f"ekf.update.cubesat.{label}.fast.vs_reference", "s/update", t["fast"], PEER_REF,
                         t["ref"], ours_label=ours_label, ours_error=e_ours, peer_error=0.0, **common))
     return rows
+
+
+def summary_markdown(rows) -> str:
+    """The issue-16 target (<= 50 us per update on this machine) against what was measured."""
+    lines = ["| EKF update, cubesat suite | ours (s/update) | target (s) | verdict | row |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        if not r["name"].endswith("vs_plain_numpy"):
+            continue
+        v = r["ours_median"]
+        t = r.get("target_s", 5e-5)
+        verdict = "met" if v <= t else f"missed by {v / t:.2g}x"
+        what = "one run" if r.get("runs") == 1 else f"batch of {r.get('runs')} runs, per run"
+        lines.append(f"| {what} | {v:.3g} | {t:.3g} | {verdict} | `{r['name']}` |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
