@@ -834,6 +834,8 @@ class EstimationData:
         ``"summary"``: per key ``(median, p95, worst, runs judged)``.
     thresholds : dict
         Declared ``max_estimation_error_mm`` / ``_deg``.
+    slowest_pole : (float, float)
+        The steady-state filter's largest pole magnitude and its time constant (s).
     """
 
     sensors: list
@@ -849,13 +851,16 @@ class EstimationData:
     nominal_metrics: Any
     monte_carlo: Any
     thresholds: dict
+    slowest_pole: tuple = (float("nan"), float("nan"))
 
 
 def _sensor_rows(suite, dt: float) -> list:
+    from .._format import fmt
+
     rows = []
     for s in suite:
         if s.kind in ("hall", "magnetometer"):
-            where = f"{s.mount}, {_channel_text(s.position, ('m',) * 3).replace(' mm', '')} mm"
+            where = f"{s.mount}, [{', '.join(fmt(v * 1e3, 3) for v in s.position)}] mm"
             if s.kind == "hall":
                 where += f", axis {', '.join(f'{a:.3g}' for a in s.axis)}"
         else:
@@ -889,8 +894,11 @@ def _estimation(design: Design, cset, verdict):
     kf = cset.kalman
     unobs = tuple(m.describe(False) for m in getattr(cset, "unobservable", ()))
     steady = None
+    pole = (float("nan"), float("nan"))
     if kf is not None:
         steady = np.sqrt(np.clip(np.diag(kf.P)[:12], 0.0, None))
+        zmax = float(np.abs(kf.poles).max())
+        pole = (zmax, -est.sample_time / np.log(zmax) if 0.0 < zmax < 1.0 else float("inf"))
     feedback = getattr(req, "feedback", "state")
     margins, nominal, nom_metrics, mc = [], None, None, None
     if available(verdict) and feedback == "output":
@@ -913,7 +921,7 @@ def _estimation(design: Design, cset, verdict):
                           settings=design.estimator, states=tuple(est.names), observable=not unobs,
                           unobservable=unobs, kalman=kf, steady_sigma=steady, margins=margins,
                           nominal=nominal, nominal_metrics=nom_metrics, monte_carlo=mc,
-                          thresholds=thresholds)
+                          thresholds=thresholds, slowest_pole=pole)
 
 
 def _downstream_of(verdict, design: Design) -> dict:
