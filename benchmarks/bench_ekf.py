@@ -1,5 +1,7 @@
-"""EKF update for the cubesat sensor suite: ours (batched, compiled model functions) against
-a plain numpy EKF of the same filter written here, and against our own reference path.
+"""EKF update for the cubesat sensor suite: ours against a plain numpy EKF and our reference path.
+
+Ours (batched, compiled model functions) against a plain numpy EKF of the same filter
+written here, and against our own reference path.
 
 Problem
     ``designs/cubesat_docking.toml``'s estimator: the multiplicative EKF relinearized at its
