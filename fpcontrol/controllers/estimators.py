@@ -48,7 +48,12 @@ models (closed form) at the current estimate every sample — the EKF, for singl
 ``"equilibrium"`` keeps those at the equilibrium, exactly the steady-state filter's model,
 for batches of Monte Carlo runs that stay inside the linear model's validity envelope.
 Everything runs on a batch of runs (``n``) at once; the covariance algebra is done in
-coordinates scaled to the prior standard deviations and the measurement noise.
+coordinates scaled to the prior standard deviations and the measurement noise. The per-run
+model evaluations (the RK4 step with its error-state Jacobian, the field sensors' readings
+and Jacobians) are CasADi Functions generated to C once per content and cached on disk
+(:mod:`fpcontrol.controllers._jit`), built once per process and model and evaluated row by
+row over the batch; without a C compiler they stay interpreted (mapped over the batch).
+``MultiplicativeEKF(fast=False)`` keeps the reference path the tests hold them to.
 """
 
 from __future__ import annotations
