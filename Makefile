@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench clean report sources docs fuzz
+.PHONY: install test test-slow test-all lint bench clean report sources docs fuzz
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,7 +29,16 @@ sources: $(SOURCES)/.fetched
 lint: $(STAMP)
 	$(PY) -m ruff check fpcontrol tests benchmarks designs docs/examples _build_designs.py
 
+# `make test`: lint and the suite without the end-to-end tests marked `slow` (whole gates over
+# every shipped design, C builds of every controller, executed notebooks, full reports; about
+# 10 minutes on 2 cores). `make test-slow` runs those; `make test-all` both. CI runs both.
 test: $(STAMP) $(SOURCES)/.fetched lint
+	$(PY) -m pytest -q -m "not slow"
+
+test-slow: $(STAMP) $(SOURCES)/.fetched
+	$(PY) -m pytest -q -m slow
+
+test-all: $(STAMP) $(SOURCES)/.fetched lint
 	$(PY) -m pytest -q
 
 # Hostile input (issue 20): 100 000 generated design files and 2 000 command lines with a fixed

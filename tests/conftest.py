@@ -29,3 +29,14 @@ def table1_pipeline():
     return {"design": design, "plant": plant, "modes": fpcontrol.modal_analysis(plant),
             "envelope": fpcontrol.validity_envelope(design.interface, n=21),
             "controllers": controllers, "verdict": verdict}
+
+
+def default_sigint():
+    """``preexec_fn`` of a child the test interrupts: SIGINT back to its default action.
+
+    A job started in the background of a non-interactive shell (``make test &``, some CI
+    runners) inherits SIGINT *ignored*, and Python then installs no KeyboardInterrupt handler:
+    the child would run to its end and the Ctrl-C tests would measure nothing."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -104,6 +104,7 @@ def test_certified_offset_along_z_is_where_the_energy_at_rest_reaches_the_critic
     assert cert.certified_offset_m == pytest.approx(cert.offsets_at_rest_m["z"][0], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_no_certified_state_reaches_contact_or_escape_in_10000_runs(table1, cert):
     """The issue's soundness test: 10 000 states drawn inside the certified set (half of them
     within 0.1 % of the critical energy), flown without control: none is lost."""
@@ -235,6 +236,7 @@ def test_range_into_the_superconductor_and_too_many_runs_name_the_key(tmp_path, 
     assert len(err) == 1 and "[basin.axes] z_mm" in err[0] and not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_basin_command_writes_the_atlas_and_runs_the_certificate_test(tmp_path, capsys):
     p = tmp_path / "t1.toml"
     p.write_text(_text(SMALL_BASIN.replace('["passive", "dlqr"]', '["passive"]')), encoding="utf-8")
@@ -305,6 +307,7 @@ NEW_KEYS = ("min_worst_case_disk_margin", "min_worst_case_gain_margin_db", "min_
             "min_certified_offset_mm", "min_basin_box_mm")
 
 
+@pytest.mark.slow
 def test_each_new_requirement_fails_check_when_the_design_misses_it(tmp_path, monkeypatch, capsys):
     """Thresholds the design cannot meet, one per new key: check exits 1 and the JUnit file
     names exactly these five failures (the other requirements still pass). In-process with

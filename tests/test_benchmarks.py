@@ -21,6 +21,9 @@ if str(BENCH_DIR) not in sys.path:
 
 import run as bench_run  # noqa: E402  (benchmarks/ is a plain folder, not a package)
 
+# end-to-end: `make test-slow` (CI runs it after `make test`)
+pytestmark = pytest.mark.slow
+
 MODULES = bench_run.discover()
 
 REQUIRED = {

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import ROOT
+from conftest import ROOT, default_sigint
 
 from fpcontrol.cli import main
 from fpcontrol.controllers.synthesis import synthesize
@@ -56,6 +56,7 @@ def _mc(d, cs, opts, runs=200, seed=3):
                            campaign=opts)
 
 
+@pytest.mark.slow
 def test_bit_identical_in_process_one_two_workers_and_after_resume(table1, tmp_path):
     d, cs = table1
     base = dict(chunk_size=25, progress=False)
@@ -195,10 +196,13 @@ def _stop(proc):
 
 def test_sigint_keeps_finished_chunks_and_resumes_to_the_same_numbers(short_design, tmp_path, capsys):
     store = tmp_path / "s"
-    cmd = [str(BIN / "fpcontrol"), "verify", str(short_design), "--runs", "120", "--chunk", "10",
+    # 120 chunks of 5 runs: ~10 s of Monte Carlo, so the signal lands inside it however fast
+    # the machine (120 runs in 12 chunks all finished 0.7 s after the first two were written)
+    runs, chunk = 600, 5
+    cmd = [str(BIN / "fpcontrol"), "verify", str(short_design), "--runs", str(runs), "--chunk", str(chunk),
            "--store", str(store), "--scheduler", "in-process", "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=default_sigint)
     try:
         def two_chunks():
             return len(list((store / "chunks").glob("chunk-*.parquet"))) >= 2 or proc.poll() is not None
@@ -211,20 +215,21 @@ def test_sigint_keeps_finished_chunks_and_resumes_to_the_same_numbers(short_desi
     assert proc.returncode == 130, err
     assert "stopped" in err and f"kept in {store}" in err
     kept = sorted((store / "chunks").glob("chunk-*.parquet"))
-    assert 2 <= len(kept) < 12 and not list((store / "chunks").glob(".tmp-*"))
+    assert 2 <= len(kept) < runs // chunk and not list((store / "chunks").glob(".tmp-*"))
     for f in kept:
-        assert pq.read_table(f).num_rows == 10  # whole chunks only
-    rc, out, _ = _cli(["verify", str(short_design), "--runs", "120", "--chunk", "10", "--store",
+        assert pq.read_table(f).num_rows == chunk  # whole chunks only
+    rc, out, _ = _cli(["verify", str(short_design), "--runs", str(runs), "--chunk", str(chunk), "--store",
                        str(store), "--json"], capsys)
     resumed = json.loads(out)["monte_carlo"]
     assert resumed["campaign"]["chunks_from_store"] == len(kept)
-    rc2, out2, _ = _cli(["verify", str(short_design), "--runs", "120", "--chunk", "10", "--scheduler",
-                         "in-process", "--json"], capsys)
+    rc2, out2, _ = _cli(["verify", str(short_design), "--runs", str(runs), "--chunk", str(chunk),
+                         "--scheduler", "in-process", "--json"], capsys)
     straight = json.loads(out2)["monte_carlo"]
     assert rc == rc2 and resumed["per_requirement"] == straight["per_requirement"]
     assert resumed["failed_runs"] == straight["failed_runs"]
 
 
+@pytest.mark.slow
 def test_separate_scheduler_and_worker_on_loopback(short_design, tmp_path, capsys):
     """`dask scheduler` and `dask worker` processes; the CLI reaches them with --scheduler."""
     sched_file = tmp_path / "scheduler.json"
@@ -255,6 +260,7 @@ def test_separate_scheduler_and_worker_on_loopback(short_design, tmp_path, capsy
     assert rc == rc2 and remote["per_requirement"] == here["per_requirement"]
 
 
+@pytest.mark.slow
 def test_check_keeps_one_store_per_design(short_design, tmp_path, capsys):
     store = tmp_path / "ci"
     rc, out, err = _cli(["check", str(short_design), "--runs", "6", "--chunk", "3", "--store", str(store),
@@ -265,6 +271,7 @@ def test_check_keeps_one_store_per_design(short_design, tmp_path, capsys):
     assert len(list((store / "zhu2018_table1" / "chunks").glob("chunk-*.parquet"))) == 2
 
 
+@pytest.mark.slow
 def test_unpicklable_mpc_is_rebuilt_on_the_worker_with_the_same_rows(tmp_path):
     """The linear MPC holds an OSQP solver (not picklable): workers synthesize it from the design."""
     d = load_design(TABLE1)

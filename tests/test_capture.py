@@ -122,6 +122,7 @@ def _ballistic(speed_m_s):
                     f"position_m = [0.0, 0.0, 0.34]\nvelocity_m_s = [0.0, 0.0, {-speed_m_s!r}]", text)
 
 
+@pytest.mark.slow
 def test_a_ballistic_approach_ten_times_too_fast_fails_the_gate_by_contact(tmp_path):
     """At 5 mm/s the ballistic chaser cools inside the speed limit and is captured; at 50 mm/s
     the guard never holds and it hits the pucks. The gate fails and names the failure mode."""

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
+import pytest
 from conftest import DESIGNS, ROOT
 
 TABLE1 = ROOT / "designs" / "zhu2018_table1.toml"
@@ -15,6 +16,7 @@ def _run(*args):
                           cwd=ROOT, timeout=600)
 
 
+@pytest.mark.slow
 def test_every_design_passes_check(tmp_path):
     junit = tmp_path / "check.xml"
     # the declared Monte Carlo (100 runs each, a few seconds batched): the shipped gate itself;
@@ -40,6 +42,7 @@ def test_every_design_passes_check(tmp_path):
     assert "maneuver.max_overshoot_pct" in r.stdout
 
 
+@pytest.mark.slow
 def test_impossible_requirement_exits_1_and_junit_names_it(tmp_path):
     bad = tmp_path / "impossible.toml"
     bad.write_text(TABLE1.read_text().replace("settling_time_s = 0.2", "settling_time_s = 0.001")
@@ -64,6 +67,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path):
     assert ET.parse(junit).getroot().find(".//testcase/error") is not None
 
 
+@pytest.mark.slow
 def test_verify_json_reports_margins_nominal_run_and_monte_carlo(tmp_path):
     r = _run("verify", str(TABLE1), "--runs", "4", "--seed", "5", "--json",
              "--junit", str(tmp_path / "v.xml"))
@@ -76,6 +80,7 @@ def test_verify_json_reports_margins_nominal_run_and_monte_carlo(tmp_path):
     assert (tmp_path / "v.xml").exists()
 
 
+@pytest.mark.slow
 def test_flipped_gain_fails_on_the_nonlinear_model_of_table1():
     """A flipped-sign LQR: the linear loop is unstable and the nonlinear Table I run shows it."""
     from fpcontrol.controllers.synthesis import synthesize
@@ -90,6 +95,7 @@ def test_flipped_gain_fails_on_the_nonlinear_model_of_table1():
     assert failed & {"settling_time_s", "max_steady_state_error_mm", "max_steady_state_attitude_error_deg"}
 
 
+@pytest.mark.slow
 def test_twenty_times_the_lqr_gain_fails_the_gate_on_every_design(design_path):
     """Issue 20: 20x the LQR gain (with its one-sample delay) fails the gate on EVERY shipped
     design, and the verdict says which checks caught it. The nonlinear run need not diverge:
@@ -120,6 +126,7 @@ def test_twenty_times_the_lqr_gain_fails_the_gate_on_every_design(design_path):
     assert v.to_dict()["caught_by"] == sentence
 
 
+@pytest.mark.slow
 def test_verify_flies_the_maneuver(tmp_path, capsys):
     """A declared [control.maneuver] is flown by verify (unless --no-maneuver); without
     [requirements.maneuver] it is shown but not judged, which is not a pass."""

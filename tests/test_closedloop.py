@@ -56,6 +56,7 @@ def test_stack_interfaces_matches_each_interface(table1):
     np.testing.assert_allclose(batched, each, rtol=1e-13, atol=1e-15)  # same arithmetic, reordered
 
 
+@pytest.mark.slow
 def test_rk4_agrees_with_dop853(table1):
     """The Monte Carlo integrator against the tight one: one RK4 step per 1 ms sample."""
     d, cs = table1

@@ -244,6 +244,7 @@ def test_steady_state_kf_refuses_to_fail_silently():
         steady_state_kf(model, where="probe")
 
 
+@pytest.mark.slow
 def test_output_feedback_gate_fails_on_the_lqg_margin_and_the_estimation_error(tmp_path):
     """A verdict can fail: the same cubesat asked for a 0.6 disk margin (its full-state loop
     has 0.95, its LQG loop 0.53) and a 1 um / 0.001 deg estimate exits 1, and the JUnit file

@@ -27,6 +27,9 @@ from fpcontrol.errors import ExportError
 from fpcontrol.verify.closedloop import Scenario, loop_equilibrium, simulate_closed_loop, state_from_deviation
 from fpcontrol.verify.gate import requirements_of
 
+# end-to-end: `make test-slow` (CI runs it after `make test`)
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 DESIGNS = sorted((ROOT / "designs").glob("*.toml"))
 NAMES = ("lqr", "dlqr", "lqi", "dlqi", "mpc", "nmpc")

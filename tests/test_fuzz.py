@@ -29,6 +29,7 @@ def _imported():
     fz.warm_up()
 
 
+@pytest.mark.slow
 @settings(max_examples=DESIGN_CASES, **_SETTINGS)
 @given(st.data())
 def test_generated_designs_load_finitely_or_are_refused_in_one_line(data):
@@ -44,6 +45,7 @@ def workdir(tmp_path_factory):
     return work
 
 
+@pytest.mark.slow
 @settings(max_examples=CLI_CASES, **_SETTINGS)
 @given(data=st.data())
 def test_generated_command_lines_answer_in_one_line_and_leave_no_debris(data, workdir):
@@ -53,6 +55,7 @@ def test_generated_command_lines_answer_in_one_line_and_leave_no_debris(data, wo
     assert outcome.ok, f"{outcome.kind} {argv!r}: {outcome.detail}"
 
 
+@pytest.mark.slow
 def test_the_generator_mutates_every_table_of_every_base_design():
     fz.HITS.clear()
     fz.RECORD = True

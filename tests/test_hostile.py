@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import default_sigint
 
 from fpcontrol import _files
 from fpcontrol._limits import (
@@ -340,6 +341,7 @@ def test_the_limits_are_documented_as_the_code_has_them(capsys):
 
 
 # ---------------------------------------------------------------------------- command line
+@pytest.mark.slow
 def test_check_runs_0_skips_the_monte_carlo(capsys):
     # IndexError in closedloop.py: check passed 0 runs on, verify treated 0 as skip
     assert main(["check", str(TABLE1), "--runs", "0"]) == 0
@@ -479,7 +481,8 @@ def test_ctrl_c_during_the_imports_prints_no_traceback():
     # line is kept near-instant by the test above
     for delay in (0.3, 0.6, 1.0, 1.5):
         proc = subprocess.Popen([*_fpcontrol_command(), "modes", str(TABLE1)], cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=default_sigint)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=120)
@@ -613,6 +616,7 @@ def test_junit_is_well_formed_for_hostile_names(tmp_path):
     assert root.get("failures") == "5" and root.get("errors") == "5"
 
 
+@pytest.mark.slow
 def test_check_and_verify_write_well_formed_junit_for_hostile_file_names(tmp_path, capsys):
     bad = []
     for h in HOSTILE[:4]:  # a file name cannot hold NUL

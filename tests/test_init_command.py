@@ -127,6 +127,7 @@ def test_a_failed_write_leaves_no_half_written_file(tmp_path, monkeypatch, capsy
     assert not (tmp_path / "zhu2018_table1.toml").exists()
 
 
+@pytest.mark.slow
 def test_init_then_check_from_an_empty_directory(tmp_path):
     """The issue's done-when: ``fpcontrol init zhu2018_table1 mydesign/ && fpcontrol check
     mydesign/zhu2018_table1.toml`` from an empty directory (Monte Carlo skipped for time;

@@ -157,6 +157,7 @@ def _python_control_alpha(m):
     return float(control.disk_margins(L, np.array([m.disk_frequency_rad_s]))[0])
 
 
+@pytest.mark.slow
 def test_public_disk_margin_does_not_depend_on_input_units(shipped_loops):
     """Issue 11 reproducer: on zhu2018_table1, loop_margins(plant, dlqr, discrete=False,
     delay_samples=1) gave alpha = 0.0129 in SI units and 1.224 with the actuator limits as
@@ -194,6 +195,7 @@ def test_mu_bound_of_the_nearly_reducible_table1_matrix(shipped_loops):
         assert b.value < 0.51 and b.unscaled > 70.0
 
 
+@pytest.mark.slow
 def test_every_shipped_design_disk_margin_with_and_without_input_scale(shipped_loops):
     for name, (d, plant, ctrl) in shipped_loops.items():
         for disc in (True, False):

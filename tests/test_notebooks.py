@@ -12,6 +12,9 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
+# end-to-end: `make test-slow` (CI runs it after `make test`)
+pytestmark = pytest.mark.slow
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
 BOOKS = sorted(EXAMPLES.glob("*.ipynb"))
 

@@ -3,6 +3,11 @@
 import re
 from pathlib import Path
 
+import pytest
+
+# end-to-end: `make test-slow` (CI runs it after `make test`)
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -567,6 +567,7 @@ def _forced_break(html):
     return html.replace("</h2>", "</h2><p>one line</p><div style='break-before: page'></div>", 1)
 
 
+@pytest.mark.slow
 def test_strict_layout_refuses_a_thin_page_and_writes_nothing(tmp_path, monkeypatch, design_file, zhu_data,
                                                               drawn):
     design = loads_design(design_file.read_text(encoding="utf-8"), where=str(design_file))
@@ -592,6 +593,7 @@ def test_strict_layout_refuses_a_thin_page_and_writes_nothing(tmp_path, monkeypa
     assert any("report page" in r.getMessage() and "inside a section" in r.getMessage() for r in records)
 
 
+@pytest.mark.slow
 def test_report_command_strict_layout_exits_1(tmp_path, monkeypatch, capsys, design_file, zhu_data, drawn):
     import fpcontrol.report as report_pkg
     from fpcontrol.cli import main

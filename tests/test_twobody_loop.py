@@ -106,6 +106,7 @@ def test_a_very_heavy_target_flies_the_fixed_plane_loop():
     assert np.max(np.abs(free.dx - fixed.dx) / scale) < 1e-6
 
 
+@pytest.mark.slow
 def test_a_broken_free_target_design_fails_the_gate(tmp_path):
     # thrusters, wheels and coils a hundred times weaker: saturated, the LQR cannot damp the
     # release (with ten times weaker thrusters alone the coils and wheels still hold it)

@@ -53,6 +53,7 @@ def _insert_maneuver_table(text, table):
 
 
 # ---------------------------------------------------------------------------- the manoeuvre
+@pytest.mark.slow
 def test_a_maneuver_that_misses_its_requirements_fails_check(tmp_path, capsys):
     """Issue 11 defect 1: the manoeuvre was flown and never judged. Now a gap below the
     required minimum fails check, with its own JUnit testcases."""
@@ -71,6 +72,7 @@ def test_a_maneuver_that_misses_its_requirements_fails_check(tmp_path, capsys):
     assert re.search(r"maneuver\.min_gap_mm\s+\S+\s+>= 10\.5\s+mm\s+FAIL", out)
 
 
+@pytest.mark.slow
 def test_a_flown_maneuver_without_requirements_is_not_judged(tmp_path, capsys):
     path = _variant(tmp_path, "unjudged_maneuver", TEXT + MANEUVER)
     code, root = _check(path, tmp_path)
@@ -162,6 +164,7 @@ def test_max_effort_is_judged_on_the_unclipped_command():
 
 
 # ---------------------------------------------------------------------------- envelope
+@pytest.mark.slow
 def test_envelope_fraction_of_every_linear_run_and_its_requirement(tmp_path):
     """Issue 11 defect 4: the validity envelope was never held against a run. The nominal
     run (and every Monte Carlo run) reports its largest excursion per axis over the 5 %
@@ -200,6 +203,7 @@ def test_envelope_requirement_refused_for_the_nmpc():
 
 
 # ---------------------------------------------------------------------------- neutral verdict
+@pytest.mark.slow
 def test_no_requirements_is_neutral_and_fails_check_unless_allowed(tmp_path, capsys):
     """Issue 11 defect 3: a design without [requirements] got a green 'PASS: 3 of 3'."""
     text = TEXT.split("# Closed-loop verification")[0]
@@ -216,6 +220,7 @@ def test_no_requirements_is_neutral_and_fails_check_unless_allowed(tmp_path, cap
     assert "NOT JUDGED: no requirements declared" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_check_writes_junit_only_when_asked(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["check", str(TABLE1), "--no-monte-carlo"]) == 0
@@ -239,6 +244,7 @@ def test_one_formatter_and_sentences():
     assert ok.sentence == "settling_time_s passed: measured 0.1 s, required at most 0.2 s."
 
 
+@pytest.mark.slow
 def test_cli_table_shows_no_unit_for_dimensionless_values(tmp_path, capsys):
     from fpcontrol.design import load_design
     from fpcontrol.verify.gate import format_table, verify_design
