@@ -26,6 +26,7 @@ def test_readme_output_feedback_example_runs(monkeypatch, capsys):
     text = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, re.S)
     block = next(b for b in blocks if "estimator=cs.kalman" in b)
+    assert len(block.strip().splitlines()) <= 5  # issue 16: a five-line output-feedback example
     monkeypatch.chdir(ROOT)
     exec(compile(block, "README.md", "exec"), {})
     alpha = float(re.findall(r"disk margin (\d+\.\d+)", capsys.readouterr().out)[-1])
