@@ -179,6 +179,18 @@ def test_check_stabilizable_message_suggests_actuator_and_drop():
         check_stabilizable(A, np.zeros((2, 1)), ["theta_z", "omega_z"], ["fx"], where="f.toml")
 
 
+def test_check_stabilizable_does_not_suggest_an_actuator_the_design_has():
+    """make fuzz: a torque input tz whose column does not reach theta_z (a zero limit, a
+    geometry without lever arm) got the hint 'add a torque actuator about z'."""
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    with pytest.raises(SynthesisError) as e:
+        check_stabilizable(A, np.zeros((2, 2)), ["theta_z", "omega_z"], ["fx", "tz"], where="f.toml")
+    msg = str(e.value)
+    assert "torque actuator about z" not in msg and "an actuator that moves these states" in msg, msg
+    with pytest.raises(SynthesisError, match="torque actuator about z"):  # tx does not count for z
+        check_stabilizable(A, np.zeros((2, 2)), ["theta_z", "omega_z"], ["fx", "chaser_tx"], where="f.toml")
+
+
 def test_check_stabilizable_message_stays_short_with_many_inputs_and_modes():
     """make fuzz (seed 20, case 540): a free target with four coils listed ten inputs and
     the message reached 300 characters. Twelve free states, twelve long input names: one

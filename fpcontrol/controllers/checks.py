@@ -244,7 +244,10 @@ def unobservable_modes(
                                 input_scale=so, all_modes=all_modes)
 
 
-def _actuator_hint(states: tuple[str, ...]) -> str:
+def _actuator_hint(states: tuple[str, ...], inputs=()) -> str:
+    """The actuators to add for these states, leaving out those the design already has (an
+    input ``tz`` or ``chaser_tz`` that does not reach the mode is not helped by another)."""
+    have = {str(u).rsplit("_", 1)[-1] for u in inputs}
     hints = []
     for s in states:
         split = _split(s)
@@ -253,10 +256,10 @@ def _actuator_hint(states: tuple[str, ...]) -> str:
         base = split[1]
         axis = base[-1]
         if base.startswith(("theta_", "omega_")):
-            h = f"a torque actuator about {axis} ([actuators] torque_limit_N_m)"
+            name, h = f"t{axis}", f"a torque actuator about {axis} ([actuators] torque_limit_N_m)"
         else:
-            h = f"a force actuator along {axis} ([actuators] force_limit_N)"
-        if h not in hints:
+            name, h = f"f{axis}", f"a force actuator along {axis} ([actuators] force_limit_N)"
+        if name not in have and h not in hints:
             hints.append(h)
     return " or ".join(hints) if hints else "an actuator that moves these states"
 
@@ -295,7 +298,7 @@ def check_stabilizable(
     what = _modes_text(modes, discrete)
     inputs = _some(list(input_names), 6) if len(input_names) else "no inputs"
     drop = _some([f'"{s}"' for s in states], 4, more=", ...")
-    hints = _actuator_hint(states).split(" or ")
+    hints = _actuator_hint(states, input_names).split(" or ")
     hint = hints[0] + (f" (or {len(hints) - 1} more actuators)" if len(hints) > 1 else "")
     raise SynthesisError(
         f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not controllable with inputs "
