@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import pypdf
 import pytest
-
 from conftest import DESIGNS
+
 from fpcontrol.cli import main
 
 pytestmark = pytest.mark.slow
