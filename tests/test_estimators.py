@@ -234,6 +234,66 @@ def test_estimate_and_equilibrium_jacobians_agree_near_the_equilibrium(cubesat):
     assert np.abs(out["estimate"][0:3] - out["equilibrium"][0:3]).max() < 0.02 * 3e-4 + 2e-6
 
 
+def _fly_ekf_open_loop(d, cs, fast, runs=4, samples=40):
+    """The EKF (relinearized at its estimate) on a fixed record: truth off the equilibrium
+    under a varying input, sensors with drawn biases, dropouts and the pose latency."""
+    from fpcontrol.plant.backends import NUMPY
+
+    model = cs.estimator
+    eq = cs.plant.equilibrium
+    itf = d.interface
+    rng = np.random.default_rng(11)
+    std = np.sqrt(model.P0[:12])
+    X = np.array([state_from_deviation(rng.standard_normal(12) * std, eq) for _ in range(runs)])
+    sim = SensorSimulator(model.suite, model.sample_time, [np.random.default_rng(i) for i in range(runs)],
+                          draw_biases=True)
+    ekf = MultiplicativeEKF(model, fast=fast)
+    ekf.reset(runs)
+    u_eq = np.asarray(eq.inputs, dtype=float)
+    h = model.sample_time
+    up = np.zeros((runs, u_eq.size))
+    est, sig = [], []
+    for k in range(samples):
+        u = 1e-3 * np.sin(0.1 * k + np.arange(runs)[:, None] + np.arange(u_eq.size)[None])
+        ekf.update(sim.sample(k, X, up + u_eq, itf), up)
+        est.append(ekf.estimate()[1])
+        sig.append(np.sqrt(np.diagonal(ekf.covariance(), axis1=1, axis2=2)[:, :12]))
+        ekf.predict(u)
+        Uc = tuple((u + u_eq).T)
+
+        def f(Z, Uc=Uc):
+            return np.stack(itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
+        k1 = f(X)
+        k2 = f(X + h / 2 * k1)
+        k3 = f(X + h / 2 * k2)
+        k4 = f(X + h * k3)
+        X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+        up = u
+    return np.array(est), np.array(sig), ekf
+
+
+def test_fast_ekf_equals_the_reference_path_to_round_off(cubesat):
+    """The batched, compiled EKF (the default) and the reference path (one interpreted
+    CasADi step and one closed-form field Jacobian per run, einsum algebra) give the same
+    estimates and covariances over a run with pose updates through their clones."""
+    d, cs = cubesat
+    ref, sig, _ = _fly_ekf_open_loop(d, cs, fast=False)
+    fast, sig_f, ekf = _fly_ekf_open_loop(d, cs, fast=True)
+    assert ekf._step is not None and ekf._fields  # the fast path ran
+    # round-off, amplified by the update's cancellation (a posterior 50x tighter than the
+    # prior: 1e-16 in the products becomes ~1e-11 of the correction) and by the AD-versus-
+    # closed-form field Jacobians (equal to 1e-10 relative, tests/test_sensors.py): the
+    # estimates agree to 1e-8 of their own standard deviation and 1e-10 of their excursion
+    # (measured: 2e-10 and 5e-12; the standard deviations to 2e-12)
+    gap = np.abs(fast - ref)
+    assert (gap / sig).max() < 1e-8, (gap / sig).max()
+    assert (gap.max(axis=(0, 1)) / np.abs(ref - ref[:1]).max(axis=(0, 1))).max() < 1e-10
+    np.testing.assert_allclose(sig_f, sig, rtol=1e-10, atol=0)
+    # and the difference is round-off, not a different filter: the estimates moved by far more
+    assert (np.abs(ref[-1] - ref[0]) / sig[-1]).max() > 1.0
+
+
 def test_steady_state_kf_refuses_to_fail_silently():
     """A filter whose sensors see nothing of a mode cannot be built: the Riccati solve of an
     undetectable pair is refused with the design's name, not returned."""
@@ -244,6 +304,7 @@ def test_steady_state_kf_refuses_to_fail_silently():
         steady_state_kf(model, where="probe")
 
 
+@pytest.mark.slow
 def test_output_feedback_gate_fails_on_the_lqg_margin_and_the_estimation_error(tmp_path):
     """A verdict can fail: the same cubesat asked for a 0.6 disk margin (its full-state loop
     has 0.95, its LQG loop 0.53) and a 1 um / 0.001 deg estimate exits 1, and the JUnit file
@@ -311,3 +372,67 @@ def test_the_loop_closes_once_every_sensor_has_delivered(cubesat):
     assert np.all(u[:ready] == 0.0)
     assert np.all(u[ready:ready + 10].max(axis=1) > 1e-3)  # the law acts (mN) once acquired
     assert r.metrics.estimation_ready_s == pytest.approx(ready * d.sample_time)
+
+
+def test_linear_mpc_on_the_ekf_holds_the_equilibrium(cubesat):
+    """Output feedback with the linear MPC: released 0.05 mm and 0.05 deg off the
+    equilibrium, the MPC flown on the EKF's estimate (sensors with noise, the pose latency)
+    holds the chaser within the design's steady-state requirements once the loop has closed,
+    without fallbacks or solver failures."""
+    from fpcontrol.controllers.mpc import build_mpc
+    from fpcontrol.verify.closedloop import (
+        Scenario,
+        deviation_from_state,
+        loop_equilibrium,
+        simulate_closed_loop,
+    )
+
+    d, cs = cubesat
+    mpc = build_mpc(cs.plant, d.control.mpc, cs.weights, interface=d.interface,
+                    fallback_gain=cs["dlqr"].K, input_limits=d.interface.input_limits)
+    eq = loop_equilibrium(cs.plant)
+    x0 = state_from_deviation(np.r_[5e-5, -5e-5, 0, np.zeros(3), np.radians(0.05), 0, 0, np.zeros(3)], eq)
+    r = simulate_closed_loop(d.model, cs.plant, mpc,
+                             Scenario(duration=0.3, x0=x0, reference=np.zeros(12), delay_samples=1),
+                             integrator="rk4", estimator=cs.estimator)
+    m = r.metrics
+    assert not m.lost_pinning and m.fallbacks == 0 and m.solver_failures == 0
+    req = d.requirements.thresholds
+    dx = deviation_from_state(r.x, eq)
+    after = r.t >= m.estimation_ready_s
+    # the requirement's steady-state bounds hold at every sample once the loop has closed
+    assert np.abs(dx[after, 0:3]).max() * 1e3 < req["max_steady_state_error_mm"]
+    assert np.degrees(np.abs(dx[after, 6:9]).max()) < req["max_steady_state_attitude_error_deg"]
+    # and the controller did act on the estimate (not a silent zero input)
+    assert np.isfinite(m.estimation_error_mm) and m.max_effort_pct > 0
+
+
+def test_ekf_model_functions_without_a_compiler_fall_back_to_the_interpreted_map(cubesat, monkeypatch):
+    """Without a working C compiler the batched model functions stay interpreted (mapped over
+    the batch), say so, and give the compiled twin's numbers."""
+    from fpcontrol.controllers import _jit
+    from fpcontrol.controllers.estimators import _Batched, _error_functions
+
+    _, cs = cubesat
+    model = cs.estimator
+    fun = _error_functions(model.interface, model.sample_time, 6)
+    shapes = [(13, 1), (6, 18)]
+    fast = _Batched(fun, shapes)
+
+    def broken(*a, **k):
+        raise _jit.JITError("no C compiler (test)")
+    monkeypatch.setattr(_jit, "compile_function", broken)
+    slow = _Batched(fun, shapes)
+    assert slow.status.startswith("interpreted") and "no C compiler (test)" in slow.status
+    eq = cs.plant.equilibrium
+    rng = np.random.default_rng(2)
+    X = np.array([state_from_deviation(rng.standard_normal(12) * 1e-3, eq) for _ in range(3)])
+    U = np.tile(eq.inputs, (3, 1)) + 1e-3 * rng.standard_normal((3, len(eq.inputs)))
+    D = 1e-4 * rng.standard_normal((3, 6))
+    for a, b, (r, c) in zip(fast(X, U, D), slow(X, U, D), shapes, strict=True):
+        assert a.shape == b.shape == ((3, r) if c == 1 else (3, r, c))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14 * np.abs(b).max())  # same arithmetic
+    # one run against the plain call of the Function
+    xn, J = fun(X[1], U[1], D[1])
+    np.testing.assert_allclose(slow(X, U, D)[1][1], np.asarray(J), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(slow(X, U, D)[0][1], np.asarray(xn).ravel(), rtol=1e-14, atol=0)
