@@ -30,7 +30,7 @@ lint: $(STAMP)
 	$(PY) -m ruff check fpcontrol tests benchmarks designs docs/examples _build_designs.py
 
 # `make test`: lint and the suite without the end-to-end tests marked `slow` (whole gates over
-# every shipped design, C builds of every controller, executed notebooks, full reports; about
+# every shipped design, C builds of every controller, every shipped report; about
 # 10 minutes on 2 cores). `make test-slow` runs those; `make test-all` both. CI runs both.
 test: $(STAMP) $(SOURCES)/.fetched lint
 	$(PY) -m pytest -q -m "not slow"

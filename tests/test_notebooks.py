@@ -12,8 +12,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
-# end-to-end: `make test-slow` (CI runs it after `make test`)
-pytestmark = pytest.mark.slow
+# the notebooks run in `make test` (issue 19: they cannot rot): about 100 s on 2 cores
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
 BOOKS = sorted(EXAMPLES.glob("*.ipynb"))
