@@ -123,6 +123,7 @@ def test_no_certified_state_reaches_contact_or_escape_in_10000_runs(table1, cert
     assert abs(t.max_energy_rise) < 1e-3
 
 
+@pytest.mark.slow
 def test_just_outside_the_certificate_the_well_is_left(table1, cert):
     """The control case: at rest 1 mm beyond the certified offset toward the superconductor
     the magnet is thrown out of the well within 0.1 s, so the test above can see a loss."""

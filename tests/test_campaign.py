@@ -194,6 +194,7 @@ def _stop(proc):
             proc.wait(10)
 
 
+@pytest.mark.slow
 def test_sigint_keeps_finished_chunks_and_resumes_to_the_same_numbers(short_design, tmp_path, capsys):
     store = tmp_path / "s"
     # 120 chunks of 5 runs: ~10 s of Monte Carlo, so the signal lands inside it however fast
