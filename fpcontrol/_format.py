@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-__all__ = ["fmt", "quantity", "unit_text", "DIMENSIONLESS"]
+__all__ = ["fmt", "fmt_measured", "quantity", "unit_text", "DIMENSIONLESS"]
 
 #: Unit strings that mean "dimensionless": shown without a unit.
 DIMENSIONLESS = ("1", "", "-", "—")
@@ -65,13 +65,38 @@ def fmt(value, digits: int = 4, *, typographic: bool = False) -> str:
     return text.replace("-", "−") if typographic else text
 
 
+def fmt_measured(measured, threshold, digits: int = 4, *, typographic: bool = False) -> str:
+    """A measured value shown beside its threshold: with as many more digits (up to 12) as it
+    takes for the two not to read the same when they differ.
+
+    A spectral radius of 0.9999994 against a bound of 1 reads ``0.9999994``, not ``1``: a
+    verdict table where a passing value looks equal to its limit (or a failing one looks
+    inside it) is a verdict a reviewer cannot check.
+    """
+    text = fmt(measured, digits, typographic=typographic)
+    try:
+        m, th = float(measured), float(threshold)
+    except (TypeError, ValueError):
+        return text
+    if not (math.isfinite(m) and math.isfinite(th)) or m == th:
+        return text
+    shown = fmt(th, digits, typographic=typographic)
+    d = digits
+    while text == shown and d < 12:
+        d += 1
+        text = fmt(measured, d, typographic=typographic)
+    return text
+
+
 def unit_text(unit: str) -> str:
     """The unit as shown after a number: empty for a dimensionless one."""
     return "" if unit in DIMENSIONLESS else unit
 
 
-def quantity(value, unit: str, digits: int = 4, *, typographic: bool = False) -> str:
-    """``fmt(value)`` followed by its unit (none for a dimensionless value)."""
+def quantity(value, unit: str, digits: int = 4, *, typographic: bool = False, against=None) -> str:
+    """``fmt(value)`` followed by its unit (none for a dimensionless value); with ``against``
+    (a threshold) the value is shown by :func:`fmt_measured`."""
     u = unit_text(unit)
-    text = fmt(value, digits, typographic=typographic)
+    text = (fmt(value, digits, typographic=typographic) if against is None else
+            fmt_measured(value, against, digits, typographic=typographic))
     return f"{text} {u}" if u else text

@@ -29,8 +29,13 @@ def test_every_design_passes_check(tmp_path):
     for s in suites:
         names = [c.get("name") for c in s.findall("testcase")]
         assert "pinning" in names and "closed_loop_stable[discrete]" in names
-        assert "min_disk_margin[discrete]" in names and "min_pass_rate_pct" in names
-        assert "min_damping_ratio[discrete]" in names and "max_saturation_pct" in names
+        # the margins gated are those of the loop that flies: the cubesat's dlqr on its EKF
+        # (issue 16), the full-state loop elsewhere
+        form = "output" if s.get("name") == "cubesat_docking" else "discrete"
+        assert f"min_disk_margin[{form}]" in names and "min_pass_rate_pct" in names
+        assert f"min_damping_ratio[{form}]" in names and "max_saturation_pct" in names
+        if form == "output":
+            assert "closed_loop_stable[output]" in names and "min_disk_margin[discrete]" not in names
         assert not s.findall("testcase/failure")
         # the manoeuvre is judged, in its own testcases (the free target's MPC approach too)
         if s.get("name") in ("cubesat_docking", "cubesat_free_target"):

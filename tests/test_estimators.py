@@ -75,10 +75,7 @@ def test_removing_the_pose_sensor_fails_the_design_with_the_modes_named(tmp_path
     start = text.index("[[sensors]]\nname = \"pose\"")
     end = text.index("[[sensors]]", start + 5)
     bad = tmp_path / "no_pose.toml"
-    noise = ("position_noise_mm = 0.005\nvelocity_noise_mm_s = 0.05\nattitude_noise_deg = 0.005\n"
-             "rate_noise_deg_s = 0.02\n")  # state feedback's noise: the sensors' flies instead
-    assert 'feedback = "state"' in text and noise in text
-    text = text.replace('feedback = "state"', 'feedback = "output"').replace(noise, "")
+    assert 'feedback = "output"' in text  # the shipped gate flies the estimator
     bad.write_text(text[:start] + text[end:])
     r = subprocess.run([sys.executable, "-m", "fpcontrol.cli", "check", str(bad), "--no-monte-carlo", "-q"],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
@@ -314,10 +311,8 @@ def test_output_feedback_gate_fails_on_the_lqg_margin_and_the_estimation_error(t
     from fpcontrol.cli import main
 
     text = CUBESAT.read_text()
-    noise = ("position_noise_mm = 0.005\nvelocity_noise_mm_s = 0.05\nattitude_noise_deg = 0.005\n"
-             "rate_noise_deg_s = 0.02\n")  # state feedback's noise: the sensors' flies instead
-    for old, new in (('feedback = "state"', 'feedback = "output"'), (noise, ""),
-                     ("min_disk_margin = 0.5", "min_disk_margin = 0.6\nmax_estimation_error_mm = 0.001\n"
+    assert 'feedback = "output"' in text  # the shipped gate is the output-feedback one
+    for old, new in (("min_disk_margin = 0.5", "min_disk_margin = 0.6\nmax_estimation_error_mm = 0.001\n"
                       "max_estimation_error_deg = 0.001")):
         assert old in text, old
         text = text.replace(old, new, 1)

@@ -677,7 +677,7 @@ def test_estimation_section_from_a_short_output_feedback_run(zhu_data):
     """§7.4 of a design with sensors flown on its EKF: the sensor table, the filter, the
     observability result, the full-state and LQG margins side by side and the estimation
     errors of the nominal run and the Monte Carlo, every number taken from the runs (a 0.3 s
-    nominal run and a two-run batch of the cubesat, feedback = "output")."""
+    nominal run and a two-run batch of the shipped cubesat, which gates output feedback)."""
     import types
 
     from fpcontrol.controllers import synthesize
@@ -689,10 +689,8 @@ def test_estimation_section_from_a_short_output_feedback_run(zhu_data):
 
     path = ROOT / "designs" / "cubesat_docking.toml"
     text = path.read_text(encoding="utf-8")
-    noise = ("position_noise_mm = 0.005\nvelocity_noise_mm_s = 0.05\nattitude_noise_deg = 0.005\n"
-             "rate_noise_deg_s = 0.02\n")
-    for old, new in (('feedback = "state"', 'feedback = "output"'), (noise, ""),
-                     ("min_disk_margin = 0.5", "min_disk_margin = 0.5\nmax_estimation_error_mm = 0.25")):
+    assert 'feedback = "output"' in text  # the shipped design: its gate flies the EKF
+    for old, new in (("min_disk_margin = 0.5", "min_disk_margin = 0.5\nmax_estimation_error_mm = 0.25"),):
         assert old in text, old
         text = text.replace(old, new, 1)
     d = loads_design(text, where="cubesat_output.toml")

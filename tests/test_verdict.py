@@ -244,6 +244,26 @@ def test_one_formatter_and_sentences():
     assert ok.sentence == "settling_time_s passed: measured 0.1 s, required at most 0.2 s."
 
 
+def test_a_measured_value_never_reads_the_same_as_its_threshold():
+    """A spectral radius of 0.9999994 against the bound 1 read ``1 <= 1 PASS`` in the cubesat's
+    output-feedback gate (a slow bias mode of the steady-state filter): the table, the JUnit
+    sentence and the report show the digits that tell the two apart."""
+    from fpcontrol._format import fmt_measured
+    from fpcontrol.verify.gate import Verdict, format_table
+    from fpcontrol.verify.requirements import RequirementResult
+
+    assert fmt_measured(0.9999993639622572, 1.0) == "0.999999"
+    assert fmt_measured(1.0000001, 1.0) == "1.0000001"  # a failing value just over the limit
+    assert fmt_measured(0.5318, 0.5) == "0.5318" and fmt_measured(25.0, 25.0) == "25"
+    assert fmt_measured(float("nan"), 1.0) == "nan"
+    r = RequirementResult(name="closed_loop_stable[output]", measured=0.9999993639622572, threshold=1.0,
+                          unit="1", comparison="max", passed=True, detail="spectral radius")
+    assert r.text == "0.999999 <= 1" and "measured 0.999999, required at most 1" in r.sentence
+    v = Verdict(design="d", source="d.toml", controller="dlqr")
+    v.results.append(r)
+    row = next(ln for ln in format_table(v).splitlines() if "closed_loop_stable" in ln)
+    assert re.search(r"closed_loop_stable\[output\]\s+0\.999999\s+<= 1\s", row), row
+
 @pytest.mark.slow
 def test_cli_table_shows_no_unit_for_dimensionless_values(tmp_path, capsys):
     from fpcontrol.design import load_design

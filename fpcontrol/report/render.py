@@ -32,7 +32,7 @@ from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescap
 
 from .. import _checks
 from .._files import staged_directory
-from .._format import fmt
+from .._format import fmt, fmt_measured
 from .._progress import LOGGER, stage
 from ..errors import ReportError, ReportLayoutError, SystemDependencyError
 from ..plant.states import LINEAR_STATE_UNIT
@@ -89,6 +89,11 @@ def probe_pdf_renderer() -> None:
 def _num(value, digits: int = 4) -> str:
     """A number for the report: the shared formatter, typographic (``−``, ``∞``, ``—``)."""
     return fmt(value, digits, typographic=True)
+
+
+def _measured(result) -> str:
+    """A requirement's measured value, with the digits that tell it from its threshold."""
+    return fmt_measured(result.measured, result.threshold, typographic=True)
 
 
 def _vec(values, digits: int = 4, scale: float = 1.0) -> str:
@@ -205,6 +210,7 @@ def _environment() -> Environment:
         lstrip_blocks=True,
     )
     env.filters["num"] = _num
+    env.filters["measured"] = _measured
     env.filters["vec"] = _vec
     env.filters["chop"] = _chop
     env.filters["absmax"] = _absmax

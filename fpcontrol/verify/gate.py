@@ -28,6 +28,7 @@ excursion per axis as a fraction of the linear model's 5 % validity bound
 from __future__ import annotations
 
 import dataclasses
+import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .._display import Display, displayed
-from .._format import fmt, unit_text
+from .._format import fmt, fmt_measured, unit_text
 from .._progress import Steps, stage
 from ..design.requirements import BASIN_KEYS, ROBUST_KEYS, Requirements, Uncertainty
 from ..errors import DesignError
@@ -438,7 +439,8 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
         verdict.results.append(RequirementResult(
             name=f"closed_loop_stable[{m.form}]", measured=m.spectral_abscissa,
             threshold=1.0 if disc else 0.0, unit="1" if disc else "1/s", comparison="max",
-            passed=m.stable, detail=f"{what} of {loop} with {req.delay_samples} sample(s) delay"))
+            passed=m.stable, detail=f"{what} of {loop} with {req.delay_samples} sample(s) delay"
+            + _slowest_mode(m.spectral_abscissa, disc, m.sample_time)))
     # the margin requirements judge the loop that flies: with output feedback the LQG loop
     # (the state-feedback margins are reported beside it, not gated)
     gated = {k: v for k, v in verdict.margins.items() if (k == "output") == output}
@@ -591,6 +593,20 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
                                 integrator="dop853", estimator=est, progress=progress, **band)
 
 
+def _slowest_mode(abscissa: float, discrete: bool, dt) -> str:
+    """``"; slowest mode's time constant ..."`` for a stable loop (the spectral radius of a
+    slow filter mode reads 0.9999994: its time constant says what it means)."""
+    if discrete:
+        if not (0.0 < abscissa < 1.0) or not dt:
+            return ""
+        tau = -float(dt) / math.log(abscissa)
+    else:
+        if not abscissa < 0.0:
+            return ""
+        tau = -1.0 / abscissa
+    return f"; slowest mode's time constant {fmt(tau, 3)} s" if math.isfinite(tau) else ""
+
+
 def format_table(verdict: Verdict) -> str:
     """A plain-text table: requirement, measured, threshold, unit, verdict, detail.
 
@@ -611,7 +627,7 @@ def format_table(verdict: Verdict) -> str:
         elif r.name == "capture.captured":
             measured, threshold = ("captured" if r.passed else "not captured"), "captured"
         else:
-            measured, threshold = fmt(r.measured), f"{op} {fmt(r.threshold)}"
+            measured, threshold = fmt_measured(r.measured, r.threshold), f"{op} {fmt(r.threshold)}"
         rows.append((r.name, measured, threshold, unit_text(r.unit), "PASS" if r.passed else "FAIL",
                      r.detail))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]

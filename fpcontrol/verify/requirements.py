@@ -62,7 +62,8 @@ class RequirementResult:
     def text(self) -> str:
         """``measured op threshold`` with units (none for a dimensionless value)."""
         op = "<=" if self.comparison == "max" else ">="
-        return f"{quantity(self.measured, self.unit)} {op} {quantity(self.threshold, self.unit)}"
+        shown = quantity(self.measured, self.unit, against=self.threshold)
+        return f"{shown} {op} {quantity(self.threshold, self.unit)}"
 
     @property
     def sentence(self) -> str:
@@ -72,7 +73,8 @@ class RequirementResult:
             return head + (self.detail or ("held" if self.passed else "lost")) + "."
         need = "at most" if self.comparison == "max" else "at least"
         out = (f"{self.name} {'passed' if self.passed else 'failed'}: measured "
-               f"{quantity(self.measured, self.unit)}, required {need} {quantity(self.threshold, self.unit)}")
+               f"{quantity(self.measured, self.unit, against=self.threshold)}, required {need} "
+               f"{quantity(self.threshold, self.unit)}")
         return out + (f" ({self.detail})." if self.detail else ".")
 
 
