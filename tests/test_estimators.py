@@ -313,7 +313,7 @@ def test_output_feedback_gate_fails_on_the_lqg_margin_and_the_estimation_error(t
     text = CUBESAT.read_text()
     assert 'feedback = "output"' in text  # the shipped gate is the output-feedback one
     for old, new in (("min_disk_margin = 0.5", "min_disk_margin = 0.6\nmax_estimation_error_mm = 0.001\n"
-                      "max_estimation_error_deg = 0.001")):
+                      "max_estimation_error_deg = 0.001"),):
         assert old in text, old
         text = text.replace(old, new, 1)
     bad = tmp_path / "tight.toml"
@@ -431,3 +431,80 @@ def test_ekf_model_functions_without_a_compiler_fall_back_to_the_interpreted_map
     xn, J = fun(X[1], U[1], D[1])
     np.testing.assert_allclose(slow(X, U, D)[1][1], np.asarray(J), rtol=1e-12, atol=0)
     np.testing.assert_allclose(slow(X, U, D)[0][1], np.asarray(xn).ravel(), rtol=1e-14, atol=0)
+
+
+def test_the_filter_is_initialized_from_the_first_pose_fix(cubesat):
+    """Acquisition: released 10 mm out (the manoeuvre's start, 25x the linear envelope) with
+    the filter's prior at the equilibrium, the EKF uses no measurement until a valid pose
+    fix arrives, then starts from it, propagated over the 50 ms latency by the model. Run 1
+    loses its first fix (a dropout): it is initialized a pose period later. Before, the
+    Hall probes' innovations taken through the equilibrium linearization put 6 mm of error
+    into the estimate (mean NEES 1245 over the manoeuvre)."""
+    from fpcontrol.plant.backends import NUMPY
+    from fpcontrol.plant.sensors import Delivery
+
+    d, cs = cubesat
+    model = cs.estimator
+    itf = d.interface
+    eq = cs.plant.equilibrium
+    x0 = state_from_deviation(np.r_[2e-3, 0, 10e-3, np.zeros(9)], eq)
+    X = np.array([x0, x0])
+    sim = SensorSimulator(model.suite, model.sample_time, [np.random.default_rng(i) for i in range(2)])
+    ekf = MultiplicativeEKF(model)
+    ekf.reset(2)
+    assert ekf.pose_index == 0 and not ekf.acquired.any()
+    u0 = np.tile(np.asarray(eq.inputs, dtype=float), (2, 1))
+    h = model.sample_time
+    truth = []
+    for k in range(16):
+        deliveries = sim.sample(k, X, u0, itf)
+        if k == 5:  # run 1 loses the fix captured at 0
+            deliveries = [dataclasses.replace(dv, valid=np.array([True, False])) if dv.sensor == 0 else dv
+                          for dv in deliveries]
+            assert any(isinstance(dv, Delivery) and dv.sensor == 0 for dv in deliveries)
+        prior = ekf.X.copy()
+        ekf.update(deliveries, np.zeros((2, 6)))
+        truth.append(X.copy())
+        if k < 5:  # no solution yet: the measurements are not used, the estimate is the prior's
+            np.testing.assert_array_equal(ekf.X, prior)
+        if k == 5:
+            assert ekf.acquired.tolist() == [True, False] and ekf.acquired_at[0] == 5
+            np.testing.assert_array_equal(ekf.X[1], prior[1])
+            # run 0 from its fix: within 4 sigma of the pose noise (0.1 mm) of the truth now
+            assert np.linalg.norm(ekf.X[0, 0:3] - X[0, 0:3]) < 4 * 0.1e-3 * np.sqrt(3)
+            P = ekf.covariance()[0]
+            assert np.sqrt(P[2, 2]) == pytest.approx(0.1e-3, rel=0.2)  # the pose noise, grown over 50 ms
+        if k == 10:
+            assert ekf.acquired.all() and ekf.acquired_at.tolist() == [5, 10]
+            assert np.linalg.norm(ekf.X[1, 0:3] - X[1, 0:3]) < 4 * 0.1e-3 * np.sqrt(3)
+        ekf.predict(np.zeros((2, 6)))
+        Uc = tuple(u0.T)
+
+        def f(Z, Uc=Uc):
+            return np.stack(itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
+        k1 = f(X)
+        k2 = f(X + h / 2 * k1)
+        k3 = f(X + h / 2 * k2)
+        k4 = f(X + h * k3)
+        X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+    # the chaser fell 1 mm towards the pucks meanwhile: the estimates follow it
+    assert truth[0][0, 2] - X[0, 2] > 1e-3
+    assert np.abs(ekf.X[:, 0:3] - X[:, 0:3]).max() < 0.5e-3
+
+
+def test_without_acquisition_the_filter_updates_from_the_first_sample(cubesat):
+    """``acquire=False``: the EKF starts at its prior and folds in the gyro and the Hall
+    probes from sample 0 (the behaviour of a suite without a pose sensor)."""
+    d, cs = cubesat
+    model = cs.estimator
+    eq = cs.plant.equilibrium
+    X = state_from_deviation(np.r_[0, 0, 1e-3, np.zeros(9)], eq)[None]
+    sim = SensorSimulator(model.suite, model.sample_time, [np.random.default_rng(0)])
+    ekf = MultiplicativeEKF(model, acquire=False)
+    ekf.reset(1)
+    assert ekf.pose_index is None and ekf.acquired.all()
+    prior = ekf.X.copy()
+    ekf.update(sim.sample(0, X, np.asarray(eq.inputs, dtype=float)[None], d.interface), np.zeros((1, 6)))
+    # the Hall probes see the 1 mm offset at once (0.55 T/m: 0.55 mT against 10 uT of noise)
+    assert ekf.X[0, 2] - prior[0, 2] > 0.1e-3

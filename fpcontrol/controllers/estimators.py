@@ -54,6 +54,16 @@ and Jacobians) are CasADi Functions generated to C once per content and cached o
 (:mod:`fpcontrol.controllers._jit`), built once per process and model and evaluated row by
 row over the batch; without a C compiler they stay interpreted (mapped over the batch).
 ``MultiplicativeEKF(fast=False)`` keeps the reference path the tests hold them to.
+
+**Acquisition** (a suite with a pose sensor): each run's filter starts uninitialized and
+uses no measurement until the first valid pose fix arrives; it is then initialized from
+that fix (position and attitude as measured, velocity and rate at the prior's zero), the
+fix propagated over its latency by the nominal model at the equilibrium input (which the
+closed loop holds until then), the covariance the pose noise on position and attitude and
+the prior elsewhere, propagated alike. Without it a filter started at the equilibrium
+while the chaser is 10 mm out (the cubesat's manoeuvre) took the Hall probes' innovations
+through their equilibrium linearization: 6 mm of estimation error in the first second and
+a mean NEES of 1245 against 12. A suite without a pose sensor starts at the prior.
 """
 
 from __future__ import annotations
@@ -583,7 +593,7 @@ class MultiplicativeEKF:
     """
 
     def __init__(self, model: EstimatorModel, *, jacobians: str = "estimate", name: str = "ekf",
-                 fast: bool = True):
+                 fast: bool = True, acquire: bool = True):
         if jacobians not in JACOBIANS:
             raise SynthesisError(f"jacobians = {jacobians!r} must be one of {', '.join(JACOBIANS)}")
         self.model = model
@@ -605,6 +615,9 @@ class MultiplicativeEKF:
         self._fields: dict = {}
         self._field_last: dict = {}
         self.n_dist = 0 if model.dist is None else 6
+        #: the pose sensor that initializes each run (module notes: acquisition), or None
+        self.pose_index = next((i for i, s in enumerate(model.suite) if s.kind == "pose"), None) \
+            if acquire else None
         self.reset(1)
 
     # ------------------------------------------------------------------ state
@@ -628,6 +641,10 @@ class MultiplicativeEKF:
         self._field_last = {}
         self.k = 0
         self.nis: dict[int, list] = {}
+        #: per run: initialized (from the first pose fix, or from the start without a pose
+        #: sensor) and the sample it happened at (-1 before)
+        self.acquired = np.full(n, self.pose_index is None)
+        self.acquired_at = np.where(self.acquired, 0, -1)
 
     @property
     def n_error(self) -> int:
@@ -763,6 +780,17 @@ class MultiplicativeEKF:
         n = self.n_runs
         U = (np.zeros((n, self.itf.n_inputs)) if u_prev is None
              else np.asarray(u_prev, dtype=float).reshape(n, -1)) + self.u_eq
+        fixes = []
+        if not self.acquired.all():
+            # acquisition: runs not yet initialized use no measurement; a valid pose fix
+            # initializes them (after the others' updates)
+            import dataclasses
+
+            fixes = [d for d in deliveries if d.sensor == self.pose_index]
+            deliveries = [dataclasses.replace(d, valid=np.asarray(d.valid, dtype=bool) & self.acquired)
+                          for d in deliveries]
+        # a measurement no run may use carries nothing (its clone is dropped on schedule)
+        deliveries = [d for d in deliveries if np.any(d.valid)]
         now = [d for d in deliveries if self.model.suite[d.sensor].latency_samples == 0]
         late = [d for d in deliveries if self.model.suite[d.sensor].latency_samples > 0]
         if now:
@@ -772,8 +800,58 @@ class MultiplicativeEKF:
                      None)
             if c is not None:
                 self._update([d], U, clone=c)
+        for d in fixes:
+            self._acquire(d)
         self._expire()
         self._capture()
+
+    def _acquire(self, d) -> None:
+        """Initialize the runs without a solution from the pose fix ``d`` (module notes)."""
+        new = np.flatnonzero(~self.acquired & np.asarray(d.valid, dtype=bool))
+        if new.size == 0:
+            return
+        N = self.model.n
+        X = self.X[new].copy()
+        X[:, 0:3] = d.values[new, 0:3]
+        X[:, 3:6] = 0.0
+        q = np.asarray(d.values[new, 3:7], dtype=float)
+        X[:, 6:10] = q / np.linalg.norm(q, axis=1, keepdims=True)
+        X[:, 10:13] = 0.0
+        P = np.diag(self.model.P0 / self.s ** 2)
+        R = np.asarray(self.model.R[d.sensor], dtype=float)
+        for k, j in enumerate((0, 1, 2, 6, 7, 8)):
+            P[j, j] = R[k] / self.s[j] ** 2
+        # over the latency: the nominal model at the equilibrium input (held by the loop)
+        h = self.sample_time
+        Uc = tuple(np.tile(self.u_eq, (new.size, 1)).T)
+
+        def f(Z):
+            return np.stack(self.itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
+        for _ in range(self.k - d.captured):
+            k1 = f(X)
+            k2 = f(X + 0.5 * h * k1)
+            k3 = f(X + 0.5 * h * k2)
+            k4 = f(X + h * k3)
+            X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+            P = self.Phi_s @ P @ self.Phi_s.T + self.Q_s
+        # pending clones of these runs: as if captured now
+        Na = self.P.shape[1]
+        Pa = np.zeros((Na, Na))
+        Pa[:N, :N] = P
+        for j in range(len(self.clones)):
+            c = slice(N + 12 * j, N + 12 * (j + 1))
+            Pa[c, :N] = P[:12, :]
+            Pa[:N, c] = P[:, :12]
+            for i in range(len(self.clones)):
+                Pa[c, N + 12 * i:N + 12 * (i + 1)] = P[:12, :12]
+            self.clones[j]["X"][new] = X
+        self.X[new] = X
+        self.P[new] = 0.5 * (Pa + Pa.T)
+        self.bias[new] = 0.0
+        self.dist[new] = 0.0
+        self.acquired[new] = True
+        self.acquired_at[new] = self.k
 
     def _expire(self):
         for c in list(self.clones):

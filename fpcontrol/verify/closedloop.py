@@ -638,11 +638,15 @@ def _loop(setup: _LoopSetup, X0, noise_rngs, acc: MetricAccumulator, *, history:
         u_cmd, fb, failed = policy.step(dX, Xm, reference)
         u_cmd = np.asarray(u_cmd, dtype=float).reshape(n, m)
         unclipped = getattr(policy, "unclipped", None)
-        if observer is not None and k < observer.ready:
-            # acquisition: the loop closes once every sensor has delivered (the navigation
-            # solution is valid); until then the actuators hold the equilibrium inputs
-            u_cmd = np.zeros_like(u_cmd)
-            unclipped = None
+        if observer is not None:
+            # acquisition: a run's loop closes once every sensor has delivered and its filter
+            # holds a navigation solution; until then its actuators hold the equilibrium inputs
+            hold = ~observer.closed(k)
+            if hold.any():
+                u_cmd = np.where(hold[:, None], 0.0, u_cmd)
+                if unclipped is not None:
+                    unclipped = np.where(hold[:, None], 0.0,
+                                         np.asarray(unclipped, dtype=float).reshape(n, m))
         buf = np.roll(buf, 1, axis=0)
         buf[0] = u_cmd
         u_app = buf[delay]

@@ -7,14 +7,14 @@ at every sample the :class:`~fpcontrol.plant.sensors.SensorSimulator` captures f
 true state (of each run's own perturbed model) and delivers what its schedule, latency,
 dropouts and outages allow; the :class:`~fpcontrol.controllers.estimators.MultiplicativeEKF`
 updates with it; the controller is handed the estimate; the EKF then predicts over the
-sample with the input that is applied. Acquisition: the loop closes once every sensor has
-delivered (from sample :attr:`Observer.ready`, the longest latency); before it the estimate
-rests on the fast sensors alone (the Hall probes cannot tell an offset from their biases)
-and the actuators hold the equilibrium inputs.
+sample with the input that is applied. Acquisition: per run, the loop closes once every sensor has
+delivered (from sample :attr:`Observer.ready`, the longest latency) and the filter holds a
+navigation solution (with a pose sensor: initialized from its first valid fix, see
+:class:`~fpcontrol.controllers.estimators.MultiplicativeEKF`; a lost fix delays it by a pose
+period); until then the actuators hold the equilibrium inputs (:meth:`Observer.closed`).
 
-Judged per run (:class:`EstimationMetrics`): the largest position error ``|r̂ − r|`` (mm)
-and attitude error angle (deg) once every sensor has delivered its first measurement
-(from the sample of the longest latency on: before it the estimate is the prior), and the
+Judged per run (:class:`EstimationMetrics`), from the sample its loop closes on: the
+largest position error (mm) and attitude error angle (deg), and the mean
 normalized estimation error squared ``NEES = eᵀ P⁻¹ e`` of the 12 plant error states
 (position, velocity, attitude as the body-axis rotation from the estimate to the truth,
 rate), whose Monte Carlo average is held against its χ² bounds in the tests.
@@ -79,9 +79,10 @@ class EstimationMetrics:
     max_error_mm, max_error_deg : float
         Largest position (mm) and attitude (deg) errors from ``ready_s`` on.
     ready_s : float
-        When every sensor had delivered (the longest latency).
+        When the run's loop closed: every sensor had delivered (the longest latency) and
+        the filter held a solution (its first pose fix).
     mean_nees : float
-        Time average of the NEES (12 degrees of freedom expected).
+        Time average of the NEES from ``ready_s`` on (12 degrees of freedom expected).
     """
 
     max_error_mm: float
@@ -151,9 +152,15 @@ class Observer:
         self.keep = bool(history)
         self.ready = max((s.latency_samples for s in self.sim.suite), default=0)
 
+    def closed(self, k: int) -> np.ndarray:
+        """``(n,)`` bool: the runs whose loop is closed at sample ``k`` (every sensor has
+        delivered and the filter holds a solution); the others hold the equilibrium inputs."""
+        return self.ekf.acquired & (k >= self.ready)
+
     def reset(self, n: int) -> None:
         self.sim.reset()
         self.ekf.reset(n)
+        self.closed_at = np.full(n, -1)
         self.max_err = np.zeros(n)
         self.max_att = np.zeros(n)
         self.nees_sum = np.zeros(n)
@@ -187,13 +194,15 @@ class Observer:
         P = self.ekf.covariance()[:, :12, :12]
         v = nees(X, Xh, P)
         self.last_nees = v
-        if k >= self.ready:
+        on = a & self.closed(k)
+        self.closed_at = np.where(on & (self.closed_at < 0), k, self.closed_at)
+        if on.any():
             err = np.linalg.norm(X[:, 0:3] - Xh[:, 0:3], axis=1)
             att = attitude_error(X[:, 6:10], Xh[:, 6:10])
-            self.max_err = np.where(a, np.maximum(self.max_err, err), self.max_err)
-            self.max_att = np.where(a, np.maximum(self.max_att, att), self.max_att)
-        self.nees_sum += np.where(a, v, 0.0)
-        self.nees_count += a
+            self.max_err = np.where(on, np.maximum(self.max_err, err), self.max_err)
+            self.max_att = np.where(on, np.maximum(self.max_att, att), self.max_att)
+        self.nees_sum += np.where(on, v, 0.0)
+        self.nees_count += on
         if self.keep:
             e = np.concatenate([X[0, 0:6] - Xh[0, 0:6], small_rotation(X[0, 6:10], Xh[0, 6:10]),
                                 X[0, 10:13] - Xh[0, 10:13]])
@@ -212,7 +221,8 @@ class Observer:
             mean = self.nees_sum / self.nees_count
         return [EstimationMetrics(max_error_mm=float(self.max_err[i] * 1e3),
                                   max_error_deg=float(np.rad2deg(self.max_att[i])),
-                                  ready_s=float(self.ready * dt), mean_nees=float(mean[i]))
+                                  ready_s=float(max(self.closed_at[i], self.ready) * dt),
+                                  mean_nees=float(mean[i]))
                 for i in range(self.max_err.size)]
 
     def history(self, dt: float) -> EstimationHistory | None:

@@ -501,13 +501,12 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     elif man is not None:
         mreq = req.maneuver
         verdict.maneuver_controller = man.controller
-        # the manoeuvre flies on the true state even with output feedback: from its 10 mm
-        # start the EKF, started at the equilibrium, leaves the Hall probes' linear range and
-        # diverges (issue 16: acquisition of the initial estimate from the pose sensor is
-        # still to do); fly_maneuver(output_feedback=True) flies it on the EKF
+        # with output feedback the manoeuvre flies on the EKF too (initialized from the
+        # first pose fix: see MultiplicativeEKF's acquisition)
         with stage(f"manoeuvre ({man.controller}, {man.duration:g} s)"):
             verdict.maneuver = fly_maneuver(design, cs, delay_samples=req.delay_samples,
-                                            requirements=mreq, progress=Steps("manoeuvre"))
+                                            requirements=mreq, progress=Steps("manoeuvre"),
+                                            output_feedback=output)
         if mreq is None or not mreq.thresholds:
             verdict.unjudged.append("[control.maneuver] is flown but no [requirements.maneuver] "
                                     "thresholds judge it")
