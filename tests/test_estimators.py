@@ -508,3 +508,22 @@ def test_without_acquisition_the_filter_updates_from_the_first_sample(cubesat):
     ekf.update(sim.sample(0, X, np.asarray(eq.inputs, dtype=float)[None], d.interface), np.zeros((1, 6)))
     # the Hall probes see the 1 mm offset at once (0.55 T/m: 0.55 mT against 10 uT of noise)
     assert ekf.X[0, 2] - prior[0, 2] > 0.1e-3
+
+
+@pytest.mark.slow
+def test_output_feedback_gate_flies_the_manoeuvre_on_the_ekf():
+    """With feedback = "output" the manoeuvre (the NMPC from 10 mm out) flies on the EKF,
+    not on the true state: its result carries the estimation history, the estimate is
+    within a millimetre of the truth from the first pose fix on, and its requirements are
+    judged on that run (the shipped cubesat passes them)."""
+    from fpcontrol.verify.gate import verify_design
+
+    v = verify_design(load_design(CUBESAT), monte_carlo=False)
+    man = v.maneuver
+    assert man.estimation is not None and v.nominal.estimation is not None
+    m = man.metrics
+    assert 0.0 < m.estimation_error_mm < 1.0 and m.estimation_ready_s == pytest.approx(0.05)
+    assert 1.0 < m.mean_nees < 36.0  # 12 expected; 1245 when the filter started at the equilibrium
+    judged = {r.name: r for r in v.results if r.name.startswith("maneuver.")}
+    assert judged["maneuver.max_steady_state_error_mm"].measured == pytest.approx(m.steady_state_error_mm)
+    assert all(r.passed for r in judged.values()), [r.sentence for r in judged.values() if not r.passed]
