@@ -435,11 +435,11 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
                              input_scale=limits, state_scale=scales, estimator=kf)
         verdict.margins[m.form] = m
         what = "spectral radius" if disc else "largest real part"
-        loop = "the linear loop" if kf is None else "the linear loop with the steady-state Kalman filter"
+        loop = "linear loop" if kf is None else "LQG loop (steady-state Kalman filter)"
         verdict.results.append(RequirementResult(
             name=f"closed_loop_stable[{m.form}]", measured=m.spectral_abscissa,
             threshold=1.0 if disc else 0.0, unit="1" if disc else "1/s", comparison="max",
-            passed=m.stable, detail=f"{what} of {loop} with {req.delay_samples} sample(s) delay"
+            passed=m.stable, detail=f"{what}, {loop}, {req.delay_samples}-sample delay"
             + _slowest_mode(m.spectral_abscissa, disc, m.sample_time)))
     # the margin requirements judge the loop that flies: with output feedback the LQG loop
     # (the state-feedback margins are reported beside it, not gated)
@@ -593,7 +593,7 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
 
 
 def _slowest_mode(abscissa: float, discrete: bool, dt) -> str:
-    """``"; slowest mode's time constant ..."`` for a stable loop (the spectral radius of a
+    """``"; slowest time constant ... s"`` for a stable loop (the spectral radius of a
     slow filter mode reads 0.9999994: its time constant says what it means)."""
     if discrete:
         if not (0.0 < abscissa < 1.0) or not dt:
@@ -603,7 +603,7 @@ def _slowest_mode(abscissa: float, discrete: bool, dt) -> str:
         if not abscissa < 0.0:
             return ""
         tau = -1.0 / abscissa
-    return f"; slowest mode's time constant {fmt(tau, 3)} s" if math.isfinite(tau) else ""
+    return f"; slowest time constant {fmt(tau, 3)} s" if math.isfinite(tau) else ""
 
 
 def format_table(verdict: Verdict) -> str:
