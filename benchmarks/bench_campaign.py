@@ -11,8 +11,10 @@ Ours
     time is seconds per run over the run phase (cluster start excluded, reported apart).
 Peer
     The same campaign in-process (``scheduler="in-process"``): the engine's own baseline,
-    one core, no serialization. The ratio of the 2-worker row is ``in-process s/run over
-    2-worker s/run``; parallel efficiency = that ratio / 2.
+    one core (the compiled closed loop's numba pool pinned to one thread, as in each worker
+    process: ``fpcontrol.verify.campaign.WORKER_ENV``), no serialization. The in-process
+    throughput with numba on every core is kept in the rows too. The ratio of the 2-worker
+    row is ``in-process s/run over 2-worker s/run``; parallel efficiency = that ratio / 2.
 Engine overhead
     Per chunk on the 1-worker cluster: ``(run time - compute time in the worker) / chunks``,
     as a share of one chunk's compute (target < 5 % for 1000-run chunks).
@@ -39,7 +41,7 @@ from fpcontrol.verify.campaign import Campaign, CampaignOptions, run_campaign, t
 from fpcontrol.verify.montecarlo import run_monte_carlo
 
 DESIGN = Path(__file__).resolve().parents[1] / "designs" / "zhu2018_table1.toml"
-PEER = "the same campaign in-process (scheduler='in-process', one core)"
+PEER = "the same campaign in-process (scheduler='in-process', one core: numba pinned to 1 thread)"
 
 
 def _mc(design, cs, req, runs, chunk, scheduler, workers=None):
@@ -61,7 +63,17 @@ def run(quick: bool) -> list[dict]:
     chunk = 10 if quick else 1000
     if quick:
         req = dataclasses.replace(req, duration=0.05)
-    base = _mc(design, cs, req, runs, chunk, "in-process")
+    # the peer: in-process on one core. The compiled closed loop runs numba threads (all
+    # cores by default): pinned to one here, as each worker process is
+    import numba
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        base = _mc(design, cs, req, runs, chunk, "in-process")
+    finally:
+        numba.set_num_threads(threads)
+    default = _mc(design, cs, req, runs, chunk, "in-process")  # numba on every core
     one = _mc(design, cs, req, runs, chunk, "local", 1)
     two = _mc(design, cs, req, runs, chunk, "local", 2)
     b, c1, c2 = base.campaign, one.campaign, two.campaign
@@ -80,6 +92,8 @@ def run(quick: bool) -> list[dict]:
             work=runs, work_unit="runs", runs=runs, chunk_runs=chunk, workers=w,
             throughput_runs_per_s=runs / stats.run_s, in_process_runs_per_s=runs / b.run_s,
             parallel_efficiency=speedup / w, cluster_start_s=stats.startup_s,
+            in_process_numba_threads=threads,
+            in_process_all_threads_runs_per_s=runs / default.campaign.run_s,
             compute_s=stats.compute_s, run_s=stats.run_s,
             engine_overhead_per_chunk_s=over,
             engine_overhead_share_of_chunk=over / (stats.compute_s / stats.chunks),

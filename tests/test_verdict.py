@@ -194,6 +194,35 @@ def test_envelope_fraction_of_every_linear_run_and_its_requirement(tmp_path):
     assert "required at most 1 (axis z:" in msg and "5 % bound 0.131 mm" in msg
 
 
+def test_run_monte_carlo_called_directly_judges_the_envelope_as_the_gate_does():
+    """``fpcontrol.run_monte_carlo`` with the design's own ``[requirements]`` (not through the
+    gate) read every run's envelope fraction as inf and gave Table I a 0 % pass rate (seen in
+    the campaign benchmark). It now takes the bound from the design's validity envelope, as
+    the gate does: the same per-run values; a bound the runs leave still fails them."""
+    import dataclasses
+
+    from fpcontrol import run_monte_carlo, synthesize
+    from fpcontrol.design import loads_design
+    from fpcontrol.verify.gate import verify_design
+
+    d = loads_design(TEXT, where="t.toml")
+    cs = synthesize(d, mpc=False, nmpc=False)
+    req = dataclasses.replace(d.requirements, duration=0.1)
+    assert req.envelope_bound is None and "max_envelope_fraction" in req.time_domain
+    ref = cs.reference if req.reference is None else req.reference  # what the gate flies to
+    mc = run_monte_carlo(d, cs.plant, cs["dlqr"], req, d.uncertainty, runs=6, seed=3, reference=ref,
+                         progress=False)
+    env = mc.per_requirement["max_envelope_fraction"]
+    assert mc.pass_rate_pct == 100.0 and np.isfinite(env["worst"]) and 0.0 < env["worst"] < 1.0
+    v = verify_design(dataclasses.replace(d, requirements=req), runs=6, seed=3, maneuver=False)
+    assert v.monte_carlo.per_requirement["max_envelope_fraction"]["worst"] == pytest.approx(env["worst"],
+                                                                                            rel=1e-12)
+    tight = dataclasses.replace(req, thresholds={**req.thresholds, "max_envelope_fraction": 0.01})
+    bad = run_monte_carlo(d, cs.plant, cs["dlqr"], tight, d.uncertainty, runs=6, seed=3, reference=ref,
+                          progress=False)
+    assert bad.per_requirement["max_envelope_fraction"]["pass_rate_pct"] == 0.0 and bad.pass_rate_pct == 0.0
+
+
 def test_envelope_requirement_refused_for_the_nmpc():
     from fpcontrol.design import loads_design
     from fpcontrol.errors import DesignError

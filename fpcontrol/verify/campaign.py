@@ -85,6 +85,10 @@ IN_PROCESS_BELOW_S = 5.0
 CONNECT_TIMEOUT_S = 5.0
 #: Seconds to wait for a connected scheduler to have at least one worker.
 WORKER_WAIT_S = 30.0
+#: Environment of a LocalCluster's worker processes: one thread each for numba (the compiled
+#: closed loop's ``prange``) and the BLAS/OpenMP pools, read when the worker starts.
+WORKER_ENV = (("NUMBA_NUM_THREADS", "1"), ("OMP_NUM_THREADS", "1"), ("OPENBLAS_NUM_THREADS", "1"),
+              ("MKL_NUM_THREADS", "1"))
 #: ``format`` of the store's manifest.
 STORE_FORMAT = "fpcontrol-campaign/1"
 #: A larger ``manifest.json`` is not one this module wrote (its own are about 1 kB).
@@ -774,8 +778,12 @@ class _Cluster:
         if mode == "local":
             n = workers or _usable_cores()
             try:
+                # one thread per worker process, numba's and BLAS's pools included: the compiled
+                # closed loop runs numba threads, and n workers of 2 threads each on 2 cores
+                # oversubscribed them (2 workers ran at 1.21x one in-process campaign)
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            dashboard_address=":0", silence_logs=logging.ERROR)
+                                            dashboard_address=":0", silence_logs=logging.ERROR,
+                                            env=dict(WORKER_ENV))
             except Exception as e:  # noqa: BLE001 - one line for the user
                 raise CampaignError(f"cannot start a LocalCluster of {n} worker(s): {e}") from None
             self.client = Client(self.cluster, set_as_default=False)

@@ -49,7 +49,14 @@ from .closedloop import (
 )
 from .margins import loop_margins
 from .montecarlo import MonteCarloResult, run_monte_carlo
-from .requirements import RequirementResult, check_margins, check_metrics, envelope_fractions, judge
+from .requirements import (
+    RequirementResult,
+    check_margins,
+    check_metrics,
+    envelope_bound,
+    envelope_fractions,
+    judge,
+)
 
 __all__ = ["Verdict", "GateResult", "verify_design", "check_designs", "fly_maneuver", "write_junit",
            "format_table", "requirements_of", "uncertainty_of", "requirement_group", "PASS", "FAIL",
@@ -59,8 +66,6 @@ __all__ = ["Verdict", "GateResult", "verify_design", "check_designs", "fly_maneu
 PASS, FAIL, NOT_JUDGED = "PASS", "FAIL", "NOT JUDGED"
 #: Controllers designed on the linear model: their runs are held against its envelope.
 LINEAR_CONTROLLERS = ("dlqr", "lqr", "dlqi", "lqi", "mpc")
-#: Error level of the validity envelope the excursions are held against (5 %).
-ENVELOPE_LEVEL = 0.05
 
 
 def requirements_of(design) -> Requirements:
@@ -129,20 +134,6 @@ _CAUGHT_BY = {"stability": "the linear loop", "margins": "the linear loop",
               "capture basin": "the energy certificate and the capture-basin atlas",
               "nominal run": "the nominal nonlinear run", "Monte Carlo": "the Monte Carlo runs",
               "manoeuvre": "the manoeuvre", "capture": "the capture sequence"}
-
-
-def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
-    """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
-    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached).
-
-    Parameters
-    ----------
-    envelope : Envelope
-        The validity envelope of the linear plant.
-    level : float
-        Relative error level of the crossing (0.05 = 5 %).
-    """
-    return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
 
 
 @displayed

@@ -681,6 +681,12 @@ def run_monte_carlo(design, plant, controller, requirements: Requirements, uncer
         raise DesignError(f"Monte Carlo runs = {n} must be in [1, {MAX_RUNS}] (designs/README.md, Limits)")
     if not 0 <= s <= MAX_SEED:
         raise DesignError(f"Monte Carlo seed = {s} must be in [0, {MAX_SEED}]")
+    if "max_envelope_fraction" in requirements.time_domain and requirements.envelope_bound is None:
+        # the design's own [requirements] (not through the gate): the bound comes from its
+        # validity envelope, as the gate takes it; without it every run read inf and failed
+        from .requirements import design_envelope_bound
+
+        requirements = dataclasses.replace(requirements, envelope_bound=design_envelope_bound(design, plant))
     opts = campaign or CampaignOptions()
     if progress is not None:
         opts = dataclasses.replace(opts, progress=progress)

@@ -194,3 +194,30 @@ def check_margins(margins, requirements: Requirements) -> list[RequirementResult
             value, detail = m.requirement_value(key)
             out.append(judge(f"{key}[{form}]", key, value, threshold, detail))
     return out
+
+
+#: Relative error level of the linear model's validity bound that ``max_envelope_fraction``
+#: is taken against (5 %, section 4 of the report).
+ENVELOPE_LEVEL = 0.05
+
+
+def envelope_bound(envelope, level: float = ENVELOPE_LEVEL) -> np.ndarray:
+    """The symmetric validity bound per axis (m, m, m, rad, rad, rad) of an
+    :class:`~fpcontrol.plant.envelope.Envelope` at ``level`` (``inf``: never reached).
+
+    Parameters
+    ----------
+    envelope : Envelope
+        The validity envelope of the linear plant.
+    level : float
+        Relative error level of the crossing (0.05 = 5 %).
+    """
+    return np.array([ax.bound(level) for ax in envelope.axes.values()], dtype=float)
+
+
+def design_envelope_bound(design, plant) -> np.ndarray:
+    """:func:`envelope_bound` of the design's validity envelope about the plant's equilibrium
+    (what ``max_envelope_fraction`` is judged against)."""
+    from ..plant.envelope import validity_envelope
+
+    return envelope_bound(validity_envelope(design.interface, plant.equilibrium))
