@@ -247,6 +247,8 @@ def test_basin_command_writes_the_atlas_and_runs_the_certificate_test(tmp_path, 
     assert rc == 0, out
     files = {f.name for f in (tmp_path / "o").iterdir()}
     assert files == {"basin.npz", "basin.json", "basin_z_mm_vz_mm_s.png"}
+    # a PNG (it was the report's SVG under a .png name)
+    assert (tmp_path / "o" / "basin_z_mm_vz_mm_s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert re.search(r"smallest certified offset at rest: 3\.\d+ mm along -z", out)
     assert "critical energy" in out and "200 states inside the certified set" in out and "passed" in out
 
@@ -378,16 +380,83 @@ def test_basin_requirement_without_a_basin_table_names_the_key(tmp_path):
         judge_basin(design, synthesize(design), design.requirements, campaign=INPROC)
 
 
-def test_shipped_fixed_target_designs_declare_a_valid_basin_table():
-    """The atlas of every shipped fixed-target design is in its report: each declares a
-    [basin] table whose ranges keep every magnet in front of every surface."""
+def test_shipped_designs_declare_a_valid_basin_table():
+    """The atlas of every shipped design but the capture sequence (whose scenario starts
+    outside the well) is in its report: each declares a [basin] table whose ranges keep every
+    magnet in front of every surface (for the free target: relative to the target, about the
+    two-body equilibrium)."""
     from conftest import DESIGNS
 
     from fpcontrol.design import load_design
+    from fpcontrol.plant import find_two_body_equilibrium
     from fpcontrol.verify.basin import _check_ranges
 
-    fixed = [d for d in map(load_design, DESIGNS) if not d.free_target]
-    assert len(fixed) >= 3
-    for d in fixed:
+    designs = [d for d in map(load_design, DESIGNS) if d.capture is None]
+    assert len(designs) >= 4 and any(d.free_target for d in designs)
+    for d in designs:
         assert d.basin is not None, d.name
-        _check_ranges(d, d.basin, find_equilibrium(d.interface))  # raises DesignError otherwise
+        eq = find_two_body_equilibrium(d.model) if d.free_target else find_equilibrium(d.interface)
+        _check_ranges(d, d.basin, eq)  # raises DesignError otherwise
+
+
+def test_a_free_target_atlas_flies_both_bodies():
+    """With [target] free the atlas flies the two-body model from starts relative to the
+    target (at rest at its equilibrium): a cell's final offset is that of the two-body run
+    from its start, and not that of the one-body model with the target held (its recoil
+    matters at 20 mm out); no energy certificate or level set, with the reason; a
+    min_certified_offset_mm requirement on it is refused in one line."""
+    import dataclasses
+
+    from fpcontrol.controllers import synthesize
+    from fpcontrol.plant.twobody import relative_states
+    from fpcontrol.verify.basin import judge_basin, starts_of
+    from fpcontrol.verify.closedloop import loop_equilibrium
+
+    text = (ROOT / "designs" / "cubesat_free_target.toml").read_text(encoding="utf-8")
+    text = text[: text.index("[basin]")] + ("[basin]\npoints = 3\ntime_limit_s = 0.5\n"
+                                             'controllers = ["passive", "dlqr"]\n\n[basin.axes]\n'
+                                             "x_mm = [-20.0, 20.0]\nz_mm = [-5.0, 5.0]\n")
+    d = loads_design(text, where="ft.toml")
+    cs = synthesize(d, mpc=False, nmpc=False)
+    atlas = run_basin_atlas(d, controller_set=cs, campaign=CampaignOptions(scheduler="in-process",
+                                                                           progress=False))
+    assert atlas.certificate is None and "fixed target" in atlas.certificate_reason
+    assert atlas.level_set is None and "free target" in atlas.level_set_reason
+    for name in ("passive", "dlqr"):
+        ca = atlas.controllers[name]
+        assert sum(v for k, v in ca.counts.items() if k != "non_finite") == 9
+        assert ca.outcome[4] == OUTCOMES.index("held") or name == "passive"  # the equilibrium cell
+    # cell 7: +20 mm along x, passive: the two-body run from the same start
+    cell = 7
+    dx = atlas.cells.deviations(cell, cell + 1)
+    eq = loop_equilibrium(cs.plant)
+    X0 = starts_of(d, eq, dx)
+    assert X0.shape == (1, 26) and abs(X0[0, 0] - 0.02 - eq.relative.position[0]) < 1e-12
+    zero = np.zeros((cs.plant.B.shape[1], 12))
+    two = simulate_batch([d.model], cs.plant, zero, X0, duration=0.5, sample_time=atlas_dt(d, cs),
+                         substeps=atlas_sub(d, cs))
+    rel = relative_states(two.final_state)[0]
+    off_two = 1e3 * np.linalg.norm(rel[0:3] - eq.relative.position)
+    got = atlas.controllers["passive"].final_offset_mm[cell]
+    assert got == pytest.approx(off_two, rel=1e-9)  # the same integration
+    one = simulate_batch([d.interface], cs.plant, zero, X0[:, :13], duration=0.5, sample_time=atlas_dt(d, cs),
+                         substeps=atlas_sub(d, cs))
+    off_one = 1e3 * np.linalg.norm(one.final_state[0, 0:3] - eq.relative.position)
+    assert abs(off_one - off_two) > 0.05  # mm: the target's recoil is not negligible here
+    req = d.requirements
+    bad = dataclasses.replace(req, thresholds={**req.thresholds, "min_certified_offset_mm": 1.0})
+    with pytest.raises(DesignError, match="min_certified_offset_mm is for a fixed target") as e:
+        judge_basin(d, cs, bad)
+    assert "\n" not in str(e.value)
+
+
+def atlas_dt(d, cs):
+    from fpcontrol.verify.basin import _passive_step
+
+    return _passive_step(d, cs.plant)[0]
+
+
+def atlas_sub(d, cs):
+    from fpcontrol.verify.basin import _passive_step
+
+    return _passive_step(d, cs.plant)[1]

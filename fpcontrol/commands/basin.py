@@ -61,8 +61,6 @@ def certificate_text(cert) -> str:
 
 
 def run(args) -> int:
-    import base64
-
     from .._files import staged_directory
     from ..errors import DesignError, ReportError
     from ..report.figures import basin_figure
@@ -82,8 +80,9 @@ def run(args) -> int:
     names = list(BASIN_FILES) + [f"{f.key}.png" for f in figs]
     with staged_directory(out, names, ReportError) as tmp:
         atlas.save(tmp)
-        for f in figs:
-            (tmp / f"{f.key}.png").write_bytes(base64.b64decode(f.uri.split(",", 1)[1]))
+        for f in figs:  # a raster for any viewer (the figure's URI is the report's SVG)
+            f.figure.savefig(tmp / f"{f.key}.png", format="png", dpi=150, bbox_inches="tight",
+                             metadata={"Software": None})
     print(f"{design.name}: {atlas.cells.size} initial states ({atlas.cells.settings.sampling}, seed "
           f"{atlas.cells.settings.seed}) over {', '.join(a.key for a in axes)}")
     for name, ca in atlas.controllers.items():

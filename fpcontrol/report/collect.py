@@ -1058,9 +1058,6 @@ def _report_basin_settings(settings):
 def _basin(design: Design, cset, verdict, campaign):
     from ..verify.basin import run_basin_atlas
 
-    if design.free_target:
-        raise _NotDeclared("the capture-basin atlas and the energy certificate are for a fixed target; "
-                           "this design's target is free ([target])")
     if design.basin is None:
         raise _NotDeclared("the design declares no [basin] table (axes and ranges of the atlas)")
     cert = getattr(verdict, "certificate", None) if available(verdict) else None

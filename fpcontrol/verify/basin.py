@@ -26,6 +26,12 @@ cells on the batched simulator :func:`~fpcontrol.verify.closedloop.simulate_batc
 atlas of 10⁵–10⁷ states runs on a LocalCluster or a scheduler and resumes from its store;
 each chunk returns a few numbers per state, never a trajectory.
 
+**A free target** (``[target]``): the states are the chaser's relative to the target, which
+starts at rest at its equilibrium; both bodies are flown (:class:`~fpcontrol.plant.twobody.TwoBody`,
+the target recoils), the gaps and the final offset are relative. The energy certificate and
+the Lyapunov level set are one-body constructions and are not computed (the atlas says so);
+passive ``held`` is then the closed-loop rule.
+
 The atlas also carries, per state, whether it starts inside the certified set and inside
 the discrete LQR's sampled Lyapunov level set (:func:`lyapunov_level_set`), so that the
 slice plots can draw both, and the **largest axis-aligned box of held states** around the
@@ -49,7 +55,7 @@ from ..errors import CampaignError, DesignError, SimulationError
 from ..plant.interface import MIN_GAP_M
 from ..plant.rotations import compose_rotation_vector
 from .campaign import Campaign, CampaignOptions, content_hash, design_hash, run_campaign
-from .closedloop import as_policy, deviation_from_state, loss_thresholds, simulate_batch
+from .closedloop import as_policy, deviation_from_state, loop_equilibrium, loss_thresholds, simulate_batch
 
 __all__ = ["OUTCOMES", "AtlasCells", "AtlasTask", "ControllerAtlas", "BasinAtlas", "Box", "LevelSet",
            "atlas_chunk", "run_basin_atlas", "largest_box", "lyapunov_level_set", "MAX_RUNS_IN_PROCESS",
@@ -63,6 +69,10 @@ MAX_RUNS_IN_PROCESS = 10_000_000
 BASIN_FILES = ("basin.npz", "basin.json")
 #: States per chunk (batched controllers) and for controllers stepped one run at a time.
 CHUNK_CELLS = {"batched": 1000, "stepped": 10}
+#: Why a free target's atlas has no energy certificate.
+FREE_TARGET_CERTIFICATE = ("the energy certificate is for a fixed target: with [target] free, the "
+                           "well's energy depends on both bodies' attitudes and the target's recoil "
+                           "(not computed)")
 #: Estimated compute per run and sample (s) of a batched controller (picks in-process or a cluster).
 COST_PER_RUN_SAMPLE_S = {"batched": 5e-6, "stepped": 3e-4}
 
@@ -155,6 +165,32 @@ class AtlasCells:
                 "samples": None if self.is_grid else s.samples, "seed": s.seed, "cells": self.size,
                 "axes": [{"key": a.key, "state": a.state, "unit": a.unit, "range": [a.low_file, a.high_file]}
                          for a in self.axes]}
+
+
+def _free(design) -> bool:
+    return bool(getattr(design, "free_target", False))
+
+
+def starts_of(design, eq, dx) -> np.ndarray:
+    """The model's initial states of deviations ``dx (n, 12)`` from the loop's equilibrium
+    ``eq`` (:func:`~fpcontrol.verify.closedloop.loop_equilibrium`): ``(n, 13)``, or ``(n, 26)``
+    for a free target (the chaser relative to the target, the target at rest at its
+    equilibrium)."""
+    from .closedloop import state_from_deviation
+
+    if not _free(design):
+        return states_of(dx, eq)
+    return np.array([state_from_deviation(d, eq) for d in np.atleast_2d(dx)])
+
+
+def _smallest_gaps(design, X) -> np.ndarray:
+    """``(n,)`` smallest magnet-to-surface gap of states ``X`` (m) and the ``(n, M, K)`` gaps."""
+    n = X.shape[0]
+    if _free(design):
+        g = np.asarray(design.model.gaps(X), dtype=float).reshape(n, len(design.interface.magnets), -1)
+    else:
+        g = design.interface.gaps(X[:, 0:3], X[:, 6:10]).reshape(n, len(design.interface.magnets), -1)
+    return g.reshape(n, -1).min(axis=1), g
 
 
 def states_of(dx, equilibrium) -> np.ndarray:
@@ -363,7 +399,7 @@ class AtlasTask:
 
     def policy(self):
         if self.controller_name == PASSIVE:
-            return np.zeros((self.design.interface.n_inputs, 12))
+            return np.zeros((np.asarray(self.plant.B).shape[1], 12))
         if self.controller is not None:
             return self.controller
         from .montecarlo import _synthesized
@@ -389,11 +425,13 @@ def atlas_chunk(task: AtlasTask, start: int, stop: int, progress=None) -> dict:
         ``certified`` (starts inside the energy certificate), ``in_level_set``.
     """
     itf = task.design.interface
+    model = task.design.model if _free(task.design) else itf
     eq = task.plant.equilibrium
+    rel_position = getattr(getattr(task.plant, "two_body_equilibrium", None), "relative", eq).position
     n = int(stop) - int(start)
     dx = task.cells.deviations(start, stop)
-    X0 = states_of(dx, eq)
-    gaps0 = itf.gaps(X0[:, 0:3], X0[:, 6:10]).reshape(n, -1).min(axis=1)
+    X0 = starts_of(task.design, loop_equilibrium(task.plant), dx)
+    gaps0 = _smallest_gaps(task.design, X0)[0]
     valid = gaps0 > MIN_GAP_M
     outcome = np.array(["invalid_start"] * n, dtype=object)
     t_end = np.zeros(n)
@@ -404,7 +442,7 @@ def atlas_chunk(task: AtlasTask, start: int, stop: int, progress=None) -> dict:
     nonfinite = np.zeros(n, dtype=bool)
     cg, esc = loss_thresholds(itf)
     if np.any(valid):
-        e0[valid] = itf.energy(X0[valid])
+        e0[valid] = model.energy(X0[valid])
     certified = np.zeros(n, dtype=bool)
     if task.critical_energy is not None and np.any(valid):
         from .certificate import safe_set_measure
@@ -416,7 +454,7 @@ def atlas_chunk(task: AtlasTask, start: int, stop: int, progress=None) -> dict:
     if ids.size:
         n_steps = max(1, int(round(task.duration / task.sample_time)))
         every = max(1, n_steps // 10)
-        res = simulate_batch([itf] * ids.size, task.plant, task.policy(), X0[ids], duration=task.duration,
+        res = simulate_batch([model] * ids.size, task.plant, task.policy(), X0[ids], duration=task.duration,
                              delay_samples=task.delay_samples, sample_time=task.sample_time,
                              substeps=task.substeps, trace_every=every, progress=progress)
         fin = res.final_state
@@ -427,12 +465,16 @@ def atlas_chunk(task: AtlasTask, start: int, stop: int, progress=None) -> dict:
         with np.errstate(all="ignore"):
             ef = np.full(ids.size, np.nan)
             finite = np.all(np.isfinite(fin), axis=1)
-            ef[finite] = itf.energy(fin[finite])
+            ef[finite] = model.energy(fin[finite])
+        if fin.shape[1] == 26:  # the chaser relative to the target
+            from ..plant.twobody import relative_states
+
+            fin = relative_states(fin)
         for j, (i, m) in enumerate(zip(ids, res.metrics, strict=True)):
             t_end[i] = m.t_end_s
             min_gap[i] = m.min_gap_mm
             e1[i] = ef[j]
-            final_off[i] = 1e3 * float(np.linalg.norm(fin[j, 0:3] - eq.position))
+            final_off[i] = 1e3 * float(np.linalg.norm(fin[j, 0:3] - rel_position))
             if m.lost_pinning:
                 if m.lost_reason in ("contact", "escaped"):
                     outcome[i] = m.lost_reason
@@ -703,14 +745,14 @@ class BasinAtlas:
 
 
 def _check_ranges(design, settings: BasinSettings, eq) -> None:
-    """Each axis end alone must keep every magnet in front of every superconductor."""
+    """Each axis end alone must keep every magnet in front of every superconductor (``eq``:
+    the loop's equilibrium, one- or two-body)."""
     itf = design.interface
     for a in settings.axes:
         for v in (a.low, a.high):
             dx = np.zeros((1, 12))
             dx[0, a.index] = v
-            X = states_of(dx, eq)
-            gaps = itf.gaps(X[0, 0:3], X[0, 6:10])
+            gaps = _smallest_gaps(design, starts_of(design, eq, dx))[1][0]
             i, k = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
             if gaps[i, k] <= MIN_GAP_M:
                 raise DesignError(
@@ -770,9 +812,6 @@ def run_basin_atlas(design, *, controllers=None, controller_set=None, settings: 
     from .certificate import energy_certificate
 
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
-    if getattr(design, "free_target", False):
-        raise DesignError(f"{where}: the capture-basin atlas is for a fixed target; [target] makes this "
-                          "target free (not supported by the atlas)")
     s = settings or design.basin
     if s is None:
         raise DesignError(f"{where}: the capture-basin atlas needs a [basin] table (axes and ranges, "
@@ -797,7 +836,7 @@ def run_basin_atlas(design, *, controllers=None, controller_set=None, settings: 
                               f"(available: {', '.join(cs.names)})")
     plant = cs.plant
     eq = plant.equilibrium
-    _check_ranges(design, s, eq)
+    _check_ranges(design, s, loop_equilibrium(plant))
     itf = design.interface
     cg, esc = loss_thresholds(itf)
     band, band_rad = default_held_band(itf)
@@ -807,13 +846,18 @@ def run_basin_atlas(design, *, controllers=None, controller_set=None, settings: 
     duration = s.time_limit if s.time_limit is not None else (req.duration if req is not None else 2.0)
     delay = req.delay_samples if req is not None else 0
     cert, cert_reason = certificate, ""
-    if cert is None:
+    if _free(design):
+        cert, cert_reason = None, FREE_TARGET_CERTIFICATE
+    elif cert is None:
         try:
             cert = energy_certificate(itf, eq)
         except SimulationError as e:
             cert, cert_reason = None, str(e)
     ls, ls_reason = level_set, ""
-    if ls is None:
+    if _free(design):
+        ls, ls_reason = None, ("not computed for a free target (the level set is sampled on the "
+                               "one-body model)")
+    elif ls is None:
         if not level_set_samples:
             ls_reason = "not computed (level_set_samples = 0)"
         elif "dlqr" in cs:
@@ -935,17 +979,19 @@ def judge_basin(design, controller_set, requirements, *, campaign: CampaignOptio
     from .requirements import judge
 
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
-    if getattr(design, "free_target", False):
-        raise DesignError(f"{where}: [requirements] {next(iter(requirements.basin))} is for a fixed target; "
-                          "[target] makes this target free (no energy certificate or atlas for it)")
     th = requirements.basin
+    if _free(design) and "min_certified_offset_mm" in th:
+        raise DesignError(f"{where}: [requirements] min_certified_offset_mm is for a fixed target; "
+                          "[target] makes this target free (no energy certificate for it: judge "
+                          "min_basin_box_mm on the atlas instead)")
     out = []
     eq = controller_set.plant.equilibrium
     cert, why = None, ""
-    try:
-        cert = energy_certificate(design.interface, eq)
-    except SimulationError as e:
-        why = str(e)
+    if not _free(design):
+        try:
+            cert = energy_certificate(design.interface, eq)
+        except SimulationError as e:
+            why = str(e)
     if "min_certified_offset_mm" in th:
         if cert is None:
             out.append(judge("min_certified_offset_mm", "min_certified_offset_mm", 0.0,
