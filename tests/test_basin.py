@@ -381,18 +381,17 @@ def test_basin_requirement_without_a_basin_table_names_the_key(tmp_path):
 
 
 def test_shipped_designs_declare_a_valid_basin_table():
-    """The atlas of every shipped design but the capture sequence (whose scenario starts
-    outside the well) is in its report: each declares a [basin] table whose ranges keep every
-    magnet in front of every surface (for the free target: relative to the target, about the
-    two-body equilibrium)."""
+    """The atlas of every shipped design is in its report: each declares a [basin] table
+    whose ranges keep every magnet in front of every surface (for a free target: relative to
+    the target, about the two-body equilibrium)."""
     from conftest import DESIGNS
 
     from fpcontrol.design import load_design
     from fpcontrol.plant import find_two_body_equilibrium
     from fpcontrol.verify.basin import _check_ranges
 
-    designs = [d for d in map(load_design, DESIGNS) if d.capture is None]
-    assert len(designs) >= 4 and any(d.free_target for d in designs)
+    designs = list(map(load_design, DESIGNS))
+    assert len(designs) >= 5 and sum(d.free_target for d in designs) >= 2
     for d in designs:
         assert d.basin is not None, d.name
         eq = find_two_body_equilibrium(d.model) if d.free_target else find_equilibrium(d.interface)
