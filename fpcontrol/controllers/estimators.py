@@ -584,6 +584,10 @@ class MultiplicativeEKF:
         covariance algebra as batched matrix products (the default); ``False`` keeps the
         reference path (one interpreted CasADi call and one closed-form field Jacobian per
         run, ``einsum`` algebra), which the tests hold the fast path to at round-off.
+    acquire : bool
+        With a pose sensor in the suite, start each run uninitialized and initialize it from
+        its first valid pose fix (module notes: acquisition; :attr:`acquired` says which runs
+        hold a solution); False starts every run at the prior and updates from sample 0.
 
     Notes
     -----
