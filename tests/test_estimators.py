@@ -527,3 +527,28 @@ def test_output_feedback_gate_flies_the_manoeuvre_on_the_ekf():
     judged = {r.name: r for r in v.results if r.name.startswith("maneuver.")}
     assert judged["maneuver.max_steady_state_error_mm"].measured == pytest.approx(m.steady_state_error_mm)
     assert all(r.passed for r in judged.values()), [r.sentence for r in judged.values() if not r.passed]
+
+
+def test_a_tiny_velocity_prior_does_not_hide_modes_from_the_pose_sensor():
+    """make fuzz, case 6960 of seed 20: [estimator] initial_velocity_mm_s = 0.001 (against
+    1 mm of position prior) made the PBH test, in the prior's scaling alone, call the lateral
+    modes unobservable from the pose sensor, and synthesis refused the design with a
+    325-character message. A mode must now be unobservable in a balanced scaling too: this
+    design builds its filter; without the pose sensor it is still refused, naming the
+    constant-force mode, in one line under 300 characters."""
+    from fpcontrol.controllers.estimators import unobservable_of
+    from fpcontrol.design import loads_design
+
+    text = CUBESAT.read_text()
+    assert "initial_velocity_mm_s = 1.0" in text
+    d = loads_design(text.replace("initial_velocity_mm_s = 1.0", "initial_velocity_mm_s = 0.001"),
+                     where="tiny_prior.toml")
+    cs = synthesize(d, mpc=False, nmpc=False)
+    assert cs.kalman is not None and cs.unobservable == ()
+    model = estimator_model(cs.plant, d.sensors.without("pose"), d.estimator, d.interface, sample_time=0.01)
+    modes = unobservable_of(model)
+    assert modes and any(abs(m.eigenvalue) < 1e-9 for m in modes)
+    with pytest.raises(SynthesisError) as e:
+        check_observable(model, where="tiny_prior.toml")
+    msg = str(e.value)
+    assert "\n" not in msg and len(msg) < 300 and "dist_" in msg and msg.startswith("tiny_prior.toml: ")

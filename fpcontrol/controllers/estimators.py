@@ -88,6 +88,7 @@ __all__ = [
     "EstimatorModel",
     "estimator_model",
     "check_observable",
+    "unobservable_of",
     "SteadyStateKF",
     "steady_state_kf",
     "MultiplicativeEKF",
@@ -285,6 +286,43 @@ def estimator_model(plant, suite: SensorSuite, settings, interface, *, sample_ti
         equilibrium=eq, interface=interface, mass=m, inertia_inv=Iinv)
 
 
+def unobservable_of(model: EstimatorModel) -> list:
+    """The boundary modes of the error-state model its sensors do not see (PBH), each
+    confirmed in a second, balanced scaling.
+
+    The PBH test runs in the prior's scaling (the filter's algebra); a mode found there is
+    kept only if the test in a scaling balanced from ``[A; C]`` (scipy's
+    ``matrix_balance``) finds it too: the prior's scaling alone (a 1 um/s velocity prior
+    against a 1 mm position one) called the cubesat's lateral modes unobservable from its
+    pose sensor (``make fuzz``, case 6960 of seed 20), while a mode that is truly
+    unobservable is so in every scaling.
+
+    Parameters
+    ----------
+    model : EstimatorModel
+
+    Returns
+    -------
+    list of Mode
+    """
+    import scipy.linalg
+
+    C, sd = model.output_matrix()
+    modes = unobservable_modes(model.A, C, model.names, state_scale=model.scale, output_scale=sd)
+    if not modes:
+        return []
+    n = model.A.shape[0]
+    M = np.zeros((n + C.shape[0],) * 2)
+    M[:n, :n] = model.A
+    M[n:, :n] = C / sd[:, None]
+    _, (bal, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    again = unobservable_modes(model.A, C, model.names, state_scale=bal[:n], output_scale=sd)
+
+    def confirmed(m):
+        return any(abs(m.eigenvalue - o.eigenvalue) <= 1e-6 * max(1.0, abs(m.eigenvalue)) for o in again)
+    return [m for m in modes if confirmed(m)]
+
+
 def check_observable(model: EstimatorModel, *, where: str = "design", sensors=None) -> None:
     """Raise :class:`SynthesisError` naming every unobservable boundary mode (PBH).
 
@@ -302,16 +340,24 @@ def check_observable(model: EstimatorModel, *, where: str = "design", sensors=No
         ``design.toml: the x/.../b_hall_B mode (eigenvalue 0 1/s) is not observable from
         sensors gyro, hall: ...``.
     """
-    C, sd = model.output_matrix()
-    modes = unobservable_modes(model.A, C, model.names, state_scale=model.scale, output_scale=sd)
+    modes = unobservable_of(model)
     if not modes:
         return
-    what = "; ".join(m.describe(False) for m in modes)
-    names = ", ".join(sensors if sensors is not None else model.suite.names)
-    raise SynthesisError(
-        f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not observable from sensors {names}: "
-        "add a sensor that sees it ([[sensors]]: an absolute pose sensor anchors position and "
-        "attitude), or drop the bias or disturbance states that hide it")
+    from .checks import _some
+
+    seen = _some(list(sensors if sensors is not None else model.suite.names), 6)
+    advice = ("add a sensor that sees it (a pose sensor anchors position and attitude) or drop the "
+              "bias or disturbance states that hide it")
+    # one line under 300 characters: as many modes as fit, the rest counted
+    for shown in range(len(modes), 0, -1):
+        what = "; ".join(m.describe(False) for m in modes[:shown])
+        if shown < len(modes):
+            what += f" (and {len(modes) - shown} more)"
+        msg = (f"{where}: {what} {'is' if len(modes) == 1 else 'are'} not observable from sensors "
+               f"{seen}: {advice}")
+        if len(msg) < 280:
+            break
+    raise SynthesisError(msg)
 
 
 # ---------------------------------------------------------------------------- steady state

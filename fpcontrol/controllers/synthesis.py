@@ -292,13 +292,10 @@ def synthesize(design, plant=None, *, method: str | None = None, mpc: bool = Tru
     estimator = kalman = None
     unobservable: tuple = ()
     if design.sensors is not None and not design.sensors.legacy:
-        from .checks import unobservable_modes
-        from .estimators import check_observable, estimator_model, steady_state_kf
+        from .estimators import check_observable, estimator_model, steady_state_kf, unobservable_of
 
         estimator = estimator_model(plant, design.sensors, design.estimator, interface, sample_time=dt)
-        C, sd = estimator.output_matrix()
-        unobservable = tuple(unobservable_modes(estimator.A, C, estimator.names,
-                                                state_scale=estimator.scale, output_scale=sd))
+        unobservable = tuple(unobservable_of(estimator))
         if getattr(design, "feedback", "state") == "output":
             check_observable(estimator, where=where)
         if not unobservable:
