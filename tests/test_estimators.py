@@ -552,3 +552,20 @@ def test_a_tiny_velocity_prior_does_not_hide_modes_from_the_pose_sensor():
         check_observable(model, where="tiny_prior.toml")
     msg = str(e.value)
     assert "\n" not in msg and len(msg) < 300 and "dist_" in msg and msg.startswith("tiny_prior.toml: ")
+
+
+def test_an_empty_sensor_array_is_refused_in_one_line(tmp_path):
+    """make fuzz, case 28540 of seed 20: ``sensors = []`` in place of the cubesat's
+    [[sensors]] tables loaded, and synthesis crashed in numpy (need at least one array to
+    concatenate). It is refused at load, naming the key."""
+    from fpcontrol.errors import DesignError
+
+    text = CUBESAT.read_text()
+    start = text.index("[[sensors]]")
+    end = text.index("# The EKF's tuning")
+    path = tmp_path / "no_sensors.toml"
+    path.write_text("sensors = []\n" + text[:start] + text[end:])  # a top-level key: before any table
+    with pytest.raises(DesignError) as e:
+        load_design(path)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and "sensors = [] declares no sensor" in msg

@@ -288,6 +288,9 @@ def read_sensors(top, dt: float | None, buffer: float) -> SensorSuite | None:
             raise t.error("outputs", [], "must name at least one state")
         return SensorSuite((Sensor("states", "states", states=states),), legacy=True)
     tables = top.array_of_tables("sensors")
+    if not tables:  # `sensors = []`: no sensor to build a filter from (make fuzz, case 28540)
+        raise DesignError(f"{top.where}: sensors = [] declares no sensor: give at least one [[sensors]] "
+                          "table, or remove the key")
     if dt is None:
         raise DesignError(f"{top.where}: [[sensors]] needs [control] sample_time_s: sensor rates and "
                           "latencies count in control samples")
