@@ -157,7 +157,7 @@ def test_coils_coincident_with_a_magnet_or_inside_a_superconductor_are_refused()
 def test_fixed_plane_keys_with_a_free_target_are_refused(key, value):
     msg = _error(CHASER + TARGET + f"[environment]\n{key} = {value}\n")
     assert f"[environment] {key} = " in msg
-    assert "only makes sense for superconductors fixed in the lab" in msg
+    assert "is for superconductors fixed in the lab, not a free [target]" in msg
     # the same key on a fixed plane is fine
     fixed = CHASER + "[[superconductors]]\npoint_m = [0.0, 0.0, 0.0]\nnormal = [0.0, 0.0, 1.0]\n"
     if key != "gravity_m_s2":  # 1 g would pull the chaser out of this weak well

@@ -233,3 +233,31 @@ def test_the_command_line_fuzz_covers_every_command_and_option():
         missing = [a.option_strings for a in parser._actions
                    if a.option_strings and a.dest != "help" and not set(a.option_strings) & fuzzed]
         assert not missing, (name, missing)
+
+
+# ---------------------------------------------------------------------------- make fuzz finds
+# Cases of `make fuzz` (100 000 designs, seed 20) on 2026-12-22, each replayed here through
+# the oracle from the edit that made it (the case numbers moved when the shipped designs did).
+def _edited(name: str, old: str, new: str) -> str:
+    text = (fz.ROOT / "designs" / name).read_text(encoding="utf-8")
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+def test_a_coil_named_with_a_dot_is_refused_not_a_numpy_crash():
+    """Case 30677: a target coil named ``..`` loaded and the linearization raised
+    python-control's ValueError (a '.' in the signal name ``i_..``)."""
+    text = _edited("cubesat_free_target.toml", 'name = "coil_s"', 'name = ".."')
+    o = fz.check_case(text)
+    assert o.ok and o.kind == fz.REFUSED, o
+    assert "must not contain '.'" in o.detail and "[[target.coils]] #2" in o.detail
+
+
+def test_the_free_target_environment_message_stays_short():
+    """Case 34054: a 5000-character value under [environment] of a free target gave a
+    302-character message (limit 300)."""
+    text = _edited("cubesat_free_target.toml", "[orbit]", "[environment]\ngravity_m_s2 = '" + "y" * 5000
+                   + "'\n\n[orbit]")
+    o = fz.check_case(text)
+    assert o.ok and o.kind == fz.REFUSED, o
+    assert "is for superconductors fixed in the lab" in o.detail and len(o.detail) < 300

@@ -79,6 +79,15 @@ class Table:
             raise self.error(key, v, f"{bad}: labels are shown in messages, reports and JUnit XML")
         return v
 
+    def signal_name(self, key: str, default: str | None = None) -> str | None:
+        """:meth:`string` for a name that becomes part of the linear plant's signal names
+        (``i_<coil>``, ``<sensor>_x``): python-control refuses a ``.`` in those (make fuzz
+        found a coil named ``..`` crashing the linearization)."""
+        v = self.string(key, default)
+        if v is not None and "." in v:
+            raise self.error(key, v, "must not contain '.': it names signals of the linear plant")
+        return v
+
     def number(self, key: str, default: float | None = None, *, positive=False, nonneg=False):
         if key not in self.data:
             return default

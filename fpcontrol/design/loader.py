@@ -269,7 +269,7 @@ def _check_moment(t: Table, magnet: Magnet, keys: str) -> None:
 
 def _read_magnet(t: Table, index: int) -> tuple[Magnet, float | None]:
     t.check_keys(_MAGNET_KEYS)
-    name = t.string("name", f"magnet{index + 1}")
+    name = t.signal_name("name", f"magnet{index + 1}")
     pos = t.vector("position_m", 3)
     if pos is None:
         raise DesignError(f"{t.where}: {t.label} position_m is required (body frame, m)")
@@ -316,7 +316,7 @@ def _read_magnet(t: Table, index: int) -> tuple[Magnet, float | None]:
 
 def _read_superconductor(t: Table, index: int) -> Superconductor:
     t.check_keys(_SC_KEYS)
-    name = t.string("name", f"superconductor{index + 1}")
+    name = t.signal_name("name", f"superconductor{index + 1}")
     point = t.vector("point_m", 3)
     if point is None:
         raise DesignError(f"{t.where}: {t.label} point_m is required (a surface point, m)")
@@ -466,9 +466,8 @@ def _read(data: dict, where: str, source: Path | None = None) -> Design:
                 if env.has(key):
                     raise env.error(
                         key, env.raw(key),
-                        "only makes sense for superconductors fixed in the lab: with a free [target] "
-                        "no uniform gravity, inertial damping or constant load applies (remove the "
-                        "key, or set [target] fixed = true)"
+                        "is for superconductors fixed in the lab, not a free [target] (remove it or "
+                        "set [target] fixed = true)"
                     )
         gravity = env.vector("gravity_m_s2", 3, default=np.zeros(3))
         ct = env.number("translational_damping_N_s_m", 0.0, nonneg=True)

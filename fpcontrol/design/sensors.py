@@ -195,7 +195,7 @@ def _read_sensor(t, index: int, dt: float, buffer: float) -> Sensor:
         raise t.error("kind", kind, f"must be one of {', '.join(repr(k) for k in SENSOR_KEYS)}")
     allowed = SENSOR_KEYS[kind]
     t.check_keys(allowed)
-    name = t.string("name")
+    name = t.signal_name("name")
     if name is None:
         raise DesignError(f"{t.where}: {t.label} name is required (a label for the sensor's outputs)")
     if not name.replace("_", "").isalnum() or not name[0].isalpha():

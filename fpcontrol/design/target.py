@@ -98,7 +98,7 @@ class TargetSettings:
 
 def _read_superconductor(t: Table, index: int) -> Superconductor:
     t.check_keys(_SC_KEYS)
-    name = t.string("name", f"superconductor{index + 1}")
+    name = t.signal_name("name", f"superconductor{index + 1}")
     point = t.vector("point_m", 3)
     if point is None:
         raise DesignError(f"{t.where}: {t.label} point_m is required (a surface point in the target "
@@ -112,7 +112,7 @@ def _read_superconductor(t: Table, index: int) -> Superconductor:
 
 def _read_coil(t: Table, index: int) -> tuple[Coil, Actuator | None]:
     t.check_keys(_COIL_KEYS)
-    name = t.string("name", f"coil{index + 1}")
+    name = t.signal_name("name", f"coil{index + 1}")
     pos = t.vector("position_m", 3)
     if pos is None:
         raise DesignError(f"{t.where}: {t.label} position_m is required (target frame, m)")
