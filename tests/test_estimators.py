@@ -569,3 +569,28 @@ def test_an_empty_sensor_array_is_refused_in_one_line(tmp_path):
         load_design(path)
     msg = str(e.value)
     assert "\n" not in msg and str(path) in msg and "sensors = [] declares no sensor" in msg
+
+
+def test_a_run_that_never_gets_a_pose_fix_fails_its_estimation_requirement(cubesat, tmp_path):
+    """A pose outage over the whole run: no run ever holds a navigation solution, so the
+    loop never closes (the actuators hold the equilibrium inputs) and the estimation error
+    is unbounded (inf), not the 0 of a run that was never judged; a declared
+    max_estimation_error_mm fails it."""
+    from fpcontrol.verify.closedloop import Scenario, simulate_closed_loop
+    from fpcontrol.verify.requirements import check_metrics
+
+    text = CUBESAT.read_text().replace("dropout_pct = 2.0\n",
+                                       "dropout_pct = 2.0\noutages_s = [[0.0, 10.0]]\n", 1)
+    text = text.replace("min_disk_margin = 0.5", "min_disk_margin = 0.5\nmax_estimation_error_mm = 1.0", 1)
+    path = tmp_path / "blind.toml"
+    path.write_text(text)
+    d = load_design(path)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    x0 = state_from_deviation(np.r_[2e-4, 0, 0, np.zeros(9)], cs.plant.equilibrium)
+    r = simulate_closed_loop(d.interface, cs.plant, cs["dlqr"], Scenario(duration=0.2, x0=x0),
+                             estimator=cs.estimator, integrator="rk4", linear_prediction=False)
+    assert np.all(r.u_command == 0.0)  # never closed
+    m = r.metrics
+    assert m.estimation_error_mm == np.inf and m.estimation_error_deg == np.inf
+    res = {q.name: q for q in check_metrics(m, d.requirements)}
+    assert not res["max_estimation_error_mm"].passed

@@ -77,7 +77,8 @@ class EstimationMetrics:
     Attributes
     ----------
     max_error_mm, max_error_deg : float
-        Largest position (mm) and attitude (deg) errors from ``ready_s`` on.
+        Largest position (mm) and attitude (deg) errors from ``ready_s`` on; ``inf`` when
+        the run's loop never closed (no navigation solution).
     ready_s : float
         When the run's loop closed: every sensor had delivered (the longest latency) and
         the filter held a solution (its first pose fix).
@@ -219,8 +220,13 @@ class Observer:
         """One :class:`EstimationMetrics` per run."""
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = self.nees_sum / self.nees_count
-        return [EstimationMetrics(max_error_mm=float(self.max_err[i] * 1e3),
-                                  max_error_deg=float(np.rad2deg(self.max_att[i])),
+        # a run whose loop never closed (no pose fix, e.g. an outage over the whole run) had
+        # no navigation solution: its estimation error is unbounded as far as we know, not 0
+        never = self.closed_at < 0
+        err = np.where(never, np.inf, self.max_err)
+        att = np.where(never, np.inf, self.max_att)
+        return [EstimationMetrics(max_error_mm=float(err[i] * 1e3),
+                                  max_error_deg=float(np.rad2deg(att[i])),
                                   ready_s=float(max(self.closed_at[i], self.ready) * dt),
                                   mean_nees=float(mean[i]))
                 for i in range(self.max_err.size)]
