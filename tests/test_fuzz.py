@@ -29,7 +29,7 @@ def _imported():
     fz.warm_up()
 
 
-@pytest.mark.slow
+# in `make test` itself, as the issue asks (about a minute); the command lines are slow
 @settings(max_examples=DESIGN_CASES, **_SETTINGS)
 @given(st.data())
 def test_generated_designs_load_finitely_or_are_refused_in_one_line(data):
