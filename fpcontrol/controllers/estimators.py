@@ -720,12 +720,23 @@ class MultiplicativeEKF:
         return slice(bs.start - off, bs.stop - off)
 
     # ------------------------------------------------------------------ predict
-    def _rhs(self, X, Uc):
+    def _rhs(self, X, Uc, dist):
         d = np.stack(self.itf.rhs(tuple(X.T), Uc, NUMPY), axis=1)
         if self.n_dist:
-            d[:, 3:6] += self.dist[:, 0:3] / self.model.mass
-            d[:, 10:13] += self.dist[:, 3:6] @ self.model.inertia_inv.T
+            d[:, 3:6] += dist[:, 0:3] / self.model.mass
+            d[:, 10:13] += dist[:, 3:6] @ self.model.inertia_inv.T
         return d
+
+    def _rk4(self, X, Uc, dist):
+        """One RK4 step of the nominal state over the sample (numpy), quaternion renormalized."""
+        h = self.sample_time
+        k1 = self._rhs(X, Uc, dist)
+        k2 = self._rhs(X + 0.5 * h * k1, Uc, dist)
+        k3 = self._rhs(X + 0.5 * h * k2, Uc, dist)
+        k4 = self._rhs(X + h * k3, Uc, dist)
+        out = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        out[:, 6:10] /= np.linalg.norm(out[:, 6:10], axis=1, keepdims=True)
+        return out
 
     def predict(self, u_applied) -> None:
         """Propagate over one control period with the applied input deviation ``(n, m)``.
@@ -737,20 +748,14 @@ class MultiplicativeEKF:
         """
         n = self.n_runs
         U = np.asarray(u_applied, dtype=float).reshape(n, -1) + self.u_eq
-        Uc = tuple(U.T)
-        h = self.sample_time
         X = self.X
         if self.jacobians == "estimate":
             Phi, Xn = self._transition(X, U)
+            Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
             self.X = Xn
         else:
             Phi = None
-            k1 = self._rhs(X, Uc)
-            k2 = self._rhs(X + 0.5 * h * k1, Uc)
-            k3 = self._rhs(X + 0.5 * h * k2, Uc)
-            k4 = self._rhs(X + h * k3, Uc)
-            self.X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self.X[:, 6:10] /= np.linalg.norm(self.X[:, 6:10], axis=1, keepdims=True)
+            self.X = self._rk4(X, tuple(U.T), self.dist)
         N = self.model.n
         if Phi is None:
             top = self.Phi_s @ self.P[:, :N, :]  # (n, N, Na), shared Φ: batched product
@@ -871,19 +876,11 @@ class MultiplicativeEKF:
         R = np.asarray(self.model.R[d.sensor], dtype=float)
         for k, j in enumerate((0, 1, 2, 6, 7, 8)):
             P[j, j] = R[k] / self.s[j] ** 2
-        # over the latency: the nominal model at the equilibrium input (held by the loop)
-        h = self.sample_time
+        # over the latency: the nominal model at the equilibrium input (held by the loop),
+        # no disturbance estimate yet
         Uc = tuple(np.tile(self.u_eq, (new.size, 1)).T)
-
-        def f(Z):
-            return np.stack(self.itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
         for _ in range(self.k - d.captured):
-            k1 = f(X)
-            k2 = f(X + 0.5 * h * k1)
-            k3 = f(X + 0.5 * h * k2)
-            k4 = f(X + h * k3)
-            X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+            X = self._rk4(X, Uc, np.zeros((new.size, 6)))
             P = self.Phi_s @ P @ self.Phi_s.T + self.Q_s
         # pending clones of these runs: as if captured now
         Na = self.P.shape[1]
