@@ -17,7 +17,11 @@ each superconductor (two coordinates, mapped onto the disk of tilts ``|tilt| ≤
 square-to-disk map ``(a√(1 − b²/2), b√(1 − a²/2))``, so the box is exactly the Monte Carlo's
 set, corners included). Half-widths are the ``[uncertainty]`` values for a uniform
 distribution and :data:`BOX_SIGMAS` standard deviations for a normal one. Parameters with
-zero spread are not part of the box. (A free target adds its own parameters here.)
+zero spread are not part of the box. A free target (``[target]``) adds its own mass and
+principal inertias, with the chaser's half-widths (the Monte Carlo's draws); each sample then
+re-derives the two bodies' equilibrium (the target at its ``[target]`` pose) and the 12-state
+*relative* plant the controllers were designed on
+(:func:`~fpcontrol.plant.relative_plant.two_body_state_matrices`).
 
 The search
 ----------
@@ -33,11 +37,12 @@ The search
    the re-derived plant: those are the reported worst margins, with the parameters.
 
 Steps 1 and 2 rank the plants with :class:`MarginScreen`, which computes the same margins
-vectorized over frequency: the disk margin from the same frequency grid and the same
-D-scaled bound (:func:`~fpcontrol.verify.margins.mu_upper_bound`), evaluated only at the
-frequencies whose cheap Osborne-balanced bound can exceed the best found (with the 1-norm
-balance that starts the D-scaling there: a bound of ``μ`` from above, so the screen's α is
-never larger than the true one); the gain margins
+vectorized over frequency (every frequency response from one eigendecomposition of the
+loop, the sensitivity on the grid from one batched inverse): the disk margin from the same
+frequency grid and the same D-scaled bound (:func:`~fpcontrol.verify.margins.mu_upper_bound`),
+evaluated only at the frequencies whose cheap Osborne-balanced bound can exceed the best
+found (with the 1-norm balance that starts the D-scaling there: a bound of ``μ`` from above,
+so the screen's α is never larger than the true one); the gain margins
 from the closed-loop eigenvalues at the candidate gains of the phase crossovers (stability
 can only change there); the phase margins at the gain crossovers of a grid that holds
 every pole frequency. ``tests/test_robust.py`` holds it to ``loop_margins`` on perturbed
@@ -68,10 +73,10 @@ from .margins import (
 from .montecarlo import apply_perturbation
 from .requirements import judge
 
-__all__ = ["UncertainParameter", "uncertainty_box", "interface_at", "parameter_values", "MarginScreen",
-           "ScreenMargins", "WorstPoint", "WorstCaseMargins", "worst_case_margins", "robust_chunk",
-           "refine_chunk", "RobustTask", "BOX_SIGMAS", "MAX_VERTEX_PARAMETERS", "DEFAULT_SAMPLES",
-           "DEFAULT_REFINE_STARTS", "DEFAULT_REFINE_EVALUATIONS", "METRICS"]
+__all__ = ["UncertainParameter", "uncertainty_box", "interface_at", "model_at", "parameter_values",
+           "MarginScreen", "ScreenMargins", "WorstPoint", "WorstCaseMargins", "worst_case_margins",
+           "robust_chunk", "refine_chunk", "RobustTask", "BOX_SIGMAS", "MAX_VERTEX_PARAMETERS",
+           "DEFAULT_SAMPLES", "DEFAULT_REFINE_STARTS", "DEFAULT_REFINE_EVALUATIONS", "METRICS"]
 
 #: Half-width of a normal distribution's box, in standard deviations.
 BOX_SIGMAS = 3.0
@@ -104,7 +109,7 @@ class UncertainParameter:
     ----------
     name : str
         Column-friendly id (``moment[m1]``, ``field_cooling_height``, ``mass``,
-        ``inertia[x]``, ``tilt[sc1].a``).
+        ``inertia[x]``, ``tilt[sc1].a``, ``target_mass``, ``target_inertia[x]``).
     label : str
         For tables (``moment of m1``).
     unit : str
@@ -112,7 +117,8 @@ class UncertainParameter:
     half_width : float
         The box is ``±half_width`` in ``unit`` (for a tilt: the radius of the disk).
     kind : str
-        ``moment``, ``height``, ``mass``, ``inertia``, ``tilt_a`` or ``tilt_b``.
+        ``moment``, ``height``, ``mass``, ``inertia``, ``tilt_a`` or ``tilt_b``; a free
+        target's ``target_mass`` or ``target_inertia``.
     index : int
         Magnet, principal axis or superconductor it applies to (-1: none).
     """
@@ -125,19 +131,27 @@ class UncertainParameter:
     index: int = -1
 
 
-def uncertainty_box(interface, uncertainty) -> tuple:
+def uncertainty_box(model, uncertainty) -> tuple:
     """The coordinates of the box of an ``[uncertainty]`` table (zero spreads left out).
 
     Parameters
     ----------
-    interface : Interface
-        The nominal model (names its magnets and superconductors).
+    model : Interface or TwoBody
+        The nominal model (names its magnets and superconductors). A free target
+        (:class:`~fpcontrol.plant.twobody.TwoBody`) adds its own mass and principal
+        inertias after the interface's parameters, with the same half-widths as the
+        chaser's (``mass_pct``, ``inertia_pct``): the Monte Carlo's draws
+        (:func:`~fpcontrol.verify.montecarlo.perturbed_interface`).
     uncertainty : Uncertainty
 
     Returns
     -------
     tuple of UncertainParameter
     """
+    from ..plant.twobody import TwoBody
+
+    two = isinstance(model, TwoBody)
+    interface = model.interface if two else model
     f = BOX_SIGMAS if uncertainty.distribution == "normal" else 1.0
     out = []
     if uncertainty.magnet_moment > 0:
@@ -159,6 +173,13 @@ def uncertainty_box(interface, uncertainty) -> tuple:
                                           "deg", t, "tilt_a", k))
             out.append(UncertainParameter(f"tilt[{s.name}].b", f"tilt of {s.name} (second in-plane axis)",
                                           "deg", t, "tilt_b", k))
+    if two and uncertainty.mass > 0:
+        out.append(UncertainParameter("target_mass", "target mass", "%", 100.0 * f * uncertainty.mass,
+                                      "target_mass"))
+    if two and uncertainty.inertia > 0:
+        out += [UncertainParameter(f"target_inertia[{a}]", f"target inertia I{a}{a}", "%",
+                                   100.0 * f * uncertainty.inertia, "target_inertia", c)
+                for c, a in enumerate("xyz")]
     return tuple(out)
 
 
@@ -188,7 +209,8 @@ def _tilts(params, u) -> dict:
 
 
 def interface_at(nominal, params, u):
-    """The perturbed model at box coordinates ``u``.
+    """The perturbed interface at box coordinates ``u`` (a free target's own parameters are
+    applied by :func:`model_at`).
 
     Parameters
     ----------
@@ -228,6 +250,41 @@ def interface_at(nominal, params, u):
         normals.append(s.normal * math.cos(ang) + d * math.sin(ang))
     return apply_perturbation(nominal, moment=moment, height=height, mass=mass, inertia=inertia,
                               normals=normals)
+
+
+def model_at(nominal, params, u):
+    """The perturbed model at box coordinates ``u``: :func:`interface_at` for a fixed target;
+    for a free target the two bodies over the perturbed interface, the target's mass and
+    principal inertias perturbed as the Monte Carlo does (``m_t → m_t (1 + e)``,
+    ``I_t → S I_t S``, ``S = diag(√(1 + e))``).
+
+    Parameters
+    ----------
+    nominal : Interface or TwoBody
+    params : sequence of UncertainParameter
+    u : (n,) array
+        Box coordinates in ``[−1, 1]``.
+
+    Returns
+    -------
+    Interface or TwoBody
+    """
+    from ..plant.interface import RigidBody
+    from ..plant.twobody import TwoBody
+
+    if not isinstance(nominal, TwoBody):
+        return interface_at(nominal, params, u)
+    u = np.clip(np.asarray(u, dtype=float).reshape(len(params)), -1.0, 1.0)
+    mass, inertia = 0.0, np.zeros(3)
+    for p, x in zip(params, u, strict=True):
+        if p.kind == "target_mass":
+            mass = p.half_width * x / 100.0
+        elif p.kind == "target_inertia":
+            inertia[p.index] = p.half_width * x / 100.0
+    S = np.diag(np.sqrt(1.0 + inertia))
+    target = RigidBody(nominal.target.mass * (1.0 + mass), S @ nominal.target.inertia @ S)
+    return TwoBody(interface_at(nominal.interface, params, u), target,
+                   target_actuators=nominal.target_actuators, mean_motion=nominal.mean_motion)
 
 
 def parameter_values(params, u) -> dict:
@@ -294,22 +351,121 @@ class ScreenMargins:
                    phase_margin_deg=0.0, phase_margin_channel="", damping_ratio=math.nan)
 
 
-def _osborne_sigma(M, iterations: int = 12) -> np.ndarray:
-    """``σ̄(D M D⁻¹)`` with ``D`` from Osborne's balance of ``|M|``, for a stack ``(W, m, m)``:
-    an upper bound of ``μ`` (any positive diagonal ``D`` gives one), cheap and vectorized."""
+#: Largest condition number of the loop's eigenvector matrix for which the screen takes its
+#: frequency responses in modal form (:class:`_Response`); a nearly defective loop (a double
+#: pole: an unpinned direction, a rigid-body mode) takes the dense solves of
+#: :func:`~fpcontrol.verify.margins._freqresp` instead. The shipped loops have 50 to 250.
+MODAL_COND_MAX = 1e6
+#: Relative agreement of the modal and the dense responses at the check frequencies, else the
+#: dense solves (round-off of a well-conditioned modal form is some 1e-13 there).
+MODAL_CHECK_RTOL = 1e-8
+#: Cyclic Osborne sweeps of the vectorized 1-norm balance (one already balances the shipped
+#: loops' sensitivities to round-off; every scaling bounds ``μ`` from above whatever).
+OSBORNE_SWEEPS = 2
+#: Frequencies whose exact ``σ̄`` is taken first, from the top of the cheap bound.
+_TOP = 8
+
+
+class _Response:
+    """Frequency responses ``C (zI − A)⁻¹ B + D`` of one discrete loop at any ``ω``.
+
+    In modal form when the loop is diagonalizable with a well-conditioned eigenvector matrix
+    (``A = V Λ V⁻¹``: one eigendecomposition, then ``(C V) diag(1/(z − λ)) (V⁻¹ B)``, a
+    product per frequency instead of a dense solve), checked against the dense solves at
+    three frequencies; else (and at a frequency on a pole) the dense solves of
+    :func:`~fpcontrol.verify.margins._freqresp`.
+    """
+
+    def __init__(self, AL, BL, CL, DL, dt, check_w):
+        self.loop = (AL, BL, CL, DL)
+        self.dt = float(dt)
+        self.eye = np.eye(BL.shape[1])
+        self.modal = None
+        try:
+            lam, V = np.linalg.eig(AL)
+            with np.errstate(all="ignore"):
+                cond = float(np.linalg.cond(V))
+            if math.isfinite(cond) and cond <= MODAL_COND_MAX:
+                self.modal = (lam, CL @ V, np.linalg.solve(V, BL))
+        except np.linalg.LinAlgError:
+            self.modal = None
+        if self.modal is not None:
+            wc = np.asarray(check_w, dtype=float)
+            ref = _freqresp(AL, BL, CL, DL, wc, True, self.dt)
+            err = np.linalg.norm(self._modal(wc) - ref, axis=(1, 2))
+            if not np.all(err <= MODAL_CHECK_RTOL * np.linalg.norm(ref, axis=(1, 2))):
+                self.modal = None
+
+    def _modal(self, w):
+        lam, CV, VB = self.modal
+        z = np.exp(1j * w * self.dt)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            R = 1.0 / (z[:, None] - lam[None, :])
+            return (CV[None, :, :] * R[:, None, :]) @ VB + self.loop[3]
+
+    def __call__(self, w) -> np.ndarray:
+        """``(W, m, m)`` responses at ``w`` (rad/s)."""
+        w = np.atleast_1d(np.asarray(w, dtype=float)).reshape(-1)
+        if self.modal is None:
+            return _freqresp(*self.loop, w, True, self.dt)
+        F = self._modal(w)
+        bad = ~np.all(np.isfinite(F), axis=(1, 2))
+        if bad.any():  # a pole on the grid: the dense solve nudges it
+            F[bad] = _freqresp(*self.loop, w[bad], True, self.dt)
+        return F
+
+    def sensitivity(self, w) -> np.ndarray:
+        """``S = (I + L)⁻¹`` at ``w``, ``(W, m, m)``."""
+        return np.linalg.inv(self.eye + self(w))
+
+
+def _loops(S) -> np.ndarray:
+    """Each channel's loop with the others closed, ``ℓ_j = 1/S_jj − 1`` (``(W, m)``): the
+    sensitivity a channel sees with every loop closed is ``1/(1 + ℓ_j)`` (block inversion of
+    ``I + L``), so one inverse gives every channel."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 1.0 / np.diagonal(S, axis1=1, axis2=2) - 1.0
+
+
+def _osborne(M, sweeps: int = OSBORNE_SWEEPS) -> np.ndarray:
+    """Osborne's balance of ``|M|`` for a stack ``(W, m, m)``: cyclic sweeps (one index at a
+    time, vectorized over the stack) that equalize each off-diagonal row and column sum of
+    ``|D M D⁻¹|``; the diagonal ``D`` as ``(W, m)``."""
     A = np.abs(M)
     W, m, _ = A.shape
-    off = ~np.eye(m, dtype=bool)
     d = np.ones((W, m))
-    for _ in range(iterations):
-        B = A * (d[:, :, None] / d[:, None, :])
-        r = np.where(off, B, 0.0).sum(axis=2)
-        c = np.where(off, B, 0.0).sum(axis=1)
-        ok = (r > 0) & (c > 0)
-        d = d * np.where(ok, np.sqrt(np.where(ok, c, 1.0) / np.where(ok, r, 1.0)), 1.0)
-        d /= d[:, :1]
+    diag = np.diagonal(A, axis1=1, axis2=2)
+    for _ in range(sweeps):
+        for i in range(m):
+            r = (A[:, i, :] / d).sum(axis=1) * d[:, i] - diag[:, i]
+            c = (A[:, :, i] * d).sum(axis=1) / d[:, i] - diag[:, i]
+            ok = (r > 0) & (c > 0)
+            d[:, i] *= np.where(ok, np.sqrt(np.where(ok, c, 1.0) / np.where(ok, r, 1.0)), 1.0)
+    return d / d[:, :1]
+
+
+def _balanced_sigma(M) -> np.ndarray:
+    """An upper bound of ``μ`` per matrix of a stack ``(W, m, m)``: ``σ̄(D M D⁻¹)`` with ``D``
+    from :func:`_osborne` where it can be the largest, else the cheaper bound
+    ``√(‖·‖₁ ‖·‖_∞) ≥ σ̄`` of the same balanced matrix.
+
+    The exact ``σ̄`` is taken at the :data:`_TOP` frequencies of the cheap bound and then
+    wherever the cheap bound exceeds the largest of them: the entry that holds the maximum is
+    always exact, and so is every entry that could compete with it (any positive diagonal
+    scaling bounds ``μ`` from above, so every entry is a bound at its frequency).
+    """
+    d = _osborne(M)
     Mb = M * (d[:, :, None] / d[:, None, :])
-    return np.linalg.svd(Mb, compute_uv=False)[:, 0]
+    A = np.abs(Mb)
+    ub = np.sqrt(A.sum(axis=1).max(axis=1) * A.sum(axis=2).max(axis=1))
+    order = np.argsort(-ub, kind="stable")
+    top = order[:_TOP]
+    ub[top] = np.linalg.svd(Mb[top], compute_uv=False)[:, 0]
+    rest = order[_TOP:]
+    rest = rest[ub[rest] > ub[top].max()]
+    if rest.size:
+        ub[rest] = np.linalg.svd(Mb[rest], compute_uv=False)[:, 0]
+    return ub
 
 
 class MarginScreen:
@@ -328,6 +484,13 @@ class MarginScreen:
     input_scale : (m,) array, optional
         Input units for the computation (the actuator limits); the margins do not depend on
         it, the round-off does.
+
+    Notes
+    -----
+    Per plant: one eigendecomposition of the loop gives every frequency response
+    (:class:`_Response`); one batched inverse gives the sensitivity ``S`` on the grid, from
+    which come both the disk margin (``S − I/2``) and every channel's loop with the others
+    closed (:func:`_loops`); the crossings of all channels are refined together, vectorized.
     """
 
     def __init__(self, controller_ss, *, sample_time: float, delay_samples: int, inputs, input_scale=None):
@@ -381,48 +544,48 @@ class MarginScreen:
         w0 = _frequency_grid(AL, True, dt)
         w = np.unique(np.r_[w0, *extra])  # (poles shared by channels once)
         w = w[(w > 0) & (w < math.pi / dt)]
-        F = _freqresp(AL, BL, CL, DL, w, True, dt)
+        resp = _Response(AL, BL, CL, DL, dt, np.geomspace(w0[0], w0[-1], 7)[1::2])
+        S = resp.sensitivity(w)
         base = np.isin(w, w0)
-        alpha, w_disk = self._disk(AL, BL, CL, DL, w[base], F[base])
-        gm, gm_ch, pm, pm_ch = math.inf, "", math.inf, ""
-        for j in range(m):
-            ell = self._channel(F, j)
-            g = self._gain_margin(closed[j], ell, w, j, AL, BL, CL, DL)
-            p = self._phase_margin(ell, w, j, AL, BL, CL, DL)
-            if g < gm:
-                gm, gm_ch = g, self.inputs[j]
-            if p < pm:
-                pm, pm_ch = p, self.inputs[j]
+        alpha, w_disk = self._disk(resp, w[base], S[base])
+        ell = _loops(S)
+        gms = self._gain_margins(closed, ell, w, resp)
+        pms = self._phase_margins(ell, w, resp)
+        j = int(np.argmin(gms))  # the first of equal ones, as a loop over the channels
+        gm, gm_ch = (float(gms[j]), self.inputs[j]) if gms[j] < math.inf else (math.inf, "")
+        j = int(np.argmin(pms))
+        pm, pm_ch = (float(pms[j]), self.inputs[j]) if pms[j] < math.inf else (math.inf, "")
         zeta, _ = closed_loop_damping(Acl, discrete=True, sample_time=dt)
         return ScreenMargins(valid=True, reason="", stable=True, spectral_radius=rho, disk_margin=alpha,
                              disk_frequency_rad_s=w_disk, gain_margin_db=gm, gain_margin_channel=gm_ch,
                              phase_margin_deg=pm, phase_margin_channel=pm_ch, damping_ratio=zeta)
 
     # -- disk margin
-    def _disk(self, AL, BL, CL, DL, w, F):
-        """α on the grid of :func:`~fpcontrol.verify.margins.disk_margin` (``w``, ``F`` at it),
-        refined between the neighbours of the worst point, as there.
+    def _disk(self, resp, w, S):
+        """α on the grid of :func:`~fpcontrol.verify.margins.disk_margin` (``w``, ``S`` the
+        sensitivity there), refined between the neighbours of the worst point, as there.
 
         The bound of ``μ`` at each frequency is ``σ̄`` of the balanced matrix: the 1-norm
         balance (:func:`~fpcontrol.verify.margins.balance`) that starts
         :func:`~fpcontrol.verify.margins.mu_upper_bound`, without its further D-scaling
-        descent, taken only where a 12-step Osborne balance (vectorized over the grid) leaves
-        a bound above the best so far (any positive diagonal scaling bounds ``μ`` from above,
-        so no frequency that could exceed the best is skipped). Every value is an upper bound
-        of ``μ`` at its frequency; the grid is refined by two nested 9-point sub-grids where
-        ``disk_margin`` uses one of 41, so the two α agree to about 1e-7 relative on the
-        shipped designs (``tests/test_robust.py``); the reported worst case is
-        ``loop_margins``' own.
+        descent, taken only where the vectorized Osborne balance (:func:`_balanced_sigma`)
+        leaves a bound above the best so far (any positive diagonal scaling bounds ``μ``
+        from above, so no frequency that could exceed the best is skipped). Every value is
+        an upper bound of ``μ`` at its frequency, so the screen's α is never above the one
+        the same bound gives at the same frequencies; the grid is refined by two nested
+        9-point sub-grids where ``disk_margin`` uses one of 41, so the two α agree to about
+        1e-7 relative on the shipped designs (``tests/test_robust.py``); the reported worst
+        case is ``loop_margins``' own.
         """
         from .margins import balance
 
-        m = F.shape[1]
+        m = S.shape[1]
         eye = np.eye(m)
         best = {"mu": -1.0, "w": math.nan}
 
-        def sweep(ws, Fs):
-            Ms = np.linalg.inv(eye + Fs) - 0.5 * eye
-            ub = _osborne_sigma(Ms, 12)
+        def sweep(ws, Ss):
+            Ms = Ss - 0.5 * eye
+            ub = _balanced_sigma(Ms)
             for i in np.argsort(-ub, kind="stable"):
                 if ub[i] <= best["mu"]:
                     break  # μ there is below its bound, below the best: no later one can win
@@ -430,12 +593,12 @@ class MarginScreen:
                 if v > best["mu"]:
                     best.update(mu=v, w=float(ws[i]))
 
-        sweep(w, F)
+        sweep(w, S)
         i = int(np.searchsorted(w, best["w"]))
         lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
         for _ in range(2):  # two nested sub-grids between the neighbours of the worst point
             wl = np.linspace(lo, hi, 9)
-            sweep(wl, _freqresp(AL, BL, CL, DL, wl, True, self.dt))
+            sweep(wl, resp.sensitivity(wl))
             step = (hi - lo) / 8.0
             lo, hi = max(lo, best["w"] - step), min(hi, best["w"] + step)
         mu = best["mu"]
@@ -443,104 +606,146 @@ class MarginScreen:
 
     # -- loop-at-a-time
     @staticmethod
-    def _channel(F, j):
-        m = F.shape[1]
-        r = [i for i in range(m) if i != j]
-        if not r:
-            return F[:, j, j]
-        Frr = F[:, r][:, :, r]
-        X = np.linalg.solve(np.eye(len(r)) + Frr, F[:, r, j][:, :, None])[:, :, 0]
-        return F[:, j, j] - np.einsum("wi,wi->w", F[:, j, r], X)
-
-    def _ell_at(self, j, AL, BL, CL, DL, x):
-        F = _freqresp(AL, BL, CL, DL, np.atleast_1d(x), True, self.dt)
-        return self._channel(F, j)
-
-    def _root(self, j, loop, lo, hi, part, rounds: int = 2, points: int = 17):
-        """A sign change of ``part(ℓ_j)`` in ``[lo, hi]``: ``rounds`` vectorized sub-grids of
-        ``points`` frequencies, then linear interpolation; ``(ω, ℓ_j(ω))`` or None."""
+    def _roots(resp, chans, lo, hi, part, rounds: int = 2, points: int = 17):
+        """Sign changes of ``part(ℓ_j)`` in brackets ``[lo_k, hi_k]`` of channels ``j_k``, all
+        brackets at once: ``rounds`` sub-grids of ``points`` frequencies each, then linear
+        interpolation. Returns ``(found (K,), ω (K,), ℓ_j(ω) (K,))``."""
+        chans = np.asarray(chans, dtype=int)
+        lo = np.asarray(lo, dtype=float).copy()
+        hi = np.asarray(hi, dtype=float).copy()
+        K = chans.size
+        found = np.ones(K, dtype=bool)
+        a = np.zeros(K)
+        b = np.zeros(K)
+        la = np.zeros(K, dtype=complex)
+        lb = np.zeros(K, dtype=complex)
+        if K == 0:
+            return found, lo, la
+        s = np.linspace(0.0, 1.0, points)
+        r = np.arange(K)
         for _ in range(rounds):
-            x = np.linspace(lo, hi, points)
-            ell = self._ell_at(j, *loop, x)
-            v = part(ell)
-            idx = np.flatnonzero(np.sign(v[:-1]) * np.sign(v[1:]) <= 0)
-            if idx.size == 0:
-                return None
-            i = int(idx[0])
-            lo, hi = x[i], x[i + 1]
-            a, b, la, lb = v[i], v[i + 1], ell[i], ell[i + 1]
-        t = a / (a - b) if a != b else 0.5
-        return lo + t * (hi - lo), la + t * (lb - la)
+            x = lo[:, None] + (hi - lo)[:, None] * s[None, :]
+            S = resp.sensitivity(x.reshape(-1)).reshape(K, points, *resp.eye.shape)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ell = 1.0 / S[r, :, chans, chans] - 1.0
+                v = part(ell)
+            sc = np.sign(v[:, :-1]) * np.sign(v[:, 1:]) <= 0
+            found &= sc.any(axis=1)
+            i = np.argmax(sc, axis=1)
+            keep = found
+            lo = np.where(keep, x[r, i], lo)
+            hi = np.where(keep, x[r, i + 1], hi)
+            a, b = np.where(keep, v[r, i], a), np.where(keep, v[r, i + 1], b)
+            la, lb = np.where(keep, ell[r, i], la), np.where(keep, ell[r, i + 1], lb)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(a != b, a / np.where(a != b, a - b, 1.0), 0.5)
+        return found, lo + t * (hi - lo), la + t * (lb - la)
 
-    def _phase_margin(self, ell, w, j, AL, BL, CL, DL) -> float:
-        mag = np.log(np.abs(ell))
-        idx = np.flatnonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)
-        best, where = math.inf, None
-        approx = []
-        for i in idx:  # interpolate each crossover in log-frequency, take the phase there
-            t = mag[i] / (mag[i] - mag[i + 1])
-            ph0, ph1 = np.angle(ell[i]), np.angle(ell[i + 1])
-            dph = (ph1 - ph0 + math.pi) % (2 * math.pi) - math.pi
-            ph = ph0 + t * dph
-            approx.append((180.0 - abs(math.degrees((ph + math.pi) % (2 * math.pi) - math.pi)), i))
-        if not approx:
-            return math.inf
-        approx.sort()
-        for _, i in approx[:2]:  # refine the two smallest
-            r = self._root(j, (AL, BL, CL, DL), w[i], w[i + 1], lambda e: np.log(np.abs(e)))
-            if r is None:
+    def _phase_margins(self, ell, w, resp) -> np.ndarray:
+        """Per channel: the smallest phase margin (deg) over the gain crossovers on the grid,
+        the two smallest refined (inf without a crossover)."""
+        m = ell.shape[1]
+        approx_of, brackets = [], []
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mags = np.log(np.abs(ell))
+        for j in range(m):
+            mag = mags[:, j]
+            idx = np.flatnonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)
+            approx = []
+            for i in idx:  # interpolate each crossover in log-frequency, take the phase there
+                t = mag[i] / (mag[i] - mag[i + 1])
+                ph0, ph1 = np.angle(ell[i, j]), np.angle(ell[i + 1, j])
+                dph = (ph1 - ph0 + math.pi) % (2 * math.pi) - math.pi
+                ph = ph0 + t * dph
+                approx.append((180.0 - abs(math.degrees((ph + math.pi) % (2 * math.pi) - math.pi)), int(i)))
+            approx.sort()
+            approx_of.append(approx)
+            brackets += [(j, i) for _, i in approx[:2]]  # refine the two smallest
+        out = np.full(m, math.inf)
+        if not brackets:
+            return out
+        ch = np.array([j for j, _ in brackets])
+        ii = np.array([i for _, i in brackets])
+        ok, _, lv = self._roots(resp, ch, w[ii], w[ii + 1], lambda e: np.log(np.abs(e)))
+        best = np.full(m, math.inf)
+        refined = np.zeros(m, dtype=bool)
+        for k, j in enumerate(ch):
+            if not ok[k]:
                 continue
-            pm = 180.0 - abs(math.degrees(float(np.angle(r[1]))))
-            if pm < best:
-                best, where = pm, r[0]
-        return best if where is not None else approx[0][0]
+            refined[j] = True
+            best[j] = min(best[j], 180.0 - abs(math.degrees(float(np.angle(lv[k])))))
+        for j in range(m):
+            if approx_of[j]:
+                out[j] = best[j] if refined[j] else approx_of[j][0][0]
+        return out
 
-    def _gain_margin(self, closed, ell, w, j, AL, BL, CL, DL) -> float:
+    def _gain_margins(self, closed, ell, w, resp) -> np.ndarray:
+        """Per channel: the smaller of the upward and downward gain margins (dB), from the
+        closed-loop eigenvalues at the candidate gains of the phase crossovers (stability
+        can only change there), with probes between them (the exhaustive search of
+        :func:`~fpcontrol.verify.margins.gain_margin_by_eigenvalues` when a probe fails)."""
         from .margins import GAIN_SEARCH_MAX, gain_margin_by_eigenvalues
 
-        a, b, c, d = closed
-        dd = float(np.asarray(d).reshape(-1)[0]) if np.size(d) else 0.0
-        bc = b @ c
-
-        def stable(k):
-            den = 1.0 + k * dd
-            if abs(den) < 1e-14:
-                return False
-            return float(np.max(np.abs(np.linalg.eigvals(a - (k / den) * bc)))) < 1.0
-
-        cands = []
-        im = ell.imag
-        idx = np.flatnonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)
-        for i in idx:
-            r = self._root(j, (AL, BL, CL, DL), w[i], w[i + 1], lambda e: e.imag)
-            if r is None:
-                continue
-            lv = r[1]
-            if abs(lv.imag) > 1e-3 * abs(lv) or not lv.real < 0:
-                continue  # a jump across a pole, or a crossing of the positive real axis
-            cands.append(-1.0 / lv.real)
-        for z in (1.0, -1.0):  # ω = 0 and Nyquist: ℓ is real there
-            x = 0.0 if z > 0 else math.pi / self.dt
+        m = ell.shape[1]
+        chans, idx = [], []
+        for j in range(m):
+            im = ell[:, j].imag
+            i = np.flatnonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)
+            chans += [j] * i.size
+            idx += list(i)
+        cands = [[] for _ in range(m)]
+        if chans:
+            ii = np.array(idx, dtype=int)
+            ok, _, lv = self._roots(resp, chans, w[ii], w[ii + 1], lambda e: e.imag)
+            for k, j in enumerate(chans):
+                if not ok[k]:
+                    continue
+                v = lv[k]
+                if abs(v.imag) > 1e-3 * abs(v) or not v.real < 0:
+                    continue  # a jump across a pole, or a crossing of the positive real axis
+                cands[j].append(-1.0 / v.real)
+        for x in (0.0, math.pi / self.dt):  # ω = 0 and Nyquist: ℓ is real there
             with np.errstate(all="ignore"):
                 try:
-                    lv = self._ell_at(j, AL, BL, CL, DL, x)[0]
+                    lv = _loops(resp.sensitivity(x))[0]
                 except np.linalg.LinAlgError:
                     continue
-            if np.isfinite(lv) and lv.real < 0:
-                cands.append(-1.0 / lv.real)
+            for j in range(m):
+                if np.isfinite(lv[j]) and lv[j].real < 0:
+                    cands[j].append(-1.0 / lv[j].real)
         kmax = GAIN_SEARCH_MAX
-        up = sorted(k for k in cands if 1.0 < k <= kmax)
-        down = sorted((k for k in cands if 1.0 / kmax <= k < 1.0), reverse=True)
-        k_up = next((k for k in up if not stable(k * (1 + 1e-7))), math.inf)
-        k_dn = next((k for k in down if not stable(k * (1 - 1e-7))), 0.0)
-        probes = [x for x in np.geomspace(1.0, min(k_up, kmax), 5)[1:-1]] + \
-                 [x for x in np.geomspace(max(k_dn, 1.0 / kmax), 1.0, 5)[1:-1]]
-        if not all(stable(x) for x in probes):  # a crossing the grid missed: the safe way
-            kup, kdn_inv = gain_margin_by_eigenvalues(a, b, c, d, discrete=True)
-            k_up, k_dn = kup, (1.0 / kdn_inv if math.isfinite(kdn_inv) else 0.0)
-        up_db = 20.0 * math.log10(k_up) if math.isfinite(k_up) else math.inf
-        dn_db = -20.0 * math.log10(k_dn) if k_dn > 0 else math.inf
-        return min(up_db, dn_db)
+        out = np.full(m, math.inf)
+        for j in range(m):
+            a, b, c, d = closed[j]
+            dd = float(np.asarray(d).reshape(-1)[0]) if np.size(d) else 0.0
+            bc = b @ c
+
+            def stable(ks, a=a, bc=bc, dd=dd):
+                ks = np.asarray(ks, dtype=float)
+                den = 1.0 + ks * dd
+                okd = np.abs(den) >= 1e-14
+                g = np.where(okd, ks / np.where(okd, den, 1.0), 0.0)
+                rad = np.max(np.abs(np.linalg.eigvals(a[None] - g[:, None, None] * bc[None])), axis=1)
+                return okd & (rad < 1.0)
+
+            up = np.array(sorted(k for k in cands[j] if 1.0 < k <= kmax))
+            down = np.array(sorted((k for k in cands[j] if 1.0 / kmax <= k < 1.0), reverse=True))
+            k_up, k_dn = math.inf, 0.0
+            if up.size:
+                su = stable(up * (1 + 1e-7))
+                k_up = float(up[np.argmin(su)]) if not su.all() else math.inf
+            if down.size:
+                sd = stable(down * (1 - 1e-7))
+                k_dn = float(down[np.argmin(sd)]) if not sd.all() else 0.0
+            probes = np.r_[np.geomspace(1.0, min(k_up, kmax), 5)[1:-1],
+                           np.geomspace(max(k_dn, 1.0 / kmax), 1.0, 5)[1:-1]]
+            if not stable(probes).all():  # a crossing the grid missed: the safe way
+                kup, kdn_inv = gain_margin_by_eigenvalues(a, b, c, d, discrete=True)
+                k_up, k_dn = kup, (1.0 / kdn_inv if math.isfinite(kdn_inv) else 0.0)
+            up_db = 20.0 * math.log10(k_up) if math.isfinite(k_up) else math.inf
+            dn_db = -20.0 * math.log10(k_dn) if k_dn > 0 else math.inf
+            out[j] = min(up_db, dn_db)
+        return out
 
 
 # ---------------------------------------------------------------------------- one plant
@@ -560,11 +765,15 @@ class RobustTask:
 
     Attributes
     ----------
-    nominal : Interface
+    nominal : Interface or TwoBody
+        The nominal model (a free target: the chaser and the target, the interface in the
+        target's frame).
     params : tuple of UncertainParameter
     screen : MarginScreen
     eq_position, eq_quaternion : arrays
-        The nominal equilibrium (each perturbed search starts there).
+        The nominal equilibrium (each perturbed search of a fixed target starts there; a
+        free target's starts at the field-cooling pose, as
+        :func:`~fpcontrol.plant.twobody.find_two_body_equilibrium` does).
     points : (N, n) array
         Box coordinates of the samples (step 1).
     starts : (S, n) array
@@ -573,6 +782,9 @@ class RobustTask:
         The margin each start refines (:data:`METRICS` keys).
     evaluations : int
         Plants per refinement.
+    target_pose : (position (3,), quaternion (4,)) or None
+        A free target's pose (the design's ``[target]`` initial pose, as
+        :func:`~fpcontrol.plant.linearization.linearize` takes it).
     """
 
     nominal: object
@@ -584,21 +796,44 @@ class RobustTask:
     starts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     start_metrics: tuple = ()
     evaluations: int = DEFAULT_REFINE_EVALUATIONS
+    target_pose: tuple | None = None
 
 
 def _plant_at(task: RobustTask, u):
-    """The perturbed model, its equilibrium and its ZOH matrices, or the reason there are none."""
-    from ..plant.equilibrium import find_equilibrium
-    from ..plant.linearization import state_matrices
+    """The perturbed model, its equilibrium and its continuous and ZOH matrices, or the reason
+    there are none.
 
-    try:
-        itf = interface_at(task.nominal, task.params, u)
-        eq = find_equilibrium(itf, start=(task.eq_position, task.eq_quaternion))
-    except (EquilibriumError, DesignError, ModelError) as e:
-        return None, None, None, str(e)
-    A, B = state_matrices(itf, eq)
+    A fixed target: the equilibrium of the perturbed interface (from the nominal one) and
+    its 12-state plant. A free target: the perturbed two bodies, their equilibrium
+    (:func:`~fpcontrol.plant.twobody.find_two_body_equilibrium`, the target at its pose)
+    and the 12-state *relative* plant
+    (:func:`~fpcontrol.plant.relative_plant.two_body_state_matrices`), the one the
+    controllers were designed on.
+    """
+    from ..plant.twobody import TwoBody
+
+    if isinstance(task.nominal, TwoBody):
+        from ..plant.relative_plant import two_body_state_matrices
+        from ..plant.twobody import find_two_body_equilibrium
+
+        try:
+            model = model_at(task.nominal, task.params, u)
+            eq = find_two_body_equilibrium(model, target_pose=task.target_pose)
+            A, B = two_body_state_matrices(model, eq, frame="relative")
+        except (EquilibriumError, DesignError, ModelError) as e:
+            return None, None, None, str(e)
+    else:
+        from ..plant.equilibrium import find_equilibrium
+        from ..plant.linearization import state_matrices
+
+        try:
+            model = interface_at(task.nominal, task.params, u)
+            eq = find_equilibrium(model, start=(task.eq_position, task.eq_quaternion))
+        except (EquilibriumError, DesignError, ModelError) as e:
+            return None, None, None, str(e)
+        A, B = state_matrices(model, eq)
     Ad, Bd = _zoh(A, B, task.screen.dt)
-    return itf, eq, (A, B, Ad, Bd), ""
+    return model, eq, (A, B, Ad, Bd), ""
 
 
 def _evaluate(task: RobustTask, u) -> ScreenMargins:
@@ -904,13 +1139,18 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
     ------
     DesignError
         No ``[uncertainty]`` table, or bad counts.
+
+    Notes
+    -----
+    A free target (``[target]``): every sample re-derives the two bodies (the perturbed
+    interface in the target's frame and the target's own mass and inertia, see
+    :func:`uncertainty_box`), their equilibrium with the target at its ``[target]`` pose,
+    and the 12-state relative plant the controllers see; the fixed controller is closed
+    around that.
     """
     from ..plant.linearization import linearize
 
     where = str(design.source) if design.source is not None else f"design {design.name!r}"
-    if getattr(design, "free_target", False):
-        raise DesignError(f"{where}: the worst-case margins re-derive a fixed target's plant; [target] makes "
-                          "this target free (not supported by the worst-case search)")
     unc = design.uncertainty
     if unc is None:
         raise DesignError(f"{where}: the worst-case margins need an [uncertainty] table (the box searched)")
@@ -923,7 +1163,12 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
     delay = int(req.delay_samples if (delay_samples is None and req is not None) else (delay_samples or 0))
     plant = linearize(design) if plant is None else plant
     dt = float(getattr(controller, "sample_time", None) or plant.sample_time or design.sample_time)
-    itf = design.interface
+    free = bool(getattr(design, "free_target", False))
+    # a free target: the two bodies (the interface in the target's frame), the target at its
+    # [target] pose, the relative plant re-derived per sample (as linearize(design) derives it)
+    itf = design.model if free else design.interface
+    x_t = design.target.initial_state if free else None
+    pose = (x_t[0:3].copy(), x_t[6:10].copy()) if free else None
     params = uncertainty_box(itf, unc)
     s = int(unc.seed if seed is None else seed)
     pts, how = _sample_points(params, samples, s)
@@ -932,7 +1177,8 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
                           input_scale=itf.input_limits)
     eq = plant.equilibrium
     task = RobustTask(nominal=itf, params=params, screen=screen, eq_position=eq.position.copy(),
-                      eq_quaternion=eq.quaternion.copy(), points=pts, evaluations=int(refine_evaluations))
+                      eq_quaternion=eq.quaternion.copy(), points=pts, evaluations=int(refine_evaluations),
+                      target_pose=pose)
     opts = campaign or CampaignOptions()
     name = controller_name or getattr(controller, "name", type(controller).__name__)
     ident = {"design_sha256": design_hash(design), "controller": str(name),
@@ -974,8 +1220,10 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
         refined = rres.table
         stats.append(rres.stats)
         plants += int(np.sum(refined.column("evaluations").to_numpy()))
-    # step 3: the worst point of each margin, by loop_margins
+    # step 3: the worst point of each margin, by loop_margins (once per distinct point: the
+    # worst disk and phase margins often sit on the same plant)
     worst = {}
+    done = {}
     for metric in METRICS:
         i = int(np.argmin(np.where(np.isfinite(cols[metric]), cols[metric], 1e6)))
         best_u, best_v, found = pts[i], float(cols[metric][i]), f"sample {i}"
@@ -986,7 +1234,10 @@ def worst_case_margins(design, controller, *, controller_name: str | None = None
             for k, (mm, v) in enumerate(zip(rm, rv, strict=True)):
                 if mm == metric and v < best_v:
                     best_u, best_v, found = ru[k, :n], float(v), f"refinement from sample {origin[k]}"
-        worst[metric] = _worst_point(task, controller, metric, best_u, found, dt, itf.input_limits)
+        key = np.asarray(best_u, dtype=float).tobytes()
+        if key not in done:
+            done[key] = _worst_point(task, controller, metric, best_u, found, dt, itf.input_limits)
+        worst[metric] = dataclasses.replace(done[key], metric=metric, found_by=found)
     nominal = ScreenMargins(**{f.name: _cell(table, f.name, 0) for f in dataclasses.fields(ScreenMargins)})
     refine_txt = (f", then {len(starts)} bounded Powell refinements of <= {refine_evaluations} plants from "
                   f"the {refine_starts} worst samples of each margin") if starts else ""
