@@ -520,7 +520,9 @@ def _error_functions(interface, dt: float, n_dist: int):
     rates = ca.vertcat(xd[3:6], xd[10:13])
     wrt = ca.vertcat(dx, dd) if n_dist else dx
     J = ca.substitute(ca.jacobian(rates, wrt), wrt, ca.DM.zeros(wrt.shape[0]))
-    return ca.Function("fpcontrol_ekf_step", [xh, u, dh], [xn, ca.densify(J)], ["x", "u", "d"],
+    # common subexpressions eliminated (the Jacobian at δx = 0 repeats the first RK4 stage's
+    # field terms): 58.7k instructions become 23.2k on the cubesat, the same numbers to the bit
+    return ca.Function("fpcontrol_ekf_step", [xh, u, dh], ca.cse([xn, ca.densify(J)]), ["x", "u", "d"],
                        ["x_next", "J"])
 
 
@@ -546,8 +548,13 @@ def _field_function(interface, sensors, mount: str):
     Bv = ca.vertcat(*comp)
     J = ca.substitute(ca.jacobian(Bv, dx), dx, ca.DM.zeros(12))
     B0 = ca.substitute(Bv, dx, ca.DM.zeros(12))
-    return ca.Function(f"fpcontrol_ekf_field_{mount}", [xh, u], [B0, ca.densify(J)], ["x", "u"], ["B", "H"])
+    return ca.Function(f"fpcontrol_ekf_field_{mount}", [xh, u], ca.cse([B0, ca.densify(J)]), ["x", "u"],
+                       ["B", "H"])
 
+
+#: Flags of the EKF's generated C: ``-O2`` (the cubesat's RK4 step with its Jacobian in
+#: 10 us per run against 14 us at ``-O1``, 6.5 s to compile once; the same numbers).
+_JIT_FLAGS = ("-O2",)
 
 #: Per process: the EKF's CasADi functions (and their compiled twins) by model, so that the
 #: Observer of every Monte Carlo group builds and loads them once.
@@ -574,7 +581,7 @@ class _Batched:
         self._c = None
         self._lock = threading.Lock()  # shared by the filters of a process: one work array
         try:
-            built = compile_function(fun, compiler="gcc")
+            built = compile_function(fun, compiler="gcc", flags=_JIT_FLAGS)
             self._c = CFunction(built)
             self.status = "compiled (loaded from the cache)" if built.cached else \
                 f"compiled in {built.compile_s:.1f} s and cached"
@@ -665,6 +672,12 @@ class MultiplicativeEKF:
         self._fields: dict = {}
         self._field_last: dict = {}
         self.n_dist = 0 if model.dist is None else 6
+        self._latency = tuple(int(x.latency_samples) for x in model.suite)
+        self._delayed = tuple((i, int(x.period_samples)) for i, x in enumerate(model.suite)
+                              if x.latency_samples > 0)
+        #: the compiled covariance algebra of the fast path (None: numpy; module notes)
+        self._nb = _kernels() if self.fast else None
+        self._plans: dict = {}
         #: the pose sensor that initializes each run (module notes: acquisition), or None
         self.pose_index = next((i for i, s in enumerate(model.suite) if s.kind == "pose"), None) \
             if acquire else None
@@ -686,8 +699,18 @@ class MultiplicativeEKF:
         self.bias = np.zeros((n, nb))
         self.dist = np.zeros((n, 6))
         P = np.diag(self.model.P0 / self.s ** 2)
-        self.P = np.tile(P, (n, 1, 1))
-        self.clones: list[dict] = []  # {"sensor", "captured", "X"}
+        self.clones: list[dict] = []  # {"sensor", "captured", "X"} (and "col" on the fast path)
+        if self.fast:
+            # fixed layout: one 12-state slot per clone that can be alive at once (zero rows
+            # and columns while free), allocated once per reset instead of per capture
+            slots = sum(-(-self._latency[i] // per) for i, per in self._delayed)
+            N = self.model.n
+            self.P = np.zeros((n, N + 12 * slots, N + 12 * slots))
+            self.P[:, :N, :N] = P
+            self._CX = np.zeros((slots, n, 13))
+            self._slot_of: list = [None] * slots
+        else:
+            self.P = np.tile(P, (n, 1, 1))
         self._field_last = {}
         self.k = 0
         self.nis: dict[int, list] = {}
@@ -749,6 +772,9 @@ class MultiplicativeEKF:
         n = self.n_runs
         U = np.asarray(u_applied, dtype=float).reshape(n, -1) + self.u_eq
         X = self.X
+        if self.jacobians == "estimate" and self._nb is not None:
+            self._predict_compiled(X, U)
+            return
         if self.jacobians == "estimate":
             Phi, Xn = self._transition(X, U)
             Xn[:, 6:10] /= np.linalg.norm(Xn[:, 6:10], axis=1, keepdims=True)
@@ -773,6 +799,25 @@ class MultiplicativeEKF:
             P[:, :, :N] = np.einsum("nij,nkj->nik", P[:, :, :N], Phi)
         P[:, :N, :N] += self.Q_s
         self.P = 0.5 * (P + np.transpose(P, (0, 2, 1)))
+        self.k += 1
+
+    def _predict_compiled(self, X, U):
+        """The prediction of :meth:`predict` (at the estimate): the compiled RK4 step with
+        its Jacobian, then one compiled call per batch for the transition (the Taylor series
+        on the 12 plant rows that move: ``Φ`` is the identity on biases, disturbances and
+        clones) and ``P ← Φ P Φᵀ + Q`` touching only those rows and columns."""
+        if self._step is None:
+            itf, n_dist, dt = self.itf, self.n_dist, self.sample_time
+            ncol = 12 + n_dist
+            self._step = _cached(("step", id(itf), dt, n_dist), itf, lambda: _Batched(
+                _error_functions(itf, dt, n_dist), [(13, 1), (6, ncol)]))
+            dist = self.model.dist
+            dcols = [] if dist is None else list(range(dist.start, dist.stop))
+            self._cols = np.array(list(range(12)) + dcols, dtype=np.int64)
+        Xn, J = self._step(X, U, self.dist)
+        self._nb.predict(self.P, Xn, np.ascontiguousarray(J), X, self.s, self.Q_s, self.sample_time,
+                         self._cols, self.model.n)
+        self.X = Xn
         self.k += 1
 
     def _transition(self, X, U):
@@ -886,12 +931,13 @@ class MultiplicativeEKF:
         Na = self.P.shape[1]
         Pa = np.zeros((Na, Na))
         Pa[:N, :N] = P
-        for j in range(len(self.clones)):
-            c = slice(N + 12 * j, N + 12 * (j + 1))
+        starts = [self._clone_start(c) for c in self.clones]
+        for j, a in enumerate(starts):
+            c = slice(a, a + 12)
             Pa[c, :N] = P[:12, :]
             Pa[:N, c] = P[:, :12]
-            for i in range(len(self.clones)):
-                Pa[c, N + 12 * i:N + 12 * (i + 1)] = P[:12, :12]
+            for b in starts:
+                Pa[c, b:b + 12] = P[:12, :12]
             self.clones[j]["X"][new] = X
         self.X[new] = X
         self.P[new] = 0.5 * (Pa + Pa.T)
@@ -902,11 +948,24 @@ class MultiplicativeEKF:
 
     def _expire(self):
         for c in list(self.clones):
-            if c["captured"] + self.model.suite[c["sensor"]].latency_samples <= self.k:
+            if c["captured"] + self._latency[c["sensor"]] <= self.k:
                 self._drop(c)
+
+    def _clone_start(self, c) -> int:
+        """First covariance row of clone ``c``: its slot (fast path), or its place in the list."""
+        if self.fast:
+            return c["col"]
+        return self.model.n + 12 * self._clone_index(c)
 
     def _drop(self, c):
         N = self.model.n
+        if self.fast:  # free the slot: zero rows and columns
+            a = c["col"]
+            self.P[:, a:a + 12, :] = 0.0
+            self.P[:, :, a:a + 12] = 0.0
+            self._slot_of[(a - N) // 12] = None
+            self.clones.remove(c)
+            return
         j = self._clone_index(c)
         idx = np.r_[np.arange(0, N + 12 * j), np.arange(N + 12 * (j + 1), self.P.shape[1])]
         self.P = self.P[:, idx][:, :, idx]
@@ -917,8 +976,11 @@ class MultiplicativeEKF:
 
     def _capture(self):
         """Clone the plant error states at the scheduled captures of delayed sensors."""
-        for i, s in enumerate(self.model.suite):
-            if s.latency_samples == 0 or self.k % s.period_samples:
+        for i, per in self._delayed:
+            if self.k % per:
+                continue
+            if self.fast:
+                self._capture_slot(i)
                 continue
             P = self.P
             Na = P.shape[1]
@@ -929,6 +991,28 @@ class MultiplicativeEKF:
             new[:, Na:, Na:] = P[:, :12, :12]
             self.P = new
             self.clones.append({"sensor": i, "captured": self.k, "X": self.X.copy()})
+
+    def _capture_slot(self, i):
+        """Clone into a free slot of the fixed layout (a new slot when none is free)."""
+        N = self.model.n
+        if None not in self._slot_of:  # more clones alive than the schedule said: grow once
+            n, Na = self.P.shape[0], self.P.shape[1]
+            P = np.zeros((n, Na + 12, Na + 12))
+            P[:, :Na, :Na] = self.P
+            self.P = P
+            self._CX = np.concatenate([self._CX, np.zeros((1, n, 13))])
+            for c in self.clones:  # views into the new clone array
+                c["X"] = self._CX[(c["col"] - N) // 12]
+            self._slot_of.append(None)
+        j = self._slot_of.index(None)
+        a = N + 12 * j
+        P = self.P
+        P[:, a:a + 12, :] = P[:, :12, :]  # rows first: the slot's own block comes from them
+        P[:, :, a:a + 12] = P[:, :, :12]
+        self._CX[j] = self.X
+        c = {"sensor": i, "captured": self.k, "X": self._CX[j], "col": a}
+        self._slot_of[j] = c
+        self.clones.append(c)
 
     def _field_eval(self, mount, Xref, U):
         """Compiled field readings and Jacobians of every field sensor on ``mount``:
@@ -988,7 +1072,22 @@ class MultiplicativeEKF:
                     else J[:, col]
         return out
 
+    def _plan_of(self, deliveries, clone):
+        """The compiled update's layout for this combination of sensors (and clone), built
+        once: None where it does not serve (an accelerometer, a pose sensor with a bias: the
+        numpy update then runs)."""
+        Na = self.P.shape[1]
+        key = (tuple(d.sensor for d in deliveries), None if clone is None else clone["col"], Na)
+        if key in self._plans:
+            return self._plans[key]
+        self._plans[key] = plan = _compiled_plan(self, key[0], key[1], Na)
+        return plan
+
     def _update(self, deliveries, U, clone):
+        if self._nb is not None:
+            plan = self._plan_of(deliveries, clone)
+            if plan is not None:
+                return self._update_compiled(plan, deliveries, U, clone)
         N = self.model.n
         Na = self.P.shape[1]
         n = self.n_runs
@@ -1028,8 +1127,8 @@ class MultiplicativeEKF:
             if clone is None:
                 H[:, :, :12] = rows
             else:
-                j = self._clone_index(clone)
-                H[:, :, N + 12 * j:N + 12 * (j + 1)] = rows
+                a = self._clone_start(clone)
+                H[:, :, a:a + 12] = rows
             full = self.model.H[i]
             if N > 12:
                 H[:, :, 12:N] = full[:, 12:N]
@@ -1076,9 +1175,48 @@ class MultiplicativeEKF:
             off += p
         e = dx * sa[None, :]
         self._inject(e[:, :N])
-        for j, c in enumerate(self.clones):
-            ec = e[:, N + 12 * j:N + 12 * (j + 1)]
-            c["X"] = _fold(c["X"], ec)
+        for c in self.clones:
+            a = self._clone_start(c)
+            if self.fast:
+                c["X"][...] = _fold(c["X"], e[:, a:a + 12])  # in its slot
+            else:
+                c["X"] = _fold(c["X"], e[:, a:a + 12])
+
+    def _update_compiled(self, plan, deliveries, U, clone):
+        """The update of :meth:`_update` in one compiled call per batch (module notes):
+        residuals (the pose attitude as a body rotation vector), the rows at the estimate, the
+        scaled algebra, the NIS of each sensor and the fold into the state, biases,
+        disturbances and clones."""
+        n = self.n_runs
+        Xref = self.X if clone is None else clone["X"]
+        F, Hdyn = self._field_rows(plan, Xref, U)
+        Y = deliveries[0].values if len(deliveries) == 1 else \
+            np.concatenate([d.values for d in deliveries], axis=1)
+        valid = np.empty((n, len(deliveries)), dtype=np.bool_)
+        for j, d in enumerate(deliveries):
+            valid[:, j] = d.valid
+        nis = np.empty((n, len(deliveries)))
+        on = np.array([c is not None for c in self._slot_of], dtype=np.bool_)
+        self._nb.update(self.P, self.X, self.bias, self.dist, self._CX, on,
+                        -1 if clone is None else (clone["col"] - self.model.n) // 12,
+                        F, np.ascontiguousarray(Y, dtype=float), valid, Hdyn, plan, nis)
+        for j, d in enumerate(deliveries):
+            self.nis.setdefault(d.sensor, []).append(np.where(valid[:, j], nis[:, j], np.nan))
+
+    def _field_rows(self, plan, Xref, U):
+        """Field sensors' predicted channels ``(n, p_f)`` and rows at the estimate
+        ``(n, p_f, 12)`` for a compiled plan (empty arrays without field sensors)."""
+        n = self.n_runs
+        if not plan.mounts:
+            return np.zeros((n, 0)), np.zeros((n, 0, 12))
+        Fs, Hs = [], []
+        for mount, proj in plan.mounts:
+            every, B, J = self._field_eval(mount, Xref, U)
+            Fs.append(B.reshape(n, -1) @ proj.T)
+            Hs.append(proj @ J.reshape(n, -1, 12) if plan.dynamic else np.zeros((n, 0, 12)))
+        if len(Fs) == 1:
+            return Fs[0], np.ascontiguousarray(Hs[0])
+        return np.concatenate(Fs, axis=1), np.concatenate(Hs, axis=1)
 
     def _inject(self, e):
         self.X = _fold(self.X, e[:, :12])
@@ -1110,3 +1248,354 @@ def _fold(X, e):
     out[:, 10:13] += e[:, 9:12]
     return out
 
+
+
+
+# ---------------------------------------------------------------------------- compiled algebra
+@dataclass(frozen=True)
+class _Plan:
+    """The layout of one compiled update (one combination of sensors, one clone or none).
+
+    ``T (p, nc)`` holds the static, unscaled measurement rows on the covariance columns
+    ``hc`` the update touches (the others are zero in every row); the plant (or clone)
+    columns of rows taken at the estimate start at ``pos12`` in ``hc`` and come from
+    ``row_dyn`` rows of the field sensors' Jacobians. The raw prediction ``z[j]`` is entry
+    ``g_idx[j]`` of the reference state (``g_src`` 0) or of the field channels (1), plus bias
+    ``g_bias[j]`` (-1: none); channel rows are plain differences (``row_kind`` 0) or a pose
+    attitude (1 on its first row, 2 on the others) read from raw entry ``row_raw``.
+    """
+
+    T: np.ndarray
+    hc: np.ndarray
+    pos12: int
+    g_src: np.ndarray
+    g_idx: np.ndarray
+    g_bias: np.ndarray
+    row_kind: np.ndarray
+    row_raw: np.ndarray
+    row_blk: np.ndarray
+    row_dyn: np.ndarray
+    sd: np.ndarray
+    sa: np.ndarray
+    blk: np.ndarray
+    n_err: int
+    mounts: tuple
+    dynamic: bool
+
+
+def _compiled_plan(ekf, sensors, clone_col, Na):
+    """The :class:`_Plan` of ``sensors`` updating the state (``clone_col`` None) or the clone
+    starting at that covariance row; None for what only the numpy update serves."""
+    model = ekf.model
+    suite = model.suite
+    N = model.n
+    for i in sensors:
+        k = suite[i].kind
+        if k not in ("pose", "gyro", "hall", "magnetometer") or \
+                (k == "pose" and model.bias_slices[i] is not None):
+            return None
+    estimate = ekf.jacobians == "estimate"
+    c0 = 0 if clone_col is None else int(clone_col)
+    field_off, mounts, off = {}, [], 0
+    for mount in dict.fromkeys(suite[i].mount for i in sensors if suite[i].kind in ("hall", "magnetometer")):
+        every = [j for j, x in enumerate(suite) if x.kind in ("hall", "magnetometer") and x.mount == mount]
+        rows = []
+        for col, j in enumerate(every):
+            x = suite[j]
+            field_off[j] = off
+            for c in range(1 if x.kind == "hall" else 3):
+                r = np.zeros(3 * len(every))
+                if x.kind == "hall":
+                    r[3 * col:3 * col + 3] = x.axis
+                else:
+                    r[3 * col + c] = 1.0
+                rows.append(r)
+                off += 1
+        mounts.append((mount, np.array(rows)))
+    p = sum(suite[i].n_channels for i in sensors)
+    H = np.zeros((p, Na))
+    dyn_cols = np.zeros(Na, dtype=bool)
+    g_src, g_idx, g_bias = [], [], []
+    row_kind, row_raw, row_blk, row_dyn = [], [], [], []
+    blk = [0]
+    r0 = raw0 = 0
+    dynamic = False
+    for b, i in enumerate(sensors):
+        x = suite[i]
+        pc = x.n_channels
+        bs = model.bias_slices[i]
+        Hs = model.H[i]
+        rows = slice(r0, r0 + pc)
+        if x.kind == "pose":
+            g_src += [0] * 7
+            g_idx += [0, 1, 2, 6, 7, 8, 9]
+            g_bias += [-1] * 7
+            row_kind += [0, 0, 0, 1, 2, 2]
+            row_raw += [raw0, raw0 + 1, raw0 + 2, raw0 + 3, raw0 + 3, raw0 + 3]
+            row_dyn += [-1] * 6
+        else:
+            field = x.kind in ("hall", "magnetometer")
+            g_src += [1 if field else 0] * pc
+            g_idx += [field_off[i] + c for c in range(pc)] if field else [10, 11, 12]
+            g_bias += [-1] * pc if bs is None else list(range(bs.start - 12, bs.stop - 12))
+            row_kind += [0] * pc
+            row_raw += list(range(raw0, raw0 + pc))
+            if field and estimate:
+                row_dyn += [field_off[i] + c for c in range(pc)]
+                dyn_cols[c0:c0 + 12] = True
+                dynamic = True
+            else:
+                row_dyn += [-1] * pc
+        if row_dyn[-1] < 0:
+            H[rows, c0:c0 + 12] = Hs[:, :12]
+        H[rows, 12:N] = Hs[:, 12:N]
+        row_blk += [b] * pc
+        r0 += pc
+        raw0 += x.raw_size
+        blk.append(r0)
+    hc = np.flatnonzero(np.any(H != 0.0, axis=0) | dyn_cols).astype(np.int64)
+    pos12 = int(np.searchsorted(hc, c0)) if dynamic else -1
+    sd = np.concatenate([np.sqrt(model.R[i]) for i in sensors])
+    sa = np.r_[ekf.s, np.tile(ekf.s[:12], (Na - N) // 12)]
+    ints = [np.asarray(a, dtype=np.int64)
+            for a in (g_src, g_idx, g_bias, row_kind, row_raw, row_blk, row_dyn)]
+    return _Plan(np.ascontiguousarray(H[:, hc]), hc, pos12, *ints, sd=sd, sa=sa,
+                 blk=np.asarray(blk, np.int64), n_err=N, mounts=tuple(mounts), dynamic=dynamic)
+
+
+# Written for numba (compiled by fpcontrol.plant.compiled.compile_kernel, which binds the
+# shared quaternion product); plain loops over the runs of a batch, no allocation per run.
+def _k_chol(S, L, lo, hi):
+    """Lower Cholesky factor of ``S[lo:hi, lo:hi]`` into ``L[:hi-lo, :hi-lo]``."""
+    q = hi - lo
+    for i in range(q):
+        for j in range(i + 1):
+            acc = S[lo + i, lo + j]
+            for m in range(j):
+                acc -= L[i, m] * L[j, m]
+            if i == j:
+                L[i, i] = np.sqrt(acc) if acc > 0.0 else np.nan
+            else:
+                L[i, j] = acc / L[j, j]
+
+
+def _k_fold(x, e, off):
+    """``x (13,)`` corrected by the error ``e[off:off+12]`` in place: position, velocity and
+    rate added, the attitude ``q ← q ⊗ exp(δθ/2)`` (the exponential as scipy's
+    ``Rotation.from_rotvec``: its series below 1e-3 rad)."""
+    for c in range(6):
+        x[c] += e[off + c]
+    for c in range(3):
+        x[10 + c] += e[off + 9 + c]
+    tx, ty, tz = e[off + 6], e[off + 7], e[off + 8]
+    angle = np.sqrt(tx * tx + ty * ty + tz * tz)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+    else:
+        scale = np.sin(0.5 * angle) / angle
+    qx, qy, qz, qw = quaternion_multiply_components(
+        (x[6], x[7], x[8], x[9]), (scale * tx, scale * ty, scale * tz, np.cos(0.5 * angle)))
+    x[6], x[7], x[8], x[9] = qx, qy, qz, qw
+
+
+def _k_update(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, T, hc, pos12, g_src, g_idx, g_bias,
+              row_kind, row_raw, row_blk, row_dyn, sd, sa, blk, n_err, nis):
+    n, Na = P.shape[0], P.shape[1]
+    p, nc, m = T.shape[0], hc.shape[0], g_idx.shape[0]
+    nb = bias.shape[1]
+    nd = n_err - 12 - nb
+    Z = np.empty(m)
+    r = np.empty(p)
+    Hn = np.empty((p, nc))
+    PHt = np.empty((Na, p))
+    S = np.empty((p, p))
+    L = np.empty((p, p))
+    K = np.empty((Na, p))
+    w = np.empty(p)
+    e = np.empty(Na)
+    for k in range(n):
+        Xr = X[k] if slot < 0 else CX[slot, k]
+        for j in range(m):
+            z = Xr[g_idx[j]] if g_src[j] == 0 else F[k, g_idx[j]]
+            if g_bias[j] >= 0:
+                z = z + bias[k, g_bias[j]]
+            Z[j] = z
+        for i in range(p):
+            j = row_raw[i]
+            if row_kind[i] == 0:
+                r[i] = Y[k, j] - Z[j]
+            elif row_kind[i] == 1:  # body rotation vector from the predicted to the measured attitude
+                ny = np.sqrt(Y[k, j] ** 2 + Y[k, j + 1] ** 2 + Y[k, j + 2] ** 2 + Y[k, j + 3] ** 2)
+                nz = np.sqrt(Z[j] ** 2 + Z[j + 1] ** 2 + Z[j + 2] ** 2 + Z[j + 3] ** 2)
+                cx, cy, cz, cw = quaternion_multiply_components(
+                    (-Z[j] / nz, -Z[j + 1] / nz, -Z[j + 2] / nz, Z[j + 3] / nz),
+                    (Y[k, j] / ny, Y[k, j + 1] / ny, Y[k, j + 2] / ny, Y[k, j + 3] / ny))
+                nq = np.sqrt(cx * cx + cy * cy + cz * cz + cw * cw)
+                cx, cy, cz, cw = cx / nq, cy / nq, cz / nq, cw / nq
+                if cw < 0.0:
+                    cx, cy, cz, cw = -cx, -cy, -cz, -cw
+                sv = np.sqrt(cx * cx + cy * cy + cz * cz)
+                scale = 2.0 * np.arctan2(sv, cw) / sv if sv > 0.0 else 2.0
+                r[i], r[i + 1], r[i + 2] = cx * scale, cy * scale, cz * scale
+        for i in range(p):
+            if valid[k, row_blk[i]]:
+                for c in range(nc):
+                    Hn[i, c] = T[i, c] * sa[hc[c]] / sd[i]
+                d = row_dyn[i]
+                if d >= 0:
+                    for c in range(12):
+                        Hn[i, pos12 + c] = Hdyn[k, d, c] * sa[hc[pos12 + c]] / sd[i]
+                r[i] = r[i] / sd[i]
+            else:
+                for c in range(nc):
+                    Hn[i, c] = 0.0
+                r[i] = 0.0
+        for a in range(Na):
+            for i in range(p):
+                acc = 0.0
+                for c in range(nc):
+                    acc += P[k, a, hc[c]] * Hn[i, c]
+                PHt[a, i] = acc
+        for i in range(p):
+            for j in range(p):
+                acc = 0.0
+                for c in range(nc):
+                    acc += Hn[i, c] * PHt[hc[c], j]
+                S[i, j] = acc + (1.0 if i == j else 0.0)
+        for b in range(blk.shape[0] - 1):  # NIS of each sensor: |L_b^-1 r_b|^2
+            lo, hi = blk[b], blk[b + 1]
+            _k_chol(S, L, lo, hi)
+            acc = 0.0
+            for i in range(hi - lo):
+                v = r[lo + i]
+                for j in range(i):
+                    v -= L[i, j] * w[j]
+                w[i] = v / L[i, i]
+                acc += w[i] * w[i]
+            nis[k, b] = acc
+        _k_chol(S, L, 0, p)
+        for a in range(Na):  # K[a] = S^-1 PHt[a] (forward, then back substitution)
+            for i in range(p):
+                v = PHt[a, i]
+                for j in range(i):
+                    v -= L[i, j] * w[j]
+                w[i] = v / L[i, i]
+            for i in range(p - 1, -1, -1):
+                v = w[i]
+                for j in range(i + 1, p):
+                    v -= L[j, i] * K[a, j]
+                K[a, i] = v / L[i, i]
+        for a in range(Na):
+            acc = 0.0
+            for i in range(p):
+                acc += K[a, i] * r[i]
+            e[a] = acc * sa[a]
+            for b in range(a, Na):
+                acc = 0.0
+                for i in range(p):
+                    acc += K[a, i] * PHt[b, i]
+                v = P[k, a, b] - acc
+                P[k, a, b] = v
+                P[k, b, a] = v
+        _k_fold(X[k], e, 0)
+        for c in range(nb):
+            bias[k, c] += e[12 + c]
+        for c in range(nd):
+            dist[k, c] += e[12 + nb + c]
+        for j in range(on.shape[0]):
+            if on[j]:
+                _k_fold(CX[j, k], e, n_err + 12 * j)
+
+
+def _k_predict(P, Xn, J, X, s, Qs, dt, cols, n_err):
+    n, Na, c = P.shape[0], P.shape[1], cols.shape[0]
+    A = np.empty((12, c))
+    term = np.empty((12, c))
+    nxt = np.empty((12, c))
+    Phi = np.empty((12, c))
+    M = np.empty((12, Na))
+    B = np.empty((12, 12))
+    for k in range(n):
+        nq = np.sqrt(Xn[k, 6] ** 2 + Xn[k, 7] ** 2 + Xn[k, 8] ** 2 + Xn[k, 9] ** 2)
+        for i in range(6, 10):
+            Xn[k, i] = Xn[k, i] / nq
+        # F T on the 12 rows that move (columns: plant, then disturbances)
+        for i in range(12):
+            for j in range(c):
+                A[i, j] = 0.0
+        wx, wy, wz = X[k, 10], X[k, 11], X[k, 12]
+        for i in range(3):
+            A[i, 3 + i] = dt
+            A[6 + i, 9 + i] = dt
+            for j in range(c):
+                A[3 + i, j] = J[k, i, j] * dt
+                A[9 + i, j] = J[k, 3 + i, j] * dt
+        A[6, 7], A[6, 8], A[7, 6] = wz * dt, -wy * dt, -wz * dt  # -[w]x T
+        A[7, 8], A[8, 6], A[8, 7] = wx * dt, wy * dt, -wx * dt
+        for i in range(12):  # Taylor series, order 6 (_expm_taylor)
+            for j in range(c):
+                term[i, j] = A[i, j]
+                Phi[i, j] = (1.0 if i == j else 0.0) + A[i, j]
+        for o in range(2, 7):
+            for i in range(12):
+                for j in range(c):
+                    acc = 0.0
+                    for q in range(12):
+                        acc += term[i, q] * A[q, j]
+                    nxt[i, j] = acc / o
+            for i in range(12):
+                for j in range(c):
+                    term[i, j] = nxt[i, j]
+                    Phi[i, j] += nxt[i, j]
+        for i in range(12):  # scaled coordinates
+            for j in range(c):
+                Phi[i, j] = Phi[i, j] * (1.0 / s[i]) * s[cols[j]]
+        for i in range(12):
+            for a in range(Na):
+                acc = 0.0
+                for j in range(c):
+                    acc += Phi[i, j] * P[k, cols[j], a]
+                M[i, a] = acc
+        for i in range(12):
+            for l in range(12):
+                acc = 0.0
+                for j in range(c):
+                    acc += M[i, cols[j]] * Phi[l, j]
+                B[i, l] = acc
+        for i in range(12):
+            for l in range(12):
+                P[k, i, l] = 0.5 * ((B[i, l] + Qs[i, l]) + (B[l, i] + Qs[l, i]))
+            for a in range(12, Na):
+                v = M[i, a] + (Qs[i, a] if a < n_err else 0.0)
+                P[k, i, a] = v
+                P[k, a, i] = v
+        for a in range(12, n_err):
+            for b in range(12, n_err):
+                P[k, a, b] += Qs[a, b]
+
+
+_KERNELS: dict = {}
+
+
+def _kernels():
+    """The compiled update and prediction (numba, built once per process and cached on
+    disk), or None where numba does not import (the numpy fast path runs then)."""
+    if "k" in _KERNELS:
+        return _KERNELS["k"]
+    from types import SimpleNamespace
+
+    from ..plant import compiled
+
+    out = None
+    if compiled.available():
+        upd = compiled.compile_kernel(_k_update, helpers=(_k_chol, _k_fold))
+        pred = compiled.compile_kernel(_k_predict)
+
+        def update(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, plan, nis):
+            upd(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, plan.T, plan.hc, plan.pos12,
+                plan.g_src, plan.g_idx, plan.g_bias, plan.row_kind, plan.row_raw, plan.row_blk,
+                plan.row_dyn, plan.sd, plan.sa, plan.blk, plan.n_err, nis)
+        out = SimpleNamespace(update=update, predict=pred)
+    _KERNELS["k"] = out
+    return out
