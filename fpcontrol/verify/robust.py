@@ -37,8 +37,8 @@ The search
    the re-derived plant: those are the reported worst margins, with the parameters.
 
 Steps 1 and 2 rank the plants with :class:`MarginScreen`, which computes the same margins
-vectorized over frequency (every frequency response from one eigendecomposition of the
-loop, the sensitivity on the grid from one batched inverse): the disk margin from the same
+vectorized over frequency (the sensitivity at every frequency from one eigendecomposition
+of the closed loop): the disk margin from the same
 frequency grid and the same D-scaled bound (:func:`~fpcontrol.verify.margins.mu_upper_bound`),
 evaluated only at the frequencies whose cheap Osborne-balanced bound can exceed the best
 found (with the 1-norm balance that starts the D-scaling there: a bound of ``μ`` from above,
@@ -362,69 +362,95 @@ MODAL_CHECK_RTOL = 1e-8
 #: Cyclic Osborne sweeps of the vectorized 1-norm balance (one already balances the shipped
 #: loops' sensitivities to round-off; every scaling bounds ``μ`` from above whatever).
 OSBORNE_SWEEPS = 2
+#: Frequencies per sweep of the disk margin's grid whose bound is tightened by the exact
+#: 1-norm balance (:func:`~fpcontrol.verify.margins.balance`), from the largest Osborne bound
+#: down; the next one's Osborne bound, when above, stands for the rest (an upper bound too).
+BALANCED_PER_SWEEP = 2
 #: Frequencies whose exact ``σ̄`` is taken first, from the top of the cheap bound.
 _TOP = 8
 
 
 class _Response:
-    """Frequency responses ``C (zI − A)⁻¹ B + D`` of one discrete loop at any ``ω``.
+    """The sensitivity ``S = (I + L)⁻¹`` of one discrete loop at any ``ω``.
 
-    In modal form when the loop is diagonalizable with a well-conditioned eigenvector matrix
-    (``A = V Λ V⁻¹``: one eigendecomposition, then ``(C V) diag(1/(z − λ)) (V⁻¹ B)``, a
-    product per frequency instead of a dense solve), checked against the dense solves at
-    three frequencies; else (and at a frequency on a pole) the dense solves of
-    :func:`~fpcontrol.verify.margins._freqresp`.
+    ``S`` is itself a system: ``A_S = A_L − B_L E C_L`` (the closed loop), ``B_S = B_L E``,
+    ``C_S = −E C_L``, ``D_S = E``, ``E = (I + D_L)⁻¹``. In modal form when ``A_S`` is
+    diagonalizable with a well-conditioned eigenvector matrix (``A_S = V Λ V⁻¹``: one
+    eigendecomposition, then ``D_S + (C_S V) diag(1/(z − λ)) (V⁻¹ B_S)`` per frequency, no
+    solve and no inverse; a channel's ``S_jj`` alone is a dot product), checked against
+    ``(I + L)⁻¹`` from the dense solves of :func:`~fpcontrol.verify.margins._freqresp` at
+    three frequencies. Else (and at a frequency on a closed-loop pole, which a stable loop
+    never has) those dense solves and a batched inverse.
+
+    Attributes
+    ----------
+    eigenvalues : (N,) complex array
+        Of the closed loop ``A_S``.
     """
 
     def __init__(self, AL, BL, CL, DL, dt, check_w):
         self.loop = (AL, BL, CL, DL)
         self.dt = float(dt)
-        self.eye = np.eye(BL.shape[1])
+        m = BL.shape[1]
+        self.eye = np.eye(m)
+        E = np.linalg.inv(self.eye + DL)
+        As, Bs, Cs, self.Ds = AL - BL @ E @ CL, BL @ E, -E @ CL, E
         self.modal = None
-        try:
-            lam, V = np.linalg.eig(AL)
-            with np.errstate(all="ignore"):
-                cond = float(np.linalg.cond(V))
-            if math.isfinite(cond) and cond <= MODAL_COND_MAX:
-                self.modal = (lam, CL @ V, np.linalg.solve(V, BL))
-        except np.linalg.LinAlgError:
-            self.modal = None
-        if self.modal is not None:
+        lam, V = np.linalg.eig(As)
+        self.eigenvalues = lam
+        with np.errstate(all="ignore"):
+            cond = float(np.linalg.cond(V))
+        if math.isfinite(cond) and cond <= MODAL_COND_MAX:
+            CV, VB = Cs @ V, np.linalg.solve(V, Bs)
+            self.modal = (lam, CV, VB, np.einsum("jn,nj->nj", CV, VB))
             wc = np.asarray(check_w, dtype=float)
-            ref = _freqresp(AL, BL, CL, DL, wc, True, self.dt)
+            ref = self._dense(wc)
             err = np.linalg.norm(self._modal(wc) - ref, axis=(1, 2))
             if not np.all(err <= MODAL_CHECK_RTOL * np.linalg.norm(ref, axis=(1, 2))):
                 self.modal = None
 
-    def _modal(self, w):
-        lam, CV, VB = self.modal
+    def _dense(self, w):
+        return np.linalg.inv(self.eye + _freqresp(*self.loop, w, True, self.dt))
+
+    def _resolvent(self, w):
         z = np.exp(1j * w * self.dt)
         with np.errstate(divide="ignore", invalid="ignore"):
-            R = 1.0 / (z[:, None] - lam[None, :])
-            return (CV[None, :, :] * R[:, None, :]) @ VB + self.loop[3]
+            return 1.0 / (z[:, None] - self.modal[0][None, :])
 
-    def __call__(self, w) -> np.ndarray:
-        """``(W, m, m)`` responses at ``w`` (rad/s)."""
-        w = np.atleast_1d(np.asarray(w, dtype=float)).reshape(-1)
-        if self.modal is None:
-            return _freqresp(*self.loop, w, True, self.dt)
-        F = self._modal(w)
-        bad = ~np.all(np.isfinite(F), axis=(1, 2))
-        if bad.any():  # a pole on the grid: the dense solve nudges it
-            F[bad] = _freqresp(*self.loop, w[bad], True, self.dt)
-        return F
+    def _modal(self, w):
+        _, CV, VB, _ = self.modal
+        return (CV[None, :, :] * self._resolvent(w)[:, None, :]) @ VB + self.Ds
 
     def sensitivity(self, w) -> np.ndarray:
-        """``S = (I + L)⁻¹`` at ``w``, ``(W, m, m)``."""
-        return np.linalg.inv(self.eye + self(w))
+        """``S`` at ``w`` (rad/s), ``(W, m, m)``."""
+        w = np.atleast_1d(np.asarray(w, dtype=float)).reshape(-1)
+        if self.modal is None:
+            return self._dense(w)
+        S = self._modal(w)
+        bad = ~np.all(np.isfinite(S), axis=(1, 2))
+        if bad.any():
+            S[bad] = self._dense(w[bad])
+        return S
+
+    def diagonal(self, w) -> np.ndarray:
+        """``S_jj`` of every channel at ``w`` (rad/s), ``(W, m)``."""
+        w = np.atleast_1d(np.asarray(w, dtype=float)).reshape(-1)
+        if self.modal is None:
+            return np.diagonal(self._dense(w), axis1=1, axis2=2)
+        d = self._resolvent(w) @ self.modal[3] + np.diagonal(self.Ds)[None, :]
+        bad = ~np.all(np.isfinite(d), axis=1)
+        if bad.any():
+            d[bad] = np.diagonal(self._dense(w[bad]), axis1=1, axis2=2)
+        return d
 
 
-def _loops(S) -> np.ndarray:
-    """Each channel's loop with the others closed, ``ℓ_j = 1/S_jj − 1`` (``(W, m)``): the
-    sensitivity a channel sees with every loop closed is ``1/(1 + ℓ_j)`` (block inversion of
-    ``I + L``), so one inverse gives every channel."""
+def _loops_of(Sd) -> np.ndarray:
+    """Each channel's loop with the others closed, ``ℓ_j = 1/S_jj − 1``, from the diagonal
+    ``S_jj`` of the sensitivity (any shape): the sensitivity a channel sees with every loop
+    closed is ``1/(1 + ℓ_j)`` (block inversion of ``I + L``), so one ``S`` gives every
+    channel."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        return 1.0 / np.diagonal(S, axis1=1, axis2=2) - 1.0
+        return 1.0 / Sd - 1.0
 
 
 def _osborne(M, sweeps: int = OSBORNE_SWEEPS) -> np.ndarray:
@@ -487,10 +513,10 @@ class MarginScreen:
 
     Notes
     -----
-    Per plant: one eigendecomposition of the loop gives every frequency response
-    (:class:`_Response`); one batched inverse gives the sensitivity ``S`` on the grid, from
-    which come both the disk margin (``S − I/2``) and every channel's loop with the others
-    closed (:func:`_loops`); the crossings of all channels are refined together, vectorized.
+    Per plant: one eigendecomposition of the closed loop gives every frequency response
+    (:class:`_Response`, the sensitivity ``S`` in the closed loop's modal form), from which
+    come both the disk margin (``S − I/2``) and every channel's loop with the others closed
+    (:func:`_loops_of`); the crossings of all channels are refined together, vectorized.
     """
 
     def __init__(self, controller_ss, *, sample_time: float, delay_samples: int, inputs, input_scale=None):
@@ -545,10 +571,9 @@ class MarginScreen:
         w = np.unique(np.r_[w0, *extra])  # (poles shared by channels once)
         w = w[(w > 0) & (w < math.pi / dt)]
         resp = _Response(AL, BL, CL, DL, dt, np.geomspace(w0[0], w0[-1], 7)[1::2])
-        S = resp.sensitivity(w)
         base = np.isin(w, w0)
-        alpha, w_disk = self._disk(resp, w[base], S[base])
-        ell = _loops(S)
+        alpha, w_disk = self._disk(resp, w[base], resp.sensitivity(w[base]))
+        ell = _loops_of(resp.diagonal(w))
         gms = self._gain_margins(closed, ell, w, resp)
         pms = self._phase_margins(ell, w, resp)
         j = int(np.argmin(gms))  # the first of equal ones, as a loop over the channels
@@ -569,8 +594,10 @@ class MarginScreen:
         balance (:func:`~fpcontrol.verify.margins.balance`) that starts
         :func:`~fpcontrol.verify.margins.mu_upper_bound`, without its further D-scaling
         descent, taken only where the vectorized Osborne balance (:func:`_balanced_sigma`)
-        leaves a bound above the best so far (any positive diagonal scaling bounds ``μ``
-        from above, so no frequency that could exceed the best is skipped). Every value is
+        leaves a bound above the best so far, at most :data:`BALANCED_PER_SWEEP` times per
+        grid (the next Osborne bound, if higher still, is then the sweep's value: any
+        positive diagonal scaling bounds ``μ`` from above, so no frequency that could exceed
+        the best is skipped and none is given less than a bound). Every value is
         an upper bound of ``μ`` at its frequency, so the screen's α is never above the one
         the same bound gives at the same frequencies; the grid is refined by two nested
         9-point sub-grids where ``disk_margin`` uses one of 41, so the two α agree to about
@@ -586,9 +613,12 @@ class MarginScreen:
         def sweep(ws, Ss):
             Ms = Ss - 0.5 * eye
             ub = _balanced_sigma(Ms)
-            for i in np.argsort(-ub, kind="stable"):
+            for k, i in enumerate(np.argsort(-ub, kind="stable")):
                 if ub[i] <= best["mu"]:
                     break  # μ there is below its bound, below the best: no later one can win
+                if k == BALANCED_PER_SWEEP:  # the rest keep their Osborne bound (still a bound)
+                    best.update(mu=float(ub[i]), w=float(ws[i]))
+                    break
                 v = min(float(ub[i]), float(np.linalg.norm(_scaled(Ms[i], balance(Ms[i])), 2)))
                 if v > best["mu"]:
                     best.update(mu=v, w=float(ws[i]))
@@ -625,9 +655,8 @@ class MarginScreen:
         r = np.arange(K)
         for _ in range(rounds):
             x = lo[:, None] + (hi - lo)[:, None] * s[None, :]
-            S = resp.sensitivity(x.reshape(-1)).reshape(K, points, *resp.eye.shape)
+            ell = _loops_of(resp.diagonal(x.reshape(-1)).reshape(K, points, -1)[r, :, chans])
             with np.errstate(divide="ignore", invalid="ignore"):
-                ell = 1.0 / S[r, :, chans, chans] - 1.0
                 v = part(ell)
             sc = np.sign(v[:, :-1]) * np.sign(v[:, 1:]) <= 0
             found &= sc.any(axis=1)
@@ -707,7 +736,7 @@ class MarginScreen:
         for x in (0.0, math.pi / self.dt):  # ω = 0 and Nyquist: ℓ is real there
             with np.errstate(all="ignore"):
                 try:
-                    lv = _loops(resp.sensitivity(x))[0]
+                    lv = _loops_of(resp.diagonal(x))[0]
                 except np.linalg.LinAlgError:
                     continue
             for j in range(m):
@@ -873,12 +902,14 @@ def robust_chunk(task: RobustTask, start: int, stop: int, progress=None) -> dict
         :class:`ScreenMargins` fields.
     """
     import pyarrow as pa
+    from threadpoolctl import threadpool_limits
 
     rows = []
-    for k, i in enumerate(range(start, stop)):
-        rows.append(_evaluate(task, task.points[i]))
-        if progress is not None:
-            progress((k + 1) / (stop - start))
+    with threadpool_limits(limits=1):  # small dense matrices: threaded BLAS only waits (see loop_margins)
+        for k, i in enumerate(range(start, stop)):
+            rows.append(_evaluate(task, task.points[i]))
+            if progress is not None:
+                progress((k + 1) / (stop - start))
     cols = {"sample": np.arange(start, stop, dtype=np.int64)}
     n = task.points.shape[1]
     cols["u"] = pa.FixedSizeListArray.from_arrays(pa.array(task.points[start:stop].reshape(-1)), max(n, 1)) \
@@ -909,6 +940,7 @@ def refine_chunk(task: RobustTask, start: int, stop: int, progress=None) -> dict
     """
     import pyarrow as pa
     from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
 
     n = task.starts.shape[1]
     best_u, best_v, evals = [], [], []
@@ -923,9 +955,10 @@ def refine_chunk(task: RobustTask, start: int, stop: int, progress=None) -> dict
                 seen["best"], seen["u"] = v, np.clip(x, -1.0, 1.0).copy()
             return v
 
-        f(task.starts[i])
-        minimize(f, task.starts[i], method="Powell", bounds=[(-1.0, 1.0)] * n,
-                 options={"maxfev": int(task.evaluations), "xtol": 1e-3, "ftol": 1e-6})
+        with threadpool_limits(limits=1):
+            f(task.starts[i])
+            minimize(f, task.starts[i], method="Powell", bounds=[(-1.0, 1.0)] * n,
+                     options={"maxfev": int(task.evaluations), "xtol": 1e-3, "ftol": 1e-6})
         best_u.append(seen["u"])
         best_v.append(seen["best"])
         evals.append(seen["n"])
