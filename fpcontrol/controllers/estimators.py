@@ -580,6 +580,7 @@ class _Batched:
         self._maps: dict = {}
         self._c = None
         self._lock = threading.Lock()  # shared by the filters of a process: one work array
+        self._bufs: dict = {}  # per batch size: bound input and output arrays (raw)
         try:
             built = compile_function(fun, compiler="gcc", flags=_JIT_FLAGS)
             self._c = CFunction(built)
@@ -608,6 +609,36 @@ class _Batched:
             o = np.asarray(o, dtype=float).reshape(r, n, c)  # horizontally concatenated per run
             out.append(o[:, :, 0].T if c == 1 else o.transpose(1, 0, 2))
         return out
+
+
+def _call_rows(fun: _Batched, inputs):
+    """``fun``'s compiled outputs for ``(n, k)`` float inputs, raw: each output as the C
+    array of its column-major data per row, ``(n, cols, rows)`` (fresh arrays).
+
+    The inputs are copied into arrays bound once per batch size (no per-call validation or
+    pointer lookups: for one run the call costs the evaluation and little else).
+    """
+    c = fun._c
+    n = inputs[0].shape[0]
+    bufs = fun._bufs.get(n)
+    if bufs is None:
+        ins = [np.zeros((n, k)) for k in c.nnz_in]
+        outs = [np.zeros((n, cc, r)) for r, cc in fun.shapes]
+        bufs = fun._bufs[n] = (ins, outs, [(a.ctypes.data, a.strides[0]) for a in ins],
+                               [(o.ctypes.data, o.strides[0]) for o in outs])
+    ins, outs, pin, pout = bufs
+    arg, res, entry, args = c._arg, c._res, c._entry, c._args
+    with fun._lock:
+        for b, a in zip(ins, inputs, strict=True):
+            b[...] = a
+        for r in range(n):
+            for j, (p, st) in enumerate(pin):
+                arg[j] = p + r * st
+            for j, (p, st) in enumerate(pout):
+                res[j] = p + r * st
+            if entry(*args):
+                raise SynthesisError(f"{c.name} returned an error")
+        return [o.copy() for o in outs]
 
 
 def _cached(key, owner, build):
@@ -709,15 +740,23 @@ class MultiplicativeEKF:
             self.P[:, :N, :N] = P
             self._CX = np.zeros((slots, n, 13))
             self._slot_of: list = [None] * slots
+            self._slot_on = np.zeros(slots, dtype=np.bool_)
         else:
             self.P = np.tile(P, (n, 1, 1))
         self._field_last = {}
         self.k = 0
-        self.nis: dict[int, list] = {}
+        self._nis: dict[int, list] = {}
         #: per run: initialized (from the first pose fix, or from the start without a pose
         #: sensor) and the sample it happened at (-1 before)
         self.acquired = np.full(n, self.pose_index is None)
         self.acquired_at = np.where(self.acquired, 0, -1)
+
+    @property
+    def nis(self) -> dict:
+        """Per sensor index: the normalized innovation squared of each of its updates, an
+        ``(n,)`` array per update (NaN where the run's measurement was lost)."""
+        return {i: [np.where(v[1], v[0], np.nan) if isinstance(v, tuple) else v for v in rows]
+                for i, rows in self._nis.items()}
 
     @property
     def n_error(self) -> int:
@@ -814,9 +853,13 @@ class MultiplicativeEKF:
             dist = self.model.dist
             dcols = [] if dist is None else list(range(dist.start, dist.stop))
             self._cols = np.array(list(range(12)) + dcols, dtype=np.int64)
-        Xn, J = self._step(X, U, self.dist)
-        self._nb.predict(self.P, Xn, np.ascontiguousarray(J), X, self.s, self.Q_s, self.sample_time,
-                         self._cols, self.model.n)
+        if self._step._c is None:  # interpreted (no C compiler): column-major as the compiled one
+            Xn, J = self._step(X, U, self.dist)
+            Jc = np.ascontiguousarray(J.transpose(0, 2, 1))
+        else:
+            Xn, Jc = _call_rows(self._step, (X, U, self.dist))
+            Xn = Xn.reshape(X.shape[0], 13)
+        self._nb.predict(self.P, Xn, Jc, X, self.s, self.Q_s, self.sample_time, self._cols, self.model.n)
         self.X = Xn
         self.k += 1
 
@@ -964,6 +1007,7 @@ class MultiplicativeEKF:
             self.P[:, a:a + 12, :] = 0.0
             self.P[:, :, a:a + 12] = 0.0
             self._slot_of[(a - N) // 12] = None
+            self._slot_on[(a - N) // 12] = False
             self.clones.remove(c)
             return
         j = self._clone_index(c)
@@ -1004,6 +1048,7 @@ class MultiplicativeEKF:
             for c in self.clones:  # views into the new clone array
                 c["X"] = self._CX[(c["col"] - N) // 12]
             self._slot_of.append(None)
+            self._slot_on = np.append(self._slot_on, False)
         j = self._slot_of.index(None)
         a = N + 12 * j
         P = self.P
@@ -1012,6 +1057,7 @@ class MultiplicativeEKF:
         self._CX[j] = self.X
         c = {"sensor": i, "captured": self.k, "X": self._CX[j], "col": a}
         self._slot_of[j] = c
+        self._slot_on[j] = True
         self.clones.append(c)
 
     def _field_eval(self, mount, Xref, U):
@@ -1171,7 +1217,7 @@ class MultiplicativeEKF:
         for (i, p), v in zip(ids, valid, strict=True):
             sl = slice(off, off + p)
             nis = np.einsum("ni,nij,nj->n", rn[:, sl], np.linalg.inv(S[:, sl, sl]), rn[:, sl])
-            self.nis.setdefault(i, []).append(np.where(v, nis, np.nan))
+            self._nis.setdefault(i, []).append(np.where(v, nis, np.nan))
             off += p
         e = dx * sa[None, :]
         self._inject(e[:, :N])
@@ -1189,34 +1235,34 @@ class MultiplicativeEKF:
         disturbances and clones."""
         n = self.n_runs
         Xref = self.X if clone is None else clone["X"]
-        F, Hdyn = self._field_rows(plan, Xref, U)
+        if plan.mounts:
+            B, Hf = self._field_raw(plan.mounts[0][0], Xref, U)
+        else:
+            B, Hf = np.zeros((n, 0)), np.zeros((n, 12, 0))
         Y = deliveries[0].values if len(deliveries) == 1 else \
             np.concatenate([d.values for d in deliveries], axis=1)
         valid = np.empty((n, len(deliveries)), dtype=np.bool_)
         for j, d in enumerate(deliveries):
             valid[:, j] = d.valid
         nis = np.empty((n, len(deliveries)))
-        on = np.array([c is not None for c in self._slot_of], dtype=np.bool_)
-        self._nb.update(self.P, self.X, self.bias, self.dist, self._CX, on,
+        self._nb.update(self.P, self.X, self.bias, self.dist, self._CX, self._slot_on,
                         -1 if clone is None else (clone["col"] - self.model.n) // 12,
-                        F, np.ascontiguousarray(Y, dtype=float), valid, Hdyn, plan, nis)
+                        B, Hf, np.ascontiguousarray(Y, dtype=float), valid, plan, nis)
         for j, d in enumerate(deliveries):
-            self.nis.setdefault(d.sensor, []).append(np.where(valid[:, j], nis[:, j], np.nan))
+            self._nis.setdefault(d.sensor, []).append((nis[:, j], valid[:, j]))
 
-    def _field_rows(self, plan, Xref, U):
-        """Field sensors' predicted channels ``(n, p_f)`` and rows at the estimate
-        ``(n, p_f, 12)`` for a compiled plan (empty arrays without field sensors)."""
-        n = self.n_runs
-        if not plan.mounts:
-            return np.zeros((n, 0)), np.zeros((n, 0, 12))
-        Fs, Hs = [], []
-        for mount, proj in plan.mounts:
+    def _field_raw(self, mount, Xref, U):
+        """The compiled field function of ``mount``'s sensors at ``Xref``: its raw outputs, the
+        fields ``(n, 3P)`` and their Jacobians column-major ``(n, 12, 3P)`` (no copies)."""
+        if mount not in self._fields:
+            self._field_eval(mount, Xref, U)
+        fun = self._fields[mount][1]
+        if fun._c is None:  # interpreted: the generic evaluation, rearranged
             every, B, J = self._field_eval(mount, Xref, U)
-            Fs.append(B.reshape(n, -1) @ proj.T)
-            Hs.append(proj @ J.reshape(n, -1, 12) if plan.dynamic else np.zeros((n, 0, 12)))
-        if len(Fs) == 1:
-            return Fs[0], np.ascontiguousarray(Hs[0])
-        return np.concatenate(Fs, axis=1), np.concatenate(Hs, axis=1)
+            n = Xref.shape[0]
+            return B.reshape(n, -1), np.ascontiguousarray(J.reshape(n, -1, 12).transpose(0, 2, 1))
+        B, H = _call_rows(fun, (Xref, U))
+        return B.reshape(Xref.shape[0], -1), H
 
     def _inject(self, e):
         self.X = _fold(self.X, e[:, :12])
@@ -1262,19 +1308,16 @@ class _Plan:
     ``row_dyn`` rows of the field sensors' Jacobians. The raw prediction ``z[j]`` is entry
     ``g_idx[j]`` of the reference state (``g_src`` 0) or of the field channels (1), plus bias
     ``g_bias[j]`` (-1: none); channel rows are plain differences (``row_kind`` 0) or a pose
-    attitude (1 on its first row, 2 on the others) read from raw entry ``row_raw``.
+    attitude (1 on its first row, 2 on the others) read from raw entry ``row_raw``. The field
+    channels are ``proj`` times the compiled field function's raw output (one mount).
     """
 
     T: np.ndarray
     hc: np.ndarray
     pos12: int
-    g_src: np.ndarray
-    g_idx: np.ndarray
-    g_bias: np.ndarray
-    row_kind: np.ndarray
-    row_raw: np.ndarray
-    row_blk: np.ndarray
-    row_dyn: np.ndarray
+    G: np.ndarray  # (3, m): g_src, g_idx, g_bias
+    R: np.ndarray  # (4, p): row_kind, row_raw, row_blk, row_dyn
+    proj: np.ndarray  # (p_f, 3P): field channels of the raw field output (one mount)
     sd: np.ndarray
     sa: np.ndarray
     blk: np.ndarray
@@ -1312,6 +1355,8 @@ def _compiled_plan(ekf, sensors, clone_col, Na):
                 rows.append(r)
                 off += 1
         mounts.append((mount, np.array(rows)))
+    if len(mounts) > 1:  # field sensors on both bodies: the numpy update
+        return None
     p = sum(suite[i].n_channels for i in sensors)
     H = np.zeros((p, Na))
     dyn_cols = np.zeros(Na, dtype=bool)
@@ -1357,9 +1402,10 @@ def _compiled_plan(ekf, sensors, clone_col, Na):
     pos12 = int(np.searchsorted(hc, c0)) if dynamic else -1
     sd = np.concatenate([np.sqrt(model.R[i]) for i in sensors])
     sa = np.r_[ekf.s, np.tile(ekf.s[:12], (Na - N) // 12)]
-    ints = [np.asarray(a, dtype=np.int64)
-            for a in (g_src, g_idx, g_bias, row_kind, row_raw, row_blk, row_dyn)]
-    return _Plan(np.ascontiguousarray(H[:, hc]), hc, pos12, *ints, sd=sd, sa=sa,
+    G = np.ascontiguousarray(np.array([g_src, g_idx, g_bias], dtype=np.int64))
+    R = np.ascontiguousarray(np.array([row_kind, row_raw, row_blk, row_dyn], dtype=np.int64))
+    proj = np.ascontiguousarray(mounts[0][1]) if mounts else np.zeros((0, 0))
+    return _Plan(np.ascontiguousarray(H[:, hc]), hc, pos12, G, R, proj, sd=sd, sa=sa,
                  blk=np.asarray(blk, np.int64), n_err=N, mounts=tuple(mounts), dynamic=dynamic)
 
 
@@ -1399,10 +1445,15 @@ def _k_fold(x, e, off):
     x[6], x[7], x[8], x[9] = qx, qy, qz, qw
 
 
-def _k_update(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, T, hc, pos12, g_src, g_idx, g_bias,
-              row_kind, row_raw, row_blk, row_dyn, sd, sa, blk, n_err, nis):
+def _k_update(P, X, bias, dist, CX, on, slot, Braw, Hraw, Y, valid, T, hc, pos12, G, R, proj, sd, sa,
+              blk, n_err, nis):
     n, Na = P.shape[0], P.shape[1]
-    p, nc, m = T.shape[0], hc.shape[0], g_idx.shape[0]
+    p, nc, m = T.shape[0], hc.shape[0], G.shape[1]
+    g_src, g_idx, g_bias = G[0], G[1], G[2]
+    row_kind, row_raw, row_blk, row_dyn = R[0], R[1], R[2], R[3]
+    pf, nraw = proj.shape[0], proj.shape[1]
+    Fk = np.empty(pf)
+    Hk = np.empty((pf, 12))
     nb = bias.shape[1]
     nd = n_err - 12 - nb
     Z = np.empty(m)
@@ -1416,8 +1467,19 @@ def _k_update(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, T, hc, pos12, g
     e = np.empty(Na)
     for k in range(n):
         Xr = X[k] if slot < 0 else CX[slot, k]
+        for d in range(pf):  # field channels and their rows (the Jacobian is column-major)
+            acc = 0.0
+            for q in range(nraw):
+                acc += proj[d, q] * Braw[k, q]
+            Fk[d] = acc
+            if Hraw.shape[2] == nraw:
+                for c in range(12):
+                    acc = 0.0
+                    for q in range(nraw):
+                        acc += proj[d, q] * Hraw[k, c, q]
+                    Hk[d, c] = acc
         for j in range(m):
-            z = Xr[g_idx[j]] if g_src[j] == 0 else F[k, g_idx[j]]
+            z = Xr[g_idx[j]] if g_src[j] == 0 else Fk[g_idx[j]]
             if g_bias[j] >= 0:
                 z = z + bias[k, g_bias[j]]
             Z[j] = z
@@ -1445,7 +1507,7 @@ def _k_update(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, T, hc, pos12, g
                 d = row_dyn[i]
                 if d >= 0:
                     for c in range(12):
-                        Hn[i, pos12 + c] = Hdyn[k, d, c] * sa[hc[pos12 + c]] / sd[i]
+                        Hn[i, pos12 + c] = Hk[d, c] * sa[hc[pos12 + c]] / sd[i]
                 r[i] = r[i] / sd[i]
             else:
                 for c in range(nc):
@@ -1529,8 +1591,8 @@ def _k_predict(P, Xn, J, X, s, Qs, dt, cols, n_err):
             A[i, 3 + i] = dt
             A[6 + i, 9 + i] = dt
             for j in range(c):
-                A[3 + i, j] = J[k, i, j] * dt
-                A[9 + i, j] = J[k, 3 + i, j] * dt
+                A[3 + i, j] = J[k, j, i] * dt
+                A[9 + i, j] = J[k, j, 3 + i] * dt
         A[6, 7], A[6, 8], A[7, 6] = wz * dt, -wy * dt, -wz * dt  # -[w]x T
         A[7, 8], A[8, 6], A[8, 7] = wx * dt, wy * dt, -wx * dt
         for i in range(12):  # Taylor series, order 6 (_expm_taylor)
@@ -1592,10 +1654,9 @@ def _kernels():
         upd = compiled.compile_kernel(_k_update, helpers=(_k_chol, _k_fold))
         pred = compiled.compile_kernel(_k_predict)
 
-        def update(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, plan, nis):
-            upd(P, X, bias, dist, CX, on, slot, F, Y, valid, Hdyn, plan.T, plan.hc, plan.pos12,
-                plan.g_src, plan.g_idx, plan.g_bias, plan.row_kind, plan.row_raw, plan.row_blk,
-                plan.row_dyn, plan.sd, plan.sa, plan.blk, plan.n_err, nis)
+        def update(P, X, bias, dist, CX, on, slot, B, Hf, Y, valid, plan, nis):
+            upd(P, X, bias, dist, CX, on, slot, B, Hf, Y, valid, plan.T, plan.hc, plan.pos12, plan.G,
+                plan.R, plan.proj, plan.sd, plan.sa, plan.blk, plan.n_err, nis)
         out = SimpleNamespace(update=update, predict=pred)
     _KERNELS["k"] = out
     return out

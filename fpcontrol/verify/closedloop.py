@@ -1042,7 +1042,7 @@ def simulate_batch(
                saturate=saturate, substeps=int(substeps), band_pct=settling_band_pct,
                band=settling_band, min_gap=min_gap_required, trace_every=max(0, int(trace_every)),
                compiled=use_kernel, estimator=estimator, jacobians=jacobians,
-               keep_nees=bool(keep_nees), sensors=sensors,
+               keep_nees=bool(keep_nees), sensors=sensors, truth_compiled=kernel != "numpy",
                process_noise=None if process_noise is None else np.asarray(process_noise, float).reshape(2))
     if policy.batched:
         groups = [np.arange(n)]
@@ -1116,6 +1116,8 @@ def _run_group(job, g, progress=None):
     chaser = image_interface(stacked).body
     rk = _RK4(stacked, chaser.mass, chaser.inertia, job["Fd"][g], job["Td"][g], dt,
               job["substeps"])
+    if job.get("estimator") is not None and job.get("truth_compiled", True):
+        _compiled_truth(rk, sub)
     geometry = BatchGeometry(sub)
     r_ref, q_ref = _reference_pose(eq, job["ref"])
     limits = _limits_of(sub[0])
@@ -1185,6 +1187,27 @@ def _run_group(job, g, progress=None):
         metrics = [_with_estimation(mm, e) for mm, e in zip(metrics, observer.metrics(dt), strict=True)]
     nz = None if nees_rows is None else np.array(nees_rows).T
     return fin, metrics, kept, nz
+
+
+def _compiled_truth(rk: _RK4, sub) -> None:
+    """Output feedback flies the numpy loop (sensors and the EKF step with it), but its truth
+    needs no numpy: where the compiled image model serves these runs (one body, as the fused
+    kernel's conditions) the RK4 stages evaluate it (:func:`fpcontrol.plant.compiled.jit`,
+    equal to ``Interface.rhs`` to round-off), the per-run tables built once."""
+    from ..plant import compiled
+
+    if not (compiled.available() and all(type(i) is Interface and not i.coils and i.n_superconductors
+                                         for i in sub)):
+        return
+    J = compiled.jit()
+    tables = compiled.tables_of(sub)
+
+    def f(X, Uc):
+        out = np.empty_like(X)
+        J.dynamics(np.ascontiguousarray(X), np.ascontiguousarray(np.stack(Uc, axis=1)), tables,
+                   compiled.SCALAR, out)
+        return out + rk.acc if rk.any_dist else out
+    rk.f = f
 
 
 def _one_body_only(model):
