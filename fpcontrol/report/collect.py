@@ -1073,9 +1073,6 @@ def _robustness(design: Design, cset, verdict, campaign):
     req = requirements_of(design)
     if available(verdict) and verdict.robustness is not None:
         return RobustnessData(result=verdict.robustness, thresholds=dict(req.robust), from_verdict=True)
-    if design.free_target:
-        raise _NotDeclared("the worst-case search re-derives a fixed target's plant; this design's "
-                           "target is free ([target])")
     if design.uncertainty is None:
         raise _NotDeclared("the design declares no [uncertainty] table, so there is no box to search")
     name = req.controller
