@@ -1459,10 +1459,10 @@ def _k_update(P, X, bias, dist, CX, on, slot, Braw, Hraw, Y, valid, T, hc, pos12
     Z = np.empty(m)
     r = np.empty(p)
     Hn = np.empty((p, nc))
-    PHt = np.empty((Na, p))
+    PHt = np.empty((p, Na))  # (P Hᵀ)ᵀ = H P: rows contiguous, as K below
     S = np.empty((p, p))
     L = np.empty((p, p))
-    K = np.empty((Na, p))
+    K = np.empty((p, Na))  # Kᵀ
     w = np.empty(p)
     e = np.empty(Na)
     for k in range(n):
@@ -1513,17 +1513,22 @@ def _k_update(P, X, bias, dist, CX, on, slot, Braw, Hraw, Y, valid, T, hc, pos12
                 for c in range(nc):
                     Hn[i, c] = 0.0
                 r[i] = 0.0
-        for a in range(Na):
-            for i in range(p):
-                acc = 0.0
-                for c in range(nc):
-                    acc += P[k, a, hc[c]] * Hn[i, c]
-                PHt[a, i] = acc
+        # loops written as row updates (a[:] += x * b[:]) over contiguous rows: vectorized
+        Pk = P[k]
+        for i in range(p):  # (H P)[i] = sum_c H[i, c] P[hc[c]] (P symmetric)
+            for a in range(Na):
+                PHt[i, a] = 0.0
+            for c in range(nc):
+                h = Hn[i, c]
+                if h != 0.0:
+                    row = Pk[hc[c]]
+                    for a in range(Na):
+                        PHt[i, a] += h * row[a]
         for i in range(p):
             for j in range(p):
                 acc = 0.0
                 for c in range(nc):
-                    acc += Hn[i, c] * PHt[hc[c], j]
+                    acc += Hn[i, c] * PHt[j, hc[c]]
                 S[i, j] = acc + (1.0 if i == j else 0.0)
         for b in range(blk.shape[0] - 1):  # NIS of each sensor: |L_b^-1 r_b|^2
             lo, hi = blk[b], blk[b + 1]
@@ -1537,29 +1542,44 @@ def _k_update(P, X, bias, dist, CX, on, slot, Braw, Hraw, Y, valid, T, hc, pos12
                 acc += w[i] * w[i]
             nis[k, b] = acc
         _k_chol(S, L, 0, p)
-        for a in range(Na):  # K[a] = S^-1 PHt[a] (forward, then back substitution)
-            for i in range(p):
-                v = PHt[a, i]
-                for j in range(i):
-                    v -= L[i, j] * w[j]
-                w[i] = v / L[i, i]
-            for i in range(p - 1, -1, -1):
-                v = w[i]
-                for j in range(i + 1, p):
-                    v -= L[j, i] * K[a, j]
-                K[a, i] = v / L[i, i]
+        for i in range(p):  # Kᵀ = S^-1 (H P): forward substitution, then back, on whole rows
+            for a in range(Na):
+                K[i, a] = PHt[i, a]
+            for j in range(i):
+                lij = L[i, j]
+                for a in range(Na):
+                    K[i, a] -= lij * K[j, a]
+            d = 1.0 / L[i, i]
+            for a in range(Na):
+                K[i, a] *= d
+        for i in range(p - 1, -1, -1):
+            for j in range(i + 1, p):
+                lji = L[j, i]
+                for a in range(Na):
+                    K[i, a] -= lji * K[j, a]
+            d = 1.0 / L[i, i]
+            for a in range(Na):
+                K[i, a] *= d
         for a in range(Na):
-            acc = 0.0
-            for i in range(p):
-                acc += K[a, i] * r[i]
-            e[a] = acc * sa[a]
-            for b in range(a, Na):
-                acc = 0.0
-                for i in range(p):
-                    acc += K[a, i] * PHt[b, i]
-                v = P[k, a, b] - acc
-                P[k, a, b] = v
-                P[k, b, a] = v
+            e[a] = 0.0
+        for i in range(p):
+            ri = r[i]
+            for a in range(Na):
+                e[a] += K[i, a] * ri
+        for a in range(Na):
+            e[a] *= sa[a]
+            row = Pk[a]
+            for i in range(p):  # P <- P - K (H P)
+                kai = K[i, a]
+                if kai != 0.0:
+                    hp = PHt[i]
+                    for b in range(Na):
+                        row[b] -= kai * hp[b]
+        for a in range(Na):  # symmetric part
+            for b in range(a + 1, Na):
+                v = 0.5 * (Pk[a, b] + Pk[b, a])
+                Pk[a, b] = v
+                Pk[b, a] = v
         _k_fold(X[k], e, 0)
         for c in range(nb):
             bias[k, c] += e[12 + c]
@@ -1602,23 +1622,36 @@ def _k_predict(P, Xn, J, X, s, Qs, dt, cols, n_err):
         for o in range(2, 7):
             for i in range(12):
                 for j in range(c):
-                    acc = 0.0
-                    for q in range(12):
-                        acc += term[i, q] * A[q, j]
-                    nxt[i, j] = acc / o
+                    nxt[i, j] = 0.0
+                for q in range(12):
+                    t = term[i, q]
+                    if t == 0.0:
+                        continue
+                    if q < 3:  # the rows of F T that are not dense: δṙ = δv
+                        nxt[i, 3 + q] += t * A[q, 3 + q]
+                    elif 6 <= q < 9:  # δθ̇ = -[ω]x δθ + δω
+                        nxt[i, 6] += t * A[q, 6]
+                        nxt[i, 7] += t * A[q, 7]
+                        nxt[i, 8] += t * A[q, 8]
+                        nxt[i, q + 3] += t * A[q, q + 3]
+                    else:
+                        for j in range(c):
+                            nxt[i, j] += t * A[q, j]
             for i in range(12):
                 for j in range(c):
-                    term[i, j] = nxt[i, j]
-                    Phi[i, j] += nxt[i, j]
-        for i in range(12):  # scaled coordinates
+                    term[i, j] = nxt[i, j] / o
+                    Phi[i, j] += term[i, j]
+        Pk = P[k]
+        for i in range(12):  # scaled coordinates; M = Φ P on the moving rows
             for j in range(c):
                 Phi[i, j] = Phi[i, j] * (1.0 / s[i]) * s[cols[j]]
-        for i in range(12):
             for a in range(Na):
-                acc = 0.0
-                for j in range(c):
-                    acc += Phi[i, j] * P[k, cols[j], a]
-                M[i, a] = acc
+                M[i, a] = 0.0
+            for j in range(c):
+                ph = Phi[i, j]
+                row = Pk[cols[j]]
+                for a in range(Na):
+                    M[i, a] += ph * row[a]
         for i in range(12):
             for l in range(12):
                 acc = 0.0
