@@ -556,6 +556,24 @@ def _field_function(interface, sensors, mount: str):
 #: 10 us per run against 14 us at ``-O1``, 6.5 s to compile once; the same numbers).
 _JIT_FLAGS = ("-O2",)
 
+def _step_field_function(interface, dt: float, n_dist: int, sensors, mount: str):
+    """``(x⁺, J, B⁺, H⁺) = f(x̂, u, d̂)``: :func:`_error_functions`' step and Jacobian, and
+    :func:`_field_function`'s fields and Jacobians of ``sensors`` at ``x⁺`` with its
+    quaternion normalized (the state the next update reads), in one Function."""
+    import casadi as ca
+
+    step = _error_functions(interface, dt, n_dist)
+    field = _field_function(interface, sensors, mount)
+    x = ca.SX.sym("x", 13)
+    u = ca.SX.sym("u", interface.n_inputs)
+    d = ca.SX.sym("d", 6)
+    xn, J = step.call([x, u, d])
+    q = xn[6:10]
+    B, H = field.call([ca.vertcat(xn[0:6], q / ca.sqrt(ca.sumsqr(q)), xn[10:13]), u])
+    return ca.Function(f"fpcontrol_ekf_step_field_{mount}", [x, u, d], ca.cse([xn, J, B, H]),
+                       ["x", "u", "d"], ["x_next", "J", "B_next", "H_next"])
+
+
 #: Per process: the EKF's CasADi functions (and their compiled twins) by model, so that the
 #: Observer of every Monte Carlo group builds and loads them once.
 _FUNCTIONS: dict = {}
@@ -709,6 +727,8 @@ class MultiplicativeEKF:
         #: the compiled covariance algebra of the fast path (None: numpy; module notes)
         self._nb = _kernels() if self.fast else None
         self._plans: dict = {}
+        self._fpred = None
+        self._fmount = None
         #: the pose sensor that initializes each run (module notes: acquisition), or None
         self.pose_index = next((i for i, s in enumerate(model.suite) if s.kind == "pose"), None) \
             if acquire else None
@@ -744,6 +764,7 @@ class MultiplicativeEKF:
         else:
             self.P = np.tile(P, (n, 1, 1))
         self._field_last = {}
+        self._fpred = None
         self.k = 0
         self._nis: dict[int, list] = {}
         #: per run: initialized (from the first pose fix, or from the start without a pose
@@ -846,22 +867,43 @@ class MultiplicativeEKF:
         on the 12 plant rows that move: ``Φ`` is the identity on biases, disturbances and
         clones) and ``P ← Φ P Φᵀ + Q`` touching only those rows and columns."""
         if self._step is None:
-            itf, n_dist, dt = self.itf, self.n_dist, self.sample_time
-            ncol = 12 + n_dist
-            self._step = _cached(("step", id(itf), dt, n_dist), itf, lambda: _Batched(
-                _error_functions(itf, dt, n_dist), [(13, 1), (6, ncol)]))
-            dist = self.model.dist
-            dcols = [] if dist is None else list(range(dist.start, dist.stop))
-            self._cols = np.array(list(range(12)) + dcols, dtype=np.int64)
+            self._build_step()
+        n = X.shape[0]
         if self._step._c is None:  # interpreted (no C compiler): column-major as the compiled one
-            Xn, J = self._step(X, U, self.dist)
+            Xn, J = self._step(X, U, self.dist)[:2]
             Jc = np.ascontiguousarray(J.transpose(0, 2, 1))
         else:
-            Xn, Jc = _call_rows(self._step, (X, U, self.dist))
-            Xn = Xn.reshape(X.shape[0], 13)
+            out = _call_rows(self._step, (X, U, self.dist))
+            Xn, Jc = out[0].reshape(n, 13), out[1]
+            if len(out) == 4:  # the field sensors at the predicted state, for the next update
+                self._fpred = (self.k + 1, out[2].reshape(n, -1), out[3], U.copy())
         self._nb.predict(self.P, Xn, Jc, X, self.s, self.Q_s, self.sample_time, self._cols, self.model.n)
         self.X = Xn
         self.k += 1
+
+    def _build_step(self):
+        """The compiled RK4 step with its Jacobian; with the field sensors on one mount, the
+        same function also gives their fields and Jacobians at the predicted state (the next
+        update's, one call per sample instead of two)."""
+        itf, n_dist, dt, suite = self.itf, self.n_dist, self.sample_time, self.model.suite
+        ncol = 12 + n_dist
+        mounts = list(dict.fromkeys(x.mount for x in suite if x.kind in ("hall", "magnetometer")))
+        if len(mounts) == 1:
+            mount = mounts[0]
+            every = [i for i, x in enumerate(suite)
+                     if x.kind in ("hall", "magnetometer") and x.mount == mount]
+            P3 = 3 * len(every)
+            key = ("step+field", id(itf), dt, n_dist, mount, tuple(tuple(suite[i].position) for i in every))
+            self._step = _cached(key, itf, lambda: _Batched(
+                _step_field_function(itf, dt, n_dist, [suite[i] for i in every], mount),
+                [(13, 1), (6, ncol), (P3, 1), (P3, 12)]))
+            self._fmount = mount
+        else:
+            self._step = _cached(("step", id(itf), dt, n_dist), itf, lambda: _Batched(
+                _error_functions(itf, dt, n_dist), [(13, 1), (6, ncol)]))
+        dist = self.model.dist
+        dcols = [] if dist is None else list(range(dist.start, dist.stop))
+        self._cols = np.array(list(range(12)) + dcols, dtype=np.int64)
 
     def _transition(self, X, U):
         """Scaled error transition per run at the estimate, and the propagated nominal state.
@@ -933,9 +975,11 @@ class MultiplicativeEKF:
             deliveries = [dataclasses.replace(d, valid=np.asarray(d.valid, dtype=bool) & self.acquired)
                           for d in deliveries]
         # a measurement no run may use carries nothing (its clone is dropped on schedule)
-        deliveries = [d for d in deliveries if np.any(d.valid)]
-        now = [d for d in deliveries if self.model.suite[d.sensor].latency_samples == 0]
-        late = [d for d in deliveries if self.model.suite[d.sensor].latency_samples > 0]
+        lat = self._latency
+        now, late = [], []
+        for d in deliveries:
+            if d.valid.any() if isinstance(d.valid, np.ndarray) else np.any(d.valid):
+                (late if lat[d.sensor] else now).append(d)
         if now:
             self._update(now, U, clone=None)
         for d in late:
@@ -953,6 +997,7 @@ class MultiplicativeEKF:
         new = np.flatnonzero(~self.acquired & np.asarray(d.valid, dtype=bool))
         if new.size == 0:
             return
+        self._fpred = None
         N = self.model.n
         X = self.X[new].copy()
         X[:, 0:3] = d.values[new, 0:3]
@@ -990,6 +1035,8 @@ class MultiplicativeEKF:
         self.acquired_at[new] = self.k
 
     def _expire(self):
+        if not self.clones:
+            return
         for c in list(self.clones):
             if c["captured"] + self._latency[c["sensor"]] <= self.k:
                 self._drop(c)
@@ -1123,9 +1170,10 @@ class MultiplicativeEKF:
         once: None where it does not serve (an accelerometer, a pose sensor with a bias: the
         numpy update then runs)."""
         Na = self.P.shape[1]
-        key = (tuple(d.sensor for d in deliveries), None if clone is None else clone["col"], Na)
-        if key in self._plans:
-            return self._plans[key]
+        key = (tuple([d.sensor for d in deliveries]), None if clone is None else clone["col"], Na)
+        plan = self._plans.get(key, False)
+        if plan is not False:
+            return plan
         self._plans[key] = plan = _compiled_plan(self, key[0], key[1], Na)
         return plan
 
@@ -1235,7 +1283,11 @@ class MultiplicativeEKF:
         disturbances and clones."""
         n = self.n_runs
         Xref = self.X if clone is None else clone["X"]
-        if plan.mounts:
+        fp, self._fpred = self._fpred, None  # the predicted state's fields: for this update only
+        if plan.mounts and fp is not None and clone is None and fp[0] == self.k and \
+                plan.mounts[0][0] == self._fmount and np.array_equal(fp[3], U):
+            B, Hf = fp[1], fp[2]
+        elif plan.mounts:
             B, Hf = self._field_raw(plan.mounts[0][0], Xref, U)
         else:
             B, Hf = np.zeros((n, 0)), np.zeros((n, 12, 0))
