@@ -14,7 +14,10 @@ Worst case
     The cubesat design's discrete LQR on 1 000 Latin-hypercube plants of its 13-parameter
     ``[uncertainty]`` box (quick: 3 plants of a 2-parameter box of Table I), each with its own
     equilibrium and linearization, margins by the vectorized screen
-    (:class:`fpcontrol.verify.robust.MarginScreen`), no refinement, in-process.
+    (:class:`fpcontrol.verify.robust.MarginScreen`), no refinement: in-process, then the same
+    campaign on a LocalCluster of 2 workers (rows checked bit-identical; quick: in-process
+    twice). Wall time (samples plus the final ``loop_margins`` of the worst points),
+    plants/s, peak RSS, load average.
     Size: ``FPCONTROL_BENCH_ROBUST_PLANTS``. Peer: the reference path, re-derivation and
     ``fpcontrol.verify.margins.loop_margins`` (disk margin by slycot's ab13md), on the first
     5 samples (quick: 1); the row keeps the screen's relative disagreement with it.
@@ -110,13 +113,26 @@ def _robust_rows(quick: bool) -> list[dict]:
     n = int(os.environ.get("FPCONTROL_BENCH_ROBUST_PLANTS", 3 if quick else 1000))
     cs = synthesize(design, mpc=False, nmpc=False)
     ctrl = cs["dlqr"]
-    before = _rss_mib()
-    t0 = time.perf_counter()
-    wc = worst_case_margins(design, ctrl, controller_name="dlqr", plant=cs.plant, samples=n, refine_starts=0,
-                            campaign=CampaignOptions(scheduler="in-process", progress=False))
-    wall = time.perf_counter() - t0
-    after = _rss_mib()
-    st = wc.campaign[0]
+
+    def search(opts):
+        before = _rss_mib()
+        t0 = time.perf_counter()
+        wc = worst_case_margins(design, ctrl, controller_name="dlqr", plant=cs.plant, samples=n,
+                                refine_starts=0, campaign=opts)
+        return wc, time.perf_counter() - t0, before, _rss_mib()
+
+    # in-process first (one core), then the same campaign on a LocalCluster of 2 workers
+    # (quick: in-process twice, no cluster); the rows of both must be bit-identical
+    wc, wall, before, after = search(CampaignOptions(scheduler="in-process", progress=False))
+    opts2 = CampaignOptions(scheduler="in-process" if quick else "local", workers=None if quick else 2,
+                            progress=False)
+    wc2, wall2, before2, after2 = search(opts2)
+    from fpcontrol.verify.campaign import tables_identical
+
+    identical = bool(tables_identical(wc.table, wc2.table))
+    if not identical:
+        raise AssertionError("worst-case rows differ between in-process and 2 workers")
+    st, st2 = wc.campaign[0], wc2.campaign[0]
     # peer: the reference path on the first k samples (re-derivation + loop_margins)
     k = 1 if quick else 5
     itf = design.interface
@@ -131,20 +147,42 @@ def _robust_rows(quick: bool) -> list[dict]:
            for i in range(k)]
     peer_s = (time.perf_counter() - t1) / k
     err = max(abs(p.screen.disk_margin - p.value) / p.value for p in ref if p.margins is not None)
-    ours = {"median": st.run_s / n, "spread": 0.0, "repeats": 1, "spread_kind": "iqr"}
     peer = {"median": peer_s, "spread": 0.0, "repeats": 1}
     w = wc.worst["disk_margin"]
-    return [row(
-        f"robust.worst_case.{design.name}.{n}plants.screen.vs_loop_margins", "s/plant", ours,
+    final_s = wall - st.wall_s  # step 3: loop_margins at the worst points (once per distinct point)
+    common = dict(work=n, work_unit="plants", plants=n, parameters=len(wc.parameters),
+                  worst_disk_margin=w.value, worst_disk_parameters=w.values,
+                  screen_vs_loop_margins_disk_rel_diff=err, load_average=list(os.getloadavg()))
+    rows = [row(
+        f"robust.worst_case.{design.name}.{n}plants.screen.vs_loop_margins", "s/plant",
+        {"median": st.run_s / n, "spread": 0.0, "repeats": 1, "spread_kind": "iqr"},
         "fpcontrol.verify.margins.loop_margins (slycot ab13md disk margin) on each re-derived plant",
-        peer, ours_label="worst_case_margins: re-derived equilibrium + linearization + vectorized screen",
-        work=n, work_unit="plants", plants=n, parameters=len(wc.parameters), wall_s=wall,
-        throughput_plants_per_s=n / st.run_s, worst_disk_margin=w.value,
-        worst_disk_parameters=w.values, screen_vs_loop_margins_disk_rel_diff=err, peak_rss_self_mib=after,
-        peak_rss_self_growth_mib=after - before,
-        note="timed once, in-process (one core); both sides re-derive the equilibrium and the "
-             "linearization of every plant",
+        peer, ours_label="worst_case_margins in-process: re-derived equilibrium + linearization + "
+                         "vectorized screen (modal sensitivity)",
+        wall_s=wall, samples_wall_s=st.wall_s, final_loop_margins_s=final_s,
+        throughput_plants_per_s=n / st.run_s, throughput_wall_plants_per_s=n / wall,
+        peak_rss_self_mib=after, peak_rss_self_growth_mib=after - before, **common,
+        note="timed once, in-process (one core, single-threaded BLAS); wall_s covers the samples and "
+             "the final loop_margins of the worst points; both sides re-derive the equilibrium and "
+             "the linearization of every plant",
+    ), row(
+        f"robust.worst_case.{design.name}.{n}plants.screen.{'in_process' if quick else 'local2'}"
+        ".vs_loop_margins", "s/plant",
+        {"median": st2.wall_s / n, "spread": 0.0, "repeats": 1, "spread_kind": "iqr"},
+        "fpcontrol.verify.margins.loop_margins (slycot ab13md disk margin) on each re-derived plant, "
+        "one core", peer,
+        ours_label=f"worst_case_margins on {st2.mode}, {st2.workers} worker(s), {st2.chunks} chunks: "
+                   "the same campaign",
+        wall_s=wall2, samples_wall_s=st2.wall_s, cluster_start_s=st2.startup_s,
+        final_loop_margins_s=wall2 - st2.wall_s, throughput_wall_plants_per_s=n / wall2,
+        throughput_samples_plants_per_s=n / st2.wall_s, rows_identical_to_in_process=identical,
+        peak_rss_self_mib=after2, peak_rss_self_growth_mib=after2 - before2,
+        peak_rss_children_mib=_rss_mib(resource.RUSAGE_CHILDREN), **common,
+        note="timed once; the time per plant is the samples' wall time (cluster start included) over the "
+             "plants; wall_s adds the final loop_margins in this process; peak RSS of children covers "
+             "exited worker processes only",
     )]
+    return rows
 
 
 def run(quick: bool) -> list[dict]:
