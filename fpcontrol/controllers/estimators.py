@@ -898,6 +898,7 @@ class MultiplicativeEKF:
                 _step_field_function(itf, dt, n_dist, [suite[i] for i in every], mount),
                 [(13, 1), (6, ncol), (P3, 1), (P3, 12)]))
             self._fmount = mount
+            self._field_fun(mount)  # for an update at a state that is not the predicted one
         else:
             self._step = _cached(("step", id(itf), dt, n_dist), itf, lambda: _Batched(
                 _error_functions(itf, dt, n_dist), [(13, 1), (6, ncol)]))
@@ -1114,9 +1115,18 @@ class MultiplicativeEKF:
         hit = self._field_last.get(mount)
         if hit is not None and hit[0] is Xref and hit[1] is U:
             return hit[2]
+        every, fun = self._field_fun(mount)
+        B, J = fun(Xref, U)
+        n = Xref.shape[0]
+        out = (every, B.reshape(n, len(every), 3), J.reshape(n, len(every), 3, 12))
+        self._field_last[mount] = (Xref, U, out)  # held: the identity check stays sound
+        return out
+
+    def _field_fun(self, mount):
+        """``(sensor indices, compiled field function)`` of the field sensors on ``mount``."""
         f = self._fields.get(mount)
-        suite = self.model.suite
         if f is None:
+            suite = self.model.suite
             every = [i for i, s in enumerate(suite)
                      if s.kind in ("hall", "magnetometer") and s.mount == mount]
             itf = self.itf
@@ -1124,12 +1134,7 @@ class MultiplicativeEKF:
                 ("field", id(itf), mount, tuple(tuple(suite[i].position) for i in every)), itf,
                 lambda: _Batched(_field_function(itf, [suite[i] for i in every], mount),
                                  [(3 * len(every), 1), (3 * len(every), 12)])))
-        every, fun = f
-        B, J = fun(Xref, U)
-        n = Xref.shape[0]
-        out = (every, B.reshape(n, len(every), 3), J.reshape(n, len(every), 3, 12))
-        self._field_last[mount] = (Xref, U, out)  # held: the identity check stays sound
-        return out
+        return f
 
     def _measurement_rows(self, ids, Xref, U):
         """Plant Jacobians ``(n, p_i, 12)`` of sensors ``ids``: at the equilibrium, or at the
@@ -1306,9 +1311,7 @@ class MultiplicativeEKF:
     def _field_raw(self, mount, Xref, U):
         """The compiled field function of ``mount``'s sensors at ``Xref``: its raw outputs, the
         fields ``(n, 3P)`` and their Jacobians column-major ``(n, 12, 3P)`` (no copies)."""
-        if mount not in self._fields:
-            self._field_eval(mount, Xref, U)
-        fun = self._fields[mount][1]
+        fun = self._field_fun(mount)[1]
         if fun._c is None:  # interpreted: the generic evaluation, rearranged
             every, B, J = self._field_eval(mount, Xref, U)
             n = Xref.shape[0]
