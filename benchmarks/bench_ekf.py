@@ -1,7 +1,10 @@
-"""EKF update for the cubesat sensor suite: ours against a plain numpy EKF and our reference path.
+"""EKF update for the cubesat sensor suite: ours against a plain numpy EKF and our reference path,
+and the Monte Carlo with the estimator against the full-state one.
 
-Ours (batched, compiled model functions) against a plain numpy EKF of the same filter
-written here, and against our own reference path.
+Ours (batched, compiled) against a plain numpy EKF of the same filter written here, and
+against our own reference path; then issue 16's second target as a row: the cubesat's
+Monte Carlo flown with the estimator (output feedback) against the same Monte Carlo on the
+true state.
 
 Problem
     ``designs/cubesat_docking.toml``'s estimator: the multiplicative EKF relinearized at its
@@ -10,16 +13,22 @@ Problem
     sensor (20 Hz, 5 samples late), the gyro and four Hall probes (100 Hz). A record of the
     deliveries is made once (truth off the equilibrium under a varying input, drawn biases,
     dropouts); every side runs through the same 10 samples (two pose periods: Hall and gyro
-    updates every sample, two captures and one delayed pose update) from the prior.
+    updates every sample, two captures and one delayed pose update) from the prior, every
+    side without acquisition (``acquire=False``: the peer has none; a run's acquisition is
+    a one-off at its first pose fix, which the Monte Carlo row below includes).
     "One update" is one control sample: the measurement update with what was delivered, the
     clone bookkeeping, and the prediction over the sample (RK4 of the nominal state, the
     transition at the estimate and the covariance).
 Ours
-    ``MultiplicativeEKF`` (default ``fast=True``): the RK4 step with its Jacobian and the
-    field sensors' Jacobians as CasADi Functions compiled to C once per content
-    (``fpcontrol.controllers._jit``, on-disk cache) and evaluated row by row over the batch,
-    the covariance algebra batched. Rows for one run and for a batch of runs (the Monte
-    Carlo; time per run and sample).
+    ``MultiplicativeEKF`` (default ``fast=True``): one compiled CasADi Function per sample
+    (common subexpressions eliminated, ``-O2``, cached on disk) for the RK4 step with its
+    error-state Jacobian and the field sensors' readings and Jacobians at the predicted
+    state, evaluated row by row over the batch; then one numba kernel per measurement update
+    (residuals with the pose attitude as a rotation vector, rows, scaled algebra, NIS, fold
+    into state, biases and clones) and one for the prediction (Taylor series on the 12
+    moving rows of Φ, ``P ← Φ P Φᵀ + Q`` on those rows only; clones in fixed covariance
+    slots). Rows for one run and for a batch of runs (the Monte Carlo; time per run and
+    sample).
 Peer (a), "plain numpy EKF"
     The same filter written the textbook way for one run: the interpreted CasADi step
     Function (built once), ``scipy.linalg.expm`` of the error-state matrix, the closed-form
@@ -31,6 +40,14 @@ Peer (b), "reference path"
 
 Accuracy: the plant-state estimates after the 10 samples, max over runs and states of
 ``|δx̂ − δx̂_ref| / σ`` with the reference path as reference and σ its standard deviation.
+
+Monte Carlo row (``ekf.montecarlo...``)
+    ``fpcontrol.verify.montecarlo.monte_carlo_chunk`` on the cubesat's ``[uncertainty]``
+    (100 runs of the 6 s ``[requirements]`` run, in process): ours with the design's
+    estimator (sensors simulated per run, the EKF relinearized at its estimate as the gate
+    flies it), the peer the same task on the true state (the compiled numba kernel). Issue
+    16's target is ``cost_ratio`` = ours / peer <= 2 (``ratio`` is peer / ours, as in every
+    row). Errors: the share of runs failing a requirement on each side.
 """
 
 from __future__ import annotations
@@ -87,7 +104,7 @@ def _setup(runs: int):
 def _ours(model, record, runs, fast):
     from fpcontrol.controllers.estimators import MultiplicativeEKF
 
-    ekf = MultiplicativeEKF(model, fast=fast)
+    ekf = MultiplicativeEKF(model, fast=fast, acquire=False)
 
     def go():
         ekf.reset(runs)
@@ -261,8 +278,45 @@ def _error(est, ref_est, ref_sigma):
     return float((np.abs(est - ref_est) / ref_sigma).max())
 
 
+def _montecarlo(quick: bool) -> dict:
+    """The Monte Carlo with the estimator against the full-state one (module notes)."""
+    import dataclasses
+
+    from fpcontrol import load_design
+    from fpcontrol.controllers import synthesize
+    from fpcontrol.verify.montecarlo import MonteCarloTask, monte_carlo_chunk
+
+    d = load_design(DESIGN)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    req = d.requirements if not quick else dataclasses.replace(d.requirements, duration=0.5)
+    runs = 4 if quick else d.uncertainty.runs
+    tasks = {k: MonteCarloTask(design=d, plant=cs.plant, controller=cs[req.controller],
+                               controller_name=req.controller, requirements=req, uncertainty=d.uncertainty,
+                               seed=d.uncertainty.seed, reference=np.zeros(12), estimator=est)
+             for k, est in (("output", cs.estimator), ("state", None))}
+    fail = {}
+
+    def side(k):
+        def go():
+            cols = monte_carlo_chunk(tasks[k], 0, runs)
+            fail[k] = float(np.mean(~cols["passed"]))
+        return go
+    t = measure_interleaved({"output": side("output"), "state": side("state")},
+                            {"output": 2 if quick else 5, "state": 2 if quick else 5},
+                            {"output": 1, "state": 1}, min_sample_s=0.0)
+    samples = runs * int(round(req.duration / cs.plant.sample_time))
+    per = {k: {**v, **{q: v[q] / samples for q in ("median", "spread", "min", "max")}} for k, v in t.items()}
+    return row(f"ekf.montecarlo.cubesat.{runs}runs.output_vs_state", "s/(run*sample)", per["output"],
+               "the same Monte Carlo on the true state (compiled numba kernel)", per["state"],
+               ours_label=f"Monte Carlo with the estimator: {runs} runs x {req.duration:g} s, sensors + EKF",
+               ours_error=fail["output"], peer_error=fail["state"],
+               error_reference="share of runs failing a requirement",
+               error_kind="fraction of runs", design="cubesat_docking", runs=runs,
+               cost_ratio=per["output"]["median"] / per["state"]["median"], target_cost_ratio=2.0)
+
+
 def run(quick: bool) -> list[dict]:
-    """Rows for one run and a batch (4 runs quick, 100 full)."""
+    """Rows for one run and a batch (4 runs quick, 100 full), and the Monte Carlo row."""
     from fpcontrol.plant.sensors import Delivery
 
     rows = []
@@ -299,6 +353,7 @@ def run(quick: bool) -> list[dict]:
                         t["peer"], ours_label=ours_label, ours_error=e_ours, peer_error=e_peer, **common))
         rows.append(row(f"ekf.update.cubesat.{label}.fast.vs_reference", "s/update", t["fast"], PEER_REF,
                         t["ref"], ours_label=ours_label, ours_error=e_ours, peer_error=0.0, **common))
+    rows.append(_montecarlo(quick))
     return rows
 
 
@@ -307,6 +362,12 @@ def summary_markdown(rows) -> str:
     lines = ["| EKF update, cubesat suite | ours (s/update) | target (s) | verdict | row |",
              "|---|---|---|---|---|"]
     for r in rows:
+        if "cost_ratio" in r:
+            c, t = r["cost_ratio"], r.get("target_cost_ratio", 2.0)
+            verdict = "met" if c <= t else f"missed by {c / t:.2g}x"
+            lines.append(f"| Monte Carlo with the estimator / full state (cost ratio) | {c:.3g} | <= {t:g} | "
+                         f"{verdict} | `{r['name']}` |")
+            continue
         if not r["name"].endswith("vs_plain_numpy"):
             continue
         v = r["ours_median"]
@@ -322,5 +383,5 @@ if __name__ == "__main__":
     import sys
 
     for r in run(quick="--quick" in sys.argv):
-        print(json.dumps({k: r[k] for k in ("name", "ours_median", "peer_median", "ratio",
+        print(json.dumps({k: r[k] for k in ("name", "ours_median", "peer_median", "ratio", "cost_ratio",
                                             "ours_error", "peer_error") if k in r}))
