@@ -50,8 +50,9 @@ def _task(design, cs, points=None):
 
 
 # ---------------------------------------------------------------------------- the screen
-@pytest.mark.parametrize("path", [CUBESAT, FREE], ids=["cubesat_docking", "cubesat_free_target"])
-def test_screen_is_held_to_loop_margins_on_perturbed_plants(path):
+@pytest.mark.parametrize("path, plants", [(CUBESAT, 2), (FREE, 1)],
+                         ids=["cubesat_docking", "cubesat_free_target"])
+def test_screen_is_held_to_loop_margins_on_perturbed_plants(path, plants):
     """The vectorized screen (modal sensitivity, Osborne bounds, refined crossings) against
     the reference ``loop_margins`` on re-derived plants of a Latin hypercube of the box. Its
     disk margin must never be above the reference (it is a bound of the same μ from above):
@@ -64,7 +65,7 @@ def test_screen_is_held_to_loop_margins_on_perturbed_plants(path):
     design = load_design(path)
     cs = synthesize(design, mpc=False, nmpc=False)
     task = _task(design, cs)
-    pts, _ = R._sample_points(task.params, 3, 5)
+    pts, _ = R._sample_points(task.params, plants, 5)  # (loop_margins: 1 to 5 s per plant here)
     for u in pts[1:]:
         model, eq, mats, why = R._plant_at(task, u)
         assert mats is not None, why
@@ -182,7 +183,7 @@ def test_free_target_worst_case_search_agrees_with_loop_margins(free):
 
 
 def test_robust_command_runs_a_free_target(tmp_path, capsys):
-    rc = main(["robust", str(FREE), "--samples", "4", "--refine", "0", "--scheduler", "in-process",
+    rc = main(["robust", str(FREE), "--samples", "1", "--refine", "0", "--scheduler", "in-process",
                "--out", str(tmp_path / "r")])
     out = capsys.readouterr().out
     assert rc == 0, out  # the shipped design declares no min_worst_case_* requirement
@@ -190,16 +191,16 @@ def test_robust_command_runs_a_free_target(tmp_path, capsys):
     assert "target_mass" in out and "17-parameter box" in out
     doc = json.loads((tmp_path / "r" / "robust.json").read_text())
     assert "target_inertia[z]" in doc["worst"]["disk_margin"]["parameters"]
-    assert len((tmp_path / "r" / "robust.csv").read_text().splitlines()) == 1 + 5
+    assert len((tmp_path / "r" / "robust.csv").read_text().splitlines()) == 1 + 2  # header, nominal, sample
 
 
 def test_report_robustness_section_for_a_free_target(free, monkeypatch):
     from fpcontrol.report import collect
 
-    monkeypatch.setattr(collect, "REPORT_ROBUST_SAMPLES", 4)
+    monkeypatch.setattr(collect, "REPORT_ROBUST_SAMPLES", 1)
     design, cs = free
     data = collect._robustness(design, cs, None, INPROC)
-    assert not data.from_verdict and data.result.table.num_rows == 5
+    assert not data.from_verdict and data.result.table.num_rows == 2
     assert data.result.parameters[-1].name == "target_inertia[z]"
 
 

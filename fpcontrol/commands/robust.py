@@ -7,6 +7,11 @@ worst disk, gain and phase margins are printed with the parameters that produce 
 ``--out DIR``, ``robust.json`` (the search and the worst points) and ``robust.csv`` (one row
 per sample, parameters in their units) are written there. Exit 1 when a declared
 ``min_worst_case_*`` requirement fails.
+
+A free target (``[target]``) is searched the same way: every sample re-derives the two
+bodies (the perturbed interface in the target's frame and the target's own mass and
+principal inertias, with the chaser's half-widths), their equilibrium and the 12-state
+relative plant the controllers see.
 """
 
 from __future__ import annotations
