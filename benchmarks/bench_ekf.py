@@ -288,7 +288,11 @@ def _montecarlo(quick: bool) -> dict:
 
     d = load_design(DESIGN)
     cs = synthesize(d, mpc=False, nmpc=False)
+    from fpcontrol.verify.requirements import design_envelope_bound
+
     req = d.requirements if not quick else dataclasses.replace(d.requirements, duration=0.5)
+    if req.envelope_bound is None:  # as run_monte_carlo: the design's own linear-envelope bound
+        req = dataclasses.replace(req, envelope_bound=design_envelope_bound(d, cs.plant))
     runs = 4 if quick else d.uncertainty.runs
     tasks = {k: MonteCarloTask(design=d, plant=cs.plant, controller=cs[req.controller],
                                controller_name=req.controller, requirements=req, uncertainty=d.uncertainty,
