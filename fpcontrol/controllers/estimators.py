@@ -51,9 +51,26 @@ Everything runs on a batch of runs (``n``) at once; the covariance algebra is do
 coordinates scaled to the prior standard deviations and the measurement noise. The per-run
 model evaluations (the RK4 step with its error-state Jacobian, the field sensors' readings
 and Jacobians) are CasADi Functions generated to C once per content and cached on disk
-(:mod:`fpcontrol.controllers._jit`), built once per process and model and evaluated row by
-row over the batch; without a C compiler they stay interpreted (mapped over the batch).
-``MultiplicativeEKF(fast=False)`` keeps the reference path the tests hold them to.
+(:mod:`fpcontrol.controllers._jit`; common subexpressions eliminated, ``-O2``), built once
+per process and model and evaluated row by row over the batch; without a C compiler they
+stay interpreted (mapped over the batch). With the field sensors on one body the step
+function also gives their readings and Jacobians at the predicted state, which the next
+update uses: one compiled model call per sample.
+
+**Fast path** (the default): clones live in fixed covariance slots (zero rows and columns
+while free, allocated once per reset; a layout grows by a slot only if more clones are
+alive than the schedule allows). Where numba imports, each measurement update is one
+compiled call per batch (a plan per combination of sensors, built once: residuals with the
+pose attitude as the body rotation vector from the prediction, the rows at the estimate,
+the scaled standard-form update through a Cholesky factor of ``S``, the NIS of each sensor,
+and the fold ``q ← q ⊗ exp(δθ/2)`` into the state, biases, disturbances and clones), and
+each prediction at the estimate another (the Taylor series of ``Φ`` on the 12 plant rows
+that move, ``Φ`` being the identity on biases, disturbances and clones, and ``P ← Φ P Φᵀ +
+Q`` on those rows and columns only). Accelerometers, a pose sensor with a bias and field
+sensors on both bodies take the numpy update, as does everything where numba does not
+import. ``MultiplicativeEKF(fast=False)`` keeps the reference path (the list-ordered clone
+layout, per-run interpreted CasADi, ``einsum`` algebra) the tests hold both fast variants
+to at round-off (``tests/test_ekf_fast.py``).
 
 **Acquisition** (a suite with a pose sensor): each run's filter starts uninitialized and
 uses no measurement until the first valid pose fix arrives; it is then initialized from
@@ -682,10 +699,12 @@ class MultiplicativeEKF:
     name : str
     fast : bool
         Evaluate the per-run model functions (the RK4 step with its Jacobian, the field
-        sensors' Jacobians) as compiled CasADi Functions over the whole batch and the
-        covariance algebra as batched matrix products (the default); ``False`` keeps the
-        reference path (one interpreted CasADi call and one closed-form field Jacobian per
-        run, ``einsum`` algebra), which the tests hold the fast path to at round-off.
+        sensors' Jacobians) as compiled CasADi Functions over the whole batch, the clones in
+        fixed covariance slots and the update and prediction algebra as compiled kernels
+        (numba; batched numpy products where it does not import) — the default (module
+        notes: fast path); ``False`` keeps the reference path (one interpreted CasADi call
+        and one closed-form field Jacobian per run, ``einsum`` algebra), which the tests
+        hold the fast path to at round-off.
     acquire : bool
         With a pose sensor in the suite, start each run uninitialized and initialize it from
         its first valid pose fix (module notes: acquisition; :attr:`acquired` says which runs
