@@ -743,36 +743,54 @@ class MarginScreen:
                 if np.isfinite(lv[j]) and lv[j].real < 0:
                     cands[j].append(-1.0 / lv[j].real)
         kmax = GAIN_SEARCH_MAX
-        out = np.full(m, math.inf)
+        loops = []
         for j in range(m):
             a, b, c, d = closed[j]
-            dd = float(np.asarray(d).reshape(-1)[0]) if np.size(d) else 0.0
-            bc = b @ c
+            loops.append((a, b @ c, float(np.asarray(d).reshape(-1)[0]) if np.size(d) else 0.0))
 
-            def stable(ks, a=a, bc=bc, dd=dd):
-                ks = np.asarray(ks, dtype=float)
-                den = 1.0 + ks * dd
-                okd = np.abs(den) >= 1e-14
-                g = np.where(okd, ks / np.where(okd, den, 1.0), 0.0)
-                rad = np.max(np.abs(np.linalg.eigvals(a[None] - g[:, None, None] * bc[None])), axis=1)
-                return okd & (rad < 1.0)
+        def stable(js, ks):
+            """Stability of channel ``js[i]``'s loop at gain ``ks[i]``, all in one batch."""
+            ks = np.asarray(ks, dtype=float)
+            if ks.size == 0:
+                return np.zeros(0, dtype=bool)
+            dd = np.array([loops[j][2] for j in js])
+            den = 1.0 + ks * dd
+            okd = np.abs(den) >= 1e-14
+            g = np.where(okd, ks / np.where(okd, den, 1.0), 0.0)
+            mats = np.stack([loops[j][0] - gk * loops[j][1] for j, gk in zip(js, g, strict=True)])
+            return okd & (np.max(np.abs(np.linalg.eigvals(mats)), axis=1) < 1.0)
 
-            up = np.array(sorted(k for k in cands[j] if 1.0 < k <= kmax))
-            down = np.array(sorted((k for k in cands[j] if 1.0 / kmax <= k < 1.0), reverse=True))
-            k_up, k_dn = math.inf, 0.0
-            if up.size:
-                su = stable(up * (1 + 1e-7))
-                k_up = float(up[np.argmin(su)]) if not su.all() else math.inf
-            if down.size:
-                sd = stable(down * (1 - 1e-7))
-                k_dn = float(down[np.argmin(sd)]) if not sd.all() else 0.0
-            probes = np.r_[np.geomspace(1.0, min(k_up, kmax), 5)[1:-1],
-                           np.geomspace(max(k_dn, 1.0 / kmax), 1.0, 5)[1:-1]]
-            if not stable(probes).all():  # a crossing the grid missed: the safe way
+        ups = [np.array(sorted(k for k in cands[j] if 1.0 < k <= kmax)) for j in range(m)]
+        downs = [np.array(sorted((k for k in cands[j] if 1.0 / kmax <= k < 1.0), reverse=True))
+                 for j in range(m)]
+        # the candidates of every channel at once: the first unstable one each way
+        js = [j for j in range(m) for _ in range(ups[j].size + downs[j].size)]
+        ks = np.concatenate([np.r_[ups[j] * (1 + 1e-7), downs[j] * (1 - 1e-7)] for j in range(m)]) \
+            if js else np.zeros(0)
+        st = stable(js, ks)
+        k_up, k_dn = np.full(m, math.inf), np.zeros(m)
+        o = 0
+        for j in range(m):
+            su, sd = st[o:o + ups[j].size], st[o + ups[j].size:o + ups[j].size + downs[j].size]
+            o += ups[j].size + downs[j].size
+            if su.size and not su.all():
+                k_up[j] = float(ups[j][np.argmin(su)])
+            if sd.size and not sd.all():
+                k_dn[j] = float(downs[j][np.argmin(sd)])
+        # probes between 1 and each margin, every channel at once
+        t = np.array([0.25, 0.5, 0.75])
+        hi = np.log(np.minimum(k_up, kmax))
+        lo = np.log(np.maximum(k_dn, 1.0 / kmax))
+        probes = np.exp(np.concatenate([np.r_[hi[j] * t, lo[j] * t[::-1]] for j in range(m)]))
+        ok = stable([j for j in range(m) for _ in range(6)], probes).reshape(m, 6).all(axis=1)
+        out = np.full(m, math.inf)
+        for j in range(m):
+            if not ok[j]:  # a crossing the grid missed: the safe way
+                a, b, c, d = closed[j]
                 kup, kdn_inv = gain_margin_by_eigenvalues(a, b, c, d, discrete=True)
-                k_up, k_dn = kup, (1.0 / kdn_inv if math.isfinite(kdn_inv) else 0.0)
-            up_db = 20.0 * math.log10(k_up) if math.isfinite(k_up) else math.inf
-            dn_db = -20.0 * math.log10(k_dn) if k_dn > 0 else math.inf
+                k_up[j], k_dn[j] = kup, (1.0 / kdn_inv if math.isfinite(kdn_inv) else 0.0)
+            up_db = 20.0 * math.log10(k_up[j]) if math.isfinite(k_up[j]) else math.inf
+            dn_db = -20.0 * math.log10(k_dn[j]) if k_dn[j] > 0 else math.inf
             out[j] = min(up_db, dn_db)
         return out
 
