@@ -13,6 +13,7 @@ from fpcontrol.verify.closedloop import (
     Scenario,
     as_policy,
     deviation_from_state,
+    loop_equilibrium,
     simulate_batch,
     simulate_closed_loop,
     state_from_deviation,
@@ -153,3 +154,83 @@ def test_scenario_refuses_bad_input():
         Scenario(duration=1.0, x0=np.zeros(12))
     with pytest.raises(SimulationError, match="delay_samples"):
         Scenario(duration=1.0, x0=np.zeros(13), delay_samples=-1)
+
+
+# ---------------------------------------------------------------- the gate's integration (issue 18)
+def test_rk4_substeps_hold_the_step_eigenvalue_bound(table1):
+    """The step rule: the fewest RK4 steps per sample with |lambda|max h <= the bound."""
+    from fpcontrol.verify.closedloop import RK4_MAX_STEP_EIGENVALUE, rk4_substeps
+
+    _, cs = table1
+    lam = np.abs(np.linalg.eigvals(cs.plant.A)).max()
+    dt = cs["dlqr"].sample_time
+    s = rk4_substeps(cs.plant, dt)
+    assert lam * dt / s <= RK4_MAX_STEP_EIGENVALUE < lam * dt / (s - 1) if s > 1 else True
+    assert s == 2  # Table I: |lambda|max T = 0.146 at 1 ms
+    assert rk4_substeps(cs.plant, 10 * dt) == int(np.ceil(lam * 10 * dt / RK4_MAX_STEP_EIGENVALUE))
+
+
+def test_compiled_truth_of_a_single_run_equals_the_numpy_model(table1):
+    """simulate_closed_loop's RK4 on the compiled image model against the numpy model it
+    replaces (the reference): same arithmetic in the same order, round-off only."""
+    from fpcontrol.plant import compiled
+
+    if not compiled.available():  # the test then checks the refusal instead
+        d, cs = table1
+        sc = Scenario(duration=0.05, x0=_x0(cs), delay_samples=1, reference=cs.reference)
+        with pytest.raises(Exception, match="kernel = 'compiled' cannot run"):
+            simulate_closed_loop(d.interface, cs.plant, cs["dlqr"], sc, integrator="rk4", kernel="compiled")
+        return
+    d, cs = table1
+    sc = Scenario(duration=0.3, x0=_x0(cs), delay_samples=1, reference=cs.reference,
+                  disturbance_force=[1e-3, 0, 0], disturbance_torque=[0, 1e-6, 0])
+    a = simulate_closed_loop(d.interface, cs.plant, cs["dlqr"], sc, integrator="rk4", substeps=2,
+                             kernel="compiled", linear_prediction=False)
+    b = simulate_closed_loop(d.interface, cs.plant, cs["dlqr"], sc, integrator="rk4", substeps=2,
+                             kernel="numpy", linear_prediction=False)
+    assert "compiled image model" in a.integrator and "compiled" not in b.integrator
+    scale = np.abs(b.dx[:, 0:3]).max()
+    # 1e-12 of the motion: the compiled path's contract (tests/test_compiled.py), 300 samples
+    assert np.abs(a.dx - b.dx).max() <= 1e-12 * scale
+    with pytest.raises(Exception, match="kernel = 'fast'"):
+        simulate_closed_loop(d.interface, cs.plant, cs["dlqr"], sc, integrator="rk4", kernel="fast")
+
+
+def _gate_integration_error(design_path, duration):
+    from fpcontrol.verify.gate import _integration
+
+    d = load_design(design_path)
+    cs = synthesize(d, mpc=False, nmpc=False)
+    name = d.requirements.controller
+    ctrl = cs[name]
+    req = d.requirements
+    x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)],
+                              loop_equilibrium(cs.plant))
+    sc = Scenario(duration=duration, x0=x0, delay_samples=req.delay_samples, reference=cs.reference)
+    kw = _integration(cs.plant, ctrl)
+    assert kw["integrator"] == "rk4"
+    gate = simulate_closed_loop(d.model, cs.plant, ctrl, sc, **kw, linear_prediction=False)
+    ref = simulate_closed_loop(d.model, cs.plant, ctrl, sc, integrator="dop853", rtol=1e-12, atol=1e-15,
+                               linear_prediction=False)
+    scale = np.abs(ref.dx[:, 0:3]).max()
+    return np.abs(gate.dx[:, 0:3] - ref.dx[:, 0:3]).max() / scale, kw["substeps"]
+
+
+def test_the_gate_integration_is_within_1e6_of_dop853_on_table1():
+    """The nominal run's RK4 (steps from rk4_substeps) against DOP853 at rtol 1e-12, 0.3 s of
+    Table I's nominal run: the bound RK4_MAX_STEP_EIGENVALUE promises 1e-6 of the motion
+    (measured 1.8e-7 over 2 s; the first 0.3 s hold the largest transient)."""
+    err, steps = _gate_integration_error(TABLE1, 0.3)
+    assert steps == 2
+    assert err < 1e-6, f"RK4 position error {err:.3g} of the motion"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["zhu2018_table1", "lab_gravity", "cubesat_free_target"])
+def test_the_gate_integration_is_within_1e6_of_dop853_on_the_shipped_designs(name):
+    """Every shipped design's nominal run as the gate integrates it, over its first 2 s,
+    against DOP853 at rtol 1e-12 (the output-feedback cubesat's truth is the same model; its
+    run depends on the sensor noise draws, so its own test is the gate's verdict)."""
+    d = load_design(ROOT / "designs" / f"{name}.toml")
+    err, _ = _gate_integration_error(ROOT / "designs" / f"{name}.toml", min(2.0, d.requirements.duration))
+    assert err < 1e-6, f"{name}: RK4 position error {err:.3g} of the motion"

@@ -202,6 +202,10 @@ def jit() -> types.SimpleNamespace:
     out.magnet_geometry = ns["run_geometry"]
     out.wrench = numba.njit(cache=True, parallel=True)(_rebind(_wrench_batch, ns))
     out.dynamics = numba.njit(cache=True, parallel=True)(_rebind(_dynamics_batch, ns))
+    # the same loop on the calling thread, for a few runs: a parallel launch costs more than
+    # their arithmetic (one run of Table I: 4 ms per call on a busy 2-core machine, against
+    # microseconds on the calling thread)
+    out.dynamics_serial = numba.njit(cache=True, nogil=True)(_rebind(_dynamics_batch, ns))
     out.namespace = ns
     _STATE["jit"] = out
     return out

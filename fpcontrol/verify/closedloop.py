@@ -35,6 +35,7 @@ plant, no noise) comes with every single run for comparison.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -65,11 +66,20 @@ __all__ = [
     "state_from_deviation",
     "loss_thresholds",
     "loop_equilibrium",
+    "rk4_substeps",
     "INTEGRATORS",
 ]
 
 #: Integrators of the nonlinear model.
 INTEGRATORS = ("dop853", "rk4")
+#: Largest ``|λ|max h`` of an RK4 step chosen by :func:`rk4_substeps` (``|λ|max`` the
+#: fastest eigenvalue modulus of the open-loop plant, ``h`` the step). Measured against
+#: DOP853 at rtol 1e-12 over the nominal 2 s LQR runs (``benchmarks/bench_nominal.py``,
+#: ``tests/test_closedloop.py``): at ``|λ|h`` = 0.073 (Table I, 2 steps per 1 ms sample) the
+#: largest position error is 1.8e-7 of the largest position deviation, at 0.085 (lab, 2
+#: steps) 3.4e-7; one step (0.146 / 0.169) gives 2.9e-6 / 5.5e-6; RK4's error falls as
+#: ``(|λ|h)^4``. At this bound the error stays below 1e-6 of the motion.
+RK4_MAX_STEP_EIGENVALUE = 0.09
 
 
 class RunStatus(str, Enum):  # noqa: UP042 - str mixin: JSON-friendly values
@@ -728,6 +738,7 @@ def simulate_closed_loop(
     estimator=None,
     jacobians: str = "estimate",
     progress=None,
+    kernel: str = "auto",
 ) -> ClosedLoopResult:
     """Fly a controller against the nonlinear image model (one run, histories kept).
 
@@ -767,6 +778,11 @@ def simulate_closed_loop(
     progress : callable, optional
         ``progress(done_fraction)`` after every sample (e.g. a
         :class:`fpcontrol._progress.Steps`); its ``close()``, if any, is called at the end.
+    kernel : {"auto", "compiled", "numpy"}
+        With ``integrator="rk4"``: the RK4 stages evaluate the compiled image model
+        (:mod:`fpcontrol.plant.compiled`, equal to ``Interface.rhs`` to round-off) where it
+        serves the model (``"auto"``: one body without coils, numba present; ``"compiled"``
+        insists), or the numpy model (``"numpy"``, the reference).
 
     Returns
     -------
@@ -800,8 +816,15 @@ def simulate_closed_loop(
                   chaser.inertia[None], scenario.disturbance_force[None],
                   scenario.disturbance_torque[None], dt, int(substeps))
 
+        if kernel not in KERNELS:
+            raise SimulationError(f"kernel = {kernel!r} must be one of {', '.join(KERNELS)}")
+        fast = kernel != "numpy" and _compiled_truth(rk, [interface])
+        if kernel == "compiled" and not fast:
+            raise SimulationError("kernel = 'compiled' cannot run: the compiled image model does not serve "
+                                  f"this {type(interface).__name__} (or numba is missing)")
         stepper = _Stepper(lambda X, U, _t0: rk.advance(X, U))
-        how = f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample"
+        how = (f"fixed-step RK4, {int(substeps)} step(s) of {dt / substeps:g} s per sample"
+               + (", compiled image model" if fast else ""))
     else:
         dop = _DOP853(interface, scenario.disturbance_force, scenario.disturbance_torque, dt, rtol,
                       atol, cg, esc)
@@ -863,6 +886,29 @@ def _with_estimation(metrics, est):
     return dataclasses.replace(metrics, estimation_error_mm=est.max_error_mm,
                                estimation_error_deg=est.max_error_deg, estimation_ready_s=est.ready_s,
                                mean_nees=est.mean_nees)
+
+
+def rk4_substeps(plant, sample_time: float, max_step_eigenvalue: float = RK4_MAX_STEP_EIGENVALUE) -> int:
+    """RK4 steps per sample for a run of ``plant`` at ``sample_time``: the fewest that keep
+    ``|λ|max h`` at or below ``max_step_eigenvalue`` (:data:`RK4_MAX_STEP_EIGENVALUE`).
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        Its continuous ``A`` (the open-loop dynamics each zero-order-hold interval integrates).
+    sample_time : float, s
+    max_step_eigenvalue : float
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
+    A = np.asarray(plant.A, dtype=float)
+    lam = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+    if not np.isfinite(lam):
+        raise SimulationError("the plant's A has non-finite eigenvalues: no RK4 step can be chosen")
+    return max(1, int(math.ceil(lam * float(sample_time) / float(max_step_eigenvalue) - 1e-12)))
 
 
 def _sample_time(sample_time, policy, plant) -> float:
@@ -1189,7 +1235,12 @@ def _run_group(job, g, progress=None):
     return fin, metrics, kept, nz
 
 
-def _compiled_truth(rk: _RK4, sub) -> None:
+#: Runs from which the compiled truth's right-hand side runs on numba's threads (fewer: on
+#: the calling thread, where a parallel launch would cost more than the arithmetic).
+PARALLEL_TRUTH_RUNS = 256
+
+
+def _compiled_truth(rk: _RK4, sub) -> bool:
     """Output feedback flies the numpy loop (sensors and the EKF step with it), but its truth
     needs no numpy: where the compiled image model serves these runs (one body, as the fused
     kernel's conditions) the RK4 stages evaluate it (:func:`fpcontrol.plant.compiled.jit`,
@@ -1198,16 +1249,18 @@ def _compiled_truth(rk: _RK4, sub) -> None:
 
     if not (compiled.available() and all(type(i) is Interface and not i.coils and i.n_superconductors
                                          for i in sub)):
-        return
+        return False
     J = compiled.jit()
     tables = compiled.tables_of(sub)
+    dynamics = J.dynamics if len(sub) >= PARALLEL_TRUTH_RUNS else J.dynamics_serial
 
     def f(X, Uc):
         out = np.empty_like(X)
-        J.dynamics(np.ascontiguousarray(X), np.ascontiguousarray(np.stack(Uc, axis=1)), tables,
-                   compiled.SCALAR, out)
+        dynamics(np.ascontiguousarray(X), np.ascontiguousarray(np.stack(Uc, axis=1)), tables,
+                 compiled.SCALAR, out)
         return out + rk.acc if rk.any_dist else out
     rk.f = f
+    return True
 
 
 def _one_body_only(model):

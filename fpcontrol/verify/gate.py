@@ -9,10 +9,13 @@ picks the one named by ``[requirements] controller`` and checks, each as a
 * the declared margin requirements on both loop forms (``min_gain_margin_db[discrete]``...,
   ``min_damping_ratio[...]``);
 * ``pinning`` (always) and the declared time-domain requirements on the **nominal
-  nonlinear** run (DOP853, tight tolerance);
+  nonlinear** run (fixed-step RK4 on the compiled image model, the step chosen by
+  :func:`~fpcontrol.verify.closedloop.rk4_substeps` to hold the error below 1e-6 of the
+  motion against DOP853 at rtol 1e-12; :data:`NOMINAL_INTEGRATOR`);
 * ``min_pass_rate_pct`` on the Monte Carlo runs when declared (and ``[uncertainty]``);
-* the design's ``[control.maneuver]``, flown on the nonlinear model (:func:`fly_maneuver`)
-  and judged by ``[requirements.maneuver]`` (``maneuver.pinning``, ``maneuver.max_overshoot_pct``...).
+* the design's ``[control.maneuver]``, flown on the nonlinear model (:func:`fly_maneuver`,
+  integrated as the nominal run) and judged by ``[requirements.maneuver]``
+  (``maneuver.pinning``, ``maneuver.max_overshoot_pct``...).
 
 Every run that is flown is judged: a design that declares no thresholds, or flies a
 manoeuvre without ``[requirements.maneuver]``, is *not judged* (neither pass nor fail;
@@ -44,6 +47,7 @@ from .closedloop import (
     ClosedLoopResult,
     Scenario,
     loop_equilibrium,
+    rk4_substeps,
     simulate_closed_loop,
     state_from_deviation,
 )
@@ -58,9 +62,24 @@ from .requirements import (
     judge,
 )
 
+#: How the nominal run and the manoeuvre integrate the nonlinear model: ``"rk4"`` (steps from
+#: :func:`~fpcontrol.verify.closedloop.rk4_substeps`, compiled image model where it serves)
+#: or ``"dop853"`` (rtol 1e-10 per sample, the integrator before issue 18: 3 to 50 ms per
+#: sample against 0.1 to 1 ms).
+NOMINAL_INTEGRATOR = "rk4"
+
+
+def _integration(plant, controller) -> dict:
+    """``simulate_closed_loop`` keywords of the nominal run and the manoeuvre."""
+    if NOMINAL_INTEGRATOR == "dop853":
+        return {"integrator": "dop853"}
+    dt = getattr(controller, "sample_time", None) or plant.sample_time
+    return {"integrator": "rk4", "substeps": rk4_substeps(plant, dt)}
+
+
 __all__ = ["Verdict", "GateResult", "verify_design", "check_designs", "fly_maneuver", "write_junit",
            "format_table", "requirements_of", "uncertainty_of", "requirement_group", "PASS", "FAIL",
-           "NOT_JUDGED", "LINEAR_CONTROLLERS", "envelope_bound"]
+           "NOT_JUDGED", "LINEAR_CONTROLLERS", "envelope_bound", "NOMINAL_INTEGRATOR"]
 
 #: Verdict statuses.
 PASS, FAIL, NOT_JUDGED = "PASS", "FAIL", "NOT JUDGED"
@@ -457,7 +476,7 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
     x0 = state_from_deviation(np.r_[req.initial_offset, np.zeros(3), req.initial_rotation, np.zeros(3)], eq)
     scen = Scenario(duration=req.duration, x0=x0, reference=reference, delay_samples=req.delay_samples)
     with stage(f"nominal run ({name}, {req.duration:g} s)"):
-        nominal = simulate_closed_loop(design.model, plant, ctrl, scen, integrator="dop853",
+        nominal = simulate_closed_loop(design.model, plant, ctrl, scen, **_integration(plant, ctrl),
                                        settling_band_pct=req.settling_band_pct,
                                        settling_band=req.settling_band, min_gap_required=req.min_gap,
                                        progress=Steps("nominal run"), estimator=estimator)
@@ -532,7 +551,8 @@ def verify_design(design, *, runs: int | None = None, seed: int | None = None,
 def fly_maneuver(design, controllers, *, delay_samples: int = 0,
                  requirements=None, output_feedback: bool = False,
                  progress=None) -> ClosedLoopResult | None:
-    """Fly the design's ``[control.maneuver]`` on the nonlinear model (DOP853).
+    """Fly the design's ``[control.maneuver]`` on the nonlinear model (integrated as the
+    nominal run: :data:`NOMINAL_INTEGRATOR`).
 
     The named controller starts at the manoeuvre's offset and rotation from the equilibrium
     and is commanded to ``[control.reference]``, for the manoeuvre's duration, with the
@@ -579,8 +599,9 @@ def fly_maneuver(design, controllers, *, delay_samples: int = 0,
         "settling_band_pct": requirements.settling_band_pct, "settling_band": requirements.settling_band,
         "min_gap_required": requirements.min_gap}
     est = controllers.estimator if output_feedback else None
-    return simulate_closed_loop(design.model, plant, controllers[man.controller], scen,
-                                integrator="dop853", estimator=est, progress=progress, **band)
+    ctrl = controllers[man.controller]
+    return simulate_closed_loop(design.model, plant, ctrl, scen, **_integration(plant, ctrl),
+                                estimator=est, progress=progress, **band)
 
 
 def _slowest_mode(abscissa: float, discrete: bool, dt) -> str:
