@@ -268,35 +268,69 @@ def render_markdown(doc: dict) -> str:
 
 #: Issue 18's targets: (workload, row name, key of our figure, its unit, target, key of the
 #: baseline figure). Figures are read from the rows of this run; absent rows are skipped.
+def _why_montecarlo(r: dict) -> str:
+    steps = r["runs"] * round(r["duration_s"] / r["sample_time_s"]) * 4
+    return (f"compute-bound in the fused kernel: {r['ours_cpu_s']:.2f} CPU-s on "
+            f"{r['ours_cpu_s'] / r['ours_total_s']:.2f} cores for {steps:.3g} right-hand sides "
+            f"(4 per RK4 step), {1e9 * r['ours_cpu_s'] / steps:.0f} ns each")
+
+
+def _why_mpc(r: dict) -> str:
+    if "split_solve_s" not in r:
+        return ""
+    return (f"medians per step: DAQP's C solve {1e6 * r['split_solve_s']:.1f} us, the QP update "
+            f"{1e6 * r['split_update_s']:.1f} us, the rest of the step {1e6 * r['split_rest_s']:.1f} us")
+
+
+def _why_report(r: dict) -> str:
+    return f"longest stages (stage log): {r.get('stages', '')}"
+
+
+def _why_suite(r: dict) -> str:
+    return f"{r.get('tests')} tests; slowest: {r.get('slowest', '')}"
+
+
+#: Issue 18's targets: (workload, row, key, baseline key, target, sense, why). ``why`` says
+#: from the row's own measurements where the time goes (shown for a missed target).
 TARGETS = (
     ("1000-run nonlinear LQR Monte Carlo, Table I, 2 s at 1 kHz (wall, s)",
-     "montecarlo.lqr.table1.1000x2s.compiled.vs_numpy_kernel", "ours_total_s", "baseline_total_s", 1.0, "<="),
+     "montecarlo.lqr.table1.1000x2s.compiled.vs_numpy_kernel", "ours_total_s", "baseline_total_s", 1.0, "<=",
+     _why_montecarlo),
     ("same, process CPU time (s, both cores)",
-     "montecarlo.lqr.table1.1000x2s.compiled.vs_numpy_kernel", "ours_cpu_s", "baseline_cpu_s", 2.0, "<="),
+     "montecarlo.lqr.table1.1000x2s.compiled.vs_numpy_kernel", "ours_cpu_s", "baseline_cpu_s", 2.0, "<=",
+     _why_montecarlo),
     ("batched wrench 16x4, 1e4 poses (pairs per CPU-second)",
      "model.wrench.batch10k.16x4.compiled.vs_numpy", "ours_pairs_per_cpu_second",
-     "peer_pairs_per_cpu_second", 5e7, ">="),
+     "peer_pairs_per_cpu_second", 5e7, ">=", None),
     ("batched wrench 16x4, 1e4 poses (pairs/s per thread, wall)",
      "model.wrench.batch10k.16x4.compiled.vs_numpy", "ours_throughput_per_core", "peer_throughput", 5e7,
-     ">="),
+     ">=", None),
     ("linear MPC step, DAQP, Table I, N 20, Ts 5 ms (s)",
-     "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<="),
+     "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<=", _why_mpc),
     ("linear MPC step, DAQP, Table I, N 20, Ts 1 ms (s)",
-     "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<="),
+     "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_median", "peer_median", 30e-6, "<=", _why_mpc),
     ("same, Ts 5 ms, CPU time of the stepping thread (s)",
      "mpc.step.table1.N20.dt5ms.daqp.vs_daqp_model", "ours_cpu_median_s", "peer_cpu_median_s", 30e-6,
-     "<="),
+     "<=", _why_mpc),
     ("same, Ts 1 ms, CPU time of the stepping thread (s)",
      "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_cpu_median_s", "peer_cpu_median_s", 30e-6,
-     "<="),
+     "<=", _why_mpc),
     ("NMPC RTI step, Table I, N 20 (s)",
-     "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 2e-3, "<="),
+     "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 2e-3, "<=", None),
     ("same, CPU time of the stepping thread (s)",
-     "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_cpu_median_s", "peer_cpu_median_s", 2e-3, "<="),
+     "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_cpu_median_s", "peer_cpu_median_s", 2e-3, "<=",
+     None),
     ("NMPC RTI step, cubesat, N 20 (s)",
-     "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 5e-3, "<="),
+     "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 5e-3, "<=", None),
     ("same, CPU time of the stepping thread (s)",
-     "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_cpu_median_s", "peer_cpu_median_s", 5e-3, "<="),
+     "nmpc.step.cubesat.h20.rti_jit.vs_interpreted", "ours_cpu_median_s", "peer_cpu_median_s", 5e-3, "<=",
+     None),
+    *((f"`fpcontrol report` {name}, 100 runs, HTML + PDF (s)", f"report.{name}.runs100.cli", "ours_median",
+       "peer_median", 20.0, "<=", _why_report)
+      for name in ("zhu2018_table1", "lab_gravity", "cubesat_docking", "cubesat_free_target",
+                   "cubesat_capture")),
+    ("`make test` quick tier, this checkout (s)", "suite.make_test.quick_tier", "ours_median", None, 180.0,
+     "<=", _why_suite),
 )
 
 
@@ -304,19 +338,20 @@ def _targets(doc: dict) -> list[str]:
     """The issue-18 target table of the rows present in this run."""
     by_name = {r["name"]: r for r in doc["rows"]}
     out, runs = [], set()
-    for what, name, key, base_key, target, sense in TARGETS:
+    for what, name, key, base_key, target, sense, why in TARGETS:
         r = by_name.get(name)
         if r is None or r.get(key) is None:
             continue
         if "run_generated_utc" in r:  # merged from a separate --only run: its own load
             runs.add((r["run_generated_utc"], r.get("run_commit"), str(r.get("run_load_average_start")),
                       str(r.get("run_load_average_end"))))
-        v, b = float(r[key]), r.get(base_key)
+        v, b = float(r[key]), (r.get(base_key) if base_key else None)
         met = v <= target if sense == "<=" else v >= target
         by = v / target if sense == "<=" else target / v
         verdict = "met" if met else f"missed by {by:.2g}x"
         base = "—" if b is None else f"{float(b):.3g}"
-        out.append(f"| {what} | {base} | {v:.3g} | {sense} {target:.3g} | {verdict} | `{name}` |")
+        where = (why(r) if why is not None else "") or "—"
+        out.append(f"| {what} | {base} | {v:.3g} | {sense} {target:.3g} | {verdict} | {where} | `{name}` |")
     if not out:
         return []
     m = doc["machine"]
@@ -330,8 +365,9 @@ def _targets(doc: dict) -> list[str]:
     return ["", "## Targets of issue 18", "",
             f"{load} (a shared machine: wall-clock figures include waiting for cores other users "
             "hold).", "",
-            "| workload | baseline (code before) | now | target | verdict | row |",
-            "|---|---|---|---|---|---|",
+            "| workload | baseline (code before) | now | target | verdict | where the time goes (measured) "
+            "| row |",
+            "|---|---|---|---|---|---|---|",
             *out]
 
 
