@@ -402,7 +402,9 @@ class _Response:
             cond = float(np.linalg.cond(V))
         if math.isfinite(cond) and cond <= MODAL_COND_MAX:
             CV, VB = Cs @ V, np.linalg.solve(V, Bs)
-            self.modal = (lam, CV, VB, np.einsum("jn,nj->nj", CV, VB))
+            # S(z) = D_S + Σ_n (C_S V)[:, n] (V⁻¹ B_S)[n, :] / (z − λ_n): one product (W × N)(N × m²)
+            self.modal = (lam, np.einsum("jn,nk->njk", CV, VB).reshape(lam.size, m * m),
+                          np.einsum("jn,nj->nj", CV, VB))
             wc = np.asarray(check_w, dtype=float)
             ref = self._dense(wc)
             err = np.linalg.norm(self._modal(wc) - ref, axis=(1, 2))
@@ -418,8 +420,8 @@ class _Response:
             return 1.0 / (z[:, None] - self.modal[0][None, :])
 
     def _modal(self, w):
-        _, CV, VB, _ = self.modal
-        return (CV[None, :, :] * self._resolvent(w)[:, None, :]) @ VB + self.Ds
+        m = self.eye.shape[0]
+        return (self._resolvent(w) @ self.modal[1]).reshape(-1, m, m) + self.Ds
 
     def sensitivity(self, w) -> np.ndarray:
         """``S`` at ``w`` (rad/s), ``(W, m, m)``."""
@@ -437,7 +439,7 @@ class _Response:
         w = np.atleast_1d(np.asarray(w, dtype=float)).reshape(-1)
         if self.modal is None:
             return np.diagonal(self._dense(w), axis1=1, axis2=2)
-        d = self._resolvent(w) @ self.modal[3] + np.diagonal(self.Ds)[None, :]
+        d = self._resolvent(w) @ self.modal[2] + np.diagonal(self.Ds)[None, :]
         bad = ~np.all(np.isfinite(d), axis=1)
         if bad.any():
             d[bad] = np.diagonal(self._dense(w[bad]), axis1=1, axis2=2)
