@@ -573,6 +573,16 @@ def _field_function(interface, sensors, mount: str):
 #: 10 us per run against 14 us at ``-O1``, 6.5 s to compile once; the same numbers).
 _JIT_FLAGS = ("-O2",)
 
+def _field_reads_inputs(interface, sensors, mount: str) -> bool:
+    """Whether the field at ``sensors`` depends on the inputs (electromagnet currents)."""
+    import casadi as ca
+
+    f = _field_function(interface, sensors, mount)
+    x = ca.SX.sym("x", 13)
+    u = ca.SX.sym("u", interface.n_inputs)
+    return bool(ca.depends_on(ca.vertcat(*[ca.vec(o) for o in f.call([x, u])]), u))
+
+
 def _step_field_function(interface, dt: float, n_dist: int, sensors, mount: str):
     """``(x⁺, J, B⁺, H⁺) = f(x̂, u, d̂)``: :func:`_error_functions`' step and Jacobian, and
     :func:`_field_function`'s fields and Jacobians of ``sensors`` at ``x⁺`` with its
@@ -748,6 +758,7 @@ class MultiplicativeEKF:
         self._plans: dict = {}
         self._fpred = None
         self._fmount = None
+        self._freads_u = True
         #: the pose sensor that initializes each run (module notes: acquisition), or None
         self.pose_index = next((i for i, s in enumerate(model.suite) if s.kind == "pose"), None) \
             if acquire else None
@@ -895,7 +906,8 @@ class MultiplicativeEKF:
             out = _call_rows(self._step, (X, U, self.dist))
             Xn, Jc = out[0].reshape(n, 13), out[1]
             if len(out) == 4:  # the field sensors at the predicted state, for the next update
-                self._fpred = (self.k + 1, out[2].reshape(n, -1), out[3], U.copy())
+                self._fpred = (self.k + 1, out[2].reshape(n, -1), out[3],
+                               U.copy() if self._freads_u else None)
         self._nb.predict(self.P, Xn, Jc, X, self.s, self.Q_s, self.sample_time, self._cols, self.model.n)
         self.X = Xn
         self.k += 1
@@ -917,6 +929,8 @@ class MultiplicativeEKF:
                 _step_field_function(itf, dt, n_dist, [suite[i] for i in every], mount),
                 [(13, 1), (6, ncol), (P3, 1), (P3, 12)]))
             self._fmount = mount
+            # an input-dependent field (electromagnets) is reused only at the same input
+            self._freads_u = bool(itf.n_inputs) and _field_reads_inputs(itf, [suite[i] for i in every], mount)
             self._field_fun(mount)  # for an update at a state that is not the predicted one
         else:
             self._step = _cached(("step", id(itf), dt, n_dist), itf, lambda: _Batched(
@@ -1309,7 +1323,7 @@ class MultiplicativeEKF:
         Xref = self.X if clone is None else clone["X"]
         fp, self._fpred = self._fpred, None  # the predicted state's fields: for this update only
         if plan.mounts and fp is not None and clone is None and fp[0] == self.k and \
-                plan.mounts[0][0] == self._fmount and np.array_equal(fp[3], U):
+                plan.mounts[0][0] == self._fmount and (fp[3] is None or np.array_equal(fp[3], U)):
             B, Hf = fp[1], fp[2]
         elif plan.mounts:
             B, Hf = self._field_raw(plan.mounts[0][0], Xref, U)
