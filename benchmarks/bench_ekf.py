@@ -1,10 +1,13 @@
-"""EKF update for the cubesat sensor suite: ours against a plain numpy EKF and our reference path,
-and the Monte Carlo with the estimator against the full-state one.
+"""EKF update for the cubesat suite against a plain numpy EKF and our reference path; MC with it.
+
+That is: the update, and the Monte Carlo with the estimator against the full-state one.
 
 Ours (batched, compiled) against a plain numpy EKF of the same filter written here, and
 against our own reference path; then issue 16's second target as a row: the cubesat's
 Monte Carlo flown with the estimator (output feedback) against the same Monte Carlo on the
-true state.
+true state. The plain peer calls the project's CasADi step Function interpreted, so it
+gained from that Function's common-subexpression elimination too (58.7k to 23.2k
+instructions).
 
 Problem
     ``designs/cubesat_docking.toml``'s estimator: the multiplicative EKF relinearized at its
