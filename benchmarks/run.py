@@ -315,6 +315,8 @@ TARGETS = (
     ("same, Ts 1 ms, CPU time of the stepping thread (s)",
      "mpc.step.table1.N20.dt1ms.daqp.vs_daqp_model", "ours_cpu_median_s", "peer_cpu_median_s", 30e-6,
      "<=", _why_mpc),
+    ("linear MPC step, the exported C library (DAQP compiled in), Table I, N 20, Ts 1 ms (s)",
+     "export.step.zhu2018_table1.mpc.c.vs_python", "ours_median", "peer_median", 30e-6, "<=", None),
     ("NMPC RTI step, Table I, N 20 (s)",
      "nmpc.step.table1.h20.rti_jit.vs_interpreted", "ours_median", "peer_median", 2e-3, "<=", None),
     ("same, CPU time of the stepping thread (s)",
