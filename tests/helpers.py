@@ -45,3 +45,22 @@ def random_interface(rng: np.random.Generator, n_magnets: int = 3, n_sc: int = 2
     inertia = np.diag(rng.uniform(1e-5, 3e-5, 3))
     return Interface(RigidBody(rng.uniform(0.05, 0.5), inertia), mags, scs,
                      field_cooling_position=[0, 0, 0.0], **kw)
+
+
+def truth_step(itf, X, U, h):
+    """The truth over one sample for the estimator tests: RK4 of the nominal image model at
+    absolute inputs ``U (n, m)``, quaternion renormalized (written here, not the EKF's own
+    step that the tests check)."""
+    from fpcontrol.plant.backends import NUMPY
+
+    Uc = tuple(np.asarray(U, dtype=float).T)
+
+    def f(Z):
+        return np.stack(itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
+    k1 = f(X)
+    k2 = f(X + h / 2 * k1)
+    k3 = f(X + h / 2 * k2)
+    k4 = f(X + h * k3)
+    X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+    return X

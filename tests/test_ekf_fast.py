@@ -8,12 +8,12 @@ import dataclasses
 import numpy as np
 import pytest
 from conftest import ROOT
+from helpers import truth_step
 
 from fpcontrol import load_design
 from fpcontrol.controllers import estimators, synthesize
 from fpcontrol.controllers.estimators import MultiplicativeEKF
 from fpcontrol.plant import compiled
-from fpcontrol.plant.backends import NUMPY
 from fpcontrol.plant.rotations import compose_rotation_vector, small_rotation
 from fpcontrol.plant.sensors import SensorSimulator
 from fpcontrol.verify.closedloop import state_from_deviation
@@ -29,20 +29,6 @@ def cubesat():
     cs = synthesize(d, mpc=False, nmpc=False)
     return d, cs
 
-
-def _truth_step(itf, X, U, h):
-    """RK4 of the nominal image model over one sample (the truth; not the EKF's own step)."""
-    Uc = tuple(np.asarray(U, dtype=float).T)
-
-    def f(Z):
-        return np.stack(itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
-    k1 = f(X)
-    k2 = f(X + h / 2 * k1)
-    k3 = f(X + h / 2 * k2)
-    k4 = f(X + h * k3)
-    X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
-    return X
 
 
 def _fly(d, cs, ekf, x0, samples, lose=()):
@@ -70,7 +56,7 @@ def _fly(d, cs, ekf, x0, samples, lose=()):
         est.append(ekf.estimate()[1])
         sig.append(np.sqrt(np.diagonal(ekf.covariance(), axis1=1, axis2=2)[:, :12]))
         ekf.predict(u)
-        X = _truth_step(itf, X, u + u_eq, model.sample_time)
+        X = truth_step(itf, X, u + u_eq, model.sample_time)
         up = u
     return np.array(est), np.array(sig), ekf.nis
 

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 from conftest import ROOT
+from helpers import truth_step
 
 from fpcontrol import load_design
 from fpcontrol.controllers import synthesize
@@ -18,7 +19,6 @@ from fpcontrol.controllers.estimators import (
     steady_state_kf,
 )
 from fpcontrol.errors import SynthesisError
-from fpcontrol.plant.backends import NUMPY
 from fpcontrol.plant.sensors import SensorSimulator
 from fpcontrol.verify.closedloop import simulate_batch, state_from_deviation
 from fpcontrol.verify.estimation import chi2_bounds
@@ -32,21 +32,6 @@ def cubesat():
     cs = synthesize(d, mpc=False, nmpc=False)
     return d, cs
 
-
-def _truth_step(itf, X, U, h):
-    """The truth over one sample: RK4 of the nominal image model at inputs ``U (n, m)``
-    (absolute), quaternion renormalized (written here, not the EKF's own step it checks)."""
-    Uc = tuple(np.asarray(U, dtype=float).T)
-
-    def f(Z):
-        return np.stack(itf.rhs(tuple(Z.T), Uc, NUMPY), axis=1)
-    k1 = f(X)
-    k2 = f(X + h / 2 * k1)
-    k3 = f(X + h / 2 * k2)
-    k4 = f(X + h * k3)
-    X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
-    return X
 
 
 def test_steady_state_filter_equals_python_control_dlqe(cubesat):
@@ -271,7 +256,7 @@ def _fly_ekf_open_loop(d, cs, fast, runs=4, samples=40):
         est.append(ekf.estimate()[1])
         sig.append(np.sqrt(np.diagonal(ekf.covariance(), axis1=1, axis2=2)[:, :12]))
         ekf.predict(u)
-        X = _truth_step(itf, X, u + u_eq, h)
+        X = truth_step(itf, X, u + u_eq, h)
         up = u
     return np.array(est), np.array(sig), ekf
 
@@ -483,7 +468,7 @@ def test_the_filter_is_initialized_from_the_first_pose_fix(cubesat):
             assert ekf.acquired.all() and ekf.acquired_at.tolist() == [5, 10]
             assert np.linalg.norm(ekf.X[1, 0:3] - X[1, 0:3]) < 4 * 0.1e-3 * np.sqrt(3)
         ekf.predict(np.zeros((2, 6)))
-        X = _truth_step(itf, X, u0, h)
+        X = truth_step(itf, X, u0, h)
     # the chaser fell 1 mm towards the pucks meanwhile: the estimates follow it
     assert truth[0][0, 2] - X[0, 2] > 1e-3
     assert np.abs(ekf.X[:, 0:3] - X[:, 0:3]).max() < 0.5e-3

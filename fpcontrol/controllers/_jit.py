@@ -269,12 +269,23 @@ class CFunction:
                 ptrs.append((a.ctypes.data, a.strides[0]))
         self._keep = (tuple(inputs), tuple(outputs))
         n_in = len(self.nnz_in)
+        self.run_rows(n or 0, ptrs[:n_in], ptrs[n_in:])
+
+    def run_rows(self, n: int, inputs, outputs) -> None:
+        """The row loop of :meth:`call_rows` on arrays already checked: ``inputs`` and
+        ``outputs`` are ``(address, row stride)`` pairs of arrays the caller keeps alive
+        (for a caller that binds its arrays once and calls per sample).
+
+        Raises
+        ------
+        JITError
+            The generated code's error flag.
+        """
         arg, res, entry, args = self._arg, self._res, self._entry, self._args
-        ins, outs = ptrs[:n_in], ptrs[n_in:]
-        for r in range(n or 0):
-            for j, (p, st) in enumerate(ins):
+        for r in range(n):
+            for j, (p, st) in enumerate(inputs):
                 arg[j] = p + r * st
-            for j, (p, st) in enumerate(outs):
+            for j, (p, st) in enumerate(outputs):
                 res[j] = p + r * st
             if entry(*args):
                 raise JITError(f"{self.name} returned an error")

@@ -99,6 +99,7 @@ from ..plant.rotations import (
 )
 from ..plant.sensors import SensorSuite, field_jacobian, measure_many, measurement_jacobian, residual
 from ..plant.states import LINEAR_STATE_NAMES, LINEAR_STATE_UNITS
+from ._jit import JITError
 from .checks import unobservable_modes
 
 __all__ = [
@@ -672,17 +673,13 @@ def _call_rows(fun: _Batched, inputs):
         bufs = fun._bufs[n] = (ins, outs, [(a.ctypes.data, a.strides[0]) for a in ins],
                                [(o.ctypes.data, o.strides[0]) for o in outs])
     ins, outs, pin, pout = bufs
-    arg, res, entry, args = c._arg, c._res, c._entry, c._args
     with fun._lock:
         for b, a in zip(ins, inputs, strict=True):
             b[...] = a
-        for r in range(n):
-            for j, (p, st) in enumerate(pin):
-                arg[j] = p + r * st
-            for j, (p, st) in enumerate(pout):
-                res[j] = p + r * st
-            if entry(*args):
-                raise SynthesisError(f"{c.name} returned an error")
+        try:
+            c.run_rows(n, pin, pout)
+        except JITError as e:
+            raise SynthesisError(str(e)) from None
         return [o.copy() for o in outs]
 
 
